@@ -1,0 +1,93 @@
+"""Verification of every solver answer: feasibility and KKT residuals (Lemma 7 for the attack QP).
+
+A backend's claim of optimality is never trusted on its own: the residuals are
+recomputed here from the problem data, and anything beyond the tolerance of
+:mod:`rdverify.tolerances` raises :class:`SolverError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from rdverify.backends.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.errors import SolverError
+from rdverify.tolerances import Accuracy
+
+
+def _mul(M, x: np.ndarray) -> np.ndarray:
+    return np.asarray(M @ x).ravel()
+
+
+def _tmul(M, z: np.ndarray) -> np.ndarray:
+    return np.asarray(M.T @ z).ravel()
+
+
+def _require(solution: Solution) -> None:
+    if not solution.success or solution.x is None:
+        raise SolverError(solution.backend, solution.status, "no optimal solution")
+    if not np.all(np.isfinite(solution.x)):
+        raise SolverError(solution.backend, solution.status, "non-finite primal values")
+
+
+def _fail_if_over(solution: Solution, residuals: dict[str, float], tol: float) -> Solution:
+    worst = max(residuals, key=lambda k: residuals[k]) if residuals else None
+    if worst is not None and not residuals[worst] <= tol:
+        raise SolverError(
+            solution.backend,
+            solution.status,
+            f"not verified: {worst} residual {residuals[worst]:.3g} > tolerance {tol:.3g}",
+        )
+    return dataclasses.replace(solution, residuals=residuals)
+
+
+def qp_residuals(problem: QuadraticProgram, x: np.ndarray, z: np.ndarray) -> dict[str, float]:
+    """Stationarity, primal feasibility, dual feasibility and complementary slackness."""
+    slack = _mul(problem.G, x) - problem.h
+    stat = _mul(problem.P, x) + problem.q + _tmul(problem.G, z)
+    zscale = 1.0 + float(np.max(np.abs(z), initial=0.0))
+    return {
+        "stationarity": float(np.max(np.abs(stat), initial=0.0)),
+        "primal": float(np.max(slack, initial=0.0)),
+        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
+        "complementarity": float(np.max(np.abs(z * slack), initial=0.0)) / zscale,
+    }
+
+
+def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy) -> Solution:
+    _require(solution)
+    if solution.z is None or not np.all(np.isfinite(solution.z)):
+        raise SolverError(solution.backend, solution.status, "no dual multipliers")
+    res = qp_residuals(problem, solution.x, solution.z)
+    return _fail_if_over(solution, res, accuracy.verify(problem.scale))
+
+
+def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]:
+    x, y = solution.x, solution.y
+    z = solution.z if solution.z is not None else np.zeros(0)
+    c = problem.c
+    eq = _mul(problem.A_eq, x) - problem.b_eq
+    reduced = c + _tmul(problem.A_eq, y)
+    ineq = np.zeros(0)
+    if problem.G is not None and len(z):
+        reduced = reduced + _tmul(problem.G, z)
+        ineq = _mul(problem.G, x) - problem.h
+    primal_obj = float(c @ x)
+    dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) else 0.0)
+    return {
+        "equality": float(np.max(np.abs(eq), initial=0.0)),
+        "inequality": float(np.max(ineq, initial=0.0)),
+        "bounds": float(max(0.0, -float(np.min(x, initial=0.0)))),
+        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
+        "reduced_cost": float(max(0.0, -float(np.min(reduced, initial=0.0)))),
+        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
+    }
+
+
+def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:
+    _require(solution)
+    if solution.y is None or not np.all(np.isfinite(solution.y)):
+        raise SolverError(solution.backend, solution.status, "no dual multipliers")
+    res = lp_residuals(problem, solution)
+    return _fail_if_over(solution, res, accuracy.verify(problem.scale))

@@ -1,0 +1,1 @@
+"""Subcommands of the rdverify CLI; each module exposes ``register(subparsers)``."""
