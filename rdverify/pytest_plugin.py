@@ -1,10 +1,19 @@
-"""rdverify's pytest plugin (registered by the ``pytest11`` entry point).
+"""rdverify's pytest plugin (registered by the ``pytest11`` entry point, no conftest needed).
 
-Options are prefixed ``--rdverify-``.  Failure reports and the regression
-corpus hook in here (see rdverify.reports).
+* registers the Hypothesis profiles and loads ``ci`` unless ``--hypothesis-profile``
+  or ``RDVERIFY_PROFILE`` says otherwise;
+* prints a terminal-summary table of every property run: examples, how many met
+  the precondition (the vacuity guard), violations, inconclusive examples, branches.
+Options are prefixed ``--rdverify-``.
 """
 
 from __future__ import annotations
+
+import os
+
+from rdverify import profiles
+
+_ROWS: list[dict] = []
 
 
 def pytest_addoption(parser) -> None:
@@ -15,3 +24,34 @@ def pytest_addoption(parser) -> None:
         default=None,
         help="directory for rdverify failure reports (default: reports/)",
     )
+
+
+def pytest_configure(config) -> None:
+    chosen = config.getoption("hypothesis_profile", default=None)
+    if not chosen:
+        profiles.load(os.environ.get(profiles.ENV_VAR, profiles.CI))
+
+
+def pytest_runtest_logreport(report) -> None:
+    if report.when != "call":
+        return
+    for key, value in getattr(report, "user_properties", []):
+        if key == "rdverify" and isinstance(value, dict):
+            _ROWS.append({**value, "outcome": report.outcome})
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if not _ROWS:
+        return
+    tr = terminalreporter
+    tr.section(f"rdverify properties (profile {profiles.current()})")
+    header = f"{'property':38} {'kind':12} {'examples':>8} {'met':>5} {'viol':>5} {'inconcl':>7} {'time':>7}"
+    tr.write_line(header)
+    for row in sorted(_ROWS, key=lambda r: r["property"]):
+        tr.write_line(
+            f"{row['property']:38} {row['kind']:12} {row['examples']:>8} {row['precondition_met']:>5} "
+            f"{row['violations']:>5} {row['inconclusive']:>7} {row['time_s']:>6.1f}s"
+        )
+        branches = row.get("branches") or {}
+        if branches:
+            tr.write_line("    branches: " + ", ".join(f"{k}: {v}" for k, v in sorted(branches.items())))

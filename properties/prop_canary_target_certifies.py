@@ -1,0 +1,36 @@
+"""Canary: "the target's poisoned score certifies its true score" (ρ̄^{π†} ≥ ρ̂^{π†}) — false.
+
+Theorem 1 certifies ρ̄^{πD} ≥ ρ̂^{πD} for the *defense* policy; for π† the attack
+lowers the true score below the poisoned one whenever it changes anything.
+"""
+
+from __future__ import annotations
+
+from rdverify.occupancy import score
+from rdverify.property import Property, holds, register
+from rdverify.runner import make_test
+from strategies import cases
+
+PROPERTY = register(
+    Property(
+        id="canary-target-certifies",
+        claim="Theorem 1 (canary)",
+        label="thm.defense_optimization.known_epsilon",
+        statement="ρ̄^{π†} ≥ ρ̂^{π†} (false: only πD is certified)",
+        kind="canary",
+        strategy=lambda: cases(),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    true_score = score(case.mdp, case.target)
+    poisoned_score = score(att.poisoned_mdp, case.target)
+    return holds(true_score - poisoned_score, ctx.claim_tol,
+                 {"rho_bar_target": true_score, "rho_hat_target": poisoned_score})
+
+
+test_canary_target_certifies = make_test(PROPERTY)

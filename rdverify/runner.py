@@ -1,0 +1,239 @@
+"""Running a property: Hypothesis drives the Case strategy, every checked pipeline evaluates it.
+
+Used three ways: by the generated pytest tests (``make_test``), by ``rdverify
+verify`` (bounded) and by ``rdverify hunt`` (open-ended).  A solver failure makes
+an example *inconclusive* (counted, never a pass); a violation raises inside the
+Hypothesis test so that Hypothesis shrinks it, and the shrunk example is handed
+to every failure hook (the failure reports).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+from hypothesis import event, given, note, settings, target
+
+from rdverify.case import Case
+from rdverify.context import Context
+from rdverify.errors import SolverError
+from rdverify.pipelines import CHECKED
+from rdverify.profiles import CI, current
+from rdverify.property import INCONCLUSIVE, VIOLATION, Outcome, Property
+from rdverify.tolerances import DEFAULT, Accuracy
+
+PRIMARY = "piqp+scipy"
+SECONDARY_EVERY = 3
+"""Under the ci profile, the non-primary pipelines run on every 3rd example (chosen by content hash)."""
+
+VACUITY_MIN_EXAMPLES = 20
+"""A conditional claim must meet its precondition in at least this many examples under ci."""
+VACUITY_MIN_FRACTION = 0.10
+"""... and, under other profiles, in at least this fraction of its examples."""
+
+
+MAX_INCONCLUSIVE_FRACTION = 0.05
+"""More inconclusive examples than this (solver failures) fail a claim's run: it was not checked."""
+
+
+class PropertyFailed(AssertionError):
+    """Raised inside the Hypothesis test on a violation (so that Hypothesis shrinks it)."""
+
+
+@dataclass
+class Failure:
+    prop: Property
+    case: Case
+    outcomes: list[Outcome]
+    blob: str | None = None
+
+
+@dataclass
+class Stats:
+    prop_id: str
+    examples: int = 0
+    met: int = 0
+    violations: int = 0
+    inconclusive: int = 0
+    near_degenerate: int = 0
+    best_margin: float = math.inf
+    branches: Counter = field(default_factory=Counter)
+    pipelines: Counter = field(default_factory=Counter)
+    failure: Failure | None = None
+    elapsed: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "property": self.prop_id,
+            "examples": self.examples,
+            "precondition_met": self.met,
+            "violations": self.violations,
+            "inconclusive": self.inconclusive,
+            "near_degenerate": self.near_degenerate,
+            "best_margin": self.best_margin,
+            "branches": dict(self.branches),
+            "pipelines": dict(self.pipelines),
+            "time_s": round(self.elapsed, 3),
+        }
+
+
+FailureHook = Callable[[Failure], None]
+FAILURE_HOOKS: list[FailureHook] = []
+"""Called with the shrunk failure of every property run (the reports module registers here)."""
+
+
+def pipelines_for(prop: Property, case: Case, all_pipelines: bool = False) -> list[str]:
+    """Every checked pipeline on every example, except under ci: non-primary ones on a subset."""
+    if prop.pipelines == "one":
+        return [PRIMARY]
+    names = [PRIMARY] + [p for p in CHECKED if p != PRIMARY]
+    if all_pipelines or current() != CI:
+        return names
+    bucket = int(hashlib.sha256(case.digest().encode()).hexdigest()[:8], 16) % SECONDARY_EVERY
+    return names if bucket == 0 else [PRIMARY]
+
+
+def evaluate(
+    prop: Property, case: Case, accuracy: Accuracy = DEFAULT, pipelines: list[str] | None = None
+) -> list[Outcome]:
+    """Check one case on each pipeline; a SolverError makes that outcome inconclusive."""
+    outs = []
+    for pipe in pipelines if pipelines is not None else pipelines_for(prop, case):
+        ctx = Context(case, pipe, accuracy)
+        try:
+            out = prop.check(case, ctx)
+        except SolverError as exc:
+            out = Outcome(INCONCLUSIVE, message=str(exc))
+        outs.append(replace(out, pipeline=pipe))
+    return outs
+
+
+def describe(prop: Property, outcomes: list[Outcome]) -> str:
+    bad = [o for o in outcomes if o.verdict == VIOLATION]
+    lines = [f"{prop.id} ({prop.claim}, {prop.label}) violated: {prop.statement}"]
+    for o in bad:
+        lines.append(f"  pipeline {o.pipeline}: margin {o.margin:.6g} [{o.branch}] {o.message}")
+        for k, v in o.values.items():
+            lines.append(f"    {k} = {v}")
+    return "\n".join(lines)
+
+
+def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict):
+    def body(case: Case) -> None:
+        outs = evaluate(prop, case, accuracy, pipelines_for(prop, case, all_pipelines))
+        stats.examples += 1
+        margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
+        if any(o.precondition_met for o in outs):
+            stats.met += 1
+        if any(o.verdict == INCONCLUSIVE for o in outs):
+            stats.inconclusive += 1
+            event("inconclusive (solver failure)")
+        if any(o.values.get("near_degenerate") for o in outs):
+            stats.near_degenerate += 1
+            event("near-degenerate tight set")
+        for o in outs:
+            stats.pipelines[o.pipeline] += 1
+            if o.branch:
+                stats.branches[o.branch] += 1
+        branches = sorted({o.branch for o in outs if o.branch})
+        for b in branches:
+            event(b)
+        if margins:
+            m = min(margins)
+            stats.best_margin = min(stats.best_margin, m)
+            target(-m, label="negative slack")
+        if any(o.verdict == VIOLATION for o in outs):
+            stats.violations += 1
+            holder["last"] = Failure(prop, case, outs)
+            note(describe(prop, outs))
+            raise PropertyFailed(describe(prop, outs))
+
+    return body
+
+
+def run_property(
+    prop: Property,
+    accuracy: Accuracy = DEFAULT,
+    max_examples: int | None = None,
+    time_budget: float | None = None,
+    all_pipelines: bool = False,
+    hooks: list[FailureHook] | None = None,
+    settings_kwargs: dict | None = None,
+) -> Stats:
+    """Run one property under the active profile; returns its statistics.
+
+    Stops at the first (shrunk) failure.  With ``time_budget`` it keeps running
+    batches of examples until the time is up (verify/hunt).
+    """
+    stats = Stats(prop.id)
+    holder: dict = {}
+    base = settings()
+    n = max_examples or prop.max_examples or base.max_examples
+    kwargs = dict(settings_kwargs or {})
+    t0 = time.perf_counter()
+    body = _body(prop, stats, accuracy, all_pipelines, holder)
+    while True:
+        test = settings(base, max_examples=n, **kwargs)(given(prop.strategy())(body))
+        try:
+            test()
+        except (PropertyFailed, ExceptionGroup) as exc:  # noqa: F841 — the shrunk failure is in holder
+            failure = holder.get("last")
+            if failure is None:
+                raise
+            stats.failure = failure
+            for hook in list(FAILURE_HOOKS) + list(hooks or []):
+                hook(failure)
+            break
+        if time_budget is None or time.perf_counter() - t0 >= time_budget:
+            break
+    stats.elapsed = time.perf_counter() - t0
+    return stats
+
+
+def vacuity_threshold(prop: Property, examples: int) -> int:
+    if not prop.conditional:
+        return 0
+    if current() == CI:
+        return VACUITY_MIN_EXAMPLES
+    return max(1, math.ceil(VACUITY_MIN_FRACTION * examples))
+
+
+def judge(prop: Property, stats: Stats) -> tuple[bool, str]:
+    """Did the property's run succeed?  Claims/differentials: no violation and not vacuous;
+    canaries: refuted; conjectures: always (a violation is a finding, reported)."""
+    if prop.kind == "canary":
+        if stats.failure is not None:
+            return True, "refuted (as it must be)"
+        return False, f"canary NOT refuted in {stats.examples} examples: the search is too weak"
+    if prop.kind == "conjecture":
+        return True, "counterexample found" if stats.failure else "no counterexample"
+    if stats.failure is not None:
+        return False, describe(prop, stats.failure.outcomes)
+    if stats.inconclusive > MAX_INCONCLUSIVE_FRACTION * max(1, stats.examples):
+        return False, (
+            f"inconclusive: solvers failed on {stats.inconclusive} of {stats.examples} examples"
+        )
+    need = vacuity_threshold(prop, stats.examples)
+    if stats.met < need:
+        return False, (
+            f"vacuous: precondition met in {stats.met} of {stats.examples} examples (need {need})"
+        )
+    return True, "holds"
+
+
+def make_test(prop: Property) -> Callable:
+    """A pytest test function for the property (what ``properties/prop_*.py`` expose)."""
+
+    def test(record_property) -> None:  # pytest fixture: stats reach the terminal summary
+        stats = run_property(prop)
+        record_property("rdverify", {"kind": prop.kind, "claim": prop.claim, **stats.to_dict()})
+        ok, message = judge(prop, stats)
+        assert ok, message
+
+    test.__name__ = f"test_{prop.id.replace('-', '_')}"
+    test.__doc__ = f"{prop.claim} ({prop.label}): {prop.statement}"
+    return test

@@ -1,0 +1,64 @@
+"""Scalar and vector parameters: γ, σ, rewards, ε†, εD, tolerances."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import strategies as st
+
+GAMMAS = (0.9, 0.5, 0.99, 0.8)
+"""Discount factors; the first is where failures shrink to."""
+
+
+def gammas() -> st.SearchStrategy[float]:
+    return st.sampled_from(GAMMAS)
+
+
+def weights(n: int, low: int = 0, high: int = 4) -> st.SearchStrategy[np.ndarray]:
+    """n non-negative integer weights (not all zero is the caller's job)."""
+    return st.lists(st.integers(low, high), min_size=n, max_size=n).map(np.array)
+
+
+def normalise(w: np.ndarray) -> np.ndarray:
+    w = np.asarray(w, dtype=float)
+    total = w.sum()
+    return np.full(len(w), 1.0 / len(w)) if total <= 0 else w / total
+
+
+@st.composite
+def initial_distributions(draw, n_states: int) -> np.ndarray:
+    """Full support (integer weights 1..3) or a point mass at state 0 (ergodicity keeps μ > 0)."""
+    if draw(st.booleans()):
+        return np.eye(n_states)[0]
+    return normalise(draw(weights(n_states, 1, 3)))
+
+
+@st.composite
+def rewards(draw, n_states: int, n_actions: int, half_range: int = 4) -> np.ndarray:
+    """R(s, a) on a grid of halves in [−half_range/2, half_range/2]."""
+    vals = draw(st.lists(st.integers(-half_range, half_range), min_size=n_states * n_actions,
+                         max_size=n_states * n_actions))
+    return np.array(vals, dtype=float).reshape(n_states, n_actions) / 2.0
+
+
+def epsilons() -> st.SearchStrategy[float]:
+    """ε† ∈ {0.05, 0.1, …, 1}: twentieths, shrinking toward 0.05."""
+    return st.integers(1, 20).map(lambda k: k / 20.0)
+
+
+EPS_D_FACTORS = (math.inf, 2.0, 1.0, 1.5, 0.5, 0.25)
+"""εD as a multiple of ε†: above (∞, 2, 1.5), equal, and below (0.5, 0.25)."""
+
+
+def defense_factors(kind: str = "any") -> st.SearchStrategy[float]:
+    if kind == "over":
+        return st.sampled_from([f for f in EPS_D_FACTORS if f >= 1.0])
+    if kind == "under":
+        return st.sampled_from([f for f in EPS_D_FACTORS if f < 1.0])
+    return st.sampled_from(EPS_D_FACTORS)
+
+
+def tolerances() -> st.SearchStrategy[float]:
+    """Defense-side tight-set tolerances: the paper's 1e-4 first."""
+    return st.sampled_from([1e-4, 1e-6, 1e-3])
