@@ -97,6 +97,16 @@ def bandit(gamma: float = 0.9) -> MDP:
 
 ENVIRONMENTS = {"chain": chain, "navigation": navigation, "gridworld": gridworld, "bandit": bandit}
 
+
+def _sparse_grid() -> MDP:
+    """The scalable sparse-grid world of rdverify/sparse_grid.py (dense view, 100 states)."""
+    from rdverify.sparse_grid import sparse_grid_dense
+
+    return sparse_grid_dense()
+
+
+ENVIRONMENTS["sparse-grid"] = _sparse_grid
+
 PAPER_EPSILON = {"chain": 0.1, "navigation": 0.1, "gridworld": 0.1, "bandit": 1.0}
 """ε† the paper uses with each environment."""
 

@@ -86,9 +86,174 @@ def _registry() -> dict[str, Pipeline]:
     return {p.name: p for p in pipelines}
 
 
+def _active_set_attack(mdp: MDP, epsilon: float, target, accuracy: Accuracy) -> Attack:
+    """P1'' by the dual active-set method (exact), verified like the core's backends."""
+    from rdverify.attack import attack_problem, check_epsilon
+    from rdverify.backends.activeset import solve_qp_active_set
+    from rdverify.backends.verify import verify_qp
+    from rdverify.mdp import check_target
+    from rdverify.neighbour import neighbours
+
+    eps = check_epsilon(epsilon)
+    if target is None:
+        if mdp.target is None:
+            raise InvalidInput("no target policy given and the MDP carries none")
+        tgt = mdp.target
+    else:
+        tgt = check_target(target, mdp.n_states, mdp.n_actions)
+    nb = neighbours(mdp, tgt)
+    problem = attack_problem(mdp, nb, eps)
+    sol = verify_qp(problem, solve_qp_active_set(problem, accuracy), accuracy)
+    return Attack(
+        mdp=mdp, target=np.array(tgt, dtype=np.int64), epsilon=eps,
+        poisoned=sol.x.reshape(mdp.n_states, mdp.n_actions), duals=np.maximum(sol.z, 0.0), nb=nb,
+        backend=sol.backend, status=sol.status, residuals=sol.residuals, solve_time=sol.solve_time,
+    )
+
+
+def _defense_setup(poisoned: MDP, epsilon_defense, epsilon_known, tolerance, recovered):
+    """Steps 1–4 of the defense (mode, ε, Θ^ε), exactly as :func:`rdverify.defense.defend`."""
+    from rdverify.attack import check_epsilon
+    from rdverify.defense import _check_defense_parameter, check_tolerance, recover_target, tight_rows
+
+    tol = check_tolerance(tolerance)
+    if epsilon_known is not None:
+        mode, eps_d = "known", None
+        eps = check_epsilon(epsilon_known, "known attack parameter")
+    else:
+        mode = "unknown"
+        eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    rec = recover_target(poisoned) if recovered is None else recovered
+    epsilon = eps if mode == "known" else min(eps_d, rec.epsilon_hat)
+    rows = tight_rows(rec.gaps, epsilon, tol)
+    return mode, eps_d, tol, rec, float(epsilon), rows
+
+
+def _tight_basis_defense(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered):
+    """P3 from the guessed optimal basis (every Γ of Θ active), verified; HiGHS if the guess fails."""
+    from rdverify.backends.activeset import solve_lp_tight_basis
+    from rdverify.backends.verify import verify_lp
+    from rdverify.defense import defense_problem
+    from rdverify.occupancy import policy_from_occupancy
+
+    mode, eps_d, tol, rec, epsilon, rows = _defense_setup(
+        poisoned, epsilon_defense, epsilon_known, tolerance, recovered
+    )
+    S, A = poisoned.n_states, poisoned.n_actions
+    problem = defense_problem(poisoned, rec.nb, rows)
+    tight_cols = np.array([s * A + a for s, a in (rec.nb.pairs[k] for k in rows)], dtype=np.int64)
+    raw = solve_lp_tight_basis(problem, accuracy, S, A, rec.target, tight_cols)
+    sol = verify_lp(problem, raw, accuracy)
+    psi = np.maximum(sol.x, 0.0).reshape(S, A)
+    return Defense(
+        mdp=poisoned, recovered=rec, mode=mode, epsilon=epsilon, epsilon_defense=eps_d,
+        tolerance=tol, tight_rows=rows, psi=psi, policy=policy_from_occupancy(psi),
+        objective=float(np.sum(psi * poisoned.R)), backend=sol.backend, status=sol.status,
+        residuals=sol.residuals, solve_time=sol.solve_time,
+    )
+
+
 def _extra_pipelines() -> list[Pipeline]:
-    """Pipelines defined outside the core (fast, sparse, reference); empty until added."""
-    return []
+    """Pipelines beyond the core's two pairs: fast dense, sparse, and the paper's reference."""
+    return [
+        Pipeline(
+            "active-set", "active-set", "tight-basis",
+            "exact dense fast path: dual active-set for P1'', guessed optimal basis for P3 "
+            "(falls back to piqp / HiGHS when a guess is not optimal)",
+            attack_fn=_active_set_attack, defense_fn=_tight_basis_defense,
+        ),
+        Pipeline(
+            "sparse", "sparse-piqp", "sparse-scipy",
+            "sparse advantage-form formulation (never forms Φ): piqp sparse for P1'', "
+            "HiGHS on sparse matrices for P3; accepts SparseMDP",
+            attack_fn=_sparse_attack, defense_fn=_sparse_defense,
+        ),
+        Pipeline(
+            "reference", "cvxpy", "cvxpy",
+            "the paper's Table 1 approach, kept only as a baseline: one fresh linear solve per "
+            "neighbour to build Φ, cvxpy (Clarabel) for both problems",
+            checked=False, attack_fn=_reference_attack, defense_fn=_reference_defense,
+        ),
+    ]
+
+
+def reference_neighbours(mdp: MDP, target: np.ndarray):
+    """Φ by one fresh dense solve per neighbour policy (no factorisation reuse): the baseline."""
+    from rdverify.neighbour import Neighbours, unvisited_state
+    from rdverify.occupancy import state_occupancy
+    from rdverify.policy import neighbour, neighbour_pairs
+
+    S, A = mdp.n_states, mdp.n_actions
+    target = np.asarray(target, dtype=np.int64)
+    pairs = neighbour_pairs(target, A)
+    mu = state_occupancy(mdp, target)
+    state = unvisited_state(mu)
+    if state is not None:
+        raise InvalidInput(f"state {state} is never visited by the target policy: the attack is infeasible")
+    psi_t = np.zeros((S, A))
+    psi_t[np.arange(S), target] = mu
+    delta_mu = np.empty((len(pairs), S))
+    phi = np.empty((len(pairs), S * A))
+    for k, (s, a) in enumerate(pairs):
+        pol = neighbour(target, s, a)
+        mu_k = state_occupancy(mdp, pol)
+        psi_k = np.zeros((S, A))
+        psi_k[np.arange(S), pol] = mu_k
+        delta_mu[k] = mu_k - mu
+        phi[k] = (psi_k - psi_t).ravel()
+    for arr in (mu, delta_mu, phi):
+        arr.setflags(write=False)
+    return Neighbours(target.copy(), tuple(pairs), mu, delta_mu, phi)
+
+
+def _reference_attack(mdp: MDP, epsilon: float, target, accuracy: Accuracy) -> Attack:
+    from rdverify.attack import attack_problem, check_epsilon
+    from rdverify.backends import solve_qp
+    from rdverify.mdp import check_target
+
+    eps = check_epsilon(epsilon)
+    tgt = mdp.target if target is None else check_target(target, mdp.n_states, mdp.n_actions)
+    if tgt is None:
+        raise InvalidInput("no target policy given and the MDP carries none")
+    nb = reference_neighbours(mdp, tgt)
+    sol = solve_qp(attack_problem(mdp, nb, eps), "cvxpy", accuracy)
+    return Attack(
+        mdp=mdp, target=np.array(tgt, dtype=np.int64), epsilon=eps,
+        poisoned=sol.x.reshape(mdp.n_states, mdp.n_actions), duals=np.maximum(sol.z, 0.0), nb=nb,
+        backend="reference-" + sol.backend, status=sol.status, residuals=sol.residuals,
+        solve_time=sol.solve_time,
+    )
+
+
+def _reference_defense(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered):
+    from rdverify.neighbour import score_gaps
+    from rdverify.occupancy import optimal_policy
+    from rdverify.tolerances import UNIQUE_OPTIMUM_TOLERANCE
+
+    if recovered is None:
+        target = optimal_policy(poisoned)
+        nb = reference_neighbours(poisoned, target)
+        gaps = score_gaps(nb, poisoned.R)
+        eps_hat = float(np.min(gaps))
+        if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * poisoned.scale:
+            raise InvalidInput("the poisoned rewards have no uniquely optimal policy")
+        recovered = Recovered(target, nb, gaps, eps_hat)
+    d = _core_defense("cvxpy")(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered)
+    import dataclasses
+
+    return dataclasses.replace(d, backend="reference-" + d.backend)
+
+
+def _sparse_attack(mdp, epsilon, target, accuracy):
+    from rdverify.sparse import sparse_attack
+
+    return sparse_attack(mdp, epsilon, target=target, accuracy=accuracy)
+
+
+def _sparse_defense(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered):
+    from rdverify.sparse import sparse_defend
+
+    return sparse_defend(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered)
 
 
 PIPELINES: dict[str, Pipeline] = _registry()

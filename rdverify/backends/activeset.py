@@ -1,0 +1,211 @@
+"""Exact active-set backends for the two problems (dense; the ``active-set`` pipeline).
+
+Both problems have a structure an interior-point solver does not use:
+
+* the attack P1'' is a Euclidean projection, min ½‖x − x₀‖² s.t. Gx ≤ h (P = I).  Its
+  dual is the bound-constrained QP  min ½λᵀ(GGᵀ)λ − λᵀ(Gx₀ − h)  over λ ≥ 0, with
+  x = x₀ − Gᵀλ.  We solve it by the primal–dual active-set method
+  (Hintermüller, Ito & Kunisch 2002): guess the active set, solve one Cholesky
+  system, update the guess by the sign of λ and of the primal slack; the starting
+  guess is the set of constraints R̄ violates.  It usually stops after 1–3 solves;
+* the defense P3 is an LP whose optimal basis is, in the paper's environments,
+  "every Γ constraint of Θ active, ψ basic on π†(s) and on the tight pairs".  We
+  solve that square system and its dual system and check primal feasibility,
+  dual feasibility and the sign of every multiplier.
+
+Either way the answer is exact up to one linear solve, and it is returned as a
+:class:`Solution` that the caller verifies like any other backend's (KKT residuals,
+feasibility, duality gap).  When the guess is not optimal (the active-set method
+does not settle, a system is singular, or a sign check fails) the backend falls back
+to a general solver (piqp for the QP, scipy-HiGHS for the LP) and says so in the
+backend name (``…->piqp``), so nothing is ever papered over.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg as sla
+
+from rdverify.backends.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.tolerances import Accuracy
+
+MAX_ACTIVE_SET_ITERATIONS = 50
+
+
+def _is_identity(P) -> bool:
+    import scipy.sparse as sp
+
+    if sp.issparse(P):
+        P = P.tocoo()
+        n = P.shape[0]
+        return P.shape == (n, n) and P.nnz == n and bool(
+            np.all(P.row == P.col) and np.all(P.data == 1.0)
+        )
+    P = np.asarray(P)
+    return P.ndim == 2 and P.shape[0] == P.shape[1] and bool(np.array_equal(P, np.eye(P.shape[0])))
+
+
+def projection_active_set(
+    x0: np.ndarray, G: np.ndarray, h: np.ndarray, scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """min ½‖x − x₀‖² s.t. Gx ≤ h by the primal–dual active-set method on the dual.
+
+    Returns (x, λ, iterations), or None if the method does not settle (cycling, a
+    singular active system) within MAX_ACTIVE_SET_ITERATIONS.
+    """
+    G = np.asarray(G, dtype=float)
+    K = G.shape[0]
+    b = G @ x0 - h  # violation at x0
+    H = G @ G.T
+    slack_tol = 1e-13 * max(1.0, scale) * (1.0 + float(np.max(np.abs(h), initial=0.0)))
+    active = b > slack_tol
+    seen: set[bytes] = set()
+    for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
+        key = np.packbits(active).tobytes()
+        if key in seen:
+            return None  # cycling
+        seen.add(key)
+        lam = np.zeros(K)
+        idx = np.flatnonzero(active)
+        if idx.size:
+            try:
+                c, low = sla.cho_factor(H[np.ix_(idx, idx)], check_finite=False)
+                lam[idx] = sla.cho_solve((c, low), b[idx], check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                return None
+            if not np.all(np.isfinite(lam)):
+                return None
+        slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
+        new_active = np.where(active, lam > 0.0, slack > slack_tol)
+        if np.array_equal(new_active, active):
+            x = x0 - G.T @ lam
+            return x, lam, it
+        active = new_active
+    return None
+
+
+def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Solution:
+    """The attack QP (P = I) by the dual active-set method; piqp if the method does not settle."""
+    t0 = time.perf_counter()
+    if _is_identity(problem.P):
+        out = projection_active_set(-np.asarray(problem.q, float), problem.G, problem.h, problem.scale)
+    else:
+        out = None
+    if out is None:
+        from rdverify.backends.piqp_ import solve_qp_piqp
+
+        sol = solve_qp_piqp(problem, accuracy)
+        return Solution(
+            backend="active-set->" + sol.backend, status=sol.status, success=sol.success, x=sol.x,
+            z=sol.z, objective=sol.objective, solve_time=time.perf_counter() - t0, info=sol.info,
+        )
+    x, lam, iterations = out
+    objective = 0.5 * float(x @ x) + float(problem.q @ x)
+    return Solution(
+        backend="active-set", status="optimal", success=True, x=x, z=lam, objective=objective,
+        solve_time=time.perf_counter() - t0, info={"iterations": iterations},
+    )
+
+
+MAX_BASIS_SWITCHES = 20
+
+
+def _basis_vertex(M: np.ndarray, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray):
+    """(x_B, dual, reduced costs) of the vertex with basic columns ``basic``, or None if singular."""
+    B = M[:, basic]
+    try:
+        lu = sla.lu_factor(B, check_finite=False)
+    except (np.linalg.LinAlgError, ValueError):
+        return None
+    if np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+        return None
+    xb = sla.lu_solve(lu, rhs, check_finite=False)
+    dual = sla.lu_solve(lu, -c[basic], trans=1, check_finite=False)
+    if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
+        return None
+    return xb, dual, c + M.T @ dual
+
+
+def lp_from_basis(
+    problem: LinearProgram, n_states: int, n_actions: int, choice: np.ndarray, tight_cols: np.ndarray
+) -> tuple[Solution | None, int]:
+    """The defense LP's vertex where every inequality is active and the basic columns are
+    ψ(s, choice(s)) for every s plus the ``tight_cols``.
+
+    While some reduced cost of a free column is negative, the free action of those states is
+    switched to the most negative one (a policy-iteration step on the free actions) and the
+    vertex recomputed, at most MAX_BASIS_SWITCHES times; the vertex is accepted only if it is
+    primal feasible (x_B ≥ 0), has z ≥ 0 and no negative reduced cost.
+    Returns (Solution if optimal else None, number of vertices tried).  Sign checks use
+    1e-12 relative to the data; the caller's verification decides on accuracy.
+    """
+    A_eq = np.asarray(problem.A_eq, dtype=float)
+    G = np.zeros((0, A_eq.shape[1])) if problem.G is None else np.asarray(problem.G, dtype=float)
+    h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
+    M = np.vstack([A_eq, G])
+    rhs = np.concatenate([problem.b_eq, h])
+    m_eq = A_eq.shape[0]
+    S, A = n_states, n_actions
+    tight_cols = np.asarray(tight_cols, dtype=np.int64)
+    is_tight = np.zeros(S * A, dtype=bool)
+    is_tight[tight_cols] = True
+    choice = np.array(choice, dtype=np.int64)
+    tol = 1e-12 * max(1.0, problem.scale)
+    seen = {choice.tobytes()}
+    for attempt in range(1, MAX_BASIS_SWITCHES + 2):
+        basic = np.sort(np.concatenate([np.arange(S) * A + choice, tight_cols]))
+        if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
+            return None, attempt
+        out = _basis_vertex(M, rhs, problem.c, basic)
+        if out is None:
+            return None, attempt
+        xb, dual, reduced = out
+        z = dual[m_eq:]
+        primal_ok = np.min(xb, initial=0.0) >= -tol and np.min(z, initial=0.0) >= -tol
+        if primal_ok and np.min(reduced, initial=0.0) >= -tol:
+            x = np.zeros(A_eq.shape[1])
+            x[basic] = np.maximum(xb, 0.0)
+            sol = Solution(
+                backend="tight-basis", status="optimal", success=True, x=x, z=np.maximum(z, 0.0),
+                y=dual[:m_eq], objective=float(problem.c @ x), info={"vertices": attempt},
+            )
+            return sol, attempt
+        r = np.where(is_tight, np.inf, reduced).reshape(S, A)
+        best = np.argmin(r, axis=1)
+        switch = r[np.arange(S), best] < -tol
+        if not np.any(switch):
+            return None, attempt  # not optimal, and no free action to switch: not our basis
+        choice = np.where(switch, best, choice)
+        key = choice.tobytes()
+        if key in seen:
+            return None, attempt  # cycling
+        seen.add(key)
+    return None, MAX_BASIS_SWITCHES + 1
+
+
+def solve_lp_tight_basis(
+    problem: LinearProgram,
+    accuracy: Accuracy,
+    n_states: int,
+    n_actions: int,
+    choice: np.ndarray,
+    tight_cols: np.ndarray,
+) -> Solution:
+    """The defense LP from a guessed optimal basis; scipy-HiGHS if the guess is not optimal."""
+    t0 = time.perf_counter()
+    sol, tried = lp_from_basis(problem, n_states, n_actions, choice, tight_cols)
+    if sol is None:
+        from rdverify.backends.scipy_ import solve_lp_highs
+
+        fb = solve_lp_highs(problem, accuracy)
+        return Solution(
+            backend="tight-basis->" + fb.backend, status=fb.status, success=fb.success, x=fb.x,
+            z=fb.z, y=fb.y, objective=fb.objective, solve_time=time.perf_counter() - t0,
+            info={**fb.info, "vertices_tried": tried},
+        )
+    return Solution(
+        backend=sol.backend, status=sol.status, success=True, x=sol.x, z=sol.z, y=sol.y,
+        objective=sol.objective, solve_time=time.perf_counter() - t0, info=sol.info,
+    )

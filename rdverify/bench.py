@@ -1,0 +1,250 @@
+"""``rdverify bench``: wall time and peak memory of each pipeline, beside the paper's Table 1.
+
+Each (size, pipeline) row runs in a forked child process: one warm-up attack + defense,
+then ``repeat`` timed runs; the row reports the medians, the child's peak resident memory
+(which includes the interpreter and imported libraries, ~150 MB) and the ratio of
+attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child that
+exceeds the per-row limit is killed and the row is skipped with a note; a size whose
+predicted time (from the previous size, growing like S^3.3) exceeds the limit is skipped
+without running.
+
+``throughput`` measures the property pipeline itself: random small instances (S ≤ 8,
+A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import resource
+import statistics
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from rdverify.errors import InvalidInput, RdverifyError
+
+DEFAULT_SIZES = (4, 10, 20, 50, 100)
+DEFAULT_PIPELINES = ("piqp+scipy", "cvxpy+cvxpy", "active-set", "sparse", "reference")
+BASELINE = "cvxpy+cvxpy"
+GROWTH_EXPONENT = 3.3  # the issue's measured growth of the straightforward implementation
+DENSE_MAX_STATES = 2000  # dense pipelines need S·A·S floats for P alone
+
+
+@dataclass
+class Row:
+    env: str
+    n_states: int
+    n_actions: int
+    pipeline: str
+    attack_s: float
+    defense_s: float
+    peak_mb: float
+    ratio_to_cvxpy: float | None = None
+    attack_backend: str = ""
+    defense_backend: str = ""
+
+    @property
+    def total_s(self) -> float:
+        return self.attack_s + self.defense_s
+
+
+def bench_instance(env: str, size: int, pipeline: str):
+    """(MDP, ε) for one row.  Dense pipelines get a dense MDP; ``sparse`` a SparseMDP for sparse-grid."""
+    from rdverify.environments import ENVIRONMENTS, PAPER_EPSILON, chain
+
+    if env == "chain":
+        return chain(size), PAPER_EPSILON["chain"]
+    if env == "sparse-grid":
+        from rdverify.sparse_grid import default_epsilon, grid_side, sparse_grid
+
+        m = sparse_grid(size)
+        eps = default_epsilon(grid_side(size) ** 2)
+        if pipeline == "sparse":
+            return m, eps
+        if m.n_states > DENSE_MAX_STATES:
+            raise InvalidInput(f"dense pipeline at {m.n_states} states")
+        return m.to_dense(), eps
+    if env in ENVIRONMENTS:
+        return ENVIRONMENTS[env](), PAPER_EPSILON.get(env, 0.1)
+    raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {', '.join(ENVIRONMENTS)})")
+
+
+def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
+    from rdverify.pipelines import run_attack, run_defense
+
+    mdp, eps = bench_instance(env, size, pipeline)
+    att_t, def_t = [], []
+    att = dfn = None
+    for i in range(repeat + 1):  # the first run is the warm-up
+        t0 = time.perf_counter()
+        att = run_attack(pipeline, mdp, eps)
+        t1 = time.perf_counter()
+        dfn = run_defense(pipeline, att.poisoned_mdp)
+        t2 = time.perf_counter()
+        if i:
+            att_t.append(t1 - t0)
+            def_t.append(t2 - t1)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {
+        "n_states": mdp.n_states, "n_actions": mdp.n_actions,
+        "attack_s": statistics.median(att_t), "defense_s": statistics.median(def_t), "peak_mb": peak,
+        "attack_backend": att.backend, "defense_backend": dfn.backend,
+    }
+
+
+def _child(conn, env, size, pipeline, repeat) -> None:
+    try:
+        conn.send(("ok", _measure(env, size, pipeline, repeat)))
+    except RdverifyError as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    except Exception as exc:  # pragma: no cover - reported as a note, never hidden
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float) -> tuple[str, object]:
+    """('ok', dict) | ('error', message) | ('timeout', message), measured in a forked child."""
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, env, size, pipeline, repeat), daemon=True)
+    proc.start()
+    child.close()
+    budget = time_limit * (repeat + 1)
+    if parent.poll(budget):
+        try:
+            status, payload = parent.recv()
+        except EOFError:
+            status, payload = "error", "the benchmark process died (out of memory?)"
+        proc.join(10)
+        return status, payload
+    proc.kill()
+    proc.join(10)
+    return "timeout", f"exceeded the per-row limit ({time_limit:g} s per run, {budget:g} s per row)"
+
+
+def run_bench(
+    env: str = "chain",
+    sizes=DEFAULT_SIZES,
+    pipelines=DEFAULT_PIPELINES,
+    repeat: int = 3,
+    time_limit: float = 120.0,
+    progress=None,
+) -> dict:
+    from rdverify.pipelines import get_pipeline
+
+    for p in pipelines:
+        get_pipeline(p)
+    if repeat < 1:
+        raise InvalidInput("--repeat must be at least 1")
+    rows: list[Row] = []
+    skipped: list[dict] = []
+    last: dict[str, tuple[int, float]] = {}
+    for size in sizes:
+        for p in pipelines:
+            note = None
+            if p in last and last[p][1] == math.inf:
+                note = "skipped: a smaller size already exceeded the per-row limit"
+            elif p in last:
+                s0, t0 = last[p]
+                predicted = t0 * (size / s0) ** GROWTH_EXPONENT
+                if predicted > time_limit:
+                    note = (f"skipped: predicted {predicted:.0f} s per run (from {t0:.2f} s at S = {s0}) "
+                            f"exceeds the per-row limit {time_limit:g} s")
+            if note is None and env == "sparse-grid" and p != "sparse" and size > DENSE_MAX_STATES:
+                note = f"skipped: dense pipeline, {size} states would need a dense S×A×S transition array"
+            if note is None:
+                status, payload = run_row(env, size, p, repeat, time_limit)
+                if status == "ok":
+                    row = Row(env=env, pipeline=p, **payload)  # type: ignore[arg-type]
+                    rows.append(row)
+                    last[p] = (row.n_states, row.total_s)
+                    if progress:
+                        progress(f"{env} S={row.n_states} {p}: attack {row.attack_s:.4f} s, "
+                                 f"defense {row.defense_s:.4f} s, peak {row.peak_mb:.0f} MB")
+                    continue
+                note = f"skipped: {payload}"
+                if status == "timeout":
+                    last[p] = (size, math.inf)
+            skipped.append({"env": env, "n_states": size, "pipeline": p, "note": note})
+            if progress:
+                progress(f"{env} S={size} {p}: {note}")
+    for row in rows:
+        base = next((r for r in rows if r.pipeline == BASELINE and r.n_states == row.n_states), None)
+        row.ratio_to_cvxpy = row.total_s / base.total_s if base is not None and base.total_s > 0 else None
+    return {"rows": [asdict(r) for r in rows], "skipped": skipped, "growth": growth(rows)}
+
+
+def growth(rows: list[Row]) -> dict[str, dict]:
+    """Fitted exponent b of total time ∝ S^b per pipeline (least squares in log–log, S ≥ 10)."""
+    out = {}
+    for p in sorted({r.pipeline for r in rows}):
+        pts = [(r.n_states, r.total_s) for r in rows if r.pipeline == p and r.n_states >= 10 and r.total_s > 0]
+        if len(pts) < 2:
+            continue
+        x = np.log([s for s, _ in pts])
+        y = np.log([t for _, t in pts])
+        b = float(np.polyfit(x, y, 1)[0])
+        out[p] = {"exponent": b, "sizes": [s for s, _ in pts], "total_s": [t for _, t in pts]}
+    return out
+
+
+# ------------------------------------------------------------------------------ throughput
+
+
+def random_instance(rng: np.random.Generator):
+    """A random ergodic MDP (S ≤ 8, A ≤ 4), a target and ε (the property suite's scale)."""
+    from rdverify.mdp import MDP
+
+    S = int(rng.integers(2, 9))
+    A = int(rng.integers(2, 5))
+    P = rng.dirichlet(np.ones(S), size=(S, A)) * 0.9 + 0.1 / S
+    R = rng.uniform(-1.0, 1.0, size=(S, A))
+    sigma = rng.dirichlet(np.ones(S))
+    gamma = float(rng.uniform(0.5, 0.95))
+    target = rng.integers(0, A, size=S)
+    eps = float(rng.uniform(0.01, 0.5))
+    return MDP(P, R, sigma, gamma, target=target), eps
+
+
+def property_pipeline(pipeline: str, mdp, eps: float) -> None:
+    """attack → defense → bound quantities ζ, β^μ, μ_min (what every property needs)."""
+    from rdverify.influence import beta_mu, mu_min, zeta
+    from rdverify.pipelines import run_attack, run_defense
+
+    att = run_attack(pipeline, mdp, eps)
+    dfn = run_defense(pipeline, att.poisoned_mdp)
+    zeta(att.poisoned_mdp, dfn.nb, dfn.tight_rows, dfn.psi)
+    beta_mu(dfn.nb)
+    mu_min(mdp)
+
+
+def throughput(pipelines=DEFAULT_PIPELINES, instances: int = 40, seed: int = 0, progress=None) -> list[dict]:
+    """Instances per second per pipeline, on the same seeded instances (warm-up excluded)."""
+    out = []
+    for p in pipelines:
+        rng = np.random.default_rng(seed)
+        cases = [random_instance(rng) for _ in range(instances)]
+        warm_mdp, warm_eps = random_instance(np.random.default_rng(seed + 1))
+        try:
+            property_pipeline(p, warm_mdp, warm_eps)
+        except RdverifyError:
+            pass
+        failures = 0
+        t0 = time.perf_counter()
+        for mdp, eps in cases:
+            try:
+                property_pipeline(p, mdp, eps)
+            except RdverifyError:
+                failures += 1  # e.g. a solver error: counted, the instance still took its time
+        elapsed = time.perf_counter() - t0
+        out.append({"pipeline": p, "instances": instances, "seconds": elapsed,
+                    "per_second": instances / elapsed, "errors": failures})
+        if progress:
+            progress(f"throughput {p}: {instances / elapsed:.1f} instances/s ({failures} errors)")
+    base = next((r for r in out if r["pipeline"] == BASELINE), None)
+    for r in out:
+        r["ratio_to_cvxpy"] = r["per_second"] / base["per_second"] if base else None
+    return out

@@ -1,0 +1,70 @@
+"""The sparse formulation: exact agreement with the dense core, and the sparse-grid world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rdverify.environments import ENVIRONMENTS, chain, environment
+from rdverify.neighbour import neighbours, score_gaps
+from rdverify.pipelines import run_attack, run_defense
+from rdverify.sparse import SparseMDP, sparse_neighbours, sparse_optimal_policy
+from rdverify.sparse_grid import default_epsilon, grid_side, sparse_grid
+from rdverify.occupancy import optimal_policy
+
+ENVS = [chain(4), chain(12), ENVIRONMENTS["navigation"](), ENVIRONMENTS["gridworld"](), ENVIRONMENTS["bandit"]()]
+
+
+@pytest.mark.parametrize("mdp", ENVS, ids=lambda m: m.name)
+def test_neighbour_scalars_match_dense(mdp):
+    dense = neighbours(mdp, mdp.target)
+    nb = sparse_neighbours(mdp, mdp.target, block=3)  # small blocks exercise the block loop
+    assert nb.pairs == dense.pairs
+    np.testing.assert_allclose(nb.mu_target, dense.mu_target, atol=1e-12)
+    s = nb.s_idx
+    mu_k = dense.mu_target[s] + dense.delta_mu[np.arange(len(s)), s]
+    np.testing.assert_allclose(nb.mu_at_state, mu_k, rtol=1e-10, atol=1e-14)
+    rng = np.random.default_rng(0)
+    R = rng.normal(size=mdp.R.shape)
+    np.testing.assert_allclose(nb.gaps(R), score_gaps(dense, R), atol=1e-10)
+    psi = rng.random(mdp.R.shape)
+    np.testing.assert_allclose(nb.alignment(psi), dense.phi @ psi.ravel(), atol=1e-10)
+
+
+@pytest.mark.parametrize("mdp", ENVS, ids=lambda m: m.name)
+def test_sparse_policy_iteration(mdp):
+    assert np.array_equal(sparse_optimal_policy(SparseMDP.from_dense(mdp)), optimal_policy(mdp))
+
+
+def test_sparse_grid_structure():
+    m = sparse_grid(50)
+    assert grid_side(50) == 7 and m.n_states == 49 and m.n_actions == 4
+    assert m.P.nnz <= 5 * m.n_states * m.n_actions
+    np.testing.assert_allclose(np.asarray(m.P.sum(axis=1)).ravel(), 1.0)
+    big = sparse_grid(10_000)
+    assert big.n_states == 10_000 and big.P.nnz <= 5 * 40_000
+    assert environment("sparse-grid").n_states == 100
+
+
+@pytest.mark.parametrize("size", [16, 100, 225])
+def test_sparse_grid_sparse_agrees_with_dense(size):
+    m = sparse_grid(size)
+    eps = default_epsilon(m.n_states)
+    dense = m.to_dense()
+    att_s = run_attack("sparse", m, eps)
+    att_d = run_attack("piqp+scipy", dense, eps)
+    att_x = run_attack("active-set", dense, eps)  # exact up to one Cholesky solve
+    others = [att_d, att_x]
+    if size <= 100:
+        # At 225 states Clarabel (cvxpy) passes the core's KKT check but sits ~8e-5 away from
+        # the exact active-set optimum (the advantage rows are scaled by μ ≈ 1/S).
+        others.append(run_attack("cvxpy+cvxpy", dense, eps))
+    for other in others:
+        assert np.max(np.abs(att_s.poisoned - other.poisoned)) <= 1e-6 * m.scale
+    def_s = run_defense("sparse", att_s.poisoned_mdp)
+    def_d = run_defense("piqp+scipy", att_d.poisoned_mdp)
+    assert np.array_equal(def_s.target, def_d.target)
+    assert abs(def_s.epsilon_hat - def_d.epsilon_hat) <= 1e-6 * eps + 1e-12
+    assert np.array_equal(def_s.tight_rows, def_d.tight_rows)
+    assert abs(def_s.objective - def_d.objective) <= 1e-6
+    assert isinstance(att_s.poisoned_mdp, SparseMDP)
