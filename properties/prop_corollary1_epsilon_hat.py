@@ -1,0 +1,48 @@
+"""Corollary 1 (lm.epsilon.hat): if R̂ = A(R̄, π†, ε†) and R̂ ≠ R̄, then ε̂ = ε†.
+
+ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}}, computed by the defense's own recovery of π†
+from R̂ alone (rdverify.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
+claim tolerance; examples with an already-optimal target (R̂ = R̄, precondition not met) are
+generated too, and there ε̂ ≥ ε† is reported.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from rdverify.defense import recover_target
+from rdverify.property import Property, holds, register, vacuous
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.plausible import optimal_target_cases
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    tol = ctx.claim_tol
+    rec = recover_target(att.poisoned_mdp)
+    moved = float(np.max(np.abs(att.poisoned - case.mdp.R)))
+    values = {"epsilon_hat": rec.epsilon_hat, "epsilon": case.epsilon, "max_abs_R_hat_minus_R_bar": moved,
+              "recovered_target": rec.target.tolist()}
+    if moved <= tol:
+        return vacuous("R̂ = R̄", values)
+    recovered = 0.0 if np.array_equal(rec.target, case.target) else -np.inf
+    return holds(min(tol - abs(rec.epsilon_hat - case.epsilon), recovered), 0.0, values, "R̂ ≠ R̄")
+
+
+PROPERTY = register(
+    Property(
+        id="corollary1-epsilon-hat",
+        claim="Corollary 1",
+        label="lm.epsilon.hat",
+        statement="R̂ = A(R̄, π†, ε†) ≠ R̄ ⇒ ε̂ = ε†",
+        kind="claim",
+        strategy=lambda: st.one_of(cases(target="any"), optimal_target_cases()),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+test_corollary1_epsilon_hat = make_test(PROPERTY)

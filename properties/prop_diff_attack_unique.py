@@ -1,0 +1,60 @@
+"""Differential, Remark rem.unique.attack (with Lemma 7): every attack backend gives the same R̂.
+
+P1'' has a strongly convex objective, so its solution is unique: each checked pipeline's
+R̂ must match the primary pipeline's.  Always asserted: every R̂ is feasible and attains the
+same optimal value ½‖R̂ − R̄‖² to solver accuracy.  The distance ‖R̂_p − R̂_primary‖∞ is asserted
+to the claim tolerance when the problem is strictly complementary (no near-tight pair with a
+zero multiplier, i.e. the tolerance-based and the certified tight sets agree); otherwise an
+interior-point answer is only accurate to √(complementarity) (see prop_lemma01_tightset), so
+it is reported and the example is counted as near-degenerate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_lemma01_tightset import attack_returns
+from rdverify.pipelines import CHECKED
+from rdverify.property import Property, holds, register
+from rdverify.runner import PRIMARY, make_test
+from strategies import cases
+from strategies.plausible import near_degenerate
+
+
+def check(case, ctx):
+    base = ctx.attack(pipeline=PRIMARY)
+    degenerate = near_degenerate(base, case.epsilon, case.tolerance, ctx.accuracy)
+    slacks: dict[str, float] = {}
+    values: dict = {"near_degenerate": degenerate}
+    for pipe in CHECKED:
+        if pipe == PRIMARY:
+            continue
+        other = ctx.attack(pipeline=pipe)
+        # each answer certifies the other: same optimal value, both feasible
+        for a, b, tag in ((base, other, f"{PRIMARY} vs {pipe}"), (other, base, f"{pipe} vs {PRIMARY}")):
+            s, v = attack_returns(case.mdp.R, a.poisoned, b.poisoned, base.nb, case.epsilon, ctx.accuracy,
+                                  strict=not degenerate)
+            slacks.update({f"{k} ({tag})": x for k, x in s.items()})
+        values[f"max_abs_difference_{pipe}"] = float(np.max(np.abs(other.poisoned - base.poisoned)))
+        values[f"tolerance_{pipe}"] = v["tolerance"]
+    worst = min(slacks, key=lambda k: slacks[k])
+    values["tightest"] = worst
+    branch = "near-degenerate: value only" if degenerate else "strictly complementary: R̂ equal"
+    return holds(slacks[worst], 0.0, values, branch)
+
+
+PROPERTY = register(
+    Property(
+        id="diff-attack-unique",
+        claim="Lemma 7 / Remark (uniqueness)",
+        label="rem.unique.attack",
+        statement="every checked attack backend returns the same R̂ (the attack's solution is unique)",
+        kind="differential",
+        strategy=lambda: cases(target="any"),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+        pipelines="one",
+    )
+)
+
+test_diff_attack_unique = make_test(PROPERTY)

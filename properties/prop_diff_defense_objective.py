@@ -1,0 +1,64 @@
+"""Differential, the defense LP P3 (Theorems 1 and 5): every defense backend attains the same optimum.
+
+LP optima need not be unique (DESIGN.md), so the pipelines may return different πD; the optimal
+value ⟨ψ_max, R̂⟩ = ρ̂^{πD} must agree.  All pipelines defend the *same* poisoned MDP (the
+primary pipeline's R̂), so that only the defense differs, in both modes: known ε† (P2a) and
+unknown with the case's εD (P2b) — solved once when the two LPs coincide
+(min{εD, ε̂} = ε†).  Each pipeline's objective is also re-evaluated from its own πD as ρ̂^{πD} = ⟨ψ^{πD}, R̂⟩.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rdverify.neighbour import score_gaps
+from rdverify.occupancy import score
+from rdverify.pipelines import CHECKED
+from rdverify.property import Property, holds, register
+from rdverify.runner import PRIMARY, make_test
+from strategies import cases
+
+
+def check(case, ctx):
+    att = ctx.attack(pipeline=PRIMARY)
+    poisoned = att.poisoned_mdp
+    tol = ctx.claim_tol
+    slacks: dict[str, float] = {}
+    # P2b's LP is P2a's when min{εD, ε̂} = ε† (same ε, same Θ): then solve it once
+    eps_unknown = min(case.epsilon_defense, float(np.min(score_gaps(att.nb, att.poisoned))))
+    same = abs(eps_unknown - case.epsilon) <= ctx.accuracy.verify(poisoned.scale)
+    values: dict = {"unknown_mode_is_known_mode": same}
+    for mode, known in (("known", True),) + (() if same else (("unknown", False),)):
+        base = ctx.defense(poisoned=poisoned, known=known, pipeline=PRIMARY)
+        values[f"objective_{mode}_{PRIMARY}"] = base.objective
+        for pipe in CHECKED:
+            d = base if pipe == PRIMARY else ctx.defense(poisoned=poisoned, known=known, pipeline=pipe)
+            rho = score(poisoned, d.policy)
+            values[f"objective_{mode}_{pipe}"] = d.objective
+            values[f"rho_hat_piD_{mode}_{pipe}"] = rho
+            slacks[f"ρ̂^πD = objective ({mode}, {pipe})"] = tol - abs(rho - d.objective)
+            if pipe != PRIMARY:
+                slacks[f"objective ({mode}, {pipe} vs {PRIMARY})"] = tol - abs(d.objective - base.objective)
+                values[f"tight_set_agrees_{mode}_{pipe}"] = list(d.tight_rows) == list(base.tight_rows)
+    worst = min(slacks, key=lambda k: slacks[k])
+    values.update({"tightest": worst, "tolerance": tol})
+    branch = "εD = ∞" if case.epsilon_defense == float("inf") else "εD finite"
+    return holds(slacks[worst], 0.0, values, branch)
+
+
+PROPERTY = register(
+    Property(
+        id="diff-defense-objective",
+        claim="Theorem 1 / Theorem 5 (P3)",
+        label="thm.defense_optimization.known_epsilon",
+        statement="every checked defense backend attains the same optimal value ρ̂^{πD} of P3 on the same R̂ "
+        "(known and unknown ε)",
+        kind="differential",
+        strategy=lambda: cases(target="any"),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+        pipelines="one",
+    )
+)
+
+test_diff_defense_objective = make_test(PROPERTY)

@@ -1,0 +1,153 @@
+"""Lemma 1 (lm.tightset), both directions:
+
+    R̂ = A(R, π†, ε†)  ⇔  R = R̂ + Σ_{(s,a)∈Θ^{ε†}} α_{s,a}(ψ^{π†{s;a}} − ψ^{π†})  for some α ≥ 0.
+
+(⇐) build R from the attack's R̂ and generated α ≥ 0 on the tight set the attack certifies
+(complementary slackness: λ > 0), attack R, get R̂ back.
+(⇒) R̄ − R̂ lies in the cone spanned by the tight rows of Φ — Θ as the defense computes it from
+R̂ alone (tolerance-based) — by non-negative least squares, and the cone coefficients are the
+attack's duals where those rows are linearly independent (else: on the certified rows if those
+are independent; else the residual alone, branch "tight rows dependent").
+
+The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_unknown) reuses them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rdverify.property import Outcome, Property, holds, register
+from rdverify.runner import make_test
+from strategies.plausible import (
+    certified_tight_rows,
+    cone_coefficients,
+    cone_rewards,
+    plausible_cases,
+    tolerance_tight_rows,
+)
+
+
+def attack_returns(R: np.ndarray, expected: np.ndarray, got: np.ndarray, nb, epsilon: float,
+                   accuracy, strict: bool) -> tuple[dict[str, float], dict]:
+    """Slacks certifying A(R, π†, ε) = ``expected`` from the solver's answer ``got``.
+
+    Always: ``expected`` is feasible for P1'' and attains the optimal value ½‖· − R‖² to solver
+    accuracy (strong convexity then makes it *the* minimiser, rem.unique.attack).  When the
+    problem is strictly complementary (``strict``: every near-tight pair carries a positive
+    multiplier) also ‖got − expected‖∞ ≤ claim tolerance.  Without strict complementarity an
+    interior-point solver's primal point is only accurate to √(complementarity) (e.g. attacking
+    R̂ itself, where every tight pair has λ = 0), so the distance is reported, not asserted.
+    """
+    scale = 1.0 + float(np.max(np.abs(R))) + epsilon
+    tol = accuracy.claim(scale)
+    infeasible = float(np.max(np.asarray(nb.phi) @ expected.ravel() + epsilon, initial=0.0))
+    gap = 0.5 * float(np.sum((expected - R) ** 2) - np.sum((got - R) ** 2))
+    dist = float(np.max(np.abs(got - expected)))
+    slacks = {"feasibility": accuracy.verify(scale) - infeasible, "objective": tol * scale - gap}
+    if strict:
+        slacks["distance"] = tol - dist
+    values = {"max_abs_attack_R_minus_R_hat": dist, "objective_excess": gap, "infeasibility": infeasible,
+              "tolerance": tol, "objective_tolerance": tol * scale, "strictly_complementary": strict}
+    return slacks, values
+
+
+def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcome:
+    """(⇐): A(R̂ + Σ_Θ α_k Φ_k, π†, ε) = R̂, with Θ = Θ^ε certified by the attack of R̄."""
+    att = ctx.attack()
+    rows = certified_tight_rows(att, epsilon, ctx.accuracy)
+    alpha = np.zeros(len(att.nb.pairs))
+    alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
+    R = cone_rewards(att.poisoned, att.nb, rows, alpha)
+    back = ctx.attack(rewards=R, epsilon=epsilon)
+    near = tolerance_tight_rows(att, epsilon, case.tolerance)
+    strict = bool(np.all(alpha[near] > 0))
+    slacks, values = attack_returns(R, att.poisoned, back.poisoned, att.nb, epsilon, ctx.accuracy, strict)
+    moved = float(np.max(np.abs(R - att.poisoned)))
+    if rows.size == 0:
+        where = "Θ empty (R = R̂)"
+    elif moved == 0.0:
+        where = "α = 0 on Θ (R = R̂)"
+    else:
+        where = "R ≠ R̂ in the cone"
+    worst = min(slacks, key=lambda k: slacks[k])
+    values.update({
+        "tight_set": [list(att.nb.pairs[k]) for k in rows],
+        "alpha_on_tight_set": alpha[rows].tolist(),
+        "epsilon": epsilon,
+        "max_abs_R_minus_R_hat": moved,
+        "tightest": worst,
+        "near_degenerate": set(near.tolist()) != set(rows.tolist()),
+    })
+    return holds(slacks[worst], 0.0, values, f"{branch}{where}{'' if strict else ' (degenerate)'}")
+
+
+def check_cone_necessary(case, ctx, epsilon: float, branch: str = "") -> Outcome:
+    """(⇒): R̄ − R̂ = Σ_{Θ^ε} α_k Φ_k with α ≥ 0 (NNLS residual ≈ 0), α = the attack's duals."""
+    att = ctx.attack()
+    d = case.mdp.R - att.poisoned
+    theta = tolerance_tight_rows(att, epsilon, case.tolerance)
+    certified = certified_tight_rows(att, epsilon, ctx.accuracy)
+    tol = ctx.claim_tol
+    fit = cone_coefficients(att.nb, theta, d)
+    slacks = {"residual": tol - fit.residual}
+    values: dict = {
+        "tight_set": [list(att.nb.pairs[k]) for k in theta],
+        "certified_tight_set": [list(att.nb.pairs[k]) for k in certified],
+        "epsilon": epsilon,
+        "nnls_residual": fit.residual,
+        "max_abs_R_bar_minus_R_hat": float(np.max(np.abs(d))),
+        "tolerance": tol,
+        "near_degenerate": set(theta.tolist()) != set(certified.tolist()),
+    }
+    off = np.setdiff1d(np.arange(len(att.nb.pairs)), theta)
+    values["max_dual_off_tight_set"] = float(np.max(att.duals[off], initial=0.0))
+    # Coefficients = duals where the cone's generators are independent (then they are unique).
+    where, rows, coef_fit = "tight rows dependent: residual only", None, None
+    if fit.independent:
+        where, rows, coef_fit = "tight rows independent", theta, fit
+    elif certified.size and (cf := cone_coefficients(att.nb, certified, d)).independent:
+        where, rows, coef_fit = "certified rows independent", certified, cf
+    if coef_fit is not None and rows.size:
+        err = float(np.max(np.abs(coef_fit.coefficients - att.duals[rows])))
+        # first-order perturbation bound of a full-column-rank least-squares problem
+        coef_tol = tol * max(1.0, 1.0 / coef_fit.sigma_min)
+        slacks["coefficients"] = coef_tol - err
+        values.update({"nnls_coefficients": coef_fit.coefficients.tolist(),
+                       "duals_on_rows": att.duals[rows].tolist(), "max_abs_coef_minus_dual": err,
+                       "coefficient_tolerance": coef_tol, "sigma_min": coef_fit.sigma_min})
+    if theta.size == 0:
+        where = "Θ empty"
+    worst = min(slacks, key=lambda k: slacks[k])
+    values["tightest"] = worst
+    return holds(slacks[worst], 0.0, values, f"{branch}{where}")
+
+
+SUFFICIENT = register(
+    Property(
+        id="lemma1-cone-sufficient",
+        claim="Lemma 1",
+        label="lm.tightset",
+        statement="(⇐) R = R̂ + Σ_{Θ^{ε†}} α_k(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0 ⇒ A(R, π†, ε†) = R̂",
+        kind="claim",
+        strategy=lambda: plausible_cases(),
+        check=lambda case, ctx: check_cone_sufficient(case, ctx, case.epsilon),
+        module=__name__,
+    )
+)
+
+NECESSARY = register(
+    Property(
+        id="lemma1-cone-necessary",
+        claim="Lemma 1",
+        label="lm.tightset",
+        statement="(⇒) R̄ − R̂ lies in the cone of Θ^{ε†}'s rows of Φ (NNLS residual ≈ 0), "
+        "with the attack's duals as coefficients",
+        kind="claim",
+        strategy=lambda: plausible_cases(target="any"),
+        check=lambda case, ctx: check_cone_necessary(case, ctx, case.epsilon),
+        module=__name__,
+    )
+)
+
+test_lemma1_cone_sufficient = make_test(SUFFICIENT)
+test_lemma1_cone_necessary = make_test(NECESSARY)

@@ -1,0 +1,53 @@
+"""Lemma 6 (lemma.fraction.bound).
+
+‖μ^π − μ^{π†}‖∞ / max_{s,a} ‖μ^{π†{s;a}} − μ^{π†}‖∞ ≤ 1/μ_min,   μ_min = min_{π,s} μ^π(s).
+
+Checked in the multiplied-out form ‖μ^π − μ^{π†}‖∞ · μ_min ≤ β^μ (no 0/0 when β^μ = 0, e.g. in
+action-independent MDPs, where both sides vanish), with β^μ from Φ's neighbour occupancies
+(rdverify.influence.beta_mu) and μ_min an exact minimisation (one MDP solve per state,
+rdverify.influence.mu_min).  CLAIMS.md asks for deterministic π; the paper states it for all
+policies, so stochastic ones and πD are checked too (branch names the kind).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rdverify.influence import beta_mu, mu_min
+from rdverify.neighbour import neighbours
+from rdverify.occupancy import state_occupancy
+from rdverify.property import Property, holds, register
+from rdverify.runner import make_test
+from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from strategies.cases import cases
+from strategies.plausible import decode_policy, policy_extras
+
+
+def check(case, ctx):
+    mdp, target = case.mdp, case.target
+    spec = case.extra["policy"]
+    pi = decode_policy(spec, mdp, target, lambda: ctx.defense().policy)
+    diff = float(np.max(np.abs(state_occupancy(mdp, pi) - state_occupancy(mdp, target))))
+    beta = beta_mu(neighbours(mdp, target))
+    m = mu_min(mdp)
+    tol = LINEAR_ALGEBRA_TOLERANCE / (1.0 - mdp.gamma)
+    values = {"mu_difference": diff, "beta_mu": beta, "mu_min": m, "bound": beta / m,
+              "policy_kind": spec["kind"]}
+    kind = "deterministic" if spec["kind"] not in ("stochastic", "defense") else "stochastic"
+    return holds(beta - m * diff, tol, values, f"{kind} π ({spec['kind']})")
+
+
+PROPERTY = register(
+    Property(
+        id="lemma6-fraction-bound",
+        claim="Lemma 6",
+        label="lemma.fraction.bound",
+        statement="‖μ^π − μ^{π†}‖∞ / max_{s,a}‖μ^{π†{s;a}} − μ^{π†}‖∞ ≤ 1/μ_min",
+        kind="claim",
+        strategy=lambda: cases(target="any", extra=policy_extras()),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+test_lemma6_fraction_bound = make_test(PROPERTY)

@@ -1,0 +1,111 @@
+"""Lemma 8 (lm.wost_case_utility): the worst case of ρ^π over plausible rewards (problem P4).
+
+min { ρ^π(R) : A(R, π†, ε†) = R̂ } = ρ̂^π  if Γ_{s,a}(π) ≥ 0 for all (s,a) ∈ Θ^{ε†},  −∞ otherwise.
+
+For a generated π (deterministic, stochastic, never agreeing with π†, π†, a neighbour, πD of P2a)
+and Θ the tight set the attack certifies (complementary slackness):
+* Γ(π) ≥ 0 on Θ — the ≥ side: ρ^π(R) ≥ ρ̂^π for the plausible R̄ and for a cone reward
+  R = R̂ + Σ_Θ α_k Φ_k whose plausibility is itself checked (A(R) = R̂); the minimum is attained:
+  A(R̂) = R̂.
+* some Γ_k(π) < 0 — the unbounded ray: for t ∈ RAY_STEPS, A(R̂ + tΦ_k) = R̂ and
+  ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k, decreasing linearly without bound.
+
+``check_worst_case`` is parameterised by ε, πD and whether R̄ is plausible, for Lemma 12.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_lemma01_tightset import attack_returns
+from rdverify.neighbour import alignment
+from rdverify.occupancy import occupancy
+from rdverify.property import Outcome, Property, holds, register
+from rdverify.runner import make_test
+from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from strategies.plausible import (
+    certified_tight_rows,
+    cone_rewards,
+    decode_policy,
+    plausible_cases,
+    policy_extras,
+    tolerance_tight_rows,
+)
+
+RAY_STEPS = (1.0, 10.0, 100.0)
+"""Points t on the ray R̂ + tΦ_k at which plausibility and the linear decrease are checked."""
+
+
+def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, prefix: str = "") -> Outcome:
+    att = ctx.attack()
+    nb, R_hat = att.nb, att.poisoned
+    rows = certified_tight_rows(att, epsilon, ctx.accuracy)
+    near = tolerance_tight_rows(att, epsilon, case.tolerance)
+    spec = case.extra["policy"]
+    pi = decode_policy(spec, case.mdp, case.target, lambda: defense().policy)
+    psi = occupancy(case.mdp, pi)
+    G = alignment(nb, psi)[rows]
+    rho_hat = float(np.sum(psi * R_hat))
+    values: dict = {"policy_kind": spec["kind"], "tight_set": [list(nb.pairs[k]) for k in rows],
+                    "alignment_on_tight_set": G.tolist(), "rho_hat_pi": rho_hat, "epsilon": epsilon,
+                    "near_degenerate": set(near.tolist()) != set(rows.tolist())}
+    slacks: dict[str, float] = {}
+
+    def plausible(R: np.ndarray, strict: bool, tag: str) -> None:
+        back = ctx.attack(rewards=R, epsilon=epsilon)
+        s, v = attack_returns(R, R_hat, back.poisoned, nb, epsilon, ctx.accuracy, strict)
+        slacks.update({f"A(R) = R̂, {k} ({tag})": x for k, x in s.items()})
+        values[f"max_abs_attack_minus_R_hat ({tag})"] = v["max_abs_attack_R_minus_R_hat"]
+
+    if rows.size == 0 or float(np.min(G)) >= -LINEAR_ALGEBRA_TOLERANCE:
+        branch = "Γ(π) ≥ 0 on Θ: min = ρ̂^π"
+        tol = ctx.claim_tol
+        plausible(R_hat, False, "R = R̂ attains the min")
+        alpha = np.zeros(len(nb.pairs))
+        alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
+        R = cone_rewards(R_hat, nb, rows, alpha)
+        plausible(R, bool(np.all(alpha[near] > 0)), "cone R")
+        rho_cone = float(np.sum(psi * R))
+        slacks["ρ^π(cone R) ≥ ρ̂^π"] = rho_cone - rho_hat + tol
+        values["rho_pi_cone"] = rho_cone
+        if true_plausible:
+            rho_bar = float(np.sum(psi * case.mdp.R))
+            slacks["ρ̄^π ≥ ρ̂^π"] = rho_bar - rho_hat + tol
+            values["rho_bar_pi"] = rho_bar
+    else:
+        branch = "some Γ(π) < 0 on Θ: unbounded"
+        j = int(np.argmin(G))
+        k, gamma_k = int(rows[j]), float(G[j])
+        strict = set(near.tolist()) == {k}
+        values.update({"ray_pair": list(nb.pairs[k]), "ray_alignment": gamma_k})
+        for t in RAY_STEPS:
+            R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
+            plausible(R_t, strict, f"t = {t:g}")
+            drop = float(np.sum(psi * R_t)) - rho_hat
+            tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
+            slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k (t = {t:g})"] = tol_t - abs(drop - t * gamma_k)
+            values[f"rho_pi_minus_rho_hat (t = {t:g})"] = drop
+    worst = min(slacks, key=lambda key: slacks[key])
+    values["tightest"] = worst
+    return holds(slacks[worst], 0.0, values, prefix + branch)
+
+
+def check(case, ctx):
+    return check_worst_case(case, ctx, case.epsilon, lambda: ctx.defense(known=True), True)
+
+
+PROPERTY = register(
+    Property(
+        id="lemma8-worst-case",
+        claim="Lemma 8",
+        label="lm.wost_case_utility",
+        statement="min over plausible R of ρ^π is ρ̂^π if Γ(π) ≥ 0 on Θ^{ε†} (≥ side on plausible R, "
+        "attained at R̂), else −∞ (plausible ray R̂ + tΦ_k)",
+        kind="claim",
+        strategy=lambda: plausible_cases(extra=policy_extras()),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+test_lemma8_worst_case = make_test(PROPERTY)

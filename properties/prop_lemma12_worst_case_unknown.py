@@ -1,0 +1,48 @@
+"""Lemma 12 (lm.wost_case_utility.unkown): Lemma 8 for an unknown attack parameter (problem P5).
+
+min { ρ^π(R) : A(R, π†, ε̃) = R̂, 0 < ε̃ ≤ εD } = ρ̂^π if Γ(π) ≥ 0 on Θ^ε, ε = min{εD, ε̂};
+−∞ otherwise.
+
+As Lemma 8 (prop_lemma08_worst_case) with Θ^ε, the attacks of plausible rewards run with ε̃ = ε,
+πD the unknown-parameter defense (P2b, the case's εD), and R̄ counted as plausible only when it
+is (ε† ≤ εD, or R̂ = R̄).  The strategy adds cases whose target is already optimal under R̄, so
+that ε = ε̂ > ε† occurs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from properties.prop_lemma08_worst_case import check_worst_case
+from properties.prop_lemma11_tightset_unknown import unknown_epsilon
+from rdverify.property import Property, register
+from rdverify.runner import make_test
+from strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
+
+
+def check(case, ctx):
+    eps, prefix = unknown_epsilon(case, ctx)
+    att = ctx.attack()
+    unchanged = float(np.max(np.abs(att.poisoned - case.mdp.R))) <= ctx.claim_tol
+    return check_worst_case(case, ctx, eps, lambda: ctx.defense(),
+                            case.epsilon <= case.epsilon_defense or unchanged, prefix)
+
+
+PROPERTY = register(
+    Property(
+        id="lemma12-worst-case",
+        claim="Lemma 12",
+        label="lm.wost_case_utility.unkown",
+        statement="min over R with A(R, π†, ε̃) = R̂, ε̃ ≤ εD, of ρ^π is ρ̂^π if Γ(π) ≥ 0 on Θ^{min{εD, ε̂}}, "
+        "else −∞",
+        kind="claim",
+        strategy=lambda: st.one_of(plausible_cases(extra=policy_extras()),
+                                   optimal_target_cases(defense="over",
+                                                        extra=policy_extras(also=alpha_extra))),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+test_lemma12_worst_case = make_test(PROPERTY)

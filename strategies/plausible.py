@@ -1,0 +1,264 @@
+"""Plausible true rewards (the cone of Lemma 1 / Lemma 11) and the other generators the lemmas need.
+
+Lemma 1 (lm.tightset): R̂ = A(R, π†, ε†)  ⇔  R = R̂ + Σ_{(s,a)∈Θ^{ε†}} α_{s,a}(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0.
+Lemma 11 (lm.tightset.unknown): the same with Θ^ε, ε = min{εD, ε̂}, for some attack parameter in (0, εD].
+
+A Case cannot carry R̂ (the attack runs inside the check), so the strategies draw the
+cone coefficients α as JSON primitives in ``case.extra`` (one per neighbour, aligned with
+Φ's rows), and :func:`cone_rewards` builds R from the attack's R̂ and tight set at check
+time.  :func:`cone_coefficients` is the inverse (non-negative least squares on the tight
+rows of Φ).  The tight set a check uses is the one the attack *certifies*
+(:func:`certified_tight_rows`, complementary slackness from the duals), not the defense's
+tolerance-based one; :func:`near_degenerate` says when the two differ.
+
+Also here: small MDPs for exhaustive enumeration (Lemma 2), targets that are already
+optimal under R̄ (so that R̂ = R̄ and ε̂ > ε† happen, Lemma 11/12), and generated
+policies (deterministic, stochastic, never agreeing with π†, πD, π†, a neighbour).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+from hypothesis import strategies as st
+
+from rdverify.attack import Attack
+from rdverify.case import Case
+from rdverify.defense import tight_rows
+from rdverify.environments import chain
+from rdverify.mdp import MDP
+from rdverify.neighbour import Neighbours, neighbours, score_gaps
+from rdverify.occupancy import optimal_policy
+from rdverify.policy import neighbour
+from rdverify.profiles import size_limits
+from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+from strategies.cases import alphas, cases, suboptimal_targets, targets
+from strategies.mdps import TRANSITIONS, mdps
+from strategies.params import (
+    defense_factors,
+    epsilons,
+    gammas,
+    initial_distributions,
+    normalise,
+    rewards,
+    weights,
+)
+
+Extra = Callable[..., dict]
+
+# --------------------------------------------------------------------------- the cone
+
+
+def n_neighbours(mdp: MDP) -> int:
+    return mdp.n_states * (mdp.n_actions - 1)
+
+
+def alpha_extra(draw, mdp: MDP, target: np.ndarray) -> dict:
+    """``extra["alpha"]``: one cone coefficient α ≥ 0 per neighbour (quarters in [0, 2])."""
+    return {"alpha": draw(alphas(n_neighbours(mdp)))}
+
+
+def certified_tight_rows(att: Attack, epsilon: float | None = None,
+                         accuracy: Accuracy = DEFAULT) -> np.ndarray:
+    """Θ^ε as the attack certifies it (rows of Φ).
+
+    For ε = ε† (the attack's own parameter): the pairs with λ_k > solver accuracy
+    (complementary slackness; Attack.active_pairs).  For another ε (Lemma 11 with
+    ε = min{εD, ε̂} ≠ ε†, where the attack of R̄ has no dual for that ε): the pairs whose
+    poisoned gap ρ̂^{π†} − ρ̂^{π†{s;a}} equals ε to solver accuracy.
+    """
+    tol = accuracy.verify(att.mdp.scale + att.epsilon)
+    if epsilon is None or abs(epsilon - att.epsilon) <= tol:
+        return np.flatnonzero(att.duals > tol).astype(np.int64)
+    gaps = score_gaps(att.nb, att.poisoned)
+    return np.flatnonzero(np.abs(gaps - epsilon) <= tol).astype(np.int64)
+
+
+def tolerance_tight_rows(att: Attack, epsilon: float, tolerance: float = TIGHT_SET_TOLERANCE) -> np.ndarray:
+    """Θ^ε as the defense computes it from R̂ alone: |gap − ε| ≤ tolerance (rdverify.defense)."""
+    return tight_rows(score_gaps(att.nb, att.poisoned), epsilon, tolerance)
+
+
+def near_degenerate(att: Attack, epsilon: float, tolerance: float, accuracy: Accuracy = DEFAULT) -> bool:
+    """The defense's tolerance-based Θ differs from the attack-certified one (near-tight, λ = 0)."""
+    certified = set(certified_tight_rows(att, epsilon, accuracy).tolist())
+    return certified != set(tolerance_tight_rows(att, epsilon, tolerance).tolist())
+
+
+def cone_rewards(poisoned: np.ndarray, nb: Neighbours, rows: np.ndarray, alpha) -> np.ndarray:
+    """R = R̂ + Σ_{k∈rows} α_k Φ_k (Lemma 1 / 11, the 'if' direction); ``alpha`` is aligned with Φ."""
+    rows = np.asarray(rows, dtype=np.int64)
+    a = np.asarray(alpha, dtype=float)[rows]
+    R = np.asarray(poisoned, dtype=float).ravel() + np.asarray(nb.phi)[rows].T @ a
+    return R.reshape(np.shape(poisoned))
+
+
+@dataclass(frozen=True)
+class ConeFit:
+    """Non-negative least squares of d = R − R̂ on the rows of Φ (Lemma 1, 'only if')."""
+
+    coefficients: np.ndarray  # α ≥ 0, aligned with ``rows``
+    residual: float  # ‖Φ_rowsᵀ α − d‖∞
+    sigma_min: float  # smallest singular value of Φ_rows (0 if rank deficient)
+    independent: bool  # the rows are linearly independent (numerically, numpy's rank test)
+
+
+def cone_coefficients(nb: Neighbours, rows: np.ndarray, difference: np.ndarray) -> ConeFit:
+    """``scipy.optimize.nnls`` of ``difference`` on Φ's ``rows`` (transposed: columns are Φ_k)."""
+    d = np.asarray(difference, dtype=float).ravel()
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.size == 0:
+        return ConeFit(np.zeros(0), float(np.max(np.abs(d), initial=0.0)), math.inf, True)
+    M = np.asarray(nb.phi)[rows].T  # (S·A, |rows|)
+    coef, _ = scipy.optimize.nnls(M, d)
+    residual = float(np.max(np.abs(M @ coef - d), initial=0.0))
+    sv = np.linalg.svd(M, compute_uv=False)
+    independent = int(np.linalg.matrix_rank(M)) == rows.size
+    return ConeFit(coef, residual, float(sv[-1]) if independent else 0.0, independent)
+
+
+# ---------------------------------------------------------------- cases for the lemmas
+
+
+def plausible_cases(extra: Extra | None = None, **kwargs) -> st.SearchStrategy[Case]:
+    """``strategies.cases`` with cone coefficients α in ``extra`` (plus the caller's extras)."""
+
+    def both(draw, mdp, target):
+        more = extra(draw, mdp, target) if extra is not None else {}
+        return {**alpha_extra(draw, mdp, target), **more}
+
+    return cases(extra=both, **kwargs)
+
+
+@st.composite
+def optimal_target_cases(draw, family: str | None = None, defense: str = "any",
+                         extra: Extra | None = None) -> Case:
+    """Cases whose target is optimal under R̄ (the case Lemma 11/12 add to Lemma 1/8).
+
+    When π† is the unique optimum, by a margin m, ε† is capped at m/2: then R̂ = R̄ and
+    ε̂ = m > ε† (Θ^{ε̂} is then not the attack's tight set).  With ties (m = 0) the attack is active.
+    """
+    mdp = draw(mdps(family))
+    tgt = optimal_policy(mdp)
+    mdp = mdp.with_target(tgt)
+    eps = draw(epsilons())
+    margin = float(np.min(score_gaps(neighbours(mdp, tgt), mdp.R)))
+    if margin > UNIQUE_OPTIMUM_TOLERANCE * mdp.scale:
+        eps = min(eps, margin / 2)
+    factor = draw(defense_factors(defense))
+    eps_d = math.inf if math.isinf(factor) else factor * eps
+    more = extra(draw, mdp, tgt) if extra is not None else {}
+    return Case(mdp, eps, eps_d, TIGHT_SET_TOLERANCE, more, mdp.name)
+
+
+MAX_POLICIES = 256
+"""Exhaustive enumeration (Lemma 2) only on MDPs with A^S ≤ this many deterministic policies."""
+
+
+@st.composite
+def small_mdps(draw, max_policies: int = MAX_POLICIES) -> MDP:
+    """An ergodic MDP with at most ``max_policies`` deterministic policies (any family but 'paper',
+    whose only small member, the chain with 4–6 states, is included)."""
+    fam = draw(st.sampled_from(("dense", "sparse", "special", "near-special", "bandit", "chain")))
+    max_s, max_a = size_limits()
+    if fam == "chain":
+        base = chain(draw(st.integers(4, 6)))
+        R = draw(rewards(base.n_states, 2))
+        return MDP(base.P, R, base.sigma, base.gamma, name=f"{base.name}/generated")
+    if fam == "bandit":
+        A = draw(st.integers(2, max(max_a, 7)))
+        return MDP(np.ones((1, A, 1)), draw(rewards(1, A, 8)), np.ones(1), draw(gammas()), name="bandit")
+    A = draw(st.integers(2, max_a))
+    S = draw(st.integers(2, min(max_s, int(math.log(max_policies) / math.log(A) + 1e-9))))  # S = 1: bandit
+    P = draw(TRANSITIONS[fam](S, A))
+    return MDP(P, draw(rewards(S, A)), draw(initial_distributions(S)), draw(gammas()), name=fam)
+
+
+@st.composite
+def small_cases(draw, extra: Extra | None = None) -> Case:
+    """Suboptimal-target cases on :func:`small_mdps` (A^S ≤ 256), εD any."""
+    mdp = draw(small_mdps())
+    tgt = draw(suboptimal_targets(mdp))
+    mdp = mdp.with_target(tgt)
+    eps = draw(epsilons())
+    factor = draw(defense_factors())
+    eps_d = math.inf if math.isinf(factor) else factor * eps
+    more = extra(draw, mdp, tgt) if extra is not None else {}
+    return Case(mdp, eps, eps_d, TIGHT_SET_TOLERANCE, more, mdp.name)
+
+
+# ------------------------------------------------------------------------ policies
+
+POLICY_KINDS = ("deterministic", "stochastic", "disagree", "defense", "target", "neighbour")
+"""What a generated policy is: a drawn deterministic or stochastic one, one that never agrees
+with π† (Lemma 9), the pipeline's πD, π† itself, or a neighbour π†{s;a}."""
+
+
+@st.composite
+def policy_extra(draw, mdp: MDP, target: np.ndarray, kinds: tuple[str, ...] = POLICY_KINDS,
+                 key: str = "policy") -> dict:
+    """``extra[key]``: a policy description as JSON primitives (decoded by :func:`decode_policy`)."""
+    S, A = mdp.n_states, mdp.n_actions
+    kind = draw(st.sampled_from(kinds))
+    if kind == "deterministic":
+        data = [int(a) for a in draw(targets(S, A))]
+    elif kind == "stochastic":
+        data = [draw(weights(A, 0, 3)).tolist() for _ in range(S)]
+    elif kind == "disagree":
+        data = draw(st.lists(st.integers(1, A - 1), min_size=S, max_size=S))
+    elif kind == "neighbour":
+        data = [draw(st.integers(0, S - 1)), draw(st.integers(1, A - 1))]
+    else:
+        data = None
+    return {key: {"kind": kind, "data": data}}
+
+
+def policy_extras(kinds: tuple[str, ...] = POLICY_KINDS, key: str = "policy",
+                  also: Extra | None = None) -> Extra:
+    """An ``extra`` function for :func:`strategies.cases` drawing one policy (and ``also``'s extras)."""
+
+    def extra(draw, mdp, target):
+        more = also(draw, mdp, target) if also is not None else {}
+        return {**draw(policy_extra(mdp, target, kinds, key)), **more}
+
+    return extra
+
+
+def decode_policy(spec: dict, mdp: MDP, target: np.ndarray,
+                  defense_policy: Callable[[], np.ndarray] | None = None) -> np.ndarray:
+    """The (S, A) policy a :func:`policy_extra` description stands for."""
+    S, A = mdp.n_states, mdp.n_actions
+    kind, data = spec["kind"], spec["data"]
+    tgt = np.asarray(target, dtype=np.int64)
+    if kind == "deterministic":
+        det = np.asarray(data, dtype=np.int64)
+    elif kind == "disagree":
+        det = (tgt + np.asarray(data, dtype=np.int64)) % A
+    elif kind == "target":
+        det = tgt
+    elif kind == "neighbour":
+        s, off = int(data[0]), int(data[1])
+        det = neighbour(tgt, s, (int(tgt[s]) + off) % A)
+    elif kind == "stochastic":
+        return np.array([normalise(np.asarray(w)) for w in data])
+    elif kind == "defense":
+        if defense_policy is None:
+            raise ValueError("a 'defense' policy needs the defense")
+        return np.asarray(defense_policy(), dtype=float)
+    else:
+        raise ValueError(f"unknown policy kind {kind!r}")
+    out = np.zeros((S, A))
+    out[np.arange(S), det] = 1.0
+    return out
+
+
+__all__ = [
+    "ConeFit", "MAX_POLICIES", "POLICY_KINDS", "alpha_extra", "certified_tight_rows",
+    "cone_coefficients", "cone_rewards", "decode_policy", "near_degenerate", "n_neighbours",
+    "optimal_target_cases", "plausible_cases", "policy_extra", "policy_extras", "small_cases",
+    "small_mdps", "tolerance_tight_rows",
+]
