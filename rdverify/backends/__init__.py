@@ -45,11 +45,15 @@ def _lp_solver(name: str) -> Callable[..., Solution]:
 def solve_qp(
     problem: QuadraticProgram, backend: str = "piqp", accuracy: Accuracy = DEFAULT, **options
 ) -> Solution:
-    """Solve and verify a QP; raises SolverError unless optimal and verified."""
-    from rdverify.backends.verify import verify_qp
+    """Solve and verify a QP; raises SolverError unless optimal and verified.
+
+    A verified answer is then polished to the exact KKT point of its active set when
+    that point verifies to the solver accuracy (see :func:`verify.polish_qp`).
+    """
+    from rdverify.backends.verify import polish_qp, verify_qp
 
     solution = _qp_solver(backend)(problem, accuracy, **options)
-    return verify_qp(problem, solution, accuracy)
+    return polish_qp(problem, verify_qp(problem, solution, accuracy), accuracy)
 
 
 def solve_lp(

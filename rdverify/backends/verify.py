@@ -63,6 +63,66 @@ def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy)
     return _fail_if_over(solution, res, accuracy.verify(problem.scale))
 
 
+POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-3)
+"""Slack thresholds (relative to the problem's scale) tried, in order, to guess the active set."""
+
+
+def _dense(M) -> np.ndarray:
+    import scipy.sparse as sp
+
+    return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
+
+
+def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy) -> Solution:
+    """Refine a verified interior-point answer to the exact KKT point of its active set.
+
+    Small KKT residuals do not make x accurate when the QP is degenerate (constraints
+    with slack 0 *and* multiplier 0 at the optimum, common in the attack when R̄ has
+    ties): an interior-point iterate keeps both of order √gap there, so x can be
+    √(1e-9)-ish off while every residual is below 1e-9 (the two attack backends then
+    disagree on R̂ by 1e-5).  Polishing: take the constraints with slack within a
+    threshold as active, solve the equality-constrained QP (one least-squares KKT solve;
+    consistent even when the active rows are dependent), recover multipliers z ≥ 0 by
+    non-negative least squares, and accept the result only if it satisfies the full KKT
+    conditions to the solver accuracy itself (so a wrong guess is never accepted: a
+    KKT point of a convex QP is optimal).  Otherwise the solver's answer is kept.
+    """
+    from scipy.optimize import nnls
+
+    assert solution.x is not None and solution.z is not None
+    G = _dense(problem.G)
+    P = _dense(problem.P)
+    q = np.asarray(problem.q, dtype=float)
+    h = np.asarray(problem.h, dtype=float)
+    n, scale = q.shape[0], max(1.0, problem.scale)
+    identity = P.shape == (n, n) and bool(np.array_equal(P, np.eye(n)))
+    slack = G @ solution.x - h
+    strict = accuracy.eps * scale
+    tried: set[tuple[int, ...]] = set()
+    for threshold in POLISH_THRESHOLDS:
+        active = np.flatnonzero(slack >= -threshold * scale)
+        key = tuple(int(k) for k in active)
+        if key in tried:
+            continue
+        tried.add(key)
+        GA = G[active]
+        m = len(active)
+        if identity:  # the attack: x is the projection of −q onto {G_A x = h_A} (min-norm step)
+            x = -q - np.linalg.lstsq(GA, GA @ (-q) - h[active], rcond=None)[0] if m else -q
+        else:
+            kkt = np.block([[P, GA.T], [GA, np.zeros((m, m))]])
+            x = np.linalg.lstsq(kkt, np.concatenate([-q, h[active]]), rcond=None)[0][:n]
+        z = np.zeros(G.shape[0])
+        if m:
+            z[active] = nnls(GA.T, -(P @ x + q))[0]
+        res = qp_residuals(problem, x, z)
+        if all(v <= strict for v in res.values()):
+            return dataclasses.replace(
+                solution, x=x, z=z, residuals=res, info={**solution.info, "polished": True}
+            )
+    return solution
+
+
 def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]:
     x, y = solution.x, solution.y
     z = solution.z if solution.z is not None else np.zeros(0)
