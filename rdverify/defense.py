@@ -148,7 +148,8 @@ def defend(
         tolerance=tol,
         tight_rows=rows,
         psi=psi,
-        policy=policy_from_occupancy(psi),
+        # states ψ_max never reaches (the defense may avoid states π† visits) follow π†
+        policy=policy_from_occupancy(psi, fallback=rec.target),
         objective=float(np.sum(psi * poisoned.R)),
         backend=sol.backend,
         status=sol.status,

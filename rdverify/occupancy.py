@@ -83,14 +83,25 @@ def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:
     return score(mdp, optimal_policy(mdp, rewards), rewards)
 
 
-def policy_from_occupancy(psi: np.ndarray) -> np.ndarray:
-    """π(a|s) = ψ(s, a) / Σ_a' ψ(s, a') (Eq. 6 / Eq. syed.policy.def)."""
+def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """π(a|s) = ψ(s, a) / Σ_a' ψ(s, a') (Eq. 6 / Eq. syed.policy.def).
+
+    At a state with no mass Eq. 6 leaves π(·|s) undefined, and any choice there gives
+    the same occupancy (the state is never reached).  With ``fallback`` (a deterministic
+    action vector or an (S, A) policy) such states take the fallback's row; without it
+    they are an error.
+    """
     psi = np.asarray(psi, dtype=float)
     mass = psi.sum(axis=1)
-    if np.any(mass <= 0):
+    empty = mass <= 0
+    if np.any(empty) and fallback is None:
         s = int(np.argmin(mass))
         raise InvalidInput(f"occupancy has no mass at state {s}: the policy there is undefined")
-    return psi / mass[:, None]
+    pi = psi / np.where(empty, 1.0, mass)[:, None]
+    if np.any(empty):
+        assert fallback is not None
+        pi[empty] = as_stochastic(fallback, psi.shape[0], psi.shape[1])[empty]
+    return pi
 
 
 def flow_matrix(mdp: MDP) -> np.ndarray:
