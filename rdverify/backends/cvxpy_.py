@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -33,7 +34,12 @@ def _solve(prob: cp.Problem, solver: str, accuracy: Accuracy) -> tuple[str, floa
         raise InvalidInput(f"cvxpy solver '{solver}' is not installed ({', '.join(cp.installed_solvers())})")
     t0 = time.perf_counter()
     try:
-        prob.solve(solver=solver, **solver_options(solver, accuracy))
+        # cvxpy warns ("Solution may be inaccurate …") on inaccurate or limited solves; the status
+        # says the same and is turned into a SolverError, so the warning would only put a second,
+        # multi-line message on the CLI's stderr.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=solver, **solver_options(solver, accuracy))
     except cp.error.SolverError as exc:
         return f"solver error: {exc}", time.perf_counter() - t0
     return str(prob.status), time.perf_counter() - t0
