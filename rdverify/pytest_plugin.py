@@ -3,17 +3,23 @@
 * registers the Hypothesis profiles and loads ``ci`` unless ``--hypothesis-profile``
   or ``RDVERIFY_PROFILE`` says otherwise;
 * prints a terminal-summary table of every property run: examples, how many met
-  the precondition (the vacuity guard), violations, inconclusive examples, branches.
+  the precondition (the vacuity guard), violations, inconclusive examples, branches;
+* writes a failure report (``rdverify.reports``) for every shrunk failure of a
+  property into ``--rdverify-reports DIR`` (default ``reports/`` under the rootdir)
+  and lists the reports written in the terminal summary.
 Options are prefixed ``--rdverify-``.
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from rdverify import profiles
 
 _ROWS: list[dict] = []
+_WRITTEN: list[Path] = []
+_HOOKS: list = []
 
 
 def pytest_addoption(parser) -> None:
@@ -30,6 +36,23 @@ def pytest_configure(config) -> None:
     chosen = config.getoption("hypothesis_profile", default=None)
     if not chosen:
         profiles.load(os.environ.get(profiles.ENV_VAR, profiles.CI))
+    from rdverify.reports import report_hook
+    from rdverify.runner import FAILURE_HOOKS
+
+    option = config.getoption("rdverify_reports", default=None)
+    reports_dir = Path(option) if option else Path(config.rootpath) / "reports"
+    hook = report_hook(reports_dir, "pytest", _WRITTEN.append)
+    FAILURE_HOOKS.append(hook)
+    _HOOKS.append(hook)
+
+
+def pytest_unconfigure(config) -> None:
+    from rdverify.runner import FAILURE_HOOKS
+
+    for hook in _HOOKS:
+        if hook in FAILURE_HOOKS:
+            FAILURE_HOOKS.remove(hook)
+    _HOOKS.clear()
 
 
 def pytest_runtest_logreport(report) -> None:
@@ -41,9 +64,13 @@ def pytest_runtest_logreport(report) -> None:
 
 
 def pytest_terminal_summary(terminalreporter) -> None:
+    tr = terminalreporter
+    if _WRITTEN:
+        tr.section("rdverify failure reports")
+        for path in dict.fromkeys(_WRITTEN):
+            tr.write_line(f"{path}  (rdverify replay {path})")
     if not _ROWS:
         return
-    tr = terminalreporter
     tr.section(f"rdverify properties (profile {profiles.current()})")
     header = f"{'property':38} {'kind':12} {'examples':>8} {'met':>5} {'viol':>5} {'inconcl':>7} {'time':>7}"
     tr.write_line(header)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -49,7 +50,28 @@ class Failure:
     prop: Property
     case: Case
     outcomes: list[Outcome]
-    blob: str | None = None
+    blob: str | None = None  # the ``@reproduce_failure(...)`` decorator Hypothesis printed, if any
+    accuracy: Accuracy = DEFAULT  # the solver accuracy the example was checked at
+    seed: int | None = None  # the Hypothesis seed of the run that found it (None: derandomized)
+    shrunk: bool = True  # False when a stop request interrupted shrinking (hunt's signals)
+
+
+class StopRun(BaseException):
+    """Raised inside the Hypothesis test when ``should_stop()`` says so (BaseException: not a failure)."""
+
+
+_BLOB = re.compile(r"@reproduce_failure\(.*?\)")
+
+
+def _reproduce_blob(exc: BaseException) -> str | None:
+    """The ``@reproduce_failure(...)`` decorator from the notes Hypothesis attached to ``exc``."""
+    parts = [exc] + list(getattr(exc, "exceptions", []))
+    for e in parts:
+        for text in getattr(e, "__notes__", []) or []:
+            m = _BLOB.search(text)
+            if m:
+                return m.group(0)
+    return None
 
 
 @dataclass
@@ -122,8 +144,19 @@ def describe(prop: Property, outcomes: list[Outcome]) -> str:
     return "\n".join(lines)
 
 
-def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict):
+def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict,
+          should_stop: Callable[[], bool] | None = None,
+          on_example: Callable[[Stats], None] | None = None):
     def body(case: Case) -> None:
+        if should_stop is not None and should_stop():
+            raise StopRun()
+        try:
+            _check(case)
+        finally:
+            if on_example is not None:
+                on_example(stats)
+
+    def _check(case: Case) -> None:
         outs = evaluate(prop, case, accuracy, pipelines_for(prop, case, all_pipelines))
         stats.examples += 1
         margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
@@ -148,7 +181,7 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
             target(-m, label="negative slack")
         if any(o.verdict == VIOLATION for o in outs):
             stats.violations += 1
-            holder["last"] = Failure(prop, case, outs)
+            holder["last"] = Failure(prop, case, outs, accuracy=accuracy)
             note(describe(prop, outs))
             raise PropertyFailed(describe(prop, outs))
 
@@ -163,11 +196,17 @@ def run_property(
     all_pipelines: bool = False,
     hooks: list[FailureHook] | None = None,
     settings_kwargs: dict | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    on_example: Callable[[Stats], None] | None = None,
 ) -> Stats:
     """Run one property under the active profile; returns its statistics.
 
     Stops at the first (shrunk) failure.  With ``time_budget`` it keeps running
-    batches of examples until the time is up (verify/hunt).
+    batches of examples until the time is up (verify/hunt).  ``should_stop()`` is
+    polled before every example (hunt's deadline and signals): when true the run
+    ends at once, and a failure whose shrinking it interrupted is still handed to
+    the hooks (``shrunk=False``).  ``on_example(stats)`` is called after every
+    example (progress display).
     """
     stats = Stats(prop.id)
     holder: dict = {}
@@ -175,18 +214,30 @@ def run_property(
     n = max_examples or prop.max_examples or base.max_examples
     kwargs = dict(settings_kwargs or {})
     t0 = time.perf_counter()
-    body = _body(prop, stats, accuracy, all_pipelines, holder)
+    body = _body(prop, stats, accuracy, all_pipelines, holder, should_stop, on_example)
     while True:
         test = settings(base, max_examples=n, **kwargs)(given(prop.strategy())(body))
+        # one database key per property (the body's source is the same for all of them)
+        test._hypothesis_internal_database_key = f"rdverify:{prop.id}".encode()
+        failure = None
         try:
             test()
-        except (PropertyFailed, ExceptionGroup) as exc:  # noqa: F841 — the shrunk failure is in holder
+        except StopRun:
+            failure = holder.get("last")  # found, but shrinking was interrupted
+            if failure is not None:
+                failure.shrunk = False
+        except (PropertyFailed, ExceptionGroup) as exc:
             failure = holder.get("last")
             if failure is None:
                 raise
+            failure.blob = _reproduce_blob(exc)
+        if failure is not None:
+            failure.seed = getattr(test, "_hypothesis_internal_use_generated_seed", None)
             stats.failure = failure
             for hook in list(FAILURE_HOOKS) + list(hooks or []):
                 hook(failure)
+            break
+        if should_stop is not None and should_stop():
             break
         if time_budget is None or time.perf_counter() - t0 >= time_budget:
             break
