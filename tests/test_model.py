@@ -147,3 +147,27 @@ def test_policy_occupancy_round_trip(inst: Instance, data: st.DataObject) -> Non
     back = policy_from_occupancy(psi)
     assert np.max(np.abs(back - pi)) <= 1e-10
     assert np.max(np.abs(occupancy(m, back) - psi)) <= 1e-12
+
+
+def _assert_greedy(m: MDP, pi: np.ndarray, rewards: np.ndarray | None = None) -> None:
+    """No improving switch anywhere: π is greedy with respect to its own Q (Bellman optimality)."""
+    _, Q = values(m, pi, rewards)
+    slack = Q.max(axis=1) - Q[np.arange(m.n_states), pi]
+    assert np.max(slack) <= LINEAR_ALGEBRA_TOLERANCE * m.scale / (1.0 - m.gamma)
+
+
+@pytest.mark.parametrize("name", ["chain", "navigation", "gridworld", "bandit", "chain-20"])
+def test_optimal_policy_satisfies_bellman_optimality_on_the_environments(name: str) -> None:
+    from rdverify.environments import environment
+
+    m = chain(20) if name == "chain-20" else environment(name)
+    _assert_greedy(m, optimal_policy(m))
+    # and for rewards that make the optimum far from the greedy-in-R start of policy iteration
+    _assert_greedy(m, optimal_policy(m, -m.R), -m.R)
+
+
+@SETTINGS
+@given(inst=instances(max_states=12, max_actions=4, min_states=6))
+def test_optimal_policy_satisfies_bellman_optimality(inst: Instance) -> None:
+    """Larger instances than exhaustive enumeration allows: the Bellman optimality check instead."""
+    _assert_greedy(inst.mdp, optimal_policy(inst.mdp))
