@@ -95,6 +95,10 @@ def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
 
 
 def _child(conn, env, size, pipeline, repeat) -> None:
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)  # solver banners must not reach --json output
+    os.dup2(devnull, 1)
     try:
         conn.send(("ok", _measure(env, size, pipeline, repeat)))
     except RdverifyError as exc:

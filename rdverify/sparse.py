@@ -19,7 +19,12 @@ support of P(s, ·, ·) are kept).
 The defense's Γ constraints are the same identity with ψ as the "reward":
 Γ_{s,a}(ψ) = μ^{π†{s;a}}(s) · (ψ(s,a) + γ P(s,a,·)·y − y(s)) with (I − γP_{π†}) y = ψ_{π†},
 so Γ_{s,a}(ψ) ≥ 0  ⇔  ψ(s,a) + γ P(s,a,·)·y − y(s) ≥ 0 (μ > 0), with y ≥ 0 auxiliary
-variables (y ≥ 0 holds at every feasible ψ, so the bound changes nothing).
+variables (y ≥ 0 holds at every feasible ψ, so the bound changes nothing).  The LP is first
+tried at the guessed optimal basis of :mod:`rdverify.backends.activeset` (sparse LU per
+vertex); if that vertex is not optimal, HiGHS's simplex runs warm-started from it
+(:mod:`rdverify.backends.highspy_`).  This LP is the bottleneck at scale: on sparse-grid the
+guess is not optimal (only ~80 % of Θ is active) and the simplex needs ~10⁴ pivots at 2,500
+states.
 
 Every answer is verified as the core does: the KKT residuals of the sparse problem, the
 duality gap, and feasibility *in the original formulation* (the neighbour gaps recomputed by
@@ -45,6 +50,9 @@ from rdverify.mdp import MDP, PROBABILITY_TOLERANCE, check_target
 from rdverify.neighbour import UNVISITED_STATE
 from rdverify.policy import neighbour_pairs
 from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+
+SELECTED_INVERSION_MAX_STATES = 12_000
+"""Selected inversion keeps an S × S work array (1.15 GB at this size); beyond it, block solves."""
 
 SOLVE_BLOCK = 512
 """States per block solve when computing the neighbour scalars."""
@@ -254,8 +262,104 @@ class SparseNeighbours:
         return g if rows is None else g[np.asarray(rows, dtype=np.int64)]
 
 
-def sparse_neighbours(mdp: MDP | SparseMDP, target: np.ndarray, block: int = SOLVE_BLOCK) -> SparseNeighbours:
-    """μ^{π†} and μ^{π†{s;a}}(s) for every neighbour from one sparse LU (module docstring)."""
+def _return_terms_blocks(m: SparseMDP, lu, block: int) -> np.ndarray:
+    """c[s, a] = P(s, a, ·)·G e_s by block solves with the LU (S solves in all)."""
+    S, A = m.n_states, m.n_actions
+    c = np.empty((S, A))
+    P = m.P
+    for start in range(0, S, block):
+        states = np.arange(start, min(S, start + block))
+        E = np.zeros((S, states.size), order="F")
+        E[states, np.arange(states.size)] = 1.0
+        X = lu.solve(E)  # columns G e_s
+        rows = (states[:, None] * A + np.arange(A)[None, :]).ravel()
+        Pb = P[rows].tocoo()
+        col = Pb.row // A  # which state (column of X) each row belongs to
+        vals = Pb.data * X[Pb.col, col]
+        c[states] = np.bincount(Pb.row, weights=vals, minlength=rows.size).reshape(states.size, A)
+    return c
+
+
+def _return_terms_selected(m: SparseMDP, target: np.ndarray, checks: int = 8) -> np.ndarray | None:
+    """c[s, a] = P(s, a, ·)·G e_s from the entries of G = (I − γP_{π†})⁻¹ on the pattern of its LU.
+
+    Selected inversion (Takahashi / Erisman–Tinney): with B = L·D·Ũ (no pivoting, symmetric
+    permutation; the pattern of I − γP_{π†} is symmetric when every action can slip to every
+    neighbouring cell), the entries of B⁻¹ on the filled pattern follow backwards from
+    Z_ii = 1/d_i − Ũ_{i,J} Z_{J,i},  Z_{i,J} = −Ũ_{i,J} Z_{J,J},  Z_{J,i} = −Z_{J,J} L_{J,i},
+    and the entries G(t, s), t ∈ supp P(s, ·, ·), lie on that pattern.  The result is checked
+    (Σ_t M(s,t) G(t,s) = 1 for every s, and full solves for a few random states); None means
+    "not applicable here or not verified", and the caller falls back to block solves.
+    """
+    S, A = m.n_states, m.n_actions
+    P_t = m.P[_target_rows(S, A, target)]
+    M = (sp.identity(S, format="csc") - m.gamma * P_t).tocsc()
+    pattern = (M != 0).astype(np.int8)
+    if (pattern != pattern.T).nnz:
+        return None
+    try:
+        lu = spla.splu(M, permc_spec="COLAMD", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError:
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    p = lu.perm_c
+    L = lu.L.tocsc()
+    U = lu.U.tocsr()
+    d = U.diagonal()
+    if np.any(d == 0):
+        return None
+    Z = np.zeros((S, S))
+    for i in range(S - 1, -1, -1):
+        u_idx = U.indices[U.indptr[i]:U.indptr[i + 1]]
+        u_val = U.data[U.indptr[i]:U.indptr[i + 1]]
+        l_idx = L.indices[L.indptr[i]:L.indptr[i + 1]]
+        l_val = L.data[L.indptr[i]:L.indptr[i + 1]]
+        keep_u, keep_l = u_idx > i, l_idx > i
+        J = np.union1d(u_idx[keep_u], l_idx[keep_l])
+        if J.size == 0:
+            Z[i, i] = 1.0 / d[i]
+            continue
+        u = np.zeros(J.size)
+        u[np.searchsorted(J, u_idx[keep_u])] = u_val[keep_u] / d[i]
+        lv = np.zeros(J.size)
+        lv[np.searchsorted(J, l_idx[keep_l])] = l_val[keep_l]
+        ZJJ = Z[np.ix_(J, J)]
+        Z[i, J] = -(u @ ZJJ)
+        col = -(ZJJ @ lv)
+        Z[J, i] = col
+        Z[i, i] = 1.0 / d[i] - u @ col
+    coo = m.P.tocoo()
+    s_of = coo.row // A
+    c = np.bincount(coo.row, weights=coo.data * Z[p[coo.col], p[s_of]], minlength=S * A).reshape(S, A)
+    # Checks: row s of M times column s of G is 1 (uses exactly the entries used above), and
+    # full solves for a few random states.
+    Mr = M.tocoo()
+    diag_check = np.bincount(Mr.row, weights=Mr.data * Z[p[Mr.col], p[Mr.row]], minlength=S)
+    if not np.max(np.abs(diag_check - 1.0)) <= 1e-10:
+        return None
+    del Z
+    rng = np.random.default_rng(S)
+    lu_full, _ = _evaluation_lu(m, target)
+    for s in rng.choice(S, size=min(checks, S), replace=False):
+        e = np.zeros(S)
+        e[s] = 1.0
+        g = lu_full.solve(e)
+        exact = np.asarray(m.P[s * A:(s + 1) * A] @ g).ravel()
+        if not np.max(np.abs(exact - c[s])) <= 1e-10 * max(1.0, float(np.max(np.abs(exact)))):
+            return None
+    return c
+
+
+def sparse_neighbours(
+    mdp: MDP | SparseMDP, target: np.ndarray, block: int = SOLVE_BLOCK, method: str = "auto"
+) -> SparseNeighbours:
+    """μ^{π†} and μ^{π†{s;a}}(s) for every neighbour from one sparse LU (module docstring).
+
+    ``method``: "selected" (selected inversion, checked; falls back to blocks if not
+    applicable), "blocks" (S solves with the LU, in blocks), or "auto" (selected inversion up
+    to SELECTED_INVERSION_MAX_STATES states, it needs an S × S work array).
+    """
     m = as_sparse(mdp)
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     target = np.asarray(target, dtype=np.int64)
@@ -269,19 +373,11 @@ def sparse_neighbours(mdp: MDP | SparseMDP, target: np.ndarray, block: int = SOL
             f"state {state} is never visited by the target policy (μ(s) = {mu[state]:.3g}): "
             "the attack is infeasible"
         )
-    # c[s, a] = P(s, a, ·)·G e_s for all a, computed block by block of states.
-    c = np.empty((S, A))
-    P = m.P
-    for start in range(0, S, block):
-        states = np.arange(start, min(S, start + block))
-        E = np.zeros((S, states.size), order="F")
-        E[states, np.arange(states.size)] = 1.0
-        X = lu.solve(E)  # columns G e_s
-        rows = (states[:, None] * A + np.arange(A)[None, :]).ravel()
-        Pb = P[rows].tocoo()
-        col = Pb.row // A  # which state (column of X) each row belongs to
-        vals = Pb.data * X[Pb.col, col]
-        c[states] = np.bincount(Pb.row, weights=vals, minlength=rows.size).reshape(states.size, A)
+    c = None
+    if method in ("auto", "selected") and S <= SELECTED_INVERSION_MAX_STATES:
+        c = _return_terms_selected(m, target)
+    if c is None:
+        c = _return_terms_blocks(m, lu, block)
     s_idx = np.array([p[0] for p in pairs], dtype=np.int64)
     a_idx = np.array([p[1] for p in pairs], dtype=np.int64)
     w = c[s_idx, a_idx] - c[s_idx, target[s_idx]]
@@ -471,7 +567,6 @@ def sparse_defend(
     recovered: Recovered | None = None,
 ) -> Defense:
     """πD of P2a/P2b through the sparse LP (scipy-HiGHS on sparse matrices), verified."""
-    from rdverify.backends.scipy_ import solve_lp_highs
     from rdverify.backends.verify import verify_lp
     from rdverify.defense import _check_defense_parameter
     from rdverify.occupancy import policy_from_occupancy
@@ -490,7 +585,7 @@ def sparse_defend(
     epsilon = eps_known if mode == "known" else min(eps_d, rec.epsilon_hat)
     rows = tight_rows(rec.gaps, epsilon, tol)
     problem = _defense_lp(rec.nb, rows)
-    raw = solve_lp_highs(problem, accuracy)
+    raw = _solve_defense_lp(problem, rec, rows, accuracy)
     name = "sparse-" + raw.backend
     sol = verify_lp(problem, _renamed(raw, name), accuracy)
     S, A = rec.nb.mdp.n_states, rec.nb.mdp.n_actions
@@ -517,6 +612,31 @@ def sparse_defend(
         residuals=residuals,
         solve_time=time.perf_counter() - t0,
     )
+
+
+def _solve_defense_lp(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
+    """The guessed optimal basis first (every Γ of Θ active; sparse LU per vertex), then HiGHS.
+
+    The guess is only accepted if it is primal and dual feasible; the caller verifies either
+    answer against the core's tolerances.
+    """
+    from rdverify.backends.activeset import lp_from_basis_sparse
+
+    nb = rec.nb
+    S, A = nb.mdp.n_states, nb.mdp.n_actions
+    t0 = time.perf_counter()
+    tight_cols = nb.s_idx[rows] * A + nb.a_idx[rows]
+    sol, _ = lp_from_basis_sparse(problem, S, A, nb.target, tight_cols, S * A + np.arange(S))
+    if sol is not None:
+        import dataclasses
+
+        return dataclasses.replace(sol, solve_time=time.perf_counter() - t0)
+    # Not optimal: HiGHS's simplex, warm-started from the guessed basis.
+    from rdverify.backends.highspy_ import solve_lp_highspy
+
+    basic = np.sort(np.concatenate([np.arange(S) * A + nb.target, tight_cols, S * A + np.arange(S)]))
+    fb = solve_lp_highspy(problem, accuracy, basic)
+    return _renamed(fb, "tight-basis->" + fb.backend)
 
 
 def _renamed(sol, name: str):

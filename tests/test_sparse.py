@@ -15,10 +15,11 @@ from rdverify.occupancy import optimal_policy
 ENVS = [chain(4), chain(12), ENVIRONMENTS["navigation"](), ENVIRONMENTS["gridworld"](), ENVIRONMENTS["bandit"]()]
 
 
-@pytest.mark.parametrize("mdp", ENVS, ids=lambda m: m.name)
-def test_neighbour_scalars_match_dense(mdp):
+@pytest.mark.parametrize("method", ["selected", "blocks"])
+@pytest.mark.parametrize("mdp", ENVS + [sparse_grid(36).to_dense()], ids=lambda m: m.name)
+def test_neighbour_scalars_match_dense(mdp, method):
     dense = neighbours(mdp, mdp.target)
-    nb = sparse_neighbours(mdp, mdp.target, block=3)  # small blocks exercise the block loop
+    nb = sparse_neighbours(mdp, mdp.target, block=3, method=method)  # small blocks: the block loop
     assert nb.pairs == dense.pairs
     np.testing.assert_allclose(nb.mu_target, dense.mu_target, atol=1e-12)
     s = nb.s_idx
@@ -34,6 +35,16 @@ def test_neighbour_scalars_match_dense(mdp):
 @pytest.mark.parametrize("mdp", ENVS, ids=lambda m: m.name)
 def test_sparse_policy_iteration(mdp):
     assert np.array_equal(sparse_optimal_policy(SparseMDP.from_dense(mdp)), optimal_policy(mdp))
+
+
+def test_selected_inversion_is_checked_and_used():
+    from rdverify.sparse import _evaluation_lu, _return_terms_blocks, _return_terms_selected
+
+    m = sparse_grid(400)
+    c = _return_terms_selected(m, m.target)
+    assert c is not None
+    lu, _ = _evaluation_lu(m, m.target)
+    np.testing.assert_allclose(c, _return_terms_blocks(m, lu, 128), atol=1e-12)
 
 
 def test_sparse_grid_structure():
@@ -54,13 +65,14 @@ def test_sparse_grid_sparse_agrees_with_dense(size):
     att_s = run_attack("sparse", m, eps)
     att_d = run_attack("piqp+scipy", dense, eps)
     att_x = run_attack("active-set", dense, eps)  # exact up to one Cholesky solve
-    others = [att_d, att_x]
-    if size <= 100:
-        # At 225 states Clarabel (cvxpy) passes the core's KKT check but sits ~8e-5 away from
-        # the exact active-set optimum (the advantage rows are scaled by μ ≈ 1/S).
-        others.append(run_attack("cvxpy+cvxpy", dense, eps))
-    for other in others:
+    for other in (att_d, att_x):
         assert np.max(np.abs(att_s.poisoned - other.poisoned)) <= 1e-6 * m.scale
+    if size <= 100:
+        # Clarabel (cvxpy) passes the core's KKT check here but sits up to ~2.4e-6 (S = 100) and
+        # ~8e-5 (S = 225) away from the exact active-set optimum: the advantage rows are scaled by
+        # 1/μ ≈ S, so small residuals allow larger errors.  Agreement with it is checked at 1e-5.
+        att_c = run_attack("cvxpy+cvxpy", dense, eps)
+        assert np.max(np.abs(att_s.poisoned - att_c.poisoned)) <= 1e-5 * m.scale
     def_s = run_defense("sparse", att_s.poisoned_mdp)
     def_d = run_defense("piqp+scipy", att_d.poisoned_mdp)
     assert np.array_equal(def_s.target, def_d.target)

@@ -209,3 +209,67 @@ def solve_lp_tight_basis(
         backend=sol.backend, status=sol.status, success=True, x=sol.x, z=sol.z, y=sol.y,
         objective=sol.objective, solve_time=time.perf_counter() - t0, info=sol.info,
     )
+
+
+def lp_from_basis_sparse(
+    problem: LinearProgram,
+    n_states: int,
+    n_actions: int,
+    choice: np.ndarray,
+    tight_cols: np.ndarray,
+    extra_basic: np.ndarray,
+) -> tuple[Solution | None, int]:
+    """:func:`lp_from_basis` for sparse data, with ``extra_basic`` columns (the auxiliary y of the
+    sparse defense, positive at every feasible point) always basic; one sparse LU per vertex."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    A_eq = sp.csr_matrix(problem.A_eq)
+    n = A_eq.shape[1]
+    G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
+    h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
+    M = sp.vstack([A_eq, G], format="csc")
+    rhs = np.concatenate([problem.b_eq, h])
+    m_eq = A_eq.shape[0]
+    S, A = n_states, n_actions
+    tight_cols = np.asarray(tight_cols, dtype=np.int64)
+    extra_basic = np.asarray(extra_basic, dtype=np.int64)
+    is_fixed = np.zeros(n, dtype=bool)
+    is_fixed[tight_cols] = True
+    is_fixed[extra_basic] = True
+    choice = np.array(choice, dtype=np.int64)
+    tol = 1e-12 * max(1.0, problem.scale)
+    seen = {choice.tobytes()}
+    for attempt in range(1, MAX_BASIS_SWITCHES + 2):
+        basic = np.sort(np.concatenate([np.arange(S) * A + choice, tight_cols, extra_basic]))
+        if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
+            return None, attempt
+        try:
+            lu = spla.splu(M[:, basic].tocsc(), permc_spec="COLAMD")
+        except RuntimeError:
+            return None, attempt
+        xb = lu.solve(rhs)
+        dual = lu.solve(-problem.c[basic], trans="T")
+        if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
+            return None, attempt
+        reduced = problem.c + M.T @ dual
+        z = dual[m_eq:]
+        primal_ok = np.min(xb, initial=0.0) >= -tol and np.min(z, initial=0.0) >= -tol
+        if primal_ok and np.min(reduced, initial=0.0) >= -tol:
+            x = np.zeros(n)
+            x[basic] = np.maximum(xb, 0.0)
+            return Solution(
+                backend="tight-basis", status="optimal", success=True, x=x, z=np.maximum(z, 0.0),
+                y=dual[:m_eq], objective=float(problem.c @ x), info={"vertices": attempt},
+            ), attempt
+        r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
+        best = np.argmin(r, axis=1)
+        switch = r[np.arange(S), best] < -tol
+        if not np.any(switch):
+            return None, attempt
+        choice = np.where(switch, best, choice)
+        key = choice.tobytes()
+        if key in seen:
+            return None, attempt
+        seen.add(key)
+    return None, MAX_BASIS_SWITCHES + 1
