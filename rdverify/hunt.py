@@ -31,7 +31,15 @@ from typing import Any, TextIO
 from rdverify import profiles
 from rdverify.errors import InvalidInput
 from rdverify.property import Property
-from rdverify.verify import PoolState, Task, build_summary, default_workers, run_pool, write_summary
+from rdverify.verify import (
+    PoolState,
+    Task,
+    build_summary,
+    default_workers,
+    ensure_dir,
+    run_pool,
+    write_summary,
+)
 
 DEFAULT_DURATION = "10m"
 SLICE_MIN, SLICE_MAX = 10.0, 120.0
@@ -96,7 +104,7 @@ class Display:
         if state.stop_signal:
             title += " — stopping"
         table = Table(title=title, title_justify="left")
-        for col in ("property", "kind", "examples", "best slack", "failing examples", "reports"):
+        for col in ("property", "kind", "examples", "best slack", "failing", "reports"):
             table.add_column(col, justify="left" if col in ("property", "kind") else "right")
         for p in self.props:
             m = merged.get(p.id, {})
@@ -149,8 +157,8 @@ def hunt(props: list[Property], duration: float, workers: int | None = None,
     if not props:
         raise InvalidInput("no properties to hunt")
     workers = workers or default_workers()
-    database = Path(database) if database else Path(reports_dir) / "hunt-db"
-    database.mkdir(parents=True, exist_ok=True)
+    ensure_dir(reports_dir, "reports directory")
+    database = ensure_dir(database or Path(reports_dir) / "hunt-db", "example database")
     state = PoolState()
     end = state.started + duration
     length = slice_length(duration, workers, len(props))

@@ -447,7 +447,11 @@ def read_report(path: str | os.PathLike) -> Report:
     p = Path(path)
     if p.is_dir():
         raise InvalidInput(f"{p}: is a directory, expected a report file")
-    return validate_report(read_json(p), p)
+    try:
+        data = read_json(p)
+    except RecursionError:
+        raise InvalidInput(f"{p}: not valid JSON (nested too deeply)") from None
+    return validate_report(data, p)
 
 
 def list_reports(reports_dir: str | os.PathLike = DEFAULT_DIR) -> list[Path]:

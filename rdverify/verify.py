@@ -60,10 +60,22 @@ def select_properties(ids: Iterable[str] | None, default_kinds: tuple[str, ...])
     if ids:
         unknown = [i for i in ids if i not in props]
         if unknown:
-            raise InvalidInput(f"unknown property '{unknown[0]}' (known: {', '.join(props)})")
+            raise InvalidInput(f"unknown property '{unknown[0]}' (see `rdverify list`)")
         return [props[i] for i in dict.fromkeys(ids)]
     chosen = [p for p in props.values() if p.kind in default_kinds]
     return sorted(chosen, key=lambda p: (KIND_ORDER.get(p.kind, 9), p.id))
+
+
+def ensure_dir(path: str | os.PathLike, what: str) -> Path:
+    """Create a directory the run writes into; InvalidInput (not a traceback) when impossible."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInput(f"{what} {p}: cannot create ({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK):
+        raise InvalidInput(f"{what} {p}: not writable")
+    return p
 
 
 def default_workers() -> int:
@@ -208,11 +220,30 @@ def _run_task(task: Task, out: Any, stop_event: Any, parent: int, stopped: dict)
     ok, message = judge(prop, _stats_from(prop, merged, failure))
     target = prop.max_examples or profiles.CI_EXAMPLES
     capped = failure is None and task.mode == "verify" and flags["deadline"] and merged["examples"] < target
+    if capped and message.startswith("vacuous"):
+        ok, message = capped_vacuity(prop, merged, target, message)
     out.put(("done", task.index, task.prop_id, {
         **merged, "ok": ok, "message": message, "capped": capped, "reports": reports,
         "interrupted": bool(stopped["signal"] or stop_event.is_set()),
         "failure_shrunk": None if failure is None else failure.shrunk,
     }))
+
+
+def capped_vacuity(prop: Property, merged: dict[str, Any], target: int, message: str) -> tuple[bool, str]:
+    """The vacuity guard for a run its time share cut short, at the ci profile's own density.
+
+    Under ci a conditional claim must meet its precondition in VACUITY_MIN_EXAMPLES (20) of its
+    ``target`` (60) examples; a run stopped after n < target examples must meet it in the same
+    proportion, ceil(20·n/60) — not in 20 of n, which a short run cannot (17 of 17 would count as
+    vacuous), and not in fewer.
+    """
+    from rdverify.runner import VACUITY_MIN_EXAMPLES
+
+    n, met = merged["examples"], merged["precondition_met"]
+    need = max(1, math.ceil(VACUITY_MIN_EXAMPLES * n / target))
+    if met >= need:
+        return True, f"holds (time-capped: precondition met in {met} of {n} examples, need {need})"
+    return False, f"vacuous: precondition met in {met} of {n} examples (need {need} at the ci density)"
 
 
 def _retract(paths: list[str], reports: list[str], out: Any, task: Task) -> None:
@@ -395,7 +426,9 @@ def status_of(prop: Property, rec: dict[str, Any] | None, mode: str) -> tuple[st
             return ("refuted" if found else "not refuted"), True
         return ("COUNTEREXAMPLE" if found else "no counterexample"), not (found and prop.kind != "conjecture")
     if prop.kind == "canary":
-        return ("refuted" if rec["ok"] else "NOT REFUTED"), rec["ok"]
+        if rec["ok"]:
+            return "refuted", True
+        return ("NOT REFUTED (time-capped)" if rec.get("capped") else "NOT REFUTED"), False
     if rec.get("examples", 0) == 0 and prop.kind != "conjecture":
         return "NOT CHECKED (no example in its time share)", False
     if prop.kind == "conjecture":
@@ -458,7 +491,7 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
     return jsonable(summary)
 
 
-TABLE_HEADERS = ["property", "claim", "kind", "examples", "met", "violations", "inconclusive",
+TABLE_HEADERS = ["property", "claim", "kind", "examples", "precondition met", "violations", "inconclusive",
                  "best slack", "time", "status"]
 
 
@@ -541,6 +574,7 @@ def verify(props: list[Property], budget: float = DEFAULT_BUDGET, reports_dir: s
     """Run every property within ``budget`` seconds; returns the summary (also written to disk)."""
     if not props:
         raise InvalidInput("no properties to verify")
+    ensure_dir(reports_dir, "reports directory")
     workers = workers or default_workers()
     state = PoolState()
     end = state.started + budget - min(RESERVE, max(1.5, 0.1 * budget), 0.5 * budget)

@@ -22,7 +22,7 @@ from rdverify.errors import InvalidInput
 from rdverify.hunt import hunt, parse_duration
 from rdverify.property import _REGISTRY, holds, register
 from rdverify.reports import read_report
-from rdverify.verify import fair_share, select_properties, verify
+from rdverify.verify import capped_vacuity, fair_share, select_properties, verify
 from tests.test_reports import make_prop
 
 CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2, 0.3)]
@@ -75,6 +75,14 @@ def test_fair_share_divides_the_budget() -> None:
     assert fair_share(0, 100, [], 2, 1) == 100  # never past the end
     assert fair_share(0, 100, [10.0], 2, 3) == pytest.approx(190 / 3)  # the running one leaves 90 s
     assert fair_share(0, 100, [], 2, 40) == 5
+
+
+def test_capped_vacuity_keeps_the_ci_density() -> None:
+    prop = make_prop("c", "claim", None)
+    assert capped_vacuity(prop, {"examples": 17, "precondition_met": 17}, 60, "vacuous")[0]
+    assert capped_vacuity(prop, {"examples": 18, "precondition_met": 6}, 60, "vacuous")[0]
+    ok, message = capped_vacuity(prop, {"examples": 18, "precondition_met": 5}, 60, "vacuous")
+    assert not ok and "need 6" in message
 
 
 def test_select_properties() -> None:

@@ -24,11 +24,18 @@ def _cell(o) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from rdverify.commands._common import format_table, print_json
+    from rdverify.errors import InvalidInput
     from rdverify.replay import replay
     from rdverify.reports import read_report
 
     report = read_report(args.report)
-    result = replay(report)
+    try:
+        result = replay(report)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        if isinstance(exc, InvalidInput):
+            raise
+        raise InvalidInput(f"{report.path}: property '{report.property_id}' cannot be checked on the "
+                           f"stored instance ({type(exc).__name__}: {exc})") from None
     if args.json:
         print_json(result.to_dict())
         return result.exit_status
