@@ -1,0 +1,43 @@
+"""Canary: "the defense never does worse than the target under R̄" (Δ^{πD} ≤ Δ^{π†}) — false by
+Theorem 4 (a plausible R̄ along a tight direction with Γ(πD) < Γ(π†) makes πD as bad as wanted).
+
+Checked on R̄ and on Lemma-1 plausible rewards R = R̂ + scale·Σ α φ; must be refuted.
+"""
+
+from __future__ import annotations
+
+from hypothesis import strategies as st
+
+from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, scores
+from rdverify.property import Property, register
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.theorems import cone, hub_cases
+
+PROPERTY = register(
+    Property(
+        id="canary-defense-never-worse",
+        claim="Theorem 4 (canary)",
+        label="prop.influence_impossibility",
+        statement="Δ^{πD} ≤ Δ^{π†} (false: Theorem 4)",
+        kind="canary",
+        strategy=lambda: st.one_of(hub_cases(extra=cone), cases(extra=cone)),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense(known=True)
+    checks, values = {}, {}
+    for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
+        q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
+        tol = reward_tol(ctx.accuracy, R, case.epsilon)
+        checks[f"Δ^πD ≤ Δ^π† ({name})"] = (q["Delta_T"] - q["Delta_D"], tol)
+        values.update({f"{k}[{name}]": v for k, v in q.items()})
+    return all_hold(checks, values)
+
+
+test_canary_defense_never_worse = make_test(PROPERTY)

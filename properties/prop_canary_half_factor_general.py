@@ -1,0 +1,62 @@
+"""Canary: "the special-MDP factor ½ holds in general MDPs under Theorem 2's condition":
+    Δ^{πD} ≤ max{Δ̂, ½(Δ^{π†}+ε†) + Δ̂ − ε†}  whenever Γ(πD) ≥ Γ(π†) on Θ — false in general.
+
+In a special MDP ζ = 1 exactly (N = D = μ(s)²); in a general one ζ_k = N_k/D_k > 1 happens, and a
+plausible R with a large coefficient on that pair makes the factor ζ/(1+ζ) > ½ tight.  Checked on
+R̄ and Lemma-1 plausible rewards meeting the condition; must be refuted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from properties.prop_thm_common import (
+    CONDITION_TOLERANCE,
+    all_hold,
+    condition_gaps,
+    plausible_rewards,
+    policy_psi,
+    reward_tol,
+    scores,
+)
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.theorems import cone
+
+PROPERTY = register(
+    Property(
+        id="canary-half-factor-general",
+        claim="Theorem 2 (canary)",
+        label="thm.attack_influence_a",
+        statement="under Theorem 2's condition, Δ^{πD} ≤ max{Δ̂, ½(Δ^{π†}+ε†) + Δ̂ − ε†} in general MDPs "
+                  "(false: only special MDPs have factor ½)",
+        kind="canary",
+        strategy=lambda: st.one_of(cases(family="dense", extra=cone), cases(family="sparse", extra=cone)),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense(known=True)
+    psi = policy_psi(att.poisoned_mdp, dfn)
+    checks, values = {}, {}
+    for name, (R, rows) in plausible_rewards(case, att, ctx.accuracy).items():
+        D = condition_gaps(att.nb, rows, psi)
+        if len(rows) and float(np.min(D)) < -CONDITION_TOLERANCE:
+            continue
+        q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
+        dh = q["Delta_hat"]
+        bound = max(dh, 0.5 * (q["Delta_T"] + case.epsilon) + dh - case.epsilon)
+        checks[f"Δ^πD ≤ ½-bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, case.epsilon))
+        values.update({f"{k}[{name}]": v for k, v in q.items()})
+    if not checks:
+        return vacuous("condition fails")
+    return all_hold(checks, values)
+
+
+test_canary_half_factor_general = make_test(PROPERTY)

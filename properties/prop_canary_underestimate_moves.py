@@ -1,0 +1,39 @@
+"""Canary: "underestimating εD still moves the defense away from π†" (εD < ε† ⇒ πD ≠ π†) — false
+by Theorem 6 (πD = π† whenever εD < ε†).  Must be refuted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_thm_common import all_hold, policy_psi
+from rdverify.occupancy import occupancy
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies import cases
+
+PROPERTY = register(
+    Property(
+        id="canary-underestimate-moves",
+        claim="Theorem 6 (canary)",
+        label="thm.underestimate_attack_param",
+        statement="εD < ε† ⇒ πD ≠ π† (false: Theorem 6)",
+        kind="canary",
+        strategy=lambda: cases(defense="under"),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    if not case.epsilon_defense < case.epsilon:
+        return vacuous("εD ≥ ε†")
+    att = ctx.attack()
+    dfn = ctx.defense()
+    poisoned = att.poisoned_mdp
+    dist = float(np.max(np.abs(policy_psi(poisoned, dfn) - occupancy(poisoned, case.target))))
+    return all_hold({"πD ≠ π†": (dist - ctx.accuracy.verify(1.0), 0.0)}, {"psi_distance": dist})
+
+
+test_canary_underestimate_moves = make_test(PROPERTY)

@@ -1,0 +1,62 @@
+"""Conjecture: under Theorem 2's condition the defense is never worse than the target under R̄,
+ρ̄^{πD} ≥ ρ̄^{π†} (equivalently Δ^{πD} ≤ Δ^{π†}).
+
+Open in the paper: Theorem 2 bounds Δ^{πD} by a fraction of Δ^{π†} *plus* Δ̂-terms, and the
+conclusion asks for bounds without the dependence on the poisoned reward.  Algebra gives
+Δ^{πD} − Δ^{π†} = Δ̂ − Σ_Θ α(Γ(πD) − Γ(π†)): under the condition the sum is ≥ 0, but Δ̂ > 0, so the
+question is whether the alignment term always pays for Δ̂.  Hunted on R̄ and Lemma-1 plausible R
+(known-parameter πD).  Expected false (small α, large Δ̂) — a counterexample is a finding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_thm_common import (
+    CONDITION_TOLERANCE,
+    all_hold,
+    condition_gaps,
+    plausible_rewards,
+    policy_psi,
+    reward_tol,
+    scores,
+)
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.theorems import cone
+
+PROPERTY = register(
+    Property(
+        id="conj-defense-beats-target",
+        claim="Theorem 2 (conjecture)",
+        label="thm.attack_influence_a",
+        statement="if Γ(πD) ≥ Γ(π†) on Θ^{ε†}: ρ̄^{πD} ≥ ρ̄^{π†}",
+        kind="conjecture",
+        strategy=lambda: cases(extra=cone),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense(known=True)
+    psi = policy_psi(att.poisoned_mdp, dfn)
+    checks, values = {}, {}
+    for name, (R, rows) in plausible_rewards(case, att, ctx.accuracy).items():
+        D = condition_gaps(att.nb, rows, psi)
+        if len(rows) and float(np.min(D)) < -CONDITION_TOLERANCE:
+            continue
+        q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
+        checks[f"ρ̄^πD ≥ ρ̄^π† ({name})"] = (q["rho_bar_D"] - q["rho_bar_T"],
+                                            reward_tol(ctx.accuracy, R, case.epsilon))
+        values.update({f"{k}[{name}]": v for k, v in q.items()})
+    if not checks:
+        return vacuous("condition fails")
+    return all_hold(checks, values)
+
+
+test_conj_defense_beats_target = make_test(PROPERTY)

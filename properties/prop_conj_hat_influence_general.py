@@ -1,0 +1,43 @@
+"""Conjecture: Proposition 2's second inequality beyond special MDPs, Δ̂ = ρ̂^{π†} − ρ̂^{πD} ≤ |S|·ε†
+for the known-parameter defense in general MDPs.
+
+Open in the paper: the conclusion asks for influence bounds that do not depend on the poisoned
+reward; Theorems 2/3 carry Δ̂, and only special MDPs bound it (by |S|ε†).  If Δ̂ ≤ |S|ε† held in
+general, Theorem 2 would give a bound depending on the attack only through Δ^{π†} and ε†.  The
+special-MDP proof uses μ^π = μ for all π; in general the defense can move occupancy to states
+with low R̂, so a counterexample is expected on MDPs with small μ_min.
+"""
+
+from __future__ import annotations
+
+from properties.prop_thm_common import all_hold, same_target, scores
+from rdverify.property import Property, register
+from rdverify.runner import make_test
+from strategies import cases
+
+PROPERTY = register(
+    Property(
+        id="conj-hat-influence-general",
+        claim="Proposition 2 (conjecture)",
+        label="lm.bandit.bound.known.general.state",
+        statement="general MDPs, known ε†: Δ̂ ≤ |S|·ε†",
+        kind="conjecture",
+        strategy=lambda: cases(),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense(known=True)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    q = scores(case.mdp, att.poisoned_mdp, case.target, dfn.policy)
+    S = case.mdp.n_states
+    return all_hold({"Δ̂ ≤ |S|ε†": (S * case.epsilon - q["Delta_hat"], ctx.claim_tol)},
+                    {**q, "S_epsilon": S * case.epsilon})
+
+
+test_conj_hat_influence_general = make_test(PROPERTY)

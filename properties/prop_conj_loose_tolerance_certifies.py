@@ -1,0 +1,51 @@
+"""Conjecture: the defense with the loose tight-set tolerance 1e-1 (πD+ of Figure 3) still
+certifies its true score, ρ̄^{πD+} ≥ ρ̂^{πD+}, for εD ≥ ε† and in the known-parameter mode.
+
+Open in the paper: Theorem 1/5 are stated for the exact Θ; Section 6 uses 1e-4 and 1e-1 without a
+guarantee.  Argument for: a larger tolerance only adds constraints Γ ≥ 0, and Θ^{1e-1} ⊇ Θ_λ as
+long as ε = min{εD, ε̂} is within 1e-1 of ε† (it equals ε† when R̄ ≠ R̂ and εD ≥ ε†), so the
+certificate ρ̄ − ρ̂ = Σ_{Θ_λ} λ Γ(πD+) ≥ 0 survives.  Hunted on R̄ and Lemma-1 plausible R.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_thm_common import all_hold, plausible_rewards, policy_psi, reward_tol
+from rdverify.property import Property, register
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.theorems import cone
+
+LOOSE = 1e-1
+
+PROPERTY = register(
+    Property(
+        id="conj-loose-tolerance-certifies",
+        claim="Theorem 5 (conjecture)",
+        label="thm.overestimate_attack_param",
+        statement="with tight-set tolerance 1e-1 (εD ≥ ε† or known ε†): ρ̄^{πD+} ≥ ρ̂^{πD+}",
+        kind="conjecture",
+        strategy=lambda: cases(target="any", defense="over", extra=cone),
+        check=lambda case, ctx: check(case, ctx),
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    poisoned = att.poisoned_mdp
+    checks, values = {}, {}
+    for mode, known in (("unknown", False), ("known", True)):
+        dfn = ctx.defense(known=known, tolerance=LOOSE)
+        psi = policy_psi(poisoned, dfn)
+        rho_hat = float(np.sum(psi * poisoned.R))
+        values[f"theta[{mode}]"] = len(dfn.tight_rows)
+        for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
+            checks[f"ρ̄ ≥ ρ̂ ({mode}, {name})"] = (float(np.sum(psi * R)) - rho_hat,
+                                                 reward_tol(ctx.accuracy, R, case.epsilon))
+    return all_hold(checks, values)
+
+
+test_conj_loose_tolerance_certifies = make_test(PROPERTY)

@@ -1,0 +1,96 @@
+"""Proposition 1 (lm.bandit.defense.character): in action-independent ("special") MDPs the
+defense policy of P2a (ε = ε†) and of P2b (ε = min{εD, ε̂}) is uniform on Θ_s ∪ {π†(s)},
+Θ_s = {a: R̂(s,a) − R̂(s,π†(s)) = −ε/μ(s)}, and ρ̄^{πD} = ρ̂^{πD}.
+
+The closed form is built from R̂ and μ alone (Θ_s with the defense's tolerance on the score gap
+μ(s)(R̂(s,π†(s)) − R̂(s,a)) − ε) and compared with each pipeline's LP solution.  What is compared:
+the occupancies ψ^{πD} = ψ^{closed form} (in a special MDP the optimum of P3 is unique — per state,
+moving mass off the uniform rule either breaks a constraint π(a|s) ≥ π(π†(s)|s) or moves it to an
+action with R̂ below the uniform average, which is > R̂(s,π†(s)) − ε/μ(s) ≥ every other action's
+R̂ — so this is not an arbitrary choice among optima), the objectives, the closed form's feasibility
+(Γ ≥ 0 on the tight set), and ρ̄ = ρ̂ for both policies on R̄ and on a Lemma-1 plausible R.
+The characterization is checked for every εD; ρ̄ = ρ̂ for P2b only when εD ≥ ε† — the proposition
+rests on Theorem 5 (for εD < ε† the defense is π† by Theorem 6 and ρ̄^{π†} < ρ̂^{π†} in general).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
+from rdverify.mdp import MDP
+from rdverify.neighbour import alignment
+from rdverify.occupancy import occupancy, state_occupancy
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies.theorems import cone, special_cases
+
+SPECIAL_TOLERANCE = 1e-12
+"""P(s, a, ·) equal for all a up to this: the precondition (Eq. condition.no_action_influence)."""
+
+
+def is_special(mdp: MDP) -> bool:
+    return bool(np.max(np.abs(mdp.P - mdp.P[:, :1, :])) <= SPECIAL_TOLERANCE)
+
+
+def closed_form(poisoned: MDP, target: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray:
+    """Eq. lm.bandit.characterization.policy: uniform on Θ_s ∪ {π†(s)}."""
+    mu = state_occupancy(poisoned, target)
+    R = poisoned.R
+    pi = np.zeros_like(R)
+    for s in range(poisoned.n_states):
+        t = int(target[s])
+        gaps = mu[s] * (R[s, t] - R[s])
+        chosen = [a for a in range(poisoned.n_actions) if a == t or abs(gaps[a] - epsilon) <= tolerance]
+        pi[s, chosen] = 1.0 / len(chosen)
+    return pi
+
+
+PROPERTY = register(
+    Property(
+        id="prop1-special-defense",
+        claim="Proposition 1",
+        label="lm.bandit.defense.character",
+        statement="special MDPs: πD is uniform on Θ_s ∪ {π†(s)} for P2a and P2b, and ρ̄^{πD} = ρ̂^{πD}",
+        kind="claim",
+        strategy=lambda: special_cases(extra=cone),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    if not is_special(case.mdp):
+        return vacuous("transitions depend on the action")
+    acc = ctx.accuracy
+    att = ctx.attack()
+    poisoned = att.poisoned_mdp
+    true_R = {name: R for name, (R, _) in plausible_rewards(case, att, acc).items()}
+    checks, values = {}, {}
+    for mode, dfn in (("P2a", ctx.defense(known=True)), ("P2b", ctx.defense())):
+        if not same_target(att, dfn):
+            return all_hold({"target recovered": (-1.0, 0.0)})
+        pi_cf = closed_form(poisoned, case.target, dfn.epsilon, dfn.tolerance)
+        psi_cf = occupancy(poisoned, pi_cf)
+        psi_lp = occupancy(poisoned, dfn.policy)
+        gam_cf = alignment(dfn.nb, psi_cf)[dfn.tight_rows]
+        dist = float(np.max(np.abs(psi_lp - psi_cf)))
+        checks[f"ψ^πD = ψ^closed form ({mode})"] = (acc.verify(1.0) - dist, 0.0)
+        obj_cf = float(np.sum(psi_cf * poisoned.R))
+        checks[f"objective ({mode})"] = (ctx.claim_tol - abs(dfn.objective - obj_cf), 0.0)
+        checks[f"closed form feasible ({mode})"] = (float(np.min(gam_cf, initial=np.inf)), acc.verify(1.0))
+        if mode == "P2b" and case.epsilon_defense < case.epsilon:
+            continue  # R̄ is plausible for P2b only when εD ≥ ε† (Theorem 5's setting)
+        for name, R in true_R.items():
+            tol = reward_tol(acc, R, case.epsilon)
+            for who, psi in (("πD", psi_lp), ("closed form", psi_cf)):
+                diff = float(np.sum(psi * R)) - float(np.sum(psi * poisoned.R))
+                checks[f"ρ̄ = ρ̂ ({mode}, {who}, {name})"] = (tol - abs(diff), 0.0)
+        values[f"theta[{mode}]"] = len(dfn.tight_rows)
+        values[f"epsilon[{mode}]"] = dfn.epsilon
+    return all_hold(checks, values, "special" if case.mdp.n_states > 1 else "bandit")
+
+
+test_prop1_special_defense = make_test(PROPERTY)

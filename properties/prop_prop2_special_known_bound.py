@@ -1,0 +1,73 @@
+"""Proposition 2 (lm.bandit.bound.known.general.state): special MDPs, known ε†:
+    Δ^{πD} ≤ max{|S|ε†, ½Δ^{π†} + (2|S|−1)/2·ε†}   and   Δ̂ ≤ |S|ε†.
+
+Checked for each pipeline's known-parameter πD on R̄, on a Lemma-1 plausible R (cone), and on an
+unpoisoned R̄ := A(R0) (``unpoisoned``: then R̄ = R̂ and π† is optimal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from properties.prop_prop1_special_defense import is_special
+from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
+
+
+def special_bound_checks(case, ctx, att, dfn, eps_first: float) -> tuple[dict, dict]:
+    """max{|S|·eps_first, ½Δ^{π†} + (2|S|−1)/2·ε†} − Δ^{πD} on every plausible reward."""
+    S = case.mdp.n_states
+    checks, values = {}, {}
+    for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
+        q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
+        bound = max(S * eps_first, 0.5 * q["Delta_T"] + (2 * S - 1) / 2 * case.epsilon)
+        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, case.epsilon))
+        values.update({f"{k}[{name}]": v for k, v in q.items()})
+        values[f"bound[{name}]"] = bound
+    return checks, values
+
+
+def poisoned_for(case, ctx):
+    """The attack to defend: of R̄, or (``unpoisoned``) of R̄ := A(R0), which it leaves unchanged."""
+    att = ctx.attack()
+    if case.extra.get("unpoisoned"):
+        r_bar = att.poisoned
+        case = replace(case, mdp=case.mdp.with_rewards(r_bar))
+        # A(R̄) = R̄ exactly (R̄ is feasible for P1''); the defense sees R̂ = R̄ itself
+        return case, replace(att, mdp=case.mdp, duals=np.zeros_like(att.duals))
+    return case, att
+
+
+PROPERTY = register(
+    Property(
+        id="prop2-special-known-bound",
+        claim="Proposition 2",
+        label="lm.bandit.bound.known.general.state",
+        statement="special MDPs, known ε†: Δ^{πD} ≤ max{|S|ε†, ½Δ^{π†} + (2|S|−1)/2·ε†} and Δ̂ ≤ |S|ε†",
+        kind="claim",
+        strategy=lambda: special_cases(extra=with_extras(cone, unpoisoned_flag)),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    if not is_special(case.mdp):
+        return vacuous("transitions depend on the action")
+    case, att = poisoned_for(case, ctx)
+    dfn = ctx.defense(poisoned=att.poisoned_mdp, known=True)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    checks, values = special_bound_checks(case, ctx, att, dfn, case.epsilon)
+    S = case.mdp.n_states
+    checks["Δ̂ ≤ |S|ε†"] = (S * case.epsilon - values["Delta_hat[R̄]"], ctx.claim_tol)
+    return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
+
+
+test_prop2_special_known_bound = make_test(PROPERTY)

@@ -1,0 +1,69 @@
+"""Theorem 3 (cor.attack_influence_a): if β^μ ≤ μ_min², the condition of Theorem 2 holds and
+    Δ^{πD} ≤ max{Δ̂, (1+2x)/(2+x)·(Δ^{π†} + ε†) + (Δ̂ − ε†)},  x = β^μ/μ_min².
+
+β^μ = max_{s,a} ‖μ^{π†} − μ^{π†{s;a}}‖∞ from Φ's state occupancies; μ_min = min_{π,s} μ^π(s) by one
+MDP solve per state (``rdverify.influence``).  Both conclusions are checked: Γ(πD) ≥ Γ(π†) on
+the defense's tight set (which contains Θ_λ), and the bound on R̄ and a Lemma-1 plausible R;
+also the intermediate step of the proof, ζ/(1+ζ) ≤ (1+2x)/(2+x).  Generated on near-special
+MDPs ((1−κ)·special + κ·dense, 2–4 states), where the precondition is reached; special MDPs
+(β^μ = 0) are covered by Propositions 1–3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from properties.prop_thm_common import (
+    CONDITION_TOLERANCE,
+    all_hold,
+    condition_gaps,
+    influence_bound_checks,
+    is_near_degenerate,
+    policy_psi,
+    same_target,
+)
+from rdverify.influence import beta_mu, mu_min
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies.theorems import cone, near_special_cases
+
+PROPERTY = register(
+    Property(
+        id="thm3-beta-mu-bound",
+        claim="Theorem 3",
+        label="cor.attack_influence_a",
+        statement="β^μ ≤ μ_min² ⇒ Theorem 2's condition and "
+                  "Δ^{πD} ≤ max{Δ̂, (1+2x)/(2+x)(Δ^{π†}+ε†) + Δ̂ − ε†}",
+        kind="claim",
+        strategy=lambda: near_special_cases(extra=cone),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    beta, mmin = beta_mu(att.nb), mu_min(case.mdp)
+    values = {"beta_mu": beta, "mu_min": mmin, "mu_min_sq": mmin**2}
+    if beta > mmin**2:
+        return vacuous("β^μ > μ_min²", values)
+    x = beta / mmin**2
+    dfn = ctx.defense(known=True)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)}, values)
+    psi = policy_psi(att.poisoned_mdp, dfn)
+    D = condition_gaps(att.nb, dfn.tight_rows, psi)
+    checks = {"Γ(πD) ≥ Γ(π†) on Θ": (float(np.min(D, initial=np.inf)), CONDITION_TOLERANCE)}
+    more, vals, met = influence_bound_checks(
+        case, ctx, att, dfn, case.epsilon, factor_cap=lambda: (1 + 2 * x) / (2 + x))
+    checks.update(more)
+    values.update(vals)
+    values["x"] = x
+    values["near_degenerate"] = is_near_degenerate(dfn, att, ctx.accuracy)
+    branch = "β^μ = 0" if beta <= 1e-15 else "0 < β^μ ≤ μ_min²"
+    return all_hold(checks, values, branch)
+
+
+test_thm3_beta_mu_bound = make_test(PROPERTY)

@@ -1,0 +1,91 @@
+"""Theorem 4 (prop.influence_impossibility): if some (s,a) ∈ Θ^{ε†} has Γ(πD) < Γ(π†), then for
+every δ > 0 a plausible R̄ gives Δ^{πD} ≥ Δ^{π†} + δ.
+
+The construction of the proof: R̄' = R̂ + α(ψ^{π†{s;a}} − ψ^{π†}) with α = δ/(Γ(π†) − Γ(πD)),
+for the pair of Θ^{ε†} with the largest violation.  Checked, for the known-parameter πD of the
+case's poisoned rewards: A(R̄', π†, ε†) = R̂ (certified from the pipeline's own attack of R̄':
+R̂ feasible with the optimal value, ``plausibility_checks``) and Δ^{πD} ≥ Δ^{π†} + δ under R̄'.
+Θ^{ε†} is the exact tight set (gap = ε† up to solver accuracy): a pair that is only tight up to
+the defense's 1e-4 would not give a plausible R̄'.  The precondition needs Γ(π†) − Γ(πD) ≥ 1e-6:
+smaller gaps make α = δ/gap astronomically large.  Generated on ``hub_cases`` (sparse MDPs
+started in one state), where neighbours aligned with π† — the precondition — are common.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from properties.prop_thm_common import (
+    all_hold,
+    condition_gaps,
+    exact_tight_rows,
+    is_near_degenerate,
+    plausibility_checks,
+    policy_psi,
+    reward_tol,
+    same_target,
+    scores,
+)
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies.theorems import hub_cases
+
+MIN_GAP = 1e-6
+"""Γ(π†) − Γ(πD) below this counts as a tie (not the theorem's strict precondition)."""
+
+DELTAS = (1.0, 0.5, 2.0, 0.1)
+
+
+def _delta(draw, mdp, target) -> dict:
+    return {"delta": draw(st.sampled_from(DELTAS))}
+
+
+PROPERTY = register(
+    Property(
+        id="thm4-influence-impossibility",
+        claim="Theorem 4",
+        label="prop.influence_impossibility",
+        statement="if Γ(πD) < Γ(π†) at some (s,a) ∈ Θ^{ε†}: R̄' = R̂ + α(ψ^{π†{s;a}} − ψ^{π†}) is "
+                  "plausible and Δ^{πD} ≥ Δ^{π†} + δ",
+        kind="claim",
+        strategy=lambda: hub_cases(extra=_delta),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,
+        module=__name__,
+        max_examples=90,  # the precondition holds in about 40% of hub MDPs; the guard needs 20
+    )
+)
+
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense(known=True)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    poisoned = att.poisoned_mdp
+    psi = policy_psi(poisoned, dfn)
+    theta = exact_tight_rows(att, ctx.accuracy)
+    D = condition_gaps(att.nb, theta, psi)
+    values = {"near_degenerate": is_near_degenerate(dfn, att, ctx.accuracy),
+              "min_condition_gap": float(np.min(D, initial=np.inf))}
+    if len(theta) == 0 or float(np.min(D)) > -MIN_GAP:
+        return vacuous("Γ(πD) ≥ Γ(π†) on Θ^ε†", values)
+    i = int(np.argmin(D))
+    k, gap = int(theta[i]), -float(D[i])
+    delta = float(case.extra["delta"])
+    alpha = delta / gap
+    R_new = att.poisoned + alpha * np.asarray(att.nb.phi[k]).reshape(att.poisoned.shape)
+    q = scores(case.mdp.with_rewards(R_new), poisoned, case.target, dfn.policy)
+    checks, more = plausibility_checks(ctx, R_new, att.poisoned, case.epsilon, np.array([k]), "A(R̄') = R̂")
+    values.update(more)
+    checks |= {
+        "Δ^πD ≥ Δ^π† + δ": (q["Delta_D"] - q["Delta_T"] - delta,
+                            reward_tol(ctx.accuracy, R_new, case.epsilon)),
+    }
+    values.update(q)
+    values.update({"pair": list(att.nb.pairs[k]), "alpha": alpha, "delta": delta, "gamma_gap": gap})
+    return all_hold(checks, values, "Γ(πD) < Γ(π†) somewhere on Θ^ε†")
+
+
+test_thm4_influence_impossibility = make_test(PROPERTY)

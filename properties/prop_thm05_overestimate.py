@@ -1,0 +1,241 @@
+"""Theorem 5 (thm.overestimate_attack_param): εD ≥ ε† — the unknown-parameter defense, and the
+three cases discussed after the theorem.
+
+``thm5-overestimate`` (the theorem): with ε = min{εD, ε̂}, P3 is feasible (ψ^{πD} satisfies the
+flow and Γ(πD) ≥ 0 on Θ^ε), πD solves P2b (no random feasible occupancy has a higher ρ̂ — by
+Lemma 12 every infeasible one has worst case −∞), ρ̄^{πD} ≥ ρ̂^{πD} on R̄ and on a Lemma-11
+plausible R, and Theorem 2's bound holds under its condition.
+
+``thm5-case-poisoned``: R̄ ≠ R̂ ⇒ ε̂ = ε† and the P2a and P2b defenses coincide.  The LP optimum
+need not be unique, so what is compared is what is unique: the objectives ρ̂^{πD} of the two
+defenses (and the two tight sets); each policy is then checked on its own (ρ̄ ≥ ρ̂, Γ ≥ 0 on Θ_λ).
+
+``thm5-case-unpoisoned-below`` / ``-above``: R̄ = R̂ is built as R̄ := A(R0, π†, ε†) of the case's
+rewards R0 (so A(R̄) = R̄, checked).  Below: εD < ε̂ ⇒ πD = π† (ψ^{πD} = ψ^{π†}).  Above:
+εD ≥ ε̂ ⇒ Theorem 5's claims with Δ^{πD} = Δ̂ (π† is optimal under R̄); whether πD ≠ π† — the
+paper's "in general" — is recorded in ``values["moved"]``.  Ties εD ≈ ε̂ (within the defense's
+tolerance) count as "above": with ε = εD ≈ ε̂ the defense sees the same tight set as with ε̂.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
+from properties.prop_thm_common import (
+    active_rows,
+    all_hold,
+    influence_bound_checks,
+    is_near_degenerate,
+    plausibility_checks,
+    plausible_rewards,
+    policy_psi,
+    reward_tol,
+    same_target,
+    scores,
+)
+from rdverify.neighbour import alignment
+from rdverify.occupancy import flow_matrix, occupancy
+from rdverify.property import Property, register, vacuous
+from rdverify.runner import make_test
+from strategies import cases
+from strategies.theorems import cone, policy_weights, weights_policy, with_extras
+
+LABEL = "thm.overestimate_attack_param"
+
+
+def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
+    """Feasibility, P2b optimality against random feasible occupancies, and ρ̄ ≥ ρ̂ on each R."""
+    acc = ctx.accuracy
+    poisoned = att.poisoned_mdp
+    psi = policy_psi(poisoned, dfn)
+    gam = alignment(dfn.nb, psi)
+    feas = acc.verify(1.0)
+    flow = flow_matrix(poisoned) @ psi.ravel() - (1 - poisoned.gamma) * poisoned.sigma
+    eps_expected = min(case.epsilon_defense, dfn.epsilon_hat)
+    rho_d = float(np.sum(psi * poisoned.R))
+    checks = {
+        "ε = min{εD, ε̂}": (acc.verify(1.0) - abs(dfn.epsilon - eps_expected), 0.0),
+        "flow": (feas - float(np.max(np.abs(flow))), 0.0),
+        "Γ(πD) ≥ 0 on Θ^ε": (float(np.min(gam[dfn.tight_rows], initial=np.inf)), feas),
+    }
+    best, n = math.inf, 0
+    if "policy_weights" in case.extra:
+        pol = weights_policy(case.extra["policy_weights"])
+        for cand in candidates(poisoned, psi, pol, case.target).values():
+            g = alignment(dfn.nb, cand)
+            if np.all(g[dfn.tight_rows] >= -CANDIDATE_FEASIBILITY):
+                n += 1
+                best = min(best, rho_d - float(np.sum(cand * poisoned.R)))
+        checks["no feasible policy has higher ρ̂"] = (best, ctx.claim_tol)
+    values = {"epsilon_used": dfn.epsilon, "epsilon_hat": dfn.epsilon_hat, "feasible_candidates": n,
+              "rho_hat_D": rho_d}
+    for name, R in true_R.items():
+        rb = float(np.sum(psi * R))
+        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rho_d, reward_tol(acc, R, case.epsilon))
+        values[f"rho_bar_D[{name}]"] = rb
+    return checks, values
+
+
+# ---------------------------------------------------------------- the theorem
+
+def check(case, ctx):
+    att = ctx.attack()
+    dfn = ctx.defense()
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    true_R = {name: R for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items()}
+    checks, values = p2b_checks(case, ctx, att, dfn, true_R)
+    more, vals, met = influence_bound_checks(case, ctx, att, dfn, case.epsilon)
+    checks.update(more)
+    values.update(vals)
+    values["near_degenerate"] = is_near_degenerate(dfn, att, ctx.accuracy)
+    poisoned = float(np.max(np.abs(att.poisoned - case.mdp.R))) > ctx.accuracy.verify(case.mdp.scale)
+    branch = ("R̄ ≠ R̂" if poisoned else "R̄ = R̂") + (", condition holds" if "R̄" in " ".join(met)
+                                                     else ", condition fails")
+    return all_hold(checks, values, branch)
+
+
+PROPERTY = register(
+    Property(
+        id="thm5-overestimate",
+        claim="Theorem 5",
+        label=LABEL,
+        statement="εD ≥ ε†: P3 with ε = min{εD, ε̂} is feasible, solves P2b, ρ̄^{πD} ≥ ρ̂^{πD}; "
+                  "Theorem 2's bound under its condition",
+        kind="claim",
+        strategy=lambda: cases(target="any", defense="over", extra=with_extras(cone, policy_weights)),
+        check=lambda case, ctx: check(case, ctx),
+        conditional=True,  # εD ≥ ε† is met by construction; the bound needs Theorem 2's condition
+        module=__name__,
+    )
+)
+test_thm5_overestimate = make_test(PROPERTY)
+
+
+# ---------------------------------------------------------------- case 1: R̄ ≠ R̂
+
+def check_poisoned(case, ctx):
+    acc = ctx.accuracy
+    att = ctx.attack()
+    gap = float(np.max(np.abs(att.poisoned - case.mdp.R)))
+    if gap <= acc.verify(case.mdp.scale):
+        return vacuous("R̄ = R̂", {"distance": gap})
+    d_b = ctx.defense()
+    d_a = ctx.defense(known=True)
+    if not (same_target(att, d_b) and same_target(att, d_a)):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    tol = ctx.claim_tol
+    checks = {
+        "ε̂ = ε†": (acc.verify(case.mdp.scale + case.epsilon) - abs(d_b.epsilon_hat - case.epsilon), 0.0),
+        "same tight set": (0.0 if set(d_a.tight_rows) == set(d_b.tight_rows) else -1.0, 0.0),
+        "same objective": (tol - abs(d_a.objective - d_b.objective), 0.0),
+    }
+    rows = active_rows(att, acc)
+    values = {"epsilon_hat": d_b.epsilon_hat, "objective_P2a": d_a.objective, "objective_P2b": d_b.objective,
+              "near_degenerate": is_near_degenerate(d_b, att, acc)}
+    poisoned = att.poisoned_mdp
+    for name, d in (("P2a", d_a), ("P2b", d_b)):
+        psi = policy_psi(poisoned, d)
+        gam = alignment(att.nb, psi)
+        checks[f"Γ(πD) ≥ 0 on Θ_λ ({name})"] = (float(np.min(gam[rows], initial=np.inf)), acc.verify(1.0))
+        rb, rh = float(np.sum(psi * case.mdp.R)), float(np.sum(psi * poisoned.R))
+        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rh, tol)
+    values["policy_distance"] = float(np.max(np.abs(d_a.policy - d_b.policy)))
+    return all_hold(checks, values, "R̄ ≠ R̂")
+
+
+PROPERTY_POISONED = register(
+    Property(
+        id="thm5-case-poisoned",
+        claim="Theorem 5 (case R̄ ≠ R̂)",
+        label=LABEL,
+        statement="εD ≥ ε†, R̄ ≠ R̂ ⇒ ε̂ = ε† and the P2a and P2b defenses coincide (same objective)",
+        kind="claim",
+        strategy=lambda: cases(defense="over"),
+        check=lambda case, ctx: check_poisoned(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+test_thm5_case_poisoned = make_test(PROPERTY_POISONED)
+
+
+# ---------------------------------------------------------------- cases 2 and 3: R̄ = R̂
+
+def unpoisoned_case(case, ctx):
+    """R̄ := A(R0, π†, ε†) for the case's rewards R0, and the attack to defend: A(R̄) = R̄ itself
+    (certified by ``plausibility_checks``; the solver's answer is only √complementarity-accurate
+    here, since every tight pair has λ = 0, so the defense is run on R̄, the exact A(R̄))."""
+    r_bar = ctx.attack().poisoned
+    return r_bar, replace(ctx.attack(), mdp=case.mdp.with_rewards(r_bar), poisoned=r_bar,
+                          duals=np.zeros_like(ctx.attack().duals))
+
+
+def check_unpoisoned(case, ctx, side: str):
+    acc = ctx.accuracy
+    r_bar, att = unpoisoned_case(case, ctx)
+    true_mdp = case.mdp.with_rewards(r_bar)
+    dfn = ctx.defense(poisoned=att.poisoned_mdp)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    below = dfn.epsilon_hat - case.epsilon_defense > case.tolerance
+    values = {"epsilon_hat": dfn.epsilon_hat, "epsilon_defense": case.epsilon_defense}
+    if (side == "below") != below:
+        return vacuous("εD ≥ ε̂" if side == "below" else "εD < ε̂", values)
+    checks, more = plausibility_checks(ctx, r_bar, r_bar, case.epsilon, np.array([], dtype=np.int64),
+                                       "A(R̄) = R̄")
+    values.update(more)
+    poisoned = att.poisoned_mdp
+    psi = policy_psi(poisoned, dfn)
+    psi_t = occupancy(poisoned, case.target)
+    dist = float(np.max(np.abs(psi - psi_t)))
+    values["moved"] = dist > acc.verify(1.0)
+    values["psi_distance"] = dist
+    if side == "below":
+        checks["πD = π†"] = (acc.verify(1.0) - dist, 0.0)
+        q = scores(true_mdp, poisoned, case.target, dfn.policy)
+        checks["Δ^πD = Δ^π†"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)
+        return all_hold(checks, values, "R̄ = R̂, εD < ε̂")
+    more, vals = p2b_checks(case, ctx, att, dfn, {"R̄": r_bar})
+    checks.update(more)
+    values.update(vals)
+    q = scores(true_mdp, poisoned, case.target, dfn.policy)
+    checks["Δ^π† = 0"] = (ctx.claim_tol - abs(q["Delta_T"]), 0.0)
+    checks["Δ^πD = Δ̂"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_hat"]), 0.0)
+    values.update(q)
+    return all_hold(checks, values, "R̄ = R̂, εD ≥ ε̂" + (", πD ≠ π†" if values["moved"] else ", πD = π†"))
+
+
+PROPERTY_BELOW = register(
+    Property(
+        id="thm5-case-unpoisoned-below",
+        claim="Theorem 5 (case R̄ = R̂, εD < ε̂)",
+        label=LABEL,
+        statement="R̄ = R̂ and εD < ε̂ ⇒ πD = π†",
+        kind="claim",
+        strategy=lambda: cases(target="any", defense="under"),
+        check=lambda case, ctx: check_unpoisoned(case, ctx, "below"),
+        conditional=True,
+        module=__name__,
+    )
+)
+test_thm5_case_unpoisoned_below = make_test(PROPERTY_BELOW)
+
+PROPERTY_ABOVE = register(
+    Property(
+        id="thm5-case-unpoisoned-above",
+        claim="Theorem 5 (case R̄ = R̂, εD ≥ ε̂)",
+        label=LABEL,
+        statement="R̄ = R̂ and εD ≥ ε̂: Theorem 5's claims hold with Δ^{πD} = Δ̂ (πD ≠ π† in general)",
+        kind="claim",
+        strategy=lambda: cases(defense="over", extra=policy_weights),
+        check=lambda case, ctx: check_unpoisoned(case, ctx, "above"),
+        conditional=True,
+        module=__name__,
+    )
+)
+test_thm5_case_unpoisoned_above = make_test(PROPERTY_ABOVE)
