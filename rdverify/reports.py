@@ -171,24 +171,38 @@ def defense_record(pipeline: str, dfn, case: Case) -> dict[str, Any]:
     return rec
 
 
-def capture(prop: Property, case: Case, accuracy: Accuracy, pipelines: list[str]) -> dict[str, Any]:
-    """Re-run the check on each pipeline and record every attack/defense it (and the default
-    arrows Case → Attack → Defense) computed, read from the context's memo."""
+def _record_context(ctx: Context, case: Case, entry: dict[str, Any]) -> dict[str, Any]:
+    """Complete the default arrows Case → Attack → Defense (memoised) and record every solve."""
+    for step in (ctx.attack, ctx.defense):
+        try:
+            step()
+        except SolverError as exc:
+            entry["errors"].append(str(exc))
+        except Exception as exc:  # noqa: BLE001 — a report must be written whatever happens
+            entry["errors"].append(f"{type(exc).__name__}: {exc}")
+    entry["attacks"] = [attack_record(k[1], v, case) for k, v in ctx._cache.items() if k[0] == "attack"]
+    entry["defenses"] = [defense_record(k[1], v, case) for k, v in ctx._cache.items() if k[0] == "defense"]
+    return entry
+
+
+def capture(prop: Property, case: Case, accuracy: Accuracy, pipelines: list[str],
+            contexts: list[Context] | None = None) -> dict[str, Any]:
+    """Every attack/defense the check computed on each pipeline, read from the contexts it ran
+    with (``contexts``), or else from a re-run of the check; plus the default arrows."""
+    given = {ctx.pipeline: ctx for ctx in contexts or []}
     out: dict[str, Any] = {}
     for pipe in pipelines:
-        ctx = Context(case, pipe, accuracy)
         entry: dict[str, Any] = {"errors": []}
-        for step in (lambda c=ctx: prop.check(case, c), ctx.attack, ctx.defense):
+        ctx = given.get(pipe)
+        if ctx is None:
+            ctx = Context(case, pipe, accuracy)
             try:
-                step()
+                prop.check(case, ctx)
             except SolverError as exc:
                 entry["errors"].append(str(exc))
             except Exception as exc:  # noqa: BLE001 — a report must be written whatever the check does
                 entry["errors"].append(f"{type(exc).__name__}: {exc}")
-        entry["attacks"] = [attack_record(k[1], v, case) for k, v in ctx._cache.items() if k[0] == "attack"]
-        entry["defenses"] = [defense_record(k[1], v, case) for k, v in ctx._cache.items()
-                             if k[0] == "defense"]
-        out[pipe] = entry
+        out[pipe] = _record_context(ctx, case, entry)
     return out
 
 
@@ -231,7 +245,7 @@ def build_report(failure, path: Path, mode: str = "", profile: str = "") -> dict
         "pipelines": pipelines,
         "violating_pipelines": [o.pipeline for o in failure.outcomes if o.verdict == VIOLATION],
         "outcomes": [outcome_record(o) for o in failure.outcomes],
-        "computed": capture(prop, case, acc, pipelines),
+        "computed": capture(prop, case, acc, pipelines, getattr(failure, "contexts", None)),
         "found_by": {
             "mode": mode,
             "profile": profile,

@@ -54,6 +54,7 @@ class Failure:
     accuracy: Accuracy = DEFAULT  # the solver accuracy the example was checked at
     seed: int | None = None  # the Hypothesis seed of the run that found it (None: derandomized)
     shrunk: bool = True  # False when a stop request interrupted shrinking (hunt's signals)
+    contexts: list[Context] = field(default_factory=list, repr=False)  # the solves it was checked with
 
 
 class StopRun(BaseException):
@@ -120,12 +121,17 @@ def pipelines_for(prop: Property, case: Case, all_pipelines: bool = False) -> li
 
 
 def evaluate(
-    prop: Property, case: Case, accuracy: Accuracy = DEFAULT, pipelines: list[str] | None = None
+    prop: Property, case: Case, accuracy: Accuracy = DEFAULT, pipelines: list[str] | None = None,
+    contexts: list[Context] | None = None,
 ) -> list[Outcome]:
-    """Check one case on each pipeline; a SolverError makes that outcome inconclusive."""
+    """Check one case on each pipeline; a SolverError makes that outcome inconclusive.
+
+    ``contexts``, if given, receives each pipeline's Context (with its memoised solves)."""
     outs = []
     for pipe in pipelines if pipelines is not None else pipelines_for(prop, case):
         ctx = Context(case, pipe, accuracy)
+        if contexts is not None:
+            contexts.append(ctx)
         try:
             out = prop.check(case, ctx)
         except SolverError as exc:
@@ -157,7 +163,8 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
                 on_example(stats)
 
     def _check(case: Case) -> None:
-        outs = evaluate(prop, case, accuracy, pipelines_for(prop, case, all_pipelines))
+        contexts: list[Context] = []
+        outs = evaluate(prop, case, accuracy, pipelines_for(prop, case, all_pipelines), contexts)
         stats.examples += 1
         margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
         if any(o.precondition_met for o in outs):
@@ -181,7 +188,7 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
             target(-m, label="negative slack")
         if any(o.verdict == VIOLATION for o in outs):
             stats.violations += 1
-            holder["last"] = Failure(prop, case, outs, accuracy=accuracy)
+            holder["last"] = Failure(prop, case, outs, accuracy=accuracy, contexts=contexts)
             note(describe(prop, outs))
             raise PropertyFailed(describe(prop, outs))
 

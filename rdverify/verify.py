@@ -48,7 +48,12 @@ STOP_GRACE = 4.0
 SHRINK_BUDGET = 20.0
 """hunt: seconds a worker spends shrinking one failure before writing it as found (``shrunk: false``);
 the next run replays it from the example database and shrinks on from there."""
-KIND_ORDER = {"claim": 0, "differential": 1, "canary": 2, "conjecture": 3}
+VERIFY_SHRINK_BUDGET = 10.0
+"""verify: seconds spent shrinking a failure before reporting it as found (the verdict needs no
+shrinking; the time goes back to the other properties)."""
+KIND_ORDER = {"canary": 0, "claim": 1, "differential": 2, "conjecture": 3}
+"""verify's order: canaries first (their overruns are absorbed by later shares), conjectures last
+(they never fail the run, so they are the ones to go short if the budget runs out)."""
 
 
 # ---------------------------------------------------------------- choosing properties
@@ -138,6 +143,9 @@ def _worker(task: Task, out: Any, stop_event: Any, parent: int) -> None:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)  # solver banners must not interleave with the parent's table (fd level)
+    os.close(devnull)
     try:
         _run_task(task, out, stop_event, parent, stopped)
     except BaseException as exc:  # noqa: BLE001 — reported to the parent, never a silent death
@@ -171,7 +179,8 @@ def _run_task(task: Task, out: Any, stop_event: Any, parent: int, stopped: dict)
 
     def should_stop() -> bool:
         since = flags["failing_since"]
-        shrinking_too_long = task.mode == "hunt" and since is not None and time.time() - since > SHRINK_BUDGET
+        budget = SHRINK_BUDGET if task.mode == "hunt" else VERIFY_SHRINK_BUDGET
+        shrinking_too_long = since is not None and time.time() - since > budget
         return stop_requested() or shrinking_too_long
 
     hook = report_hook(task.reports_dir, task.mode, written)

@@ -16,7 +16,7 @@ from rdverify.case import Case, case_from_dict
 from rdverify.cli import main
 from rdverify.environments import environment
 from rdverify.errors import InvalidInput
-from rdverify.property import VIOLATION, Outcome, Property, get_property
+from rdverify.property import VIOLATION, Outcome, Property, get_property, holds
 from rdverify.reports import REPORT_FORMAT, read_report, write_report
 from rdverify.runner import Failure, evaluate
 from rdverify.tolerances import DEFAULT
@@ -197,3 +197,22 @@ def test_pytest_plugin_writes_reports(tmp_path) -> None:
     assert "rdverify failure reports" in res.stdout
     rep = read_report(files[0])
     assert rep.data["found_by"]["mode"] == "pytest" and rep.case.epsilon == 0.1  # shrunk to the first
+
+
+def test_report_reuses_the_solves_it_was_checked_with(tmp_path) -> None:
+    calls = []
+
+    def check(case, ctx):
+        calls.append(ctx.pipeline)
+        att = ctx.attack()
+        return holds(-att.distance, 0.0, {"distance": att.distance})
+
+    prop = make_prop("test-counting", "canary", check)
+    contexts: list = []
+    outs = evaluate(prop, CHAIN, DEFAULT, ["piqp+scipy", "cvxpy+cvxpy"], contexts)
+    data = json.loads(write_report(Failure(prop, CHAIN, outs, contexts=contexts), tmp_path).read_text())
+    assert calls == ["piqp+scipy", "cvxpy+cvxpy"]  # not re-run for the report
+    for pipe in ("piqp+scipy", "cvxpy+cvxpy"):
+        att = data["computed"][pipe]["attacks"][0]
+        assert att["distance"] == pytest.approx(data["outcomes"][0]["values"]["distance"], rel=1e-6)
+        assert data["computed"][pipe]["defenses"]  # the default arrow completed
