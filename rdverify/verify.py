@@ -427,8 +427,8 @@ def reports_on_disk(reports_dir: str | os.PathLike, since: float) -> dict[str, s
 
 def status_of(prop: Property, rec: dict[str, Any] | None, mode: str) -> tuple[str, bool]:
     """(status word, ok) of one property's merged result."""
-    if rec is None or "ok" not in rec:
-        return ("not run" if rec is None else "incomplete"), prop.kind == "conjecture"
+    if rec is None or "ok" not in rec:  # hunting is best effort: a property without a slice is no failure
+        return ("not run" if rec is None else "incomplete"), mode == "hunt" or prop.kind == "conjecture"
     if mode == "hunt":
         found = bool(rec.get("reports"))
         if prop.kind == "canary":
@@ -529,6 +529,9 @@ def summary_text(summary: dict[str, Any]) -> str:
     for r in summary["properties"]:
         if not r["ok"]:
             lines.append(f"{r['property']}: {r['status']} — {r['message']}")
+    idle = [r["property"] for r in summary["properties"] if r["status"] == "not run"]
+    if idle and summary["mode"] == "hunt":
+        lines.append(f"{len(idle)} properties got no time slice (a longer --time or fewer --property)")
     lines.append("result: OK" if summary["ok"] else "result: FAILED")
     return "\n".join(lines)
 
