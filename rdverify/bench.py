@@ -5,8 +5,8 @@ then ``repeat`` timed runs; the row reports the medians, the child's peak reside
 (which includes the interpreter and imported libraries, ~150 MB) and the ratio of
 attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child that
 exceeds the per-row limit is killed and the row is skipped with a note; a size whose
-predicted time (from the previous size, growing like S^3.3) exceeds the limit is skipped
-without running.
+predicted time (from the previous size, growing like S^3.3, S^1.5 for ``sparse``) exceeds
+the limit four times over is skipped without running.
 
 ``throughput`` measures the property pipeline itself: random small instances (S ≤ 8,
 A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min).
@@ -29,6 +29,8 @@ DEFAULT_SIZES = (4, 10, 20, 50, 100)
 DEFAULT_PIPELINES = ("piqp+scipy", "cvxpy+cvxpy", "active-set", "sparse", "reference")
 BASELINE = "cvxpy+cvxpy"
 GROWTH_EXPONENT = 3.3  # the measured growth of the straightforward implementation
+GROWTH_BY_PIPELINE = {"sparse": 1.5, "active-set": 3.0}
+HOPELESS = 4.0  # skip without running only if the prediction exceeds the limit this many times
 DENSE_MAX_STATES = 2000  # dense pipelines need S·A·S floats for P alone
 
 
@@ -153,8 +155,8 @@ def run_bench(
                 note = "skipped: a smaller size already exceeded the per-row limit"
             elif p in last:
                 s0, t0 = last[p]
-                predicted = t0 * (size / s0) ** GROWTH_EXPONENT
-                if predicted > time_limit:
+                predicted = t0 * (size / s0) ** GROWTH_BY_PIPELINE.get(p, GROWTH_EXPONENT)
+                if predicted > HOPELESS * time_limit:
                     note = (f"skipped: predicted {predicted:.0f} s per run (from {t0:.2f} s at S = {s0}) "
                             f"exceeds the per-row limit {time_limit:g} s")
             if note is None and env == "sparse-grid" and p != "sparse" and size > DENSE_MAX_STATES:
