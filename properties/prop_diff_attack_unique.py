@@ -1,12 +1,12 @@
 """Differential, Remark rem.unique.attack (with Lemma 7): every attack backend gives the same R̂.
 
-P1'' has a strongly convex objective, so its solution is unique: each checked pipeline's
-R̂ must match the primary pipeline's.  Always asserted: every R̂ is feasible and attains the
-same optimal value ½‖R̂ − R̄‖² to solver accuracy.  The distance ‖R̂_p − R̂_primary‖∞ is asserted
-to the claim tolerance when the problem is strictly complementary (no near-tight pair with a
-zero multiplier, i.e. the tolerance-based and the certified tight sets agree); otherwise an
-interior-point answer is only accurate to √(complementarity) (see prop_lemma01_tightset), so
-it is reported and the example is counted as near-degenerate.
+P1'' has a strongly convex objective, so its solution is unique: each checked pipeline's R̂ must
+match the primary pipeline's.  Always asserted: each R̂ is feasible and certified optimal by the
+*other* backend's multipliers (duality gap, prop_lemma01_tightset.attack_returns).  The distance
+‖R̂_p − R̂_primary‖∞ is asserted to the claim tolerance when the problem is strictly complementary
+(no near-tight pair with a zero multiplier: the tolerance-based and certified tight sets agree);
+otherwise an interior-point answer is only accurate to √(complementarity), so it is reported and
+the example counted as near-degenerate.
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ def check(case, ctx):
         other = ctx.attack(pipeline=pipe)
         # each answer certifies the other: same optimal value, both feasible
         for a, b, tag in ((base, other, f"{PRIMARY} vs {pipe}"), (other, base, f"{pipe} vs {PRIMARY}")):
-            s, v = attack_returns(case.mdp.R, a.poisoned, b.poisoned, base.nb, case.epsilon, ctx.accuracy,
-                                  strict=not degenerate)
+            s, v = attack_returns(case.mdp.R, a.poisoned, b, base.nb, case.epsilon, ctx.accuracy,
+                                  distance=not degenerate)
             slacks.update({f"{k} ({tag})": x for k, x in s.items()})
         values[f"max_abs_difference_{pipe}"] = float(np.max(np.abs(other.poisoned - base.poisoned)))
-        values[f"tolerance_{pipe}"] = v["tolerance"]
+        values[f"tolerance_{pipe}"] = v["distance_tolerance"]
     worst = min(slacks, key=lambda k: slacks[k])
     values["tightest"] = worst
     branch = "near-degenerate: value only" if degenerate else "strictly complementary: R̂ equal"

@@ -2,8 +2,10 @@
 
     R̂ = A(R, π†, ε†)  ⇔  R = R̂ + Σ_{(s,a)∈Θ^{ε†}} α_{s,a}(ψ^{π†{s;a}} − ψ^{π†})  for some α ≥ 0.
 
-(⇐) build R from the attack's R̂ and generated α ≥ 0 on the tight set the attack certifies
-(complementary slackness: λ > 0), attack R, get R̂ back.
+(⇐) build R from the attack's R̂ and generated α > 0 on the tight set the attack certifies
+(complementary slackness: λ > 0 and gap = ε), attack R, get R̂ back to solver precision: R̂ is
+feasible and optimal for A(R), certified by the duality gap with the backend's multipliers
+(attack_returns; the distance to the backend's primal answer is reported).
 (⇒) R̄ − R̂ lies in the cone spanned by the tight rows of Φ — Θ as the defense computes it from
 R̂ alone (tolerance-based) — by non-negative least squares, and the cone coefficients are the
 attack's duals where those rows are linearly independent (else: on the certified rows if those
@@ -27,27 +29,38 @@ from strategies.plausible import (
 )
 
 
-def attack_returns(R: np.ndarray, expected: np.ndarray, got: np.ndarray, nb, epsilon: float,
-                   accuracy, strict: bool) -> tuple[dict[str, float], dict]:
-    """Slacks certifying A(R, π†, ε) = ``expected`` from the solver's answer ``got``.
+def dual_value(R: np.ndarray, phi: np.ndarray, duals: np.ndarray, epsilon: float) -> float:
+    """g(λ) = min_x ½‖x − R‖² + λᵀ(Φx + ε·1) = −½‖Φᵀλ‖² + λᵀ(ΦR + ε·1): a lower bound on the
+    optimal value of A(R, π†, ε) for every λ ≥ 0 (weak duality, Lemma 7)."""
+    v = phi.T @ duals
+    return -0.5 * float(v @ v) + float(duals @ (phi @ R.ravel() + epsilon))
 
-    Always: ``expected`` is feasible for P1'' and attains the optimal value ½‖· − R‖² to solver
-    accuracy (strong convexity then makes it *the* minimiser, rem.unique.attack).  When the
-    problem is strictly complementary (``strict``: every near-tight pair carries a positive
-    multiplier) also ‖got − expected‖∞ ≤ claim tolerance.  Without strict complementarity an
-    interior-point solver's primal point is only accurate to √(complementarity) (e.g. attacking
-    R̂ itself, where every tight pair has λ = 0), so the distance is reported, not asserted.
+
+def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float, accuracy,
+                   distance: bool = False) -> tuple[dict[str, float], dict]:
+    """Slacks certifying A(R, π†, ε) = ``expected`` from a backend's answer ``got`` (an Attack).
+
+    ``expected`` must be feasible for P1'' and optimal to solver accuracy, certified by weak
+    duality with the backend's multipliers: ½‖expected − R‖² − g(λ) ≤ claim(1 + ½‖expected − R‖²).
+    Strong convexity then bounds ‖expected − A(R)‖₂ ≤ √(2·gap) (reported).  This does not depend
+    on the accuracy of the backend's primal point, which is only √(complementarity) where strict
+    complementarity fails (e.g. attacking R̂ itself) and can be loose on badly scaled instances.
+    With ``distance`` (differential checks, strictly complementary problems) also
+    ‖got − expected‖∞ ≤ the claim tolerance.
     """
     scale = 1.0 + float(np.max(np.abs(R))) + epsilon
-    tol = accuracy.claim(scale)
-    infeasible = float(np.max(np.asarray(nb.phi) @ expected.ravel() + epsilon, initial=0.0))
-    gap = 0.5 * float(np.sum((expected - R) ** 2) - np.sum((got - R) ** 2))
-    dist = float(np.max(np.abs(got - expected)))
-    slacks = {"feasibility": accuracy.verify(scale) - infeasible, "objective": tol * scale - gap}
-    if strict:
-        slacks["distance"] = tol - dist
-    values = {"max_abs_attack_R_minus_R_hat": dist, "objective_excess": gap, "infeasibility": infeasible,
-              "tolerance": tol, "objective_tolerance": tol * scale, "strictly_complementary": strict}
+    phi = np.asarray(nb.phi)
+    infeasible = float(np.max(phi @ expected.ravel() + epsilon, initial=0.0))
+    value = 0.5 * float(np.sum((expected - R) ** 2))
+    gap = value - dual_value(R, phi, got.duals, epsilon)
+    gap_tol = accuracy.claim(1.0 + value)
+    dist = float(np.max(np.abs(got.poisoned - expected)))
+    slacks = {"feasibility": accuracy.verify(scale) - infeasible, "duality gap": gap_tol - gap}
+    if distance:
+        slacks["distance"] = accuracy.claim(scale) - dist
+    values = {"max_abs_attack_R_minus_R_hat": dist, "duality_gap": gap, "duality_gap_tolerance": gap_tol,
+              "certified_distance_bound": float(np.sqrt(2.0 * max(gap, 0.0))), "infeasibility": infeasible,
+              "distance_tolerance": accuracy.claim(scale)}
     return slacks, values
 
 
@@ -61,7 +74,7 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
     back = ctx.attack(rewards=R, epsilon=epsilon)
     near = tolerance_tight_rows(att, epsilon, case.tolerance)
     strict = bool(np.all(alpha[near] > 0))
-    slacks, values = attack_returns(R, att.poisoned, back.poisoned, att.nb, epsilon, ctx.accuracy, strict)
+    slacks, values = attack_returns(R, att.poisoned, back, att.nb, epsilon, ctx.accuracy)
     moved = float(np.max(np.abs(R - att.poisoned)))
     if rows.size == 0:
         where = "Θ empty (R = R̂)"
@@ -76,6 +89,7 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
         "epsilon": epsilon,
         "max_abs_R_minus_R_hat": moved,
         "tightest": worst,
+        "strictly_complementary": strict,
         "near_degenerate": set(near.tolist()) != set(rows.tolist()),
     })
     return holds(slacks[worst], 0.0, values, f"{branch}{where}{'' if strict else ' (degenerate)'}")

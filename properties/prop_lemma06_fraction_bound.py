@@ -6,7 +6,9 @@ Checked in the multiplied-out form ‖μ^π − μ^{π†}‖∞ · μ_min ≤ �
 action-independent MDPs, where both sides vanish), with β^μ from Φ's neighbour occupancies
 (rdverify.influence.beta_mu) and μ_min an exact minimisation (one MDP solve per state,
 rdverify.influence.mu_min).  CLAIMS.md asks for deterministic π; the paper states it for all
-policies, so stochastic ones and πD are checked too (branch names the kind).
+policies, so stochastic ones and πD are checked too (branch names the kind).  On MDPs with
+A^S ≤ 256 the exact μ_min is also compared with enumeration of the deterministic policies
+(min_π μ^π(s) is an MDP objective, attained by a deterministic policy).
 """
 
 from __future__ import annotations
@@ -16,11 +18,12 @@ import numpy as np
 from rdverify.influence import beta_mu, mu_min
 from rdverify.neighbour import neighbours
 from rdverify.occupancy import state_occupancy
+from rdverify.policy import all_deterministic
 from rdverify.property import Property, holds, register
 from rdverify.runner import make_test
 from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
 from strategies.cases import cases
-from strategies.plausible import decode_policy, policy_extras
+from strategies.plausible import MAX_POLICIES, decode_policy, policy_extras
 
 
 def check(case, ctx):
@@ -34,7 +37,15 @@ def check(case, ctx):
     values = {"mu_difference": diff, "beta_mu": beta, "mu_min": m, "bound": beta / m,
               "policy_kind": spec["kind"]}
     kind = "deterministic" if spec["kind"] not in ("stochastic", "defense") else "stochastic"
-    return holds(beta - m * diff, tol, values, f"{kind} π ({spec['kind']})")
+    slacks = {"bound": beta - m * diff + tol}
+    if mdp.n_actions ** mdp.n_states <= MAX_POLICIES:  # μ_min is exact: compare with enumeration
+        brute = min(float(np.min(state_occupancy(mdp, p))) for p in all_deterministic(mdp.n_states,
+                                                                                       mdp.n_actions))
+        slacks["μ_min = min over deterministic policies"] = tol - abs(brute - m)
+        values["mu_min_enumerated"] = brute
+    worst = min(slacks, key=lambda k: slacks[k])
+    values["tightest"] = worst
+    return holds(slacks[worst], 0.0, values, f"{kind} π ({spec['kind']})")
 
 
 PROPERTY = register(

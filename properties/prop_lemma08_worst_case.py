@@ -51,20 +51,21 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
                     "near_degenerate": set(near.tolist()) != set(rows.tolist())}
     slacks: dict[str, float] = {}
 
-    def plausible(R: np.ndarray, strict: bool, tag: str) -> None:
+    def plausible(R: np.ndarray, tag: str) -> None:
         back = ctx.attack(rewards=R, epsilon=epsilon)
-        s, v = attack_returns(R, R_hat, back.poisoned, nb, epsilon, ctx.accuracy, strict)
+        s, v = attack_returns(R, R_hat, back, nb, epsilon, ctx.accuracy)
         slacks.update({f"A(R) = R̂, {k} ({tag})": x for k, x in s.items()})
+        values[f"duality_gap ({tag})"] = v["duality_gap"]
         values[f"max_abs_attack_minus_R_hat ({tag})"] = v["max_abs_attack_R_minus_R_hat"]
 
     if rows.size == 0 or float(np.min(G)) >= -LINEAR_ALGEBRA_TOLERANCE:
         branch = "Γ(π) ≥ 0 on Θ: min = ρ̂^π"
         tol = ctx.claim_tol
-        plausible(R_hat, False, "R = R̂ attains the min")
+        plausible(R_hat, "R = R̂ attains the min")
         alpha = np.zeros(len(nb.pairs))
         alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
         R = cone_rewards(R_hat, nb, rows, alpha)
-        plausible(R, bool(np.all(alpha[near] > 0)), "cone R")
+        plausible(R, "cone R")
         rho_cone = float(np.sum(psi * R))
         slacks["ρ^π(cone R) ≥ ρ̂^π"] = rho_cone - rho_hat + tol
         values["rho_pi_cone"] = rho_cone
@@ -76,11 +77,10 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
         branch = "some Γ(π) < 0 on Θ: unbounded"
         j = int(np.argmin(G))
         k, gamma_k = int(rows[j]), float(G[j])
-        strict = set(near.tolist()) == {k}
         values.update({"ray_pair": list(nb.pairs[k]), "ray_alignment": gamma_k})
         for t in RAY_STEPS:
             R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
-            plausible(R_t, strict, f"t = {t:g}")
+            plausible(R_t, f"t = {t:g}")
             drop = float(np.sum(psi * R_t)) - rho_hat
             tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
             slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k (t = {t:g})"] = tol_t - abs(drop - t * gamma_k)

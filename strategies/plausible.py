@@ -36,7 +36,7 @@ from rdverify.occupancy import optimal_policy
 from rdverify.policy import neighbour
 from rdverify.profiles import size_limits
 from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
-from strategies.cases import alphas, cases, suboptimal_targets, targets
+from strategies.cases import cases, suboptimal_targets, targets
 from strategies.mdps import TRANSITIONS, mdps
 from strategies.params import (
     defense_factors,
@@ -57,25 +57,37 @@ def n_neighbours(mdp: MDP) -> int:
     return mdp.n_states * (mdp.n_actions - 1)
 
 
+def positive_alphas(k: int) -> st.SearchStrategy[list[float]]:
+    """Cone coefficients α > 0 on a grid of quarters in [0.25, 2] (shrinking toward 0.25).
+
+    Strictly positive, so that the attack of the cone reward is strictly complementary on the
+    certified tight set; α = 0 (R = R̂, the degenerate end) is checked separately (Lemma 8)."""
+    return st.lists(st.integers(1, 8).map(lambda x: x / 4.0), min_size=k, max_size=k)
+
+
 def alpha_extra(draw, mdp: MDP, target: np.ndarray) -> dict:
-    """``extra["alpha"]``: one cone coefficient α ≥ 0 per neighbour (quarters in [0, 2])."""
-    return {"alpha": draw(alphas(n_neighbours(mdp)))}
+    """``extra["alpha"]``: one cone coefficient α > 0 per neighbour, aligned with Φ's rows."""
+    return {"alpha": draw(positive_alphas(n_neighbours(mdp)))}
 
 
 def certified_tight_rows(att: Attack, epsilon: float | None = None,
                          accuracy: Accuracy = DEFAULT) -> np.ndarray:
     """Θ^ε as the attack certifies it (rows of Φ).
 
-    For ε = ε† (the attack's own parameter): the pairs with λ_k > solver accuracy
-    (complementary slackness; Attack.active_pairs).  For another ε (Lemma 11 with
-    ε = min{εD, ε̂} ≠ ε†, where the attack of R̄ has no dual for that ε): the pairs whose
-    poisoned gap ρ̂^{π†} − ρ̂^{π†{s;a}} equals ε to solver accuracy.
+    For ε = ε† (the attack's own parameter): complementary slackness both ways — the pairs with
+    λ_k > solver accuracy (Attack.active_pairs) whose poisoned gap ρ̂^{π†} − ρ̂^{π†{s;a}} is ε to
+    solver accuracy.  (A backend's dual on a clearly inactive pair can exceed solver accuracy while
+    λ·slack passes verification — seen with slack 0.01, λ = 5e-6 — so λ alone does not decide.)
+    For another ε (Lemma 11 with ε = min{εD, ε̂} ≠ ε†, where the attack of R̄ has no dual for
+    that ε): the pairs whose gap equals ε to solver accuracy.
     """
     tol = accuracy.verify(att.mdp.scale + att.epsilon)
-    if epsilon is None or abs(epsilon - att.epsilon) <= tol:
-        return np.flatnonzero(att.duals > tol).astype(np.int64)
     gaps = score_gaps(att.nb, att.poisoned)
-    return np.flatnonzero(np.abs(gaps - epsilon) <= tol).astype(np.int64)
+    eps = att.epsilon if epsilon is None else epsilon
+    tight = np.abs(gaps - eps) <= tol
+    if abs(eps - att.epsilon) <= tol:
+        tight &= att.duals > tol
+    return np.flatnonzero(tight).astype(np.int64)
 
 
 def tolerance_tight_rows(att: Attack, epsilon: float, tolerance: float = TIGHT_SET_TOLERANCE) -> np.ndarray:
@@ -257,7 +269,7 @@ def decode_policy(spec: dict, mdp: MDP, target: np.ndarray,
 
 
 __all__ = [
-    "ConeFit", "MAX_POLICIES", "POLICY_KINDS", "alpha_extra", "certified_tight_rows",
+    "ConeFit", "MAX_POLICIES", "POLICY_KINDS", "alpha_extra", "positive_alphas", "certified_tight_rows",
     "cone_coefficients", "cone_rewards", "decode_policy", "near_degenerate", "n_neighbours",
     "optimal_target_cases", "plausible_cases", "policy_extra", "policy_extras", "small_cases",
     "small_mdps", "tolerance_tight_rows",
