@@ -70,7 +70,8 @@ def bench_instance(env: str, size: int, pipeline: str):
         return m.to_dense(), eps
     if env in ENVIRONMENTS:
         return ENVIRONMENTS[env](), PAPER_EPSILON.get(env, 0.1)
-    raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {', '.join(ENVIRONMENTS)})")
+    names = ", ".join(ENVIRONMENTS)
+    raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {names})")
 
 
 def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
@@ -187,7 +188,8 @@ def growth(rows: list[Row]) -> dict[str, dict]:
     """Fitted exponent b of total time ∝ S^b per pipeline (least squares in log–log, S ≥ 10)."""
     out = {}
     for p in sorted({r.pipeline for r in rows}):
-        pts = [(r.n_states, r.total_s) for r in rows if r.pipeline == p and r.n_states >= 10 and r.total_s > 0]
+        pts = [(r.n_states, r.total_s) for r in rows
+               if r.pipeline == p and r.n_states >= 10 and r.total_s > 0]
         if len(pts) < 2:
             continue
         x = np.log([s for s, _ in pts])

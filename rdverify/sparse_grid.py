@@ -44,7 +44,7 @@ def sparse_grid(n_states: int = 100, seed: int = 0, gamma: float = GAMMA) -> Spa
     for dr, dc in MOVES.values():
         rr, cc = r_of + dr, c_of + dc
         inside = (rr >= 0) & (rr < n) & (cc >= 0) & (cc < n)
-        nbrs.append((np.where(inside, rr * n + cc, -1)))
+        nbrs.append(np.where(inside, rr * n + cc, -1))
     nbrs = np.stack(nbrs, axis=1)  # (S, 4), −1 outside
     count = (nbrs >= 0).sum(axis=1)
     for a in range(A):

@@ -24,7 +24,8 @@ def random_mdp(seed: int) -> tuple[MDP, float]:
 
 
 def cases():
-    out = [(name, ENVIRONMENTS[name](), PAPER_EPSILON[name]) for name in ("navigation", "gridworld", "bandit")]
+    paper = ("navigation", "gridworld", "bandit")
+    out = [(name, ENVIRONMENTS[name](), PAPER_EPSILON[name]) for name in paper]
     out += [(f"chain-{S}", chain(S), 0.1) for S in (4, 10, 20)]
     out += [(f"random-{i}", *random_mdp(i)) for i in range(8)]
     return out

@@ -7,12 +7,12 @@ import pytest
 
 from rdverify.environments import ENVIRONMENTS, chain, environment
 from rdverify.neighbour import neighbours, score_gaps
+from rdverify.occupancy import optimal_policy
 from rdverify.pipelines import run_attack, run_defense
 from rdverify.sparse import SparseMDP, sparse_neighbours, sparse_optimal_policy
 from rdverify.sparse_grid import default_epsilon, grid_side, sparse_grid
-from rdverify.occupancy import optimal_policy
 
-ENVS = [chain(4), chain(12), ENVIRONMENTS["navigation"](), ENVIRONMENTS["gridworld"](), ENVIRONMENTS["bandit"]()]
+ENVS = [chain(4), chain(12)] + [ENVIRONMENTS[n]() for n in ("navigation", "gridworld", "bandit")]
 
 
 @pytest.mark.parametrize("method", ["selected", "blocks"])

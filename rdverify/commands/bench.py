@@ -13,8 +13,10 @@ from rdverify.errors import InvalidInput
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmark the attack/defense pipelines (medians, memory, ratios)")
-    p.add_argument("--env", default="chain", help="chain (default), sparse-grid, navigation, gridworld, bandit")
-    p.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)), help="state counts, e.g. 4,10,20,50,100")
+    p.add_argument("--env", default="chain",
+                   help="chain (default), sparse-grid, navigation, gridworld, bandit")
+    p.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)),
+                   help="state counts, e.g. 4,10,20,50,100")
     p.add_argument("--pipelines", default=",".join(DEFAULT_PIPELINES), help="comma-separated pipeline names")
     p.add_argument("--repeat", type=int, default=3, help="timed runs per row after one warm-up (median)")
     p.add_argument("--time-limit", default="120", help="per-run limit in seconds; slower rows are skipped")
