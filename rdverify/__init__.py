@@ -3,10 +3,26 @@
 The data flow (DESIGN.md): Case -> attack -> Attack -> defend -> Defense -> bounds -> property.
 """
 
-from rdverify.attack import Attack, attack
-from rdverify.defense import Defense, defend
-from rdverify.errors import InvalidInput, RdverifyError, SolverError
-from rdverify.mdp import MDP
+import os as _os
+
+from threadpoolctl import threadpool_limits as _threadpool_limits
+
+BLAS_THREADS_ENV = "RDVERIFY_BLAS_THREADS"
+"""BLAS threads rdverify uses (default 1; 'auto' leaves the BLAS library's own default).
+
+Every rdverify workload is a stream of small or medium dense/sparse solves, where
+multi-threaded OpenBLAS costs more in synchronisation than it gains: measured on this
+2-core machine, `rdverify bench --sizes 100 --repeat 5` takes 0.016 s (active-set) and
+0.071 s (piqp+scipy) per chain-100 attack+defense with the default threads, 0.0064 s and
+0.036 s with one (the cvxpy+cvxpy baseline is unaffected, ~0.15-0.20 s)."""
+
+if _os.environ.get(BLAS_THREADS_ENV, "1") != "auto":
+    _threadpool_limits(int(_os.environ.get(BLAS_THREADS_ENV, "1")), user_api="blas")
+
+from rdverify.attack import Attack, attack  # noqa: E402
+from rdverify.defense import Defense, defend  # noqa: E402
+from rdverify.errors import InvalidInput, RdverifyError, SolverError  # noqa: E402
+from rdverify.mdp import MDP  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -441,6 +441,55 @@ def _qp_residuals(Pq, q, C, G, h, x, nu, z) -> dict[str, float]:
     }
 
 
+POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5)
+"""Slack thresholds (relative to scale) tried, in order, to guess the attack's active set."""
+
+
+def _polish(Pq, q, C, G, h, x, accuracy: Accuracy, scale: float):
+    """Refine a verified interior-point answer to the exact KKT point of its active set.
+
+    The sparse twin of :func:`rdverify.backends.verify.polish_qp`: on degenerate attacks
+    (tight pairs with zero multiplier) an interior-point iterate is only accurate to about
+    √(complementarity) even when every residual is below the solver accuracy.  Take the
+    constraints with slack within a threshold as active, solve the equality-constrained
+    QP's sparse KKT system by one sparse LU, and accept the point only if it satisfies the
+    full KKT conditions to the solver accuracy itself (a KKT point of a convex QP is its
+    optimum).  Returns (x, ν, z) or None (the solver's answer is kept).
+    """
+    from scipy.sparse.linalg import splu
+
+    n, n_eq = x.shape[0], C.shape[0]
+    slack = G @ x - h
+    strict = accuracy.eps * scale
+    tried: set[tuple[int, ...]] = set()
+    for threshold in POLISH_THRESHOLDS:
+        active = np.flatnonzero(slack >= -threshold * scale)
+        key = tuple(int(k) for k in active)
+        if key in tried:
+            continue
+        tried.add(key)
+        GA = G[active]
+        m = len(active)
+        kkt = sp.bmat(
+            [[Pq, C.T, GA.T], [C, None, None], [GA, None, None]], format="csc"
+        )
+        kkt = kkt + sp.diags(np.zeros(n + n_eq + m), format="csc")  # explicit diagonal for splu
+        rhs = np.concatenate([-q, np.zeros(n_eq), h[active]])
+        try:
+            sol = splu(kkt).solve(rhs)
+        except RuntimeError:  # singular: dependent active rows
+            continue
+        if not np.all(np.isfinite(sol)):
+            continue
+        xp, nu = sol[:n], sol[n:n + n_eq]
+        z = np.zeros(G.shape[0])
+        z[active] = np.maximum(sol[n + n_eq:], 0.0)
+        res = _qp_residuals(Pq, q, C, G, h, xp, nu, z)
+        if all(v <= strict for v in res.values()):
+            return xp, nu, z
+    return None
+
+
 def _check(backend: str, status: str, residuals: dict[str, float], tol: float) -> None:
     worst = max(residuals, key=lambda k: residuals[k])
     if not residuals[worst] <= tol:
@@ -486,6 +535,11 @@ def sparse_attack(
     x, nu, z = np.array(res.x), np.array(res.y), np.array(res.z_u)
     scale = m.scale + eps / float(np.min(nb.mu_at_state, initial=1.0))
     residuals = _qp_residuals(Pq, q, C, G, h, x, nu, z)
+    _check(name, status_text, residuals, accuracy.verify(scale))
+    polished = _polish(Pq, q, C, G, h, x, accuracy, scale)
+    if polished is not None:
+        x, nu, z = polished
+        residuals = _qp_residuals(Pq, q, C, G, h, x, nu, z)
     poisoned = x[: S * A].reshape(S, A)
     # Feasibility in the original formulation: the neighbour gaps of R̂, recomputed exactly.
     gaps = nb.gaps(poisoned)
