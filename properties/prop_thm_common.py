@@ -216,6 +216,6 @@ def plausibility_checks(ctx, R: np.ndarray, expected: np.ndarray, epsilon: float
     att = ctx.attack(rewards=R, epsilon=epsilon)
     near = set(map(int, np.flatnonzero(np.abs(score_gaps(att.nb, expected) - epsilon) <= ctx.case.tolerance)))
     strict = near.issubset(set(map(int, support)))
-    slacks, values = attack_returns(R, expected, att.poisoned, att.nb, epsilon, ctx.accuracy, strict)
+    slacks, values = attack_returns(R, expected, att, att.nb, epsilon, ctx.accuracy, strict)
     return ({f"{name}: {k}": (v, 0.0) for k, v in slacks.items()},
             {f"{name}: {k}": v for k, v in values.items()})
