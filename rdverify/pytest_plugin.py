@@ -72,12 +72,14 @@ def pytest_terminal_summary(terminalreporter) -> None:
     if not _ROWS:
         return
     tr.section(f"rdverify properties (profile {profiles.current()})")
-    header = f"{'property':38} {'kind':12} {'examples':>8} {'met':>5} {'viol':>5} {'inconcl':>7} {'time':>7}"
+    header = (f"{'property':38} {'kind':12} {'examples':>8} {'met':>5} {'viol':>5} {'inconcl':>7} "
+              f"{'near-deg':>8} {'time':>7}")
     tr.write_line(header)
     for row in sorted(_ROWS, key=lambda r: r["property"]):
         tr.write_line(
             f"{row['property']:38} {row['kind']:12} {row['examples']:>8} {row['precondition_met']:>5} "
-            f"{row['violations']:>5} {row['inconclusive']:>7} {row['time_s']:>6.1f}s"
+            f"{row['violations']:>5} {row['inconclusive']:>7} {row.get('near_degenerate', 0):>8} "
+            f"{row['time_s']:>6.1f}s"
         )
         branches = row.get("branches") or {}
         if branches:
