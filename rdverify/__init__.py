@@ -17,6 +17,11 @@ multi-threaded OpenBLAS costs more in synchronisation than it gains: measured on
 0.036 s with one (the cvxpy+cvxpy baseline is unaffected, ~0.15-0.20 s)."""
 
 if _os.environ.get(BLAS_THREADS_ENV, "1") != "auto":
+    # threadpoolctl only limits the BLAS libraries already loaded: load numpy's and scipy's
+    # (scipy bundles its own OpenBLAS, loaded with scipy.linalg) first, or the limit is a no-op.
+    import numpy as _np  # noqa: F401
+    import scipy.linalg as _sla  # noqa: F401
+
     _threadpool_limits(int(_os.environ.get(BLAS_THREADS_ENV, "1")), user_api="blas")
 
 from rdverify.attack import Attack, attack  # noqa: E402

@@ -224,34 +224,74 @@ def property_pipeline(pipeline: str, mdp, eps: float) -> None:
 
     att = run_attack(pipeline, mdp, eps)
     dfn = run_defense(pipeline, att.poisoned_mdp)
-    zeta(att.poisoned_mdp, dfn.nb, dfn.tight_rows, dfn.psi)
+    zeta(dfn.mdp, dfn.nb, dfn.tight_rows, dfn.psi)
     beta_mu(dfn.nb)
     mu_min(mdp)
 
 
-def throughput(pipelines=DEFAULT_PIPELINES, instances: int = 40, seed: int = 0, progress=None) -> list[dict]:
-    """Instances per second per pipeline, on the same seeded instances (warm-up excluded)."""
-    out = []
-    for p in pipelines:
-        rng = np.random.default_rng(seed)
-        cases = [random_instance(rng) for _ in range(instances)]
-        warm_mdp, warm_eps = random_instance(np.random.default_rng(seed + 1))
+THROUGHPUT_INSTANCES = 200
+"""Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
+WARMUP_INSTANCES = 10
+"""Untimed instances per pipeline first (a different seed), to warm up caches and code paths."""
+THROUGHPUT_BLOCKS = 5
+"""The timed instances run in this many blocks, pipelines interleaved block by block, so that a
+change in the machine's load (it is shared) affects every pipeline alike."""
+
+
+def _import_solver_modules() -> None:
+    """Import every backend module up front: a fallback (e.g. HiGHS after a failed basis guess)
+    that first happens inside the timed loop would otherwise charge one pipeline a one-off
+    import of scipy.optimize (~0.3 s)."""
+    import importlib
+
+    for mod in ("rdverify.backends.scipy_", "rdverify.backends.piqp_", "rdverify.backends.cvxpy_",
+                "rdverify.backends.activeset", "rdverify.backends.verify", "rdverify.sparse"):
         try:
-            property_pipeline(p, warm_mdp, warm_eps)
-        except RdverifyError:
+            importlib.import_module(mod)
+        except ImportError:  # pragma: no cover - an optional solver missing: its pipeline errors
             pass
-        failures = 0
-        t0 = time.perf_counter()
-        for mdp, eps in cases:
+
+
+def throughput(pipelines=DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES, seed: int = 0,
+               progress=None) -> list[dict]:
+    """Instances per second per pipeline, on the same seeded instances (warm-up excluded).
+
+    Every backend module is imported and each pipeline runs WARMUP_INSTANCES untimed
+    instances first; the timed instances then run in THROUGHPUT_BLOCKS blocks with the
+    pipelines interleaved block by block.
+    """
+    pipelines = list(pipelines)
+    _import_solver_modules()
+    rng = np.random.default_rng(seed)
+    cases = [random_instance(rng) for _ in range(instances)]
+    warm_rng = np.random.default_rng(seed + 1)
+    warm = [random_instance(warm_rng) for _ in range(WARMUP_INSTANCES)]
+    for p in pipelines:
+        for mdp, eps in warm:
             try:
                 property_pipeline(p, mdp, eps)
             except RdverifyError:
-                failures += 1  # e.g. a solver error: counted, the instance still took its time
-        elapsed = time.perf_counter() - t0
-        out.append({"pipeline": p, "instances": instances, "seconds": elapsed,
-                    "per_second": instances / elapsed, "errors": failures})
+                pass
+    elapsed = dict.fromkeys(pipelines, 0.0)
+    failures = dict.fromkeys(pipelines, 0)
+    blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
+    bounds = np.linspace(0, instances, blocks + 1).astype(int)
+    for b in range(blocks):
+        block = cases[bounds[b]:bounds[b + 1]]
+        for p in pipelines:
+            t0 = time.perf_counter()
+            for mdp, eps in block:
+                try:
+                    property_pipeline(p, mdp, eps)
+                except RdverifyError:
+                    failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            elapsed[p] += time.perf_counter() - t0
+    out = []
+    for p in pipelines:
+        out.append({"pipeline": p, "instances": instances, "seconds": elapsed[p],
+                    "per_second": instances / elapsed[p], "errors": failures[p]})
         if progress:
-            progress(f"throughput {p}: {instances / elapsed:.1f} instances/s ({failures} errors)")
+            progress(f"throughput {p}: {instances / elapsed[p]:.1f} instances/s ({failures[p]} errors)")
     base = next((r for r in out if r["pipeline"] == BASELINE), None)
     for r in out:
         r["ratio_to_cvxpy"] = r["per_second"] / base["per_second"] if base else None

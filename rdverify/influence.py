@@ -14,7 +14,7 @@ import numpy as np
 
 from rdverify.mdp import MDP
 from rdverify.neighbour import Neighbours
-from rdverify.occupancy import occupancy, optimal_policy, optimal_score, score
+from rdverify.occupancy import optimal_policies, optimal_score, score, state_occupancies
 
 
 def influence(mdp_true: MDP, policy: np.ndarray) -> float:
@@ -25,11 +25,14 @@ def influence(mdp_true: MDP, policy: np.ndarray) -> float:
 def max_alignment(mdp: MDP, nb: Neighbours, rows: np.ndarray) -> np.ndarray:
     """max over deterministic π of Γ_{s,a}(π), one MDP solve per row (reward = Φ's row)."""
     S, A = mdp.n_states, mdp.n_actions
-    out = np.empty(len(rows))
-    for i, k in enumerate(rows):
-        reward = np.asarray(nb.phi[k]).reshape(S, A)
-        out[i] = score(mdp, optimal_policy(mdp, reward), reward)
-    return out
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.size == 0:
+        return np.empty(0)
+    rewards = np.asarray(nb.phi)[rows].reshape(-1, S, A)
+    pis = optimal_policies(mdp, rewards)  # the same policy iteration, all rows at once
+    mus = state_occupancies(mdp, pis)
+    picked = rewards[np.arange(len(rows))[:, None], np.arange(S), pis]  # reward(s, π(s))
+    return np.sum(mus * picked, axis=1)
 
 
 def zeta_terms(
@@ -74,10 +77,8 @@ def beta_mu(nb: Neighbours) -> float:
 def mu_min(mdp: MDP) -> float:
     """μ_min = min_{π, s} μ^π(s): per state, an MDP solve with reward −1{state = s}."""
     S, A = mdp.n_states, mdp.n_actions
-    best = math.inf
-    for s in range(S):
-        reward = np.zeros((S, A))
-        reward[s, :] = -1.0
-        pi = optimal_policy(mdp, reward)
-        best = min(best, float(occupancy(mdp, pi)[s].sum()))
-    return best
+    rewards = np.zeros((S, S, A))
+    rewards[np.arange(S), np.arange(S), :] = -1.0
+    pis = optimal_policies(mdp, rewards)  # the same policy iteration, all S problems at once
+    mus = state_occupancies(mdp, pis)
+    return float(np.min(mus[np.arange(S), np.arange(S)]))

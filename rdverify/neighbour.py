@@ -12,12 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
 from rdverify.errors import InvalidInput
 from rdverify.mdp import MDP
 from rdverify.occupancy import policy_transitions
-from rdverify.policy import neighbour_pairs
 
 UNVISITED_STATE = 1e-12
 """μ^{π†}(s) at or below this counts as 'never visited' (the attack is then infeasible)."""
@@ -56,19 +54,24 @@ def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     """Φ and the neighbour state occupancies by one LU + Sherman–Morrison (DESIGN.md)."""
     S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
     target = np.asarray(target, dtype=np.int64)
-    pairs = neighbour_pairs(target, A)
-    lu = sla.lu_factor(np.eye(S) - gamma * policy_transitions(mdp, target).T)
-    mu = sla.lu_solve(lu, (1.0 - gamma) * mdp.sigma)
-    s_idx = np.array([p[0] for p in pairs], dtype=np.int64)
-    a_idx = np.array([p[1] for p in pairs], dtype=np.int64)
+    # the (s, a) with a ≠ π†(s) by s then a, as neighbour_pairs orders them (vectorised)
+    s_idx, a_idx = np.nonzero(np.arange(A)[None, :] != target[:, None])
+    pairs = list(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
+    D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
+    # one LAPACK gesv: a single LU of M and one solve for all right-hand sides [(1−γ)σ, D]
+    # (scipy's lu_factor/lu_solve pair does the same with far more per-call overhead)
+    rhs = np.empty((S, 1 + len(pairs)))
+    rhs[:, 0] = (1.0 - gamma) * mdp.sigma
+    rhs[:, 1:] = D
+    sol = np.linalg.solve(np.eye(S) - gamma * policy_transitions(mdp, target).T, rhs)
+    mu = sol[:, 0].copy()
     state = unvisited_state(mu)
     if state is not None:
         raise InvalidInput(
             f"state {state} is never visited by the target policy (μ(s) = {mu[state]:.3g}): "
             "the attack is infeasible"
         )
-    D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
-    W = sla.lu_solve(lu, D)  # (S, K)
+    W = sol[:, 1:]  # (S, K) = M⁻¹D
     w_s = W[s_idx, np.arange(len(pairs))]
     coef = gamma * mu[s_idx] / (1.0 - gamma * w_s)
     delta_mu = (W * coef).T  # (K, S)

@@ -15,8 +15,24 @@ from rdverify.mdp import MDP
 from rdverify.policy import as_stochastic
 
 
+def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarray | None:
+    """The action vector of a valid deterministic policy given as a vector, else None.
+
+    The fast path of the functions below: selecting P[s, π(s)] is exactly Σ_a π(a|s) P(s, a, ·)
+    for a one-hot π (no rounding), without forming the (S, A) one-hot array.
+    """
+    if not isinstance(policy, np.ndarray) or policy.ndim != 1 or policy.dtype.kind not in "iu":
+        return None
+    if policy.shape[0] != n_states or policy.min() < 0 or policy.max() >= n_actions:
+        return None  # as_stochastic raises the error
+    return policy
+
+
 def policy_transitions(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """P_π[s, s'] = Σ_a π(a|s) P(s, a, s')."""
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        return mdp.P[np.arange(mdp.n_states), det]
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     return np.einsum("sa,sat->st", pi, mdp.P)
 
@@ -30,6 +46,11 @@ def state_occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
 
 def occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """ψ^π(s, a) = μ^π(s) π(a|s), shape (S, A), sums to 1."""
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        psi = np.zeros((mdp.n_states, mdp.n_actions))
+        psi[np.arange(mdp.n_states), det] = state_occupancy(mdp, det)
+        return psi
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     return state_occupancy(mdp, pi)[:, None] * pi
 
@@ -45,11 +66,24 @@ def values(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(V^π, Q^π), unscaled: V = r_π + γ P_π V, Q = R + γ P V.  ρ^π = (1-γ)⟨σ, V^π⟩."""
     R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        return _values_deterministic(mdp.P, R, mdp.gamma, det, np.eye(mdp.n_states))
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     Ppi = np.einsum("sa,sat->st", pi, mdp.P)
     r_pi = np.sum(pi * R, axis=1)
     V = np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * Ppi, r_pi)
     Q = R + mdp.gamma * np.einsum("sat,t->sa", mdp.P, V)
+    return V, Q
+
+
+def _values_deterministic(
+    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray, eye: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
+    rows = np.arange(pi.shape[0])
+    V = np.linalg.solve(eye - gamma * P[rows, pi], R[rows, pi])
+    Q = R + gamma * np.einsum("sat,t->sa", P, V)
     return V, Q
 
 
@@ -65,17 +99,90 @@ def optimal_policy(
     """
     R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
     S = mdp.n_states
-    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - mdp.gamma)
+    if R.shape != (S, mdp.n_actions):
+        raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
+    P, gamma, eye, rows = mdp.P, mdp.gamma, np.eye(S), np.arange(S)
+    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
     pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
-        _, Q = values(mdp, pi, R)
-        current = Q[np.arange(S), pi]
+        _, Q = _values_deterministic(P, R, gamma, pi, eye)
+        current = Q[rows, pi]
         best = np.argmax(Q, axis=1)
-        improve = Q[np.arange(S), best] > current + 1e-12 * scale
-        if not np.any(improve):
+        improve = Q[rows, best] > current + 1e-12 * scale
+        if not improve.any():
             return pi
         pi = np.where(improve, best, pi).astype(np.int64)
     raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+BATCH_ELEMENTS = 2_000_000
+"""Batched policy iteration stacks at most this many floats of (I − γP_π) systems at once."""
+
+
+def optimal_policies(mdp: MDP, rewards: np.ndarray, max_iter: int = 10_000) -> np.ndarray:
+    """:func:`optimal_policy` for a stack of reward arrays (B, S, A) at once, (B, S) actions.
+
+    The same policy iteration (same start, same 1e-12 relative switching rule, same
+    tie-breaking) run on all B problems together with stacked direct solves; a problem
+    leaves the stack once no state improves, so each returns what :func:`optimal_policy`
+    returns for it (up to rounding in the last bits of Q).
+    """
+    Rs = np.asarray(rewards, dtype=float)
+    S, A = mdp.n_states, mdp.n_actions
+    if Rs.ndim != 3 or Rs.shape[1:] != (S, A):
+        raise InvalidInput(f"rewards must have shape (B, {S}, {A}), got {Rs.shape}")
+    B = Rs.shape[0]
+    out = np.empty((B, S), dtype=np.int64)
+    chunk = max(1, BATCH_ELEMENTS // (S * S))
+    for start in range(0, B, chunk):
+        out[start:start + chunk] = _policy_iteration_batch(mdp, Rs[start:start + chunk], max_iter)
+    return out
+
+
+def _policy_iteration_batch(mdp: MDP, Rs: np.ndarray, max_iter: int) -> np.ndarray:
+    # All B problems are evaluated every iteration until none improves: a problem that has
+    # converged re-evaluates the same policy, finds no improvement and keeps its policy, so
+    # this returns what separate runs return (and costs fewer numpy calls than sub-stacks).
+    P, gamma, S, A = mdp.P, mdp.gamma, mdp.n_states, mdp.n_actions
+    B = Rs.shape[0]
+    eye = np.eye(S)
+    P2 = P.reshape(S * A, S)
+    thresh = (1e-12 * (1.0 + np.max(np.abs(Rs), axis=(1, 2)) / max(1e-300, 1.0 - gamma)))[:, None]
+    pi = np.argmax(Rs, axis=2)
+    flat = Rs.reshape(B, S * A)
+    offsets = np.arange(S) * A
+    base = (np.arange(B) * (S * A))[:, None]
+    flat_R = flat.ravel()
+    for _ in range(max_iter):
+        cols = offsets + pi  # (B, S) flat (s, π(s)) indices
+        V = np.linalg.solve(eye - gamma * P2[cols], flat_R[base + cols][..., None])
+        Q = flat + gamma * (V[..., 0] @ P2.T)  # (B, S·A)
+        Q3 = Q.reshape(B, S, A)
+        current = Q.ravel()[base + cols]
+        best = np.argmax(Q3, axis=2)
+        improve = Q3.max(axis=2) > current + thresh
+        if not improve.any():
+            return pi.astype(np.int64)
+        pi = np.where(improve, best, pi)
+    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+def state_occupancies(mdp: MDP, policies: np.ndarray) -> np.ndarray:
+    """μ^π for a stack of deterministic action vectors (B, S), by stacked direct solves, (B, S)."""
+    pis = np.asarray(policies, dtype=np.int64)
+    S = mdp.n_states
+    if pis.ndim != 2 or pis.shape[1] != S or np.any(pis < 0) or np.any(pis >= mdp.n_actions):
+        raise InvalidInput(f"policies must be (B, {S}) actions in 0..{mdp.n_actions - 1}")
+    out = np.empty(pis.shape)
+    rhs = (1.0 - mdp.gamma) * mdp.sigma
+    eye, offsets = np.eye(S), np.arange(S) * mdp.n_actions
+    P2 = mdp.P.reshape(S * mdp.n_actions, S)
+    chunk = max(1, BATCH_ELEMENTS // (S * S))
+    for start in range(0, pis.shape[0], chunk):
+        M = eye - mdp.gamma * np.swapaxes(P2[offsets + pis[start:start + chunk]], 1, 2)
+        b = np.broadcast_to(rhs, (M.shape[0], S))[..., None]
+        out[start:start + chunk] = np.linalg.solve(M, b)[..., 0]
+    return out
 
 
 def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:

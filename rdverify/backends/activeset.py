@@ -33,6 +33,25 @@ from rdverify.tolerances import Accuracy
 
 MAX_ACTIVE_SET_ITERATIONS = 50
 
+# LAPACK called directly: the scipy.linalg wrappers (lu_factor/lu_solve, cho_factor/cho_solve)
+# cost 10–25 µs of Python per call, more than the factorisation of these small systems.
+_getrf, _getrs, _potrf, _potrs = sla.lapack.get_lapack_funcs(
+    ("getrf", "getrs", "potrf", "potrs"), (np.zeros(1),)
+)
+
+
+def _lu(B: np.ndarray):
+    """(lu, piv) of B by LAPACK getrf, or None if B is singular (an exactly zero pivot)."""
+    lu, piv, info = _getrf(B)
+    return None if info != 0 else (lu, piv)
+
+
+def _lu_solve(lu, b: np.ndarray, trans: int = 0) -> np.ndarray:
+    x, info = _getrs(lu[0], lu[1], b, trans=trans)
+    if info != 0:  # pragma: no cover - only for malformed arguments
+        raise ValueError(f"getrs failed ({info})")
+    return x
+
 
 def _is_identity(P) -> bool:
     import scipy.sparse as sp
@@ -70,11 +89,13 @@ def projection_active_set(
         lam = np.zeros(K)
         idx = np.flatnonzero(active)
         if idx.size:
-            try:
-                c, low = sla.cho_factor(H[np.ix_(idx, idx)], check_finite=False)
-                lam[idx] = sla.cho_solve((c, low), b[idx], check_finite=False)
-            except (np.linalg.LinAlgError, ValueError):
+            c, info = _potrf(H[np.ix_(idx, idx)], lower=False, clean=True)
+            if info != 0:
+                return None  # not positive definite (dependent active rows)
+            sol, info = _potrs(c, b[idx], lower=False)
+            if info != 0:  # pragma: no cover - only for malformed arguments
                 return None
+            lam[idx] = sol
             if not np.all(np.isfinite(lam)):
                 return None
         slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
@@ -115,17 +136,56 @@ MAX_BASIS_SWITCHES = 20
 def _basis_vertex(M: np.ndarray, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray):
     """(x_B, dual, reduced costs) of the vertex with basic columns ``basic``, or None if singular."""
     B = M[:, basic]
-    try:
-        lu = sla.lu_factor(B, check_finite=False)
-    except (np.linalg.LinAlgError, ValueError):
+    lu = _lu(B)
+    if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
         return None
-    if np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
-        return None
-    xb = sla.lu_solve(lu, rhs, check_finite=False)
-    dual = sla.lu_solve(lu, -c[basic], trans=1, check_finite=False)
+    xb = _lu_solve(lu, rhs)
+    dual = _lu_solve(lu, -c[basic], trans=1)
     if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
         return None
     return xb, dual, c + M.T @ dual
+
+
+def _primal_simplex(
+    A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
+    basic: np.ndarray, tol: float, max_pivots: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Primal simplex with Bland's rule on  min cᵀx  s.t.  A_eq x = b_eq, G x + s = h, x, s ≥ 0,
+    from a primal feasible basis of (x, s) columns with every slack s nonbasic.
+
+    Returns (x, y, z) at an optimal vertex (duals in the convention of
+    :mod:`rdverify.backends.problem`: c + A_eqᵀy + Gᵀz ≥ 0, z ≥ 0), or None (singular
+    basis, unbounded, or more than ``max_pivots`` pivots).
+    """
+    m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
+    M = np.block([[A_eq, np.zeros((m_eq, m_in))], [G, np.eye(m_in)]])
+    rhs = np.concatenate([b_eq, h])
+    cost = np.concatenate([c, np.zeros(m_in)])
+    basic = np.array(basic, dtype=np.int64)
+    for _ in range(max_pivots + 1):
+        B = M[:, basic]
+        lu = _lu(B)
+        if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+            return None
+        xb = _lu_solve(lu, rhs)
+        y = _lu_solve(lu, cost[basic], trans=1)
+        reduced = cost - M.T @ y
+        reduced[basic] = 0.0
+        entering = np.flatnonzero(reduced < -tol)
+        if entering.size == 0:
+            w = np.zeros(n + m_in)
+            w[basic] = np.maximum(xb, 0.0)
+            return w[:n], -y[:m_eq], -y[m_eq:]
+        j = int(entering[0])  # Bland: the lowest index enters
+        u = _lu_solve(lu, M[:, j])
+        rising = np.flatnonzero(u > 1e-12)
+        if rising.size == 0:
+            return None  # unbounded direction (P3 is bounded: numerical trouble)
+        ratios = np.maximum(xb[rising], 0.0) / u[rising]
+        ties = rising[ratios <= ratios.min() + 1e-15]
+        leave = int(ties[np.argmin(basic[ties])])  # Bland: the lowest index leaves among ties
+        basic[leave] = j
+    return None
 
 
 def lp_from_basis(
@@ -136,8 +196,11 @@ def lp_from_basis(
 
     While some reduced cost of a free column is negative, the free action of those states is
     switched to the most negative one (a policy-iteration step on the free actions) and the
-    vertex recomputed, at most MAX_BASIS_SWITCHES times; the vertex is accepted only if it is
-    primal feasible (x_B ≥ 0), has z ≥ 0 and no negative reduced cost.
+    vertex recomputed, at most MAX_BASIS_SWITCHES times.  A primal feasible vertex that is
+    not optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
+    multiplier comes out negative) is finished by the primal simplex method (Bland's rule)
+    from that basis.  A vertex is accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0
+    and no negative reduced cost.
     Returns (Solution if optimal else None, number of vertices tried).  Sign checks use
     1e-12 relative to the data; the caller's verification decides on accuracy.
     """
@@ -163,7 +226,8 @@ def lp_from_basis(
             return None, attempt
         xb, dual, reduced = out
         z = dual[m_eq:]
-        primal_ok = np.min(xb, initial=0.0) >= -tol and np.min(z, initial=0.0) >= -tol
+        feasible = np.min(xb, initial=0.0) >= -tol
+        primal_ok = feasible and np.min(z, initial=0.0) >= -tol
         if primal_ok and np.min(reduced, initial=0.0) >= -tol:
             x = np.zeros(A_eq.shape[1])
             x[basic] = np.maximum(xb, 0.0)
@@ -176,7 +240,18 @@ def lp_from_basis(
         best = np.argmin(r, axis=1)
         switch = r[np.arange(S), best] < -tol
         if not np.any(switch):
-            return None, attempt  # not optimal, and no free action to switch: not our basis
+            if not feasible:
+                return None, attempt  # not optimal, and no free action to switch: not our basis
+            pivots = 10 * (M.shape[0] + M.shape[1])
+            done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+            if done is None:
+                return None, attempt
+            x, y, zz = done
+            sol = Solution(
+                backend="tight-basis+simplex", status="optimal", success=True, x=x, z=zz, y=y,
+                objective=float(problem.c @ x), info={"vertices": attempt},
+            )
+            return sol, attempt
         choice = np.where(switch, best, choice)
         key = choice.tobytes()
         if key in seen:
@@ -196,6 +271,14 @@ def solve_lp_tight_basis(
     """The defense LP from a guessed optimal basis; scipy-HiGHS if the guess is not optimal."""
     t0 = time.perf_counter()
     sol, tried = lp_from_basis(problem, n_states, n_actions, choice, tight_cols)
+    if sol is not None and sol.backend != "tight-basis":
+        # a simplex finish is checked here against the caller's own tolerance, so that a
+        # numerically poor pivot sequence falls back to HiGHS instead of failing verification
+        from rdverify.backends.verify import lp_residuals
+
+        res = lp_residuals(problem, sol)
+        if not max(res.values()) <= accuracy.verify(problem.scale):
+            sol = None
     if sol is None:
         from rdverify.backends.scipy_ import solve_lp_highs
 

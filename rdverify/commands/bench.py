@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from rdverify.bench import DEFAULT_PIPELINES, DEFAULT_SIZES, run_bench, throughput
+from rdverify.bench import DEFAULT_PIPELINES, DEFAULT_SIZES, THROUGHPUT_INSTANCES, run_bench, throughput
 from rdverify.commands._common import format_table, jsonable, parse_float, parse_int_list
 from rdverify.errors import InvalidInput
 
@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--time-limit", default="120", help="per-run limit in seconds; slower rows are skipped")
     p.add_argument("--throughput", action="store_true",
                    help="instances/s of the property pipeline on random small MDPs instead")
-    p.add_argument("--instances", type=int, default=40, help="instances per pipeline for --throughput")
+    p.add_argument("--instances", type=int, default=THROUGHPUT_INSTANCES,
+                   help="timed instances per pipeline for --throughput")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--out", help="also write the JSON result to this file")
     p.set_defaults(func=run)
