@@ -22,9 +22,9 @@ so Γ_{s,a}(ψ) ≥ 0  ⇔  ψ(s,a) + γ P(s,a,·)·y − y(s) ≥ 0 (μ > 0), w
 variables (y ≥ 0 holds at every feasible ψ, so the bound changes nothing).  The LP is first
 tried at the guessed optimal basis of :mod:`rdverify.backends.activeset` (sparse LU per
 vertex); if that vertex is not optimal, HiGHS's simplex runs warm-started from it
-(:mod:`rdverify.backends.highspy_`).  This LP is the bottleneck at scale: on sparse-grid the
-guess is not optimal (only ~80 % of Θ is active) and the simplex needs ~10⁴ pivots at 2,500
-states.
+(:mod:`rdverify.backends.highspy_`) on small MDPs, and piqp's sparse interior-point solver on
+larger ones (see :func:`_solve_defense_lp`): on sparse-grid the guess is not optimal (only
+~80 % of Θ is active) and the simplex needs ~10⁴ pivots at 2,500 states.
 
 Every answer is verified as the core does: the KKT residuals of the sparse problem, the
 duality gap, and feasibility *in the original formulation* (the neighbour gaps recomputed by
@@ -620,7 +620,7 @@ def sparse_defend(
     accuracy: Accuracy = DEFAULT,
     recovered: Recovered | None = None,
 ) -> Defense:
-    """πD of P2a/P2b through the sparse LP (scipy-HiGHS on sparse matrices), verified."""
+    """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or piqp IPM), verified."""
     from rdverify.backends.verify import verify_lp
     from rdverify.defense import _check_defense_parameter
     from rdverify.occupancy import policy_from_occupancy
@@ -668,11 +668,21 @@ def sparse_defend(
     )
 
 
-def _solve_defense_lp(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
-    """The guessed optimal basis first (every Γ of Θ active; sparse LU per vertex), then HiGHS.
+SIMPLEX_MAX_STATES = 400
+"""Up to this size a guessed basis that is not optimal is repaired by HiGHS's warm-started simplex
+(an exact vertex, cheap there); beyond it piqp's sparse interior-point solver is tried first."""
 
-    The guess is only accepted if it is primal and dual feasible; the caller verifies either
-    answer against the core's tolerances.
+
+def _solve_defense_lp(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
+    """The guessed optimal basis first (every Γ of Θ active; sparse LU per vertex), then a solver.
+
+    The guess is only accepted if it is primal and dual feasible.  Otherwise: on small MDPs
+    HiGHS's simplex warm-started from the guess; on larger ones piqp's sparse interior-point
+    solver (measured on sparse-grid: 1.2 s at 2,500 states and 11 s at 10,000, where the
+    warm-started simplex needs ~10⁴ pivots, ≈ 240 s, at 2,500 and HiGHS's IPX 15 s at 2,500),
+    whose answer (no crossover) is kept only if it passes :func:`verify_lp` and the exact
+    recomputation of Γ on Θ; if it does not, the warm-started simplex runs after all.  The
+    caller verifies whichever answer is returned, with the same tolerances.
     """
     from rdverify.backends.activeset import lp_from_basis_sparse
 
@@ -685,12 +695,46 @@ def _solve_defense_lp(problem, rec: Recovered, rows: np.ndarray, accuracy: Accur
         import dataclasses
 
         return dataclasses.replace(sol, solve_time=time.perf_counter() - t0)
+    rejected = ""
+    if S > SIMPLEX_MAX_STATES:
+        ipm = _defense_ipm(problem, rec, rows, accuracy)
+        if isinstance(ipm, str):
+            rejected = ipm
+        else:
+            return _renamed(ipm, "tight-basis->" + ipm.backend)
     # Not optimal: HiGHS's simplex, warm-started from the guessed basis.
     from rdverify.backends.highspy_ import solve_lp_highspy
 
     basic = np.sort(np.concatenate([np.arange(S) * A + nb.target, tight_cols, S * A + np.arange(S)]))
     fb = solve_lp_highspy(problem, accuracy, basic)
-    return _renamed(fb, "tight-basis->" + fb.backend)
+    if rejected:
+        fb = _with_info(fb, {"rejected": rejected})
+    return _renamed(fb, "tight-basis->" + (rejected and "piqp-rejected->") + fb.backend)
+
+
+def _with_info(sol, extra: dict):
+    import dataclasses
+
+    return dataclasses.replace(sol, info={**sol.info, **extra})
+
+
+def _defense_ipm(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
+    """piqp's sparse IPM answer if it passes the full verification, else the reason (a str)."""
+    from rdverify.backends.piqp_ import solve_lp_piqp_sparse
+    from rdverify.backends.verify import verify_lp
+
+    sol = solve_lp_piqp_sparse(problem, accuracy)
+    try:
+        checked = verify_lp(problem, sol, accuracy)
+    except SolverError as exc:
+        return str(exc)
+    S, A = rec.nb.mdp.n_states, rec.nb.mdp.n_actions
+    if rows.size:
+        psi = np.maximum(checked.x[: S * A], 0.0).reshape(S, A)
+        worst = float(max(0.0, -float(np.min(rec.nb.alignment(psi, rows)))))
+        if not worst <= accuracy.verify(problem.scale):
+            return f"original_alignment residual {worst:.3g}"
+    return sol
 
 
 def _renamed(sol, name: str):

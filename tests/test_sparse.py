@@ -80,3 +80,45 @@ def test_sparse_grid_sparse_agrees_with_dense(size):
     assert np.array_equal(def_s.tight_rows, def_d.tight_rows)
     assert abs(def_s.objective - def_d.objective) <= 1e-6
     assert isinstance(att_s.poisoned_mdp, SparseMDP)
+
+
+@pytest.mark.parametrize("size", [100, 225])
+def test_sparse_defense_ipm_path_agrees_with_dense(size, monkeypatch):
+    """The interior-point path of the sparse defense (used beyond SIMPLEX_MAX_STATES) agrees with
+    the dense pipeline and with the warm-started simplex, and is verified like any answer."""
+    import rdverify.sparse as sparse_mod
+
+    m = sparse_grid(size)
+    eps = default_epsilon(m.n_states)
+    att = run_attack("sparse", m, eps)
+    simplex = sparse_mod.sparse_defend(att.poisoned_mdp)
+    monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    ipm = sparse_mod.sparse_defend(att.poisoned_mdp)
+    dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
+    assert ipm.backend == "sparse-tight-basis->piqp-sparse-lp"  # the guess is not optimal here
+    assert abs(ipm.objective - dense.objective) <= 1e-6
+    assert abs(ipm.objective - simplex.objective) <= 1e-6
+    assert np.array_equal(ipm.tight_rows, dense.tight_rows)
+
+
+def test_sparse_defense_rejects_inaccurate_ipm(monkeypatch):
+    """An interior-point answer that misses the tolerances is rejected and the simplex runs."""
+    import dataclasses
+
+    import rdverify.backends.piqp_ as piqp_mod
+    import rdverify.sparse as sparse_mod
+
+    m = sparse_grid(225)
+    att = run_attack("sparse", m, default_epsilon(m.n_states))
+    real = piqp_mod.solve_lp_piqp_sparse
+
+    def sloppy(problem, accuracy):
+        sol = real(problem, accuracy)
+        return dataclasses.replace(sol, x=sol.x * (1.0 + 1e-3))  # violates the flow equations
+
+    monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(piqp_mod, "solve_lp_piqp_sparse", sloppy)
+    d = sparse_mod.sparse_defend(att.poisoned_mdp)
+    assert d.backend == "sparse-tight-basis->piqp-rejected->highspy-warm"
+    dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
+    assert abs(d.objective - dense.objective) <= 1e-6
