@@ -52,6 +52,8 @@ class Attack:
     @property
     def poisoned_mdp(self) -> MDP:
         """M̂: the same MDP with rewards R̂, target kept."""
+        if type(self.mdp) is MDP and np.array_equal(self.mdp.target, self.target):
+            return self.mdp._with_validated_rewards(self.poisoned)  # P, σ already validated
         return MDP(self.mdp.P, self.poisoned, self.mdp.sigma, self.mdp.gamma, self.target,
                    self.mdp.name)
 

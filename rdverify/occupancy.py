@@ -214,7 +214,7 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
 def flow_matrix(mdp: MDP) -> np.ndarray:
     """The Bellman flow constraints (Eq. bellman.occupancy.1) as A_eq ψ = (1-γ)σ, A_eq (S, SA)."""
     S, A = mdp.n_states, mdp.n_actions
-    E = np.kron(np.eye(S), np.ones((1, A)))
+    E = np.repeat(np.eye(S), A, axis=1)  # = kron(I_S, 1_Aᵀ)
     return E - mdp.gamma * mdp.P.reshape(S * A, S).T
 
 

@@ -188,6 +188,52 @@ def _primal_simplex(
     return None
 
 
+def _dual_simplex(
+    A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
+    basic: np.ndarray, tol: float, max_pivots: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Dual simplex with Bland's rule on the problem of :func:`_primal_simplex`, from a dual
+    feasible basis (no negative reduced cost, z ≥ 0) that is primal infeasible.
+
+    Returns (x, y, z) at an optimal vertex, or None (singular basis, primal infeasible, or
+    more than ``max_pivots`` pivots).
+    """
+    m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
+    M = np.block([[A_eq, np.zeros((m_eq, m_in))], [G, np.eye(m_in)]])
+    rhs = np.concatenate([b_eq, h])
+    cost = np.concatenate([c, np.zeros(m_in)])
+    basic = np.array(basic, dtype=np.int64)
+    nonbasic = np.ones(n + m_in, dtype=bool)
+    for _ in range(max_pivots + 1):
+        B = M[:, basic]
+        lu = _lu(B)
+        if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+            return None
+        xb = _lu_solve(lu, rhs)
+        y = _lu_solve(lu, cost[basic], trans=1)
+        reduced = cost - M.T @ y
+        negative = np.flatnonzero(xb < -tol)
+        if negative.size == 0:
+            if np.min(np.delete(reduced, basic), initial=0.0) < -tol:
+                return None  # lost dual feasibility numerically
+            w = np.zeros(n + m_in)
+            w[basic] = np.maximum(xb, 0.0)
+            return w[:n], -y[:m_eq], -y[m_eq:]
+        r = int(negative[np.argmin(basic[negative])])  # Bland: the lowest-index variable leaves
+        e = np.zeros(basic.size)
+        e[r] = 1.0
+        alpha = _lu_solve(lu, e, trans=1) @ M  # row r of B⁻¹M
+        nonbasic[:] = True
+        nonbasic[basic] = False
+        cand = np.flatnonzero(nonbasic & (alpha < -1e-12))
+        if cand.size == 0:
+            return None  # primal infeasible (P3 never is: numerical trouble)
+        ratios = np.maximum(reduced[cand], 0.0) / -alpha[cand]
+        j = int(cand[np.flatnonzero(ratios <= ratios.min() + 1e-15)[0]])  # lowest index among ties
+        basic[r] = j
+    return None
+
+
 def lp_from_basis(
     problem: LinearProgram, n_states: int, n_actions: int, choice: np.ndarray, tight_cols: np.ndarray
 ) -> tuple[Solution | None, int]:
@@ -199,8 +245,9 @@ def lp_from_basis(
     vertex recomputed, at most MAX_BASIS_SWITCHES times.  A primal feasible vertex that is
     not optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
     multiplier comes out negative) is finished by the primal simplex method (Bland's rule)
-    from that basis.  A vertex is accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0
-    and no negative reduced cost.
+    from that basis; a dual feasible one that is primal infeasible, by the dual simplex
+    method.  A vertex is accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0 and no
+    negative reduced cost.
     Returns (Solution if optimal else None, number of vertices tried).  Sign checks use
     1e-12 relative to the data; the caller's verification decides on accuracy.
     """
@@ -240,10 +287,15 @@ def lp_from_basis(
         best = np.argmin(r, axis=1)
         switch = r[np.arange(S), best] < -tol
         if not np.any(switch):
-            if not feasible:
-                return None, attempt  # not optimal, and no free action to switch: not our basis
+            # not optimal, and no free action to switch: finish by simplex pivots from this
+            # basis, primal if it is primal feasible, dual if it is dual feasible, else give up
             pivots = 10 * (M.shape[0] + M.shape[1])
-            done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+            if feasible:
+                done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+            elif np.min(z, initial=0.0) >= -tol:
+                done = _dual_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+            else:
+                return None, attempt
             if done is None:
                 return None, attempt
             x, y, zz = done
