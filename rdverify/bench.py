@@ -75,12 +75,14 @@ def bench_instance(env: str, size: int, pipeline: str):
 
 
 def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
+    from rdverify.neighbour import clear_cache
     from rdverify.pipelines import run_attack, run_defense
 
     mdp, eps = bench_instance(env, size, pipeline)
     att_t, def_t = [], []
     att = dfn = None
     for i in range(repeat + 1):  # the first run is the warm-up
+        clear_cache()  # each run computes its own Φ (the defense may reuse its attack's)
         t0 = time.perf_counter()
         att = run_attack(pipeline, mdp, eps)
         t1 = time.perf_counter()
@@ -220,7 +222,10 @@ def random_instance(rng: np.random.Generator):
 def property_pipeline(pipeline: str, mdp, eps: float) -> None:
     """attack → defense → bound quantities ζ, β^μ, μ_min (what every property needs)."""
     from rdverify.influence import beta_mu, mu_min, zeta
+    from rdverify.neighbour import clear_cache
     from rdverify.pipelines import run_attack, run_defense
+
+    clear_cache()  # nothing carried over from a previous run on the same instance
 
     att = run_attack(pipeline, mdp, eps)
     dfn = run_defense(pipeline, att.poisoned_mdp)

@@ -9,6 +9,7 @@ so Φ costs one LU plus one multi-right-hand-side solve.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,10 +51,39 @@ def unvisited_state(mu: np.ndarray) -> int | None:
     return int(bad[0]) if bad.size else None
 
 
+_LAST: list = [None]
+"""The last :func:`neighbours` result with weak references to the arrays it came from."""
+
+
 def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
-    """Φ and the neighbour state occupancies by one LU + Sherman–Morrison (DESIGN.md)."""
-    S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
+    """Φ and the neighbour state occupancies by one LU + Sherman–Morrison (DESIGN.md).
+
+    Φ depends on P, σ, γ and π† only, not on the rewards: the attack on M̄ and the defense's
+    recovery on M̂ (which shares M̄'s read-only P and σ arrays) ask for the same Φ.  The last
+    result is therefore kept and returned again when it is asked for with the very same
+    read-only P and σ objects, the same γ and the same π† (the result is immutable).
+    """
     target = np.asarray(target, dtype=np.int64)
+    P, sigma = mdp.P, mdp.sigma
+    frozen = not (P.flags.writeable or sigma.flags.writeable)
+    key = (float(mdp.gamma), target.shape, target.tobytes())
+    last = _LAST[0]
+    if frozen and last is not None and last[0]() is P and last[1]() is sigma and last[2] == key:
+        return last[3]
+    nb = _neighbours(mdp, target)
+    if frozen:
+        _LAST[0] = (weakref.ref(P), weakref.ref(sigma), key, nb)
+    return nb
+
+
+def clear_cache() -> None:
+    """Forget the kept :func:`neighbours` result (the benchmark does before each timed run,
+    so that a repeat never reuses the previous repeat's Φ)."""
+    _LAST[0] = None
+
+
+def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
+    S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
     # the (s, a) with a ≠ π†(s) by s then a, as neighbour_pairs orders them (vectorised)
     s_idx, a_idx = np.nonzero(np.arange(A)[None, :] != target[:, None])
     pairs = list(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
@@ -81,9 +111,10 @@ def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     rows = np.arange(K)
     phi[rows, s_idx * A + target[s_idx]] = -mu[s_idx]
     phi[rows, s_idx * A + a_idx] = mu[s_idx] + delta_mu[rows, s_idx]
-    for arr in (mu, delta_mu, phi):
+    target = target.copy()
+    for arr in (target, mu, delta_mu, phi):
         arr.setflags(write=False)
-    return Neighbours(target.copy(), tuple(pairs), mu, delta_mu, phi)
+    return Neighbours(target, tuple(pairs), mu, delta_mu, phi)
 
 
 def neighbour_matrix(mdp: MDP, target: np.ndarray) -> np.ndarray:

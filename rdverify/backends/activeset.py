@@ -133,17 +133,72 @@ def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Soluti
 MAX_BASIS_SWITCHES = 20
 
 
-def _basis_vertex(M: np.ndarray, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray):
-    """(x_B, dual, reduced costs) of the vertex with basic columns ``basic``, or None if singular."""
+def _basis_vertex(M: np.ndarray, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray, cache=None):
+    """(x_B, dual, reduced costs) of the vertex with basic columns ``basic``, or None if singular.
+
+    With a ``cache`` (a :class:`_BasisCache`), a basis that differs from the last factorised one
+    in a few columns (a policy switch) is solved by a Woodbury correction of that LU instead
+    of a new factorisation; the correction is used only if it solves both systems to a
+    relative residual of 1e-12, otherwise B is factorised afresh.
+    """
     B = M[:, basic]
-    lu = _lu(B)
-    if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
-        return None
-    xb = _lu_solve(lu, rhs)
-    dual = _lu_solve(lu, -c[basic], trans=1)
+    out = cache.solve(B, rhs, -c[basic]) if cache is not None else None
+    if out is None:
+        lu = _lu(B)
+        if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+            return None
+        xb = _lu_solve(lu, rhs)
+        dual = _lu_solve(lu, -c[basic], trans=1)
+        if cache is not None:
+            cache.store(B, lu)
+    else:
+        xb, dual = out
     if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
         return None
     return xb, dual, c + M.T @ dual
+
+
+class _BasisCache:
+    """The LU of the last freshly factorised basis B₀, for Woodbury solves with bases that
+    differ from it in at most MAX_UPDATED_COLUMNS columns (same positions, new columns)."""
+
+    MAX_UPDATED_COLUMNS = 16
+
+    def __init__(self) -> None:
+        self.B0: np.ndarray | None = None
+        self.lu = None
+
+    def store(self, B: np.ndarray, lu) -> None:
+        self.B0, self.lu = B, lu
+
+    def solve(self, B: np.ndarray, rhs: np.ndarray, cb: np.ndarray):
+        B0, lu = self.B0, self.lu
+        if B0 is None or B0.shape != B.shape:
+            return None
+        pos = np.flatnonzero(np.any(B != B0, axis=0))
+        if pos.size == 0:
+            return _lu_solve(lu, rhs), _lu_solve(lu, cb, trans=1)
+        if pos.size > self.MAX_UPDATED_COLUMNS:
+            return None
+        # B = B₀ + U E_pᵀ with U = B[:, p] − B₀[:, p]; C = I + E_pᵀ B₀⁻¹ U
+        U = B[:, pos] - B0[:, pos]
+        W = _lu_solve(lu, U)
+        C = np.eye(pos.size) + W[pos]
+        y = _lu_solve(lu, rhs)
+        E = np.zeros((B.shape[0], pos.size))
+        E[pos, np.arange(pos.size)] = 1.0
+        Z = _lu_solve(lu, E, trans=1)  # B₀⁻ᵀ E_p
+        yt = _lu_solve(lu, cb, trans=1)
+        try:  # an ill-conditioned C (B nearly singular) shows in the residual checks below
+            xb = y - W @ np.linalg.solve(C, y[pos])
+            dual = yt - Z @ np.linalg.solve(C.T, U.T @ yt)
+        except np.linalg.LinAlgError:
+            return None
+        scale = max(1.0, float(np.max(np.abs(B))))
+        ok = (np.max(np.abs(B @ xb - rhs), initial=0.0) <= 1e-12 * scale * (1.0 + np.max(np.abs(xb)))
+              and np.max(np.abs(B.T @ dual - cb), initial=0.0)
+              <= 1e-12 * scale * (1.0 + np.max(np.abs(dual))))
+        return (xb, dual) if ok else None
 
 
 def _primal_simplex(
@@ -264,11 +319,14 @@ def lp_from_basis(
     choice = np.array(choice, dtype=np.int64)
     tol = 1e-12 * max(1.0, problem.scale)
     seen = {choice.tobytes()}
+    cache = _BasisCache()
     for attempt in range(1, MAX_BASIS_SWITCHES + 2):
-        basic = np.sort(np.concatenate([np.arange(S) * A + choice, tight_cols]))
+        # fixed positions (ψ(s, choice(s)) at position s, then the tight columns), so that a
+        # policy switch changes only the switched states' columns (see _BasisCache)
+        basic = np.concatenate([np.arange(S) * A + choice, tight_cols])
         if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
             return None, attempt
-        out = _basis_vertex(M, rhs, problem.c, basic)
+        out = _basis_vertex(M, rhs, problem.c, basic, cache)
         if out is None:
             return None, attempt
         xb, dual, reduced = out
@@ -323,9 +381,9 @@ def solve_lp_tight_basis(
     """The defense LP from a guessed optimal basis; scipy-HiGHS if the guess is not optimal."""
     t0 = time.perf_counter()
     sol, tried = lp_from_basis(problem, n_states, n_actions, choice, tight_cols)
-    if sol is not None and sol.backend != "tight-basis":
-        # a simplex finish is checked here against the caller's own tolerance, so that a
-        # numerically poor pivot sequence falls back to HiGHS instead of failing verification
+    if sol is not None:
+        # checked here against the caller's own tolerance, so that a numerically poor vertex
+        # (or simplex finish) falls back to HiGHS instead of failing verification
         from rdverify.backends.verify import lp_residuals
 
         res = lp_residuals(problem, sol)
