@@ -9,7 +9,9 @@ predicted time (from the previous size, growing like S^3.3, S^1.5 for ``sparse``
 the limit four times over is skipped without running.
 
 ``throughput`` measures the property pipeline itself: random small instances (S ≤ 8,
-A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min).
+A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min), after
+importing every backend and WARMUP_INSTANCES untimed instances, pipelines interleaved in blocks.
+Every timed run starts without the kept Φ of :func:`rdverify.neighbour.neighbours`.
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ Both problems have a structure an interior-point solver does not use:
 * the defense P3 is an LP whose optimal basis is, in the paper's environments,
   "every Γ constraint of Θ active, ψ basic on π†(s) and on the tight pairs".  We
   solve that square system and its dual system and check primal feasibility,
-  dual feasibility and the sign of every multiplier.
+  dual feasibility and the sign of every multiplier; a guess that is primal (or dual)
+  feasible but not optimal is finished by primal (or dual) simplex pivots from it.
 
 Either way the answer is exact up to one linear solve, and it is returned as a
 :class:`Solution` that the caller verifies like any other backend's (KKT residuals,
