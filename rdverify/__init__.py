@@ -11,10 +11,12 @@ BLAS_THREADS_ENV = "RDVERIFY_BLAS_THREADS"
 """BLAS threads rdverify uses (default 1; 'auto' leaves the BLAS library's own default).
 
 Every rdverify workload is a stream of small or medium dense/sparse solves, where
-multi-threaded OpenBLAS costs more in synchronisation than it gains: measured on this
-2-core machine, `rdverify bench --sizes 100 --repeat 5` takes 0.016 s (active-set) and
-0.071 s (piqp+scipy) per chain-100 attack+defense with the default threads, 0.0064 s and
-0.036 s with one (the cvxpy+cvxpy baseline is unaffected, ~0.15-0.20 s)."""
+multi-threaded OpenBLAS costs more in synchronisation than it gains.  Measured on this
+2-core machine (`rdverify bench --sizes 100 --pipelines active-set,piqp+scipy,cvxpy+cvxpy
+--repeat 5`, before and with `OPENBLAS_NUM_THREADS=1` in the environment): chain-100
+attack+defense 0.016 s → 0.0064 s (active-set) and 0.071 s → 0.036 s (piqp+scipy), while
+cvxpy+cvxpy stayed at 0.15–0.20 s.  The limit is applied with threadpoolctl after numpy and
+scipy have loaded their BLAS, so it also holds when rdverify is imported after numpy."""
 
 if _os.environ.get(BLAS_THREADS_ENV, "1") != "auto":
     # threadpoolctl only limits the BLAS libraries already loaded: load numpy's and scipy's
