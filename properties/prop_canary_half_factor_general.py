@@ -36,6 +36,9 @@ PROPERTY = register(
         strategy=lambda: st.one_of(cases(family="dense", extra=cone), cases(family="sparse", extra=cone)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,
+        # counterexamples need ζ_k > 1 and a large cone coefficient on that pair: about 1 in
+        # 80 generated cases; 60 examples found one under Hypothesis 6.155 but not under 6.173
+        max_examples=400,
     )
 )
 
