@@ -124,18 +124,9 @@ def defend(
     **options,
 ) -> Defense:
     """The optimal defense πD of P2a (``epsilon_known``) or P2b (``epsilon_defense``, default ∞)."""
-    tol = check_tolerance(tolerance)
-    if epsilon_known is not None:
-        from rdverify.attack import check_epsilon
-
-        mode, eps_d = "known", None
-        eps_known = check_epsilon(epsilon_known, "known attack parameter")
-    else:
-        mode = "unknown"
-        eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
     rec = recover_target(poisoned) if recovered is None else recovered
-    epsilon = eps_known if mode == "known" else min(eps_d, rec.epsilon_hat)
-    rows = tight_rows(rec.gaps, epsilon, tol)
+    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
     problem = defense_problem(poisoned, rec.nb, rows)
     sol = solve_lp(problem, backend, accuracy, **options)
     psi = np.maximum(sol.x, 0.0).reshape(poisoned.n_states, poisoned.n_actions)
@@ -156,6 +147,27 @@ def defend(
         residuals=sol.residuals,
         solve_time=sol.solve_time,
     )
+
+
+def defense_mode(
+    epsilon_defense: float | None, epsilon_known: float | None, tolerance: float
+) -> tuple[str, float | None, float | None, float]:
+    """Validate the defense's parameters: (mode, εD, ε†, tolerance); mode is "known" or "unknown"."""
+    from rdverify.attack import check_epsilon
+
+    tol = check_tolerance(tolerance)
+    if epsilon_known is not None:
+        return "known", None, check_epsilon(epsilon_known, "known attack parameter"), tol
+    eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    return "unknown", eps_d, None, tol
+
+
+def tight_set_for(
+    rec: Recovered, mode: str, eps_d: float | None, eps_known: float | None, tolerance: float
+) -> tuple[float, np.ndarray]:
+    """ε = ε† (Theorem 1) or min{εD, ε̂} (Theorem 5), and the tight set Θ^ε's rows."""
+    epsilon = float(eps_known if mode == "known" else min(eps_d, rec.epsilon_hat))
+    return epsilon, tight_rows(rec.gaps, epsilon, tolerance)
 
 
 def _check_defense_parameter(value: object) -> float:

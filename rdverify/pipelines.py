@@ -113,20 +113,12 @@ def _active_set_attack(mdp: MDP, epsilon: float, target, accuracy: Accuracy) -> 
 
 def _defense_setup(poisoned: MDP, epsilon_defense, epsilon_known, tolerance, recovered):
     """Steps 1–4 of the defense (mode, ε, Θ^ε), exactly as :func:`rdverify.defense.defend`."""
-    from rdverify.attack import check_epsilon
-    from rdverify.defense import _check_defense_parameter, check_tolerance, recover_target, tight_rows
+    from rdverify.defense import defense_mode, recover_target, tight_set_for
 
-    tol = check_tolerance(tolerance)
-    if epsilon_known is not None:
-        mode, eps_d = "known", None
-        eps = check_epsilon(epsilon_known, "known attack parameter")
-    else:
-        mode = "unknown"
-        eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
     rec = recover_target(poisoned) if recovered is None else recovered
-    epsilon = eps if mode == "known" else min(eps_d, rec.epsilon_hat)
-    rows = tight_rows(rec.gaps, epsilon, tol)
-    return mode, eps_d, tol, rec, float(epsilon), rows
+    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
+    return mode, eps_d, tol, rec, epsilon, rows
 
 
 def _tight_basis_defense(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered):

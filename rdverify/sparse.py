@@ -44,7 +44,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from rdverify.attack import Attack, check_epsilon
-from rdverify.defense import Defense, Recovered, check_tolerance, tight_rows
+from rdverify.defense import Defense, Recovered
 from rdverify.errors import InvalidInput, SolverError
 from rdverify.mdp import MDP, PROBABILITY_TOLERANCE, check_target
 from rdverify.neighbour import UNVISITED_STATE
@@ -622,22 +622,15 @@ def sparse_defend(
 ) -> Defense:
     """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or piqp IPM), verified."""
     from rdverify.backends.verify import verify_lp
-    from rdverify.defense import _check_defense_parameter
+    from rdverify.defense import defense_mode, tight_set_for
     from rdverify.occupancy import policy_from_occupancy
 
-    tol = check_tolerance(tolerance)
-    if epsilon_known is not None:
-        mode, eps_d = "known", None
-        eps_known = check_epsilon(epsilon_known, "known attack parameter")
-    else:
-        mode = "unknown"
-        eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
     t0 = time.perf_counter()
     rec = recovered if recovered is not None and isinstance(recovered.nb, SparseNeighbours) else None
     if rec is None:
         rec = sparse_recover_target(poisoned) if recovered is None else _resparse(poisoned, recovered)
-    epsilon = eps_known if mode == "known" else min(eps_d, rec.epsilon_hat)
-    rows = tight_rows(rec.gaps, epsilon, tol)
+    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
     problem = _defense_lp(rec.nb, rows)
     raw = _solve_defense_lp(problem, rec, rows, accuracy)
     name = "sparse-" + raw.backend
