@@ -441,7 +441,7 @@ def _qp_residuals(Pq, q, C, G, h, x, nu, z) -> dict[str, float]:
     }
 
 
-POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5)
+POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-4, 1e-3)
 """Slack thresholds (relative to scale) tried, in order, to guess the attack's active set."""
 
 
