@@ -83,9 +83,13 @@ def recover_target(poisoned: MDP) -> Recovered:
     """π† = the unique optimal deterministic policy of R̂ (Section 2, 'Problem statement')."""
     target = optimal_policy(poisoned)
     nb = neighbours(poisoned, target)
-    gaps = score_gaps(nb, poisoned.R)
+    return unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
+
+
+def unique_target(target: np.ndarray, nb, gaps: np.ndarray, scale: float) -> Recovered:
+    """ε̂ = min gap; π† is uniquely optimal only if ε̂ > 0 beyond UNIQUE_OPTIMUM_TOLERANCE (Lemma 2)."""
     eps_hat = float(np.min(gaps))
-    if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * poisoned.scale:
+    if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * scale:
         s, a = nb.pairs[int(np.argmin(gaps))]
         raise InvalidInput(
             "the poisoned rewards have no uniquely optimal policy "

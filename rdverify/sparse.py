@@ -44,12 +44,12 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from rdverify.attack import Attack, check_epsilon
-from rdverify.defense import Defense, Recovered
+from rdverify.defense import Defense, Recovered, unique_target
 from rdverify.errors import InvalidInput, SolverError
 from rdverify.mdp import MDP, PROBABILITY_TOLERANCE, check_target
 from rdverify.neighbour import UNVISITED_STATE
 from rdverify.policy import neighbour_pairs
-from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, Accuracy
 
 SELECTED_INVERSION_MAX_STATES = 12_000
 """Selected inversion keeps an S × S work array (1.15 GB at this size); beyond it, block solves."""
@@ -569,16 +569,7 @@ def sparse_recover_target(poisoned: MDP | SparseMDP) -> Recovered:
     m = as_sparse(poisoned)
     target = sparse_optimal_policy(m)
     nb = sparse_neighbours(m, target)
-    gaps = nb.gaps(m.R)
-    eps_hat = float(np.min(gaps))
-    if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * m.scale:
-        s, a = nb.pairs[int(np.argmin(gaps))]
-        raise InvalidInput(
-            "the poisoned rewards have no uniquely optimal policy "
-            f"(neighbour (s={s}, a={a}) is within {eps_hat:.3g} of the best)"
-        )
-    gaps.setflags(write=False)
-    return Recovered(target, nb, gaps, eps_hat)
+    return unique_target(target, nb, nb.gaps(m.R), m.scale)
 
 
 def _defense_lp(nb: SparseNeighbours, rows: np.ndarray):
