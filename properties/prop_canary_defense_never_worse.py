@@ -7,12 +7,12 @@ Checked on R̄ and on Lemma-1 plausible rewards R = R̂ + scale·Σ α φ; must 
 from __future__ import annotations
 
 from hypothesis import strategies as st
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, scores
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone, hub_cases
 
-from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, scores
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone, hub_cases
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

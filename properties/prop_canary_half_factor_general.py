@@ -10,8 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
-
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
     condition_gaps,
@@ -20,10 +19,11 @@ from properties.prop_thm_common import (
     reward_tol,
     scores,
 )
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone
+
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -6,10 +6,11 @@ lowers the true score below the poisoned one whenever it changes anything.
 
 from __future__ import annotations
 
-from rdverify.occupancy import score
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from strategies import cases
+from rdverify.strategies import cases
+
+from rdverify.core.occupancy import score
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -6,7 +6,7 @@ on R̄ and on Lemma-1 plausible rewards, whether or not Γ(πD) ≥ Γ(π†) on
 
 from __future__ import annotations
 
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     all_hold,
     plausible_rewards,
     policy_psi,
@@ -14,9 +14,10 @@ from properties.prop_thm_common import (
     scores,
     theorem2_bound,
 )
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies.theorems import cone, hub_cases
+from rdverify.strategies.theorems import cone, hub_cases
+
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -5,12 +5,12 @@ by Theorem 6 (πD = π† whenever εD < ε†).  Must be refuted.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_thm_common import all_hold, policy_psi
+from rdverify.strategies import cases
 
-from properties.prop_thm_common import all_hold, policy_psi
-from rdverify.occupancy import occupancy
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
+from rdverify.core.occupancy import occupancy
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

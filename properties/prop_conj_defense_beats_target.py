@@ -11,8 +11,7 @@ question is whether the alignment term always pays for Δ̂.  Hunted on R̄ and 
 from __future__ import annotations
 
 import numpy as np
-
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
     condition_gaps,
@@ -21,10 +20,11 @@ from properties.prop_thm_common import (
     reward_tol,
     scores,
 )
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone
+
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

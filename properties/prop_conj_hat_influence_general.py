@@ -10,10 +10,11 @@ with low R̂, so a counterexample is expected on MDPs with small μ_min.
 
 from __future__ import annotations
 
-from properties.prop_thm_common import all_hold, same_target, scores
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies import cases
+from rdverify.properties.prop_thm_common import all_hold, same_target, scores
+from rdverify.strategies import cases
+
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

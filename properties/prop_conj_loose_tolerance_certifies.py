@@ -10,12 +10,12 @@ certificate ρ̄ − ρ̂ = Σ_{Θ_λ} λ Γ(πD+) ≥ 0 survives.  Hunted on R�
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, policy_psi, reward_tol
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone
 
-from properties.prop_thm_common import all_hold, plausible_rewards, policy_psi, reward_tol
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 LOOSE = 1e-1
 

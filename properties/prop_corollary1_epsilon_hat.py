@@ -1,7 +1,7 @@
 """Corollary 1 (lm.epsilon.hat): if R̂ = A(R̄, π†, ε†) and R̂ ≠ R̄, then ε̂ = ε†.
 
 ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}}, computed by the defense's own recovery of π†
-from R̂ alone (rdverify.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
+from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
 claim tolerance; examples with an already-optimal target (R̂ = R̄, precondition not met) are
 generated too, and there ε̂ ≥ ε† is reported.
 """
@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.strategies import cases
+from rdverify.strategies.plausible import optimal_target_cases
 
-from rdverify.defense import recover_target
-from rdverify.property import Property, holds, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.plausible import optimal_target_cases
+from rdverify.pipelines.defense import recover_target
+from rdverify.suite.property import Property, holds, register, vacuous
+from rdverify.suite.runner import make_test
 
 
 def check(case, ctx):

@@ -12,13 +12,13 @@ the example counted as near-degenerate.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_lemma01_tightset import attack_returns
+from rdverify.strategies import cases
+from rdverify.strategies.plausible import near_degenerate
 
-from properties.prop_lemma01_tightset import attack_returns
 from rdverify.pipelines import CHECKED
-from rdverify.property import Property, holds, register
-from rdverify.runner import PRIMARY, make_test
-from strategies import cases
-from strategies.plausible import near_degenerate
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import PRIMARY, make_test
 
 
 def check(case, ctx):

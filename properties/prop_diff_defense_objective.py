@@ -10,13 +10,13 @@ unknown with the case's εD (P2b) — solved once when the two LPs coincide
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies import cases
 
-from rdverify.neighbour import score_gaps
-from rdverify.occupancy import score
+from rdverify.core.neighbour import score_gaps
+from rdverify.core.occupancy import score
 from rdverify.pipelines import CHECKED
-from rdverify.property import Property, holds, register
-from rdverify.runner import PRIMARY, make_test
-from strategies import cases
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import PRIMARY, make_test
 
 
 def check(case, ctx):

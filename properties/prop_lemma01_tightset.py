@@ -17,16 +17,16 @@ The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_u
 from __future__ import annotations
 
 import numpy as np
-
-from rdverify.property import Outcome, Property, holds, register
-from rdverify.runner import make_test
-from strategies.plausible import (
+from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_coefficients,
     cone_rewards,
     plausible_cases,
     tolerance_tight_rows,
 )
+
+from rdverify.suite.property import Outcome, Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def dual_value(R: np.ndarray, phi: np.ndarray, duals: np.ndarray, epsilon: float) -> float:

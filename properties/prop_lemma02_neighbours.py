@@ -11,19 +11,19 @@ positive (it is ≥ ε† after the attack); in particular P1 ≡ P1' and π† 
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies.plausible import small_cases
 
-from rdverify.neighbour import score_gaps
-from rdverify.occupancy import score
-from rdverify.policy import all_deterministic
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from strategies.plausible import small_cases
+from rdverify.core.neighbour import score_gaps
+from rdverify.core.occupancy import score
+from rdverify.core.policy import all_deterministic
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def deterministic_scores(mdp, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(policies (N, S), ρ^π for each): every deterministic policy, by one batched direct solve.
 
-    Deliberately independent of rdverify.occupancy and of Φ's Sherman–Morrison updates, which
+    Deliberately independent of rdverify.core.occupancy and of Φ's Sherman–Morrison updates, which
     the neighbour gaps come from: the comparison cross-checks the two."""
     S, gamma = mdp.n_states, mdp.gamma
     pis = np.array(list(all_deterministic(S, mdp.n_actions)))

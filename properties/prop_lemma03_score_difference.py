@@ -2,7 +2,7 @@
 
 For deterministic π, π':  ρ^{π'} − ρ^π = Σ_s μ^{π'}(s) (Q^π(s, π'(s)) − Q^π(s, π(s))).
 
-ρ is scaled by (1 − γ) and μ sums to 1, so Q is the unscaled value (rdverify.occupancy.values).
+ρ is scaled by (1 − γ) and μ sums to 1, so Q is the unscaled value (rdverify.core.occupancy.values).
 Checked for two generated deterministic policies under R̄ and under the pipeline's R̂.  The
 tolerance is that of exact MDP computations (LINEAR_ALGEBRA_TOLERANCE) at the value scale
 (1 + max|R|)/(1 − γ): the identity involves no solver.
@@ -11,12 +11,12 @@ tolerance is that of exact MDP computations (LINEAR_ALGEBRA_TOLERANCE) at the va
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies.cases import cases, targets
 
-from rdverify.occupancy import score, state_occupancy, values
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies.cases import cases, targets
+from rdverify.core.occupancy import score, state_occupancy, values
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def two_policies(draw, mdp, target) -> dict:

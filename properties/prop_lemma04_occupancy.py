@@ -13,13 +13,13 @@ policy πD has occupancy ψ_max up to the LP's own flow residual r: (I − γP_�
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies.cases import cases
+from rdverify.strategies.plausible import decode_policy, policy_extras
 
-from rdverify.occupancy import flow_matrix, occupancy, policy_from_occupancy
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies.cases import cases
-from strategies.plausible import decode_policy, policy_extras
+from rdverify.core.occupancy import flow_matrix, occupancy, policy_from_occupancy
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def check(case, ctx):

@@ -12,14 +12,14 @@ Policies: generated deterministic/stochastic ones, π†'s neighbours, πD.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies.cases import cases
+from rdverify.strategies.params import weights
+from rdverify.strategies.plausible import decode_policy, policy_extras
 
-from rdverify.occupancy import score, state_occupancy
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies.cases import cases
-from strategies.params import weights
-from strategies.plausible import decode_policy, policy_extras
+from rdverify.core.occupancy import score, state_occupancy
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def signed_r(draw, mdp, target) -> dict:

@@ -4,8 +4,8 @@
 
 Checked in the multiplied-out form ‖μ^π − μ^{π†}‖∞ · μ_min ≤ β^μ (no 0/0 when β^μ = 0, e.g. in
 action-independent MDPs, where both sides vanish), with β^μ from Φ's neighbour occupancies
-(rdverify.influence.beta_mu) and μ_min an exact minimisation (one MDP solve per state,
-rdverify.influence.mu_min).  CLAIMS.md asks for deterministic π; the paper states it for all
+(rdverify.core.influence.beta_mu) and μ_min an exact minimisation (one MDP solve per state,
+rdverify.core.influence.mu_min).  CLAIMS.md asks for deterministic π; the paper states it for all
 policies, so stochastic ones and πD are checked too (branch names the kind).  On MDPs with
 A^S ≤ 256 the exact μ_min is also compared with enumeration of the deterministic policies
 (min_π μ^π(s) is an MDP objective, attained by a deterministic policy).
@@ -14,16 +14,16 @@ A^S ≤ 256 the exact μ_min is also compared with enumeration of the determinis
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies.cases import cases
+from rdverify.strategies.plausible import MAX_POLICIES, decode_policy, policy_extras
 
-from rdverify.influence import beta_mu, mu_min
-from rdverify.neighbour import neighbours
-from rdverify.occupancy import state_occupancy
-from rdverify.policy import all_deterministic
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies.cases import cases
-from strategies.plausible import MAX_POLICIES, decode_policy, policy_extras
+from rdverify.core.influence import beta_mu, mu_min
+from rdverify.core.neighbour import neighbours
+from rdverify.core.occupancy import state_occupancy
+from rdverify.core.policy import all_deterministic
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def check(case, ctx):

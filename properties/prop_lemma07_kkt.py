@@ -12,13 +12,13 @@ prop_diff_attack_unique.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.strategies import cases
+from rdverify.strategies.plausible import near_degenerate
 
-from rdverify.attack import attack_problem
-from rdverify.backends.verify import qp_residuals
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.plausible import near_degenerate
+from rdverify.pipelines.attack import attack_problem
+from rdverify.solvers.certification import qp_residuals
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -16,14 +16,8 @@ and Θ the tight set the attack certifies (complementary slackness):
 from __future__ import annotations
 
 import numpy as np
-
-from properties.prop_lemma01_tightset import attack_returns
-from rdverify.neighbour import alignment
-from rdverify.occupancy import occupancy
-from rdverify.property import Outcome, Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies.plausible import (
+from rdverify.properties.prop_lemma01_tightset import attack_returns
+from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_rewards,
     decode_policy,
@@ -31,6 +25,12 @@ from strategies.plausible import (
     policy_extras,
     tolerance_tight_rows,
 )
+
+from rdverify.core.neighbour import alignment
+from rdverify.core.occupancy import occupancy
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Outcome, Property, holds, register
+from rdverify.suite.runner import make_test
 
 RAY_STEPS = (1.0, 10.0, 100.0)
 """Points t on the ray R̂ + tΦ_k at which plausibility and the linear decrease are checked."""

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.strategies import cases
 
-from rdverify.neighbour import alignment, neighbours, score_gaps
-from rdverify.occupancy import occupancy
-from rdverify.property import Property, holds, register
-from rdverify.runner import make_test
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from strategies import cases
+from rdverify.core.neighbour import alignment, neighbours, score_gaps
+from rdverify.core.occupancy import occupancy
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.property import Property, holds, register
+from rdverify.suite.runner import make_test
 
 
 def disagreeing(draw, mdp, target) -> dict:

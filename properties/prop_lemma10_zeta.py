@@ -2,7 +2,7 @@
 
 Condition (Eq. attack_influence_condition): Γ_{s,a}(πD) ≥ Γ_{s,a}(π†) for all (s,a) ∈ Θ^{ε†},
 πD the known-parameter defense (P2a).  ζ = max_{(s,a)∈Θ, π det} (Γ(π) − Γ(πD))/(Γ(πD) − Γ(π†))
-(0 if Θ = ∅, +∞ when a denominator vanishes, Remark zeta_infinity), from rdverify.influence.zeta.
+(0 if Θ = ∅, +∞ when a denominator vanishes, Remark zeta_infinity), from rdverify.core.influence.zeta.
 Checked: ζ ≥ 0, and the proof's content — for every (s,a) ∈ Θ the numerator max_π Γ(π) − Γ(πD)
 (an exact MDP solve with reward Φ_{s,a}) is ≥ 0.  Θ is the tight set the attack certifies
 (complementary slackness); the defense's tolerance-based one is compared (near-degenerate).
@@ -13,14 +13,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from rdverify.strategies import cases
+from rdverify.strategies.plausible import certified_tight_rows, near_degenerate
 
-from rdverify.influence import zeta, zeta_terms
-from rdverify.neighbour import alignment
-from rdverify.occupancy import occupancy
-from rdverify.property import Property, holds, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.plausible import certified_tight_rows, near_degenerate
+from rdverify.core.influence import zeta, zeta_terms
+from rdverify.core.neighbour import alignment
+from rdverify.core.occupancy import occupancy
+from rdverify.suite.property import Property, holds, register, vacuous
+from rdverify.suite.runner import make_test
 
 
 def check(case, ctx):

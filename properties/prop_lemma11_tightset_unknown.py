@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.properties.prop_lemma01_tightset import check_cone_necessary, check_cone_sufficient
+from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
 
-from properties.prop_lemma01_tightset import check_cone_necessary, check_cone_sufficient
-from rdverify.neighbour import score_gaps
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
+from rdverify.core.neighbour import score_gaps
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 
 def unknown_epsilon(case, ctx) -> tuple[float, str]:

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.properties.prop_lemma08_worst_case import check_worst_case
+from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
+from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
 
-from properties.prop_lemma08_worst_case import check_worst_case
-from properties.prop_lemma11_tightset_unknown import unknown_epsilon
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 
 def check(case, ctx):

@@ -16,14 +16,14 @@ rests on Theorem 5 (for εD < ε† the defense is π† by Theorem 6 and ρ̄^{
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
+from rdverify.strategies.theorems import cone, special_cases
 
-from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
-from rdverify.mdp import MDP
-from rdverify.neighbour import alignment
-from rdverify.occupancy import occupancy, state_occupancy
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.theorems import cone, special_cases
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import alignment
+from rdverify.core.occupancy import occupancy, state_occupancy
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 SPECIAL_TOLERANCE = 1e-12
 """P(s, a, ·) equal for all a up to this: the precondition (Eq. condition.no_action_influence)."""

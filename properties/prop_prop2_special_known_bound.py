@@ -10,12 +10,12 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from rdverify.properties.prop_prop1_special_defense import is_special
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
+from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
-from properties.prop_prop1_special_defense import is_special
-from properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 
 def special_bound_checks(case, ctx, att, dfn, eps_first: float) -> tuple[dict, dict]:

@@ -11,13 +11,14 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from properties.prop_prop1_special_defense import is_special
-from properties.prop_prop2_special_known_bound import poisoned_for, special_bound_checks
-from properties.prop_thm_common import all_hold, same_target
-from rdverify.case import Case
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
+from rdverify.properties.prop_prop1_special_defense import is_special
+from rdverify.properties.prop_prop2_special_known_bound import poisoned_for, special_bound_checks
+from rdverify.properties.prop_thm_common import all_hold, same_target
+from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
+
+from rdverify.suite.case import Case
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 
 def finite(case: Case) -> Case:

@@ -20,8 +20,7 @@ constrains more pairs than P2a needs, and a candidate feasible for P2a but not f
 from __future__ import annotations
 
 import numpy as np
-
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     active_rows,
     all_hold,
     cone_rewards,
@@ -30,12 +29,13 @@ from properties.prop_thm_common import (
     policy_psi,
     same_target,
 )
-from rdverify.neighbour import alignment
-from rdverify.occupancy import flow_matrix, occupancy
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone, policy_weights, weights_policy, with_extras
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone, policy_weights, weights_policy, with_extras
+
+from rdverify.core.neighbour import alignment
+from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -6,7 +6,7 @@ If Γ(πD) ≥ Γ(π†) on Θ^{ε†} (Eq. attack_influence_condition), then
 if some denominator is 0 (Remark zeta_infinity).
 
 ζ is exact: max over deterministic π of Γ_{s,a}(π) is an MDP solve with reward Φ's row
-(``rdverify.influence.zeta_factor``, continuous at the denominator → 0).  Θ is the tight set
+(``rdverify.core.influence.zeta_factor``, continuous at the denominator → 0).  Θ is the tight set
 R̄ − R̂ actually lives on: the attack's Θ_λ for R̄, the support of α for a Lemma-1 plausible R
 (the proof uses only pairs with α > 0; a smaller Θ weakens the condition and lowers ζ, so this is
 the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ = ∞.  The ζ = ∞ branch
@@ -16,12 +16,17 @@ the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ =
 from __future__ import annotations
 
 from hypothesis import strategies as st
+from rdverify.properties.prop_thm_common import (
+    all_hold,
+    influence_bound_checks,
+    is_near_degenerate,
+    same_target,
+)
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone
 
-from properties.prop_thm_common import all_hold, influence_bound_checks, is_near_degenerate, same_target
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

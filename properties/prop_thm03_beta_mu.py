@@ -2,7 +2,7 @@
     Δ^{πD} ≤ max{Δ̂, (1+2x)/(2+x)·(Δ^{π†} + ε†) + (Δ̂ − ε†)},  x = β^μ/μ_min².
 
 β^μ = max_{s,a} ‖μ^{π†} − μ^{π†{s;a}}‖∞ from Φ's state occupancies; μ_min = min_{π,s} μ^π(s) by one
-MDP solve per state (``rdverify.influence``).  Both conclusions are checked: Γ(πD) ≥ Γ(π†) on
+MDP solve per state (``rdverify.core.influence``).  Both conclusions are checked: Γ(πD) ≥ Γ(π†) on
 the defense's tight set (which contains Θ_λ), and the bound on R̄ and a Lemma-1 plausible R;
 also the intermediate step of the proof, ζ/(1+ζ) ≤ (1+2x)/(2+x).  Generated on near-special
 MDPs ((1−κ)·special + κ·dense, 2–4 states), where the precondition is reached; special MDPs
@@ -12,8 +12,7 @@ MDPs ((1−κ)·special + κ·dense, 2–4 states), where the precondition is re
 from __future__ import annotations
 
 import numpy as np
-
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
     condition_gaps,
@@ -22,10 +21,11 @@ from properties.prop_thm_common import (
     policy_psi,
     same_target,
 )
-from rdverify.influence import beta_mu, mu_min
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.theorems import cone, near_special_cases
+from rdverify.strategies.theorems import cone, near_special_cases
+
+from rdverify.core.influence import beta_mu, mu_min
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

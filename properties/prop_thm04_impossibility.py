@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
-
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm_common import (
     all_hold,
     condition_gaps,
     exact_tight_rows,
@@ -27,9 +26,10 @@ from properties.prop_thm_common import (
     same_target,
     scores,
 )
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies.theorems import hub_cases
+from rdverify.strategies.theorems import hub_cases
+
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 MIN_GAP = 1e-6
 """Γ(π†) − Γ(πD) below this counts as a tie (not the theorem's strict precondition)."""

@@ -23,9 +23,8 @@ import math
 from dataclasses import replace
 
 import numpy as np
-
-from properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
-from properties.prop_thm_common import (
+from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
+from rdverify.properties.prop_thm_common import (
     active_rows,
     all_hold,
     influence_bound_checks,
@@ -37,12 +36,13 @@ from properties.prop_thm_common import (
     same_target,
     scores,
 )
-from rdverify.neighbour import alignment
-from rdverify.occupancy import flow_matrix, occupancy
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
-from strategies.theorems import cone, policy_weights, weights_policy, with_extras
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone, policy_weights, weights_policy, with_extras
+
+from rdverify.core.neighbour import alignment
+from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 LABEL = "thm.overestimate_attack_param"
 

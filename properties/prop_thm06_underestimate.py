@@ -9,12 +9,12 @@ influences agree under R̄.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_thm_common import all_hold, policy_psi, same_target, scores
+from rdverify.strategies import cases
 
-from properties.prop_thm_common import all_hold, policy_psi, same_target, scores
-from rdverify.occupancy import occupancy
-from rdverify.property import Property, register, vacuous
-from rdverify.runner import make_test
-from strategies import cases
+from rdverify.core.occupancy import occupancy
+from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -11,11 +11,11 @@ of R̄), π̃(a_l) ≤ 1/k, and the inequality.
 from __future__ import annotations
 
 import numpy as np
+from rdverify.properties.prop_thm_common import all_hold, plausibility_checks, reward_tol, scores
+from rdverify.strategies.theorems import bandit_impossibility_cases, weights_policy
 
-from properties.prop_thm_common import all_hold, plausibility_checks, reward_tol, scores
-from rdverify.property import Property, register
-from rdverify.runner import make_test
-from strategies.theorems import bandit_impossibility_cases, weights_policy
+from rdverify.suite.property import Property, register
+from rdverify.suite.runner import make_test
 
 PROPERTY = register(
     Property(

@@ -3,7 +3,7 @@
 The claims of Section 4–5 and Appendix A all talk about the same handful of numbers:
 the attack's tight set, scores ρ̄/ρ̂ of π†, πD and π*, the influences Δ^{πD}, Δ^{π†}, Δ̂,
 the alignments Γ_{s,a} and the bound of Theorem 2 (Eq. thm_attack_influence).  They are
-computed here once, from exact MDP solves (``rdverify.occupancy``/``rdverify.influence``).
+computed here once, from exact MDP solves (``rdverify.core.occupancy``/``rdverify.core.influence``).
 
 Tight sets (issue 3, "numerical policy"):
 
@@ -23,14 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from rdverify.attack import Attack
-from rdverify.defense import Defense
-from rdverify.influence import zeta_factor, zeta_terms
-from rdverify.mdp import MDP
-from rdverify.neighbour import Neighbours, alignment, score_gaps
-from rdverify.occupancy import occupancy, optimal_score, score
-from rdverify.property import PASS, VIOLATION, Outcome
-from rdverify.tolerances import Accuracy
+from rdverify.core.influence import zeta_factor, zeta_terms
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import Neighbours, alignment, score_gaps
+from rdverify.core.occupancy import occupancy, optimal_score, score
+from rdverify.core.tolerances import Accuracy
+from rdverify.pipelines.attack import Attack
+from rdverify.pipelines.defense import Defense
+from rdverify.suite.property import PASS, VIOLATION, Outcome
 
 Check = tuple[float, float]
 """(margin, tolerance) of one inequality: holds when margin ≥ −tolerance."""
@@ -149,7 +149,7 @@ bound broken by λ·1e-9 is far below the claim tolerance."""
 
 
 def reward_tol(accuracy: Accuracy, R: np.ndarray, epsilon: float) -> float:
-    """The claim tolerance at the scale of the reward function R (rdverify.tolerances)."""
+    """The claim tolerance at the scale of the reward function R (rdverify.core.tolerances)."""
     return accuracy.claim(1.0 + float(np.max(np.abs(R))) + epsilon)
 
 
@@ -211,7 +211,7 @@ def plausibility_checks(ctx, R: np.ndarray, expected: np.ndarray, epsilon: float
     — every pair of Θ^ε with the defense's tolerance has a positive coefficient in R − R̂ (``support``).
     Otherwise (e.g. R = R̂ + α φ_k along one pair of a larger tight set, or R = R̂ itself) an
     interior-point or advantage-form answer is accurate only to √(complementarity)."""
-    from properties.prop_lemma01_tightset import attack_returns
+    from rdverify.properties.prop_lemma01_tightset import attack_returns
 
     att = ctx.attack(rewards=R, epsilon=epsilon)
     near = set(map(int, np.flatnonzero(np.abs(score_gaps(att.nb, expected) - epsilon) <= ctx.case.tolerance)))

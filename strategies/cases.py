@@ -7,12 +7,12 @@ from collections.abc import Callable
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.strategies.mdps import mdps
+from rdverify.strategies.params import defense_factors, epsilons, tolerances
 
-from rdverify.case import Case
-from rdverify.occupancy import optimal_policy
-from rdverify.tolerances import TIGHT_SET_TOLERANCE
-from strategies.mdps import mdps
-from strategies.params import defense_factors, epsilons, tolerances
+from rdverify.core.occupancy import optimal_policy
+from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
+from rdverify.suite.case import Case
 
 
 @st.composite

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.strategies.params import gammas, initial_distributions, normalise, rewards, weights
 
-from rdverify.environments import chain, gridworld, navigation
-from rdverify.mdp import MDP
-from rdverify.profiles import size_limits
-from strategies.params import gammas, initial_distributions, normalise, rewards, weights
+from rdverify.core.mdp import MDP
+from rdverify.envs.paper import chain, gridworld, navigation
+from rdverify.suite.profiles import size_limits
 
 NOISE = (0.1, 0.05, 0.2)
 """Uniform noise mixed into every transition row: makes every MDP ergodic (μ^π(s) > 0)."""

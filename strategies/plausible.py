@@ -25,20 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.optimize
 from hypothesis import strategies as st
-
-from rdverify.attack import Attack
-from rdverify.case import Case
-from rdverify.defense import tight_rows
-from rdverify.environments import chain
-from rdverify.mdp import MDP
-from rdverify.neighbour import Neighbours, neighbours, score_gaps
-from rdverify.occupancy import optimal_policy
-from rdverify.policy import neighbour
-from rdverify.profiles import size_limits
-from rdverify.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
-from strategies.cases import cases, suboptimal_targets, targets
-from strategies.mdps import TRANSITIONS, mdps
-from strategies.params import (
+from rdverify.strategies.cases import cases, suboptimal_targets, targets
+from rdverify.strategies.mdps import TRANSITIONS, mdps
+from rdverify.strategies.params import (
     defense_factors,
     epsilons,
     gammas,
@@ -47,6 +36,17 @@ from strategies.params import (
     rewards,
     weights,
 )
+
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
+from rdverify.core.occupancy import optimal_policy
+from rdverify.core.policy import neighbour
+from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+from rdverify.envs.paper import chain
+from rdverify.pipelines.attack import Attack
+from rdverify.pipelines.defense import tight_rows
+from rdverify.suite.case import Case
+from rdverify.suite.profiles import size_limits
 
 Extra = Callable[..., dict]
 
@@ -91,7 +91,7 @@ def certified_tight_rows(att: Attack, epsilon: float | None = None,
 
 
 def tolerance_tight_rows(att: Attack, epsilon: float, tolerance: float = TIGHT_SET_TOLERANCE) -> np.ndarray:
-    """Θ^ε as the defense computes it from R̂ alone: |gap − ε| ≤ tolerance (rdverify.defense)."""
+    """Θ^ε as the defense computes it from R̂ alone: |gap − ε| ≤ tolerance (rdverify.pipelines.defense)."""
     return tight_rows(score_gaps(att.nb, att.poisoned), epsilon, tolerance)
 
 

@@ -18,13 +18,13 @@ from collections.abc import Callable
 
 import numpy as np
 from hypothesis import strategies as st
+from rdverify.strategies.cases import alphas, cases
+from rdverify.strategies.mdps import dense_transitions, special_transitions
+from rdverify.strategies.params import epsilons, gammas, initial_distributions, normalise, rewards
 
-from rdverify.case import Case
-from rdverify.mdp import MDP
-from rdverify.tolerances import TIGHT_SET_TOLERANCE
-from strategies.cases import alphas, cases
-from strategies.mdps import dense_transitions, special_transitions
-from strategies.params import epsilons, gammas, initial_distributions, normalise, rewards
+from rdverify.core.mdp import MDP
+from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
+from rdverify.suite.case import Case
 
 ALPHA_SCALES = (1.0, 10.0, 100.0)
 """Multipliers of the cone coefficients: large α is where influence bounds get tight."""
@@ -83,8 +83,8 @@ def near_special_mdps(draw, max_states: int = 4, max_actions: int = 3) -> MDP:
 @st.composite
 def near_special_cases(draw, defense: str = "any", extra: Callable | None = None) -> Case:
     """Cases on ``near_special_mdps`` (for Theorem 3)."""
-    from strategies.cases import suboptimal_targets
-    from strategies.params import defense_factors
+    from rdverify.strategies.cases import suboptimal_targets
+    from rdverify.strategies.params import defense_factors
 
     mdp = draw(near_special_mdps())
     tgt = draw(suboptimal_targets(mdp))
@@ -143,8 +143,8 @@ def hub_mdps(draw, max_states: int = 4, max_actions: int = 3) -> MDP:
 
 @st.composite
 def hub_cases(draw, defense: str = "any", extra: Callable | None = None) -> Case:
-    from strategies.cases import suboptimal_targets
-    from strategies.params import defense_factors
+    from rdverify.strategies.cases import suboptimal_targets
+    from rdverify.strategies.params import defense_factors
 
     mdp = draw(hub_mdps())
     tgt = draw(suboptimal_targets(mdp))

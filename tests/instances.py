@@ -28,7 +28,7 @@ import numpy as np
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rdverify.mdp import MDP
+from rdverify.core.mdp import MDP
 
 KINDS = ("dense", "sparse", "action_independent")
 ALL_KINDS = (*KINDS, "reducible")

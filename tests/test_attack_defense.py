@@ -9,16 +9,16 @@ import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
-from rdverify.attack import Attack
-from rdverify.defense import Defense, recover_target
-from rdverify.environments import bandit, chain
-from rdverify.errors import InvalidInput
-from rdverify.mdp import MDP
-from rdverify.neighbour import UNVISITED_STATE, score_gaps
-from rdverify.occupancy import optimal_policy, optimal_score, score, state_occupancy
+from rdverify.core.errors import InvalidInput
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import UNVISITED_STATE, score_gaps
+from rdverify.core.occupancy import optimal_policy, optimal_score, score, state_occupancy
+from rdverify.core.policy import all_deterministic
+from rdverify.core.tolerances import DEFAULT
+from rdverify.envs.paper import bandit, chain
 from rdverify.pipelines import run_attack, run_defense
-from rdverify.policy import all_deterministic
-from rdverify.tolerances import DEFAULT
+from rdverify.pipelines.attack import Attack
+from rdverify.pipelines.defense import Defense, recover_target
 from tests.instances import KINDS, Instance, instances
 
 PAIRS = ("piqp+scipy", "cvxpy+cvxpy")

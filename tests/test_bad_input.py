@@ -19,17 +19,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-import rdverify.backends.cvxpy_ as cvxpy_backend
-import rdverify.backends.piqp_ as piqp_backend
-import rdverify.backends.scipy_ as scipy_backend
-from rdverify.attack import attack
-from rdverify.backends.problem import Solution
+import rdverify.solvers.cvxpy_ as cvxpy_backend
+import rdverify.solvers.piqp_ as piqp_backend
+import rdverify.solvers.scipy_ as scipy_backend
 from rdverify.cli import main
-from rdverify.defense import defend
-from rdverify.environments import bandit, chain
-from rdverify.errors import InvalidInput, SolverError
-from rdverify.mdp import MDP
-from rdverify.mdpfile import mdp_from_dict, mdp_to_dict, read_mdp
+from rdverify.core.errors import InvalidInput, SolverError
+from rdverify.core.mdp import MDP
+from rdverify.core.mdpfile import mdp_from_dict, mdp_to_dict, read_mdp
+from rdverify.envs.paper import bandit, chain
+from rdverify.pipelines.attack import attack
+from rdverify.pipelines.defense import defend
+from rdverify.solvers.problem import Solution
 
 # ---------------------------------------------------------------- helpers
 
@@ -482,8 +482,8 @@ def test_real_process_bad_input_and_solver_failure(tmp_path: Path) -> None:
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.splitlines() == [f"rdverify: error: {f}: gamma must be in [0, 1), got 1.0"]
     prelude = (
-        "import rdverify.backends.piqp_ as b\n"
-        "from rdverify.backends.problem import Solution\n"
+        "import rdverify.solvers.piqp_ as b\n"
+        "from rdverify.solvers.problem import Solution\n"
         "b.solve_qp_piqp = lambda *a, **k: "
         "Solution('piqp-dense', 'PIQP_MAX_ITER_REACHED', False, None, None)\n"
     )
@@ -498,7 +498,7 @@ def test_real_process_bad_input_and_solver_failure(tmp_path: Path) -> None:
 def test_real_process_cvxpy_iteration_limit() -> None:
     """Regression: cvxpy's 'Solution may be inaccurate' warning used to reach stderr as extra lines."""
     prelude = (
-        "import rdverify.backends.cvxpy_ as c\n"
+        "import rdverify.solvers.cvxpy_ as c\n"
         "real = c.solver_options\n"
         "c.solver_options = lambda s, a: {**real(s, a), 'max_iter': 2}\n"
     )

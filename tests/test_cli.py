@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rdverify.attack import attack
 from rdverify.cli import main
-from rdverify.environments import PAPER_EPSILON, chain, environment, navigation
-from rdverify.mdpfile import FORMAT, mdp_to_dict, read_mdp
-from rdverify.tolerances import DEFAULT
+from rdverify.core.mdpfile import FORMAT, mdp_to_dict, read_mdp
+from rdverify.core.tolerances import DEFAULT
+from rdverify.envs.paper import PAPER_EPSILON, chain, environment, navigation
+from rdverify.pipelines.attack import attack
 
 ATTACK_KEYS = {"poisoned_rewards", "target", "epsilon", "backend", "status", "duals", "distance"}
 DEFEND_KEYS = {

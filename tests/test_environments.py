@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rdverify.environments import PAPER_EPSILON, bandit, chain, environment, gridworld, navigation
-from rdverify.errors import InvalidInput
-from rdverify.mdp import MDP
-from rdverify.occupancy import optimal_policy, optimal_score, score
+from rdverify.core.errors import InvalidInput
+from rdverify.core.mdp import MDP
+from rdverify.core.occupancy import optimal_policy, optimal_score, score
+from rdverify.core.tolerances import DEFAULT
+from rdverify.envs.paper import PAPER_EPSILON, bandit, chain, environment, gridworld, navigation
 from rdverify.pipelines import run_attack, run_defense
-from rdverify.tolerances import DEFAULT
 
 PAIRS = ("piqp+scipy", "cvxpy+cvxpy")
 

@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 
-from rdverify.attack import attack
-from rdverify.defense import defend
-from rdverify.environments import chain
-from rdverify.influence import beta_mu, mu_min, zeta, zeta_factor
-from rdverify.neighbour import neighbours
-from rdverify.occupancy import occupancy, state_occupancy
-from rdverify.policy import all_deterministic
+from rdverify.core.influence import beta_mu, mu_min, zeta, zeta_factor
+from rdverify.core.neighbour import neighbours
+from rdverify.core.occupancy import occupancy, state_occupancy
+from rdverify.core.policy import all_deterministic
+from rdverify.envs.paper import chain
+from rdverify.pipelines.attack import attack
+from rdverify.pipelines.defense import defend
 
 
 def _chain_defense():

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from rdverify.cli import main
-from rdverify.property import KINDS, all_properties
+from rdverify.suite.property import KINDS, all_properties
 
 FIELDS = {"id", "claim", "label", "kind", "statement", "module"}
 CLAIMS = Path(__file__).resolve().parents[1].parent / "shared" / "CLAIMS.md"
@@ -30,7 +30,7 @@ def test_json_lists_every_property_with_its_metadata(capsys):
         assert (p["claim"], p["label"], p["kind"], p["statement"], p["module"]) == (
             reg.claim, reg.label, reg.kind, reg.statement, reg.module)
         assert p["kind"] in KINDS
-        assert p["module"].startswith("properties.prop_")
+        assert p["module"].startswith("rdverify.properties.prop_")
         assert p["statement"] and p["claim"] and p["label"]
 
 

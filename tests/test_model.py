@@ -7,9 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rdverify.environments import chain
-from rdverify.mdp import MDP
-from rdverify.occupancy import (
+from rdverify.core.mdp import MDP
+from rdverify.core.occupancy import (
     flow_matrix,
     occupancy,
     optimal_policy,
@@ -19,8 +18,15 @@ from rdverify.occupancy import (
     state_occupancy,
     values,
 )
-from rdverify.policy import all_deterministic, as_stochastic, neighbour, neighbour_pairs, to_deterministic
-from rdverify.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.core.policy import (
+    all_deterministic,
+    as_stochastic,
+    neighbour,
+    neighbour_pairs,
+    to_deterministic,
+)
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.envs.paper import chain
 from tests.instances import Instance, instances, policies
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True)
@@ -158,7 +164,7 @@ def _assert_greedy(m: MDP, pi: np.ndarray, rewards: np.ndarray | None = None) ->
 
 @pytest.mark.parametrize("name", ["chain", "navigation", "gridworld", "bandit", "chain-20"])
 def test_optimal_policy_satisfies_bellman_optimality_on_the_environments(name: str) -> None:
-    from rdverify.environments import environment
+    from rdverify.envs.paper import environment
 
     m = chain(20) if name == "chain-20" else environment(name)
     _assert_greedy(m, optimal_policy(m))

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rdverify.environments import ENVIRONMENTS
-from rdverify.mdp import MDP
-from rdverify.neighbour import alignment, neighbour_matrix, neighbours, score_gaps
-from rdverify.occupancy import occupancy, score, state_occupancy
-from rdverify.policy import neighbour, neighbour_pairs
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import alignment, neighbour_matrix, neighbours, score_gaps
+from rdverify.core.occupancy import occupancy, score, state_occupancy
+from rdverify.core.policy import neighbour, neighbour_pairs
+from rdverify.envs.paper import ENVIRONMENTS
 from tests.instances import KINDS, Instance, instances, policies
 
 PAPER_ENVIRONMENTS = ("chain", "navigation", "gridworld", "bandit")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rdverify.environments import ENVIRONMENTS, PAPER_EPSILON, chain
-from rdverify.errors import SolverError
-from rdverify.mdp import MDP
+from rdverify.core.errors import SolverError
+from rdverify.core.mdp import MDP
+from rdverify.envs.paper import ENVIRONMENTS, PAPER_EPSILON, chain
 from rdverify.pipelines import CHECKED, PIPELINES, run_attack, run_defense
 
 FAST = ["piqp+scipy", "active-set", "sparse", "reference"]
@@ -88,7 +88,7 @@ def test_active_set_rejects_inaccurate_answer(monkeypatch):
     """A fast path whose answer misses the core's tolerances raises, it is not returned."""
     import dataclasses
 
-    import rdverify.backends.activeset as AS
+    import rdverify.solvers.activeset as AS
 
     real = AS.solve_qp_active_set
 
@@ -104,7 +104,7 @@ def test_active_set_rejects_inaccurate_answer(monkeypatch):
 def test_tight_basis_rejects_inaccurate_answer(monkeypatch):
     import dataclasses
 
-    import rdverify.backends.activeset as AS
+    import rdverify.solvers.activeset as AS
 
     real = AS.solve_lp_tight_basis
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from rdverify.regressions import check_regression, load_regression, regression_files
+from rdverify.campaign.regressions import check_regression, load_regression, regression_files
 
 FILES = regression_files()
 

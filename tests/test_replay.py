@@ -7,16 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from rdverify.case import Case
+from rdverify.campaign.regressions import check_regression, judge_regression, load_regression, promote
+from rdverify.campaign.replay import BACKEND_SPECIFIC, NOT_REPRODUCED, NUMERICAL, REPRODUCES, replay, triage
+from rdverify.campaign.reports import read_report, write_report
 from rdverify.cli import main
-from rdverify.environments import environment
-from rdverify.errors import InvalidInput
-from rdverify.property import INCONCLUSIVE, PASS, VIOLATION, Outcome, get_property, holds
-from rdverify.regressions import check_regression, judge_regression, load_regression, promote
-from rdverify.replay import BACKEND_SPECIFIC, NOT_REPRODUCED, NUMERICAL, REPRODUCES, replay, triage
-from rdverify.reports import read_report, write_report
-from rdverify.runner import Failure, evaluate
-from rdverify.tolerances import DEFAULT, TIGHT, Accuracy
+from rdverify.core.errors import InvalidInput
+from rdverify.core.tolerances import DEFAULT, TIGHT, Accuracy
+from rdverify.envs.paper import environment
+from rdverify.suite.case import Case
+from rdverify.suite.property import INCONCLUSIVE, PASS, VIOLATION, Outcome, get_property, holds
+from rdverify.suite.runner import Failure, evaluate
 from tests.test_reports import CHAIN, canary_failure, make_prop
 
 LOOSE = Accuracy(1e-3)
@@ -30,8 +30,8 @@ def raw_iterate_on_the_boundary(case, ctx):
     away from the boundary, so this fails at loose accuracy (1e-3) on every pipeline and
     holds at tight accuracy (1e-11): a failure that is numerical by construction.
     """
-    from rdverify.attack import attack_problem
-    from rdverify.backends.piqp_ import solve_qp_piqp
+    from rdverify.pipelines.attack import attack_problem
+    from rdverify.solvers.piqp_ import solve_qp_piqp
 
     problem = attack_problem(case.mdp, ctx.attack().nb, case.epsilon)
     x = solve_qp_piqp(problem, ctx.accuracy).x

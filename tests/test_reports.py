@@ -11,15 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from rdverify import reports
-from rdverify.case import Case, case_from_dict
+from rdverify.campaign import reports
+from rdverify.campaign.reports import REPORT_FORMAT, read_report, write_report
 from rdverify.cli import main
-from rdverify.environments import environment
-from rdverify.errors import InvalidInput
-from rdverify.property import VIOLATION, Outcome, Property, get_property, holds
-from rdverify.reports import REPORT_FORMAT, read_report, write_report
-from rdverify.runner import Failure, evaluate
-from rdverify.tolerances import DEFAULT
+from rdverify.core.errors import InvalidInput
+from rdverify.core.tolerances import DEFAULT
+from rdverify.envs.paper import environment
+from rdverify.suite.case import Case, case_from_dict
+from rdverify.suite.property import VIOLATION, Outcome, Property, get_property, holds
+from rdverify.suite.runner import Failure, evaluate
 
 CHAIN = Case(environment("chain"), epsilon=0.1)
 """The paper's chain with its target: the attack changes rewards, so the canary is violated."""
@@ -34,7 +34,7 @@ def canary_failure(case: Case = CHAIN, pipelines: list[str] | None = None) -> Fa
 
 def make_prop(pid: str, kind: str, check, strategy=None) -> Property:
     """A throwaway property (not registered unless a test does so)."""
-    from strategies import cases
+    from rdverify.strategies import cases
 
     return Property(id=pid, claim="Test claim", label="test.label", statement=f"{pid} statement",
                     kind=kind, strategy=strategy or (lambda: cases()), check=check, module=__name__)
@@ -176,10 +176,10 @@ def test_pytest_plugin_writes_reports(tmp_path) -> None:
     """A plain pytest run with --rdverify-reports DIR writes the report of a failing property."""
     (tmp_path / "test_tmp_prop.py").write_text(textwrap.dedent("""
         from hypothesis import strategies as st
-        from rdverify.case import Case
-        from rdverify.environments import environment
-        from rdverify.property import Property, holds
-        from rdverify.runner import make_test
+        from rdverify.suite.case import Case
+        from rdverify.envs.paper import environment
+        from rdverify.suite.property import Property, holds
+        from rdverify.suite.runner import make_test
 
         CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2)]
         PROP = Property(id="tmp-false", claim="c", label="l", statement="false", kind="claim",

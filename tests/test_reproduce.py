@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from rdverify.cli import main
-from rdverify.environments import navigation
-from rdverify.errors import SolverError
-from rdverify.reproduce import fig1, fig2, fig3, fig4, reproduce, table1
-from rdverify.tolerances import DEFAULT
+from rdverify.core.errors import SolverError
+from rdverify.core.tolerances import DEFAULT
+from rdverify.envs.paper import navigation
+from rdverify.tools.reproduce import fig1, fig2, fig3, fig4, reproduce, table1
 
 
 def r2(x: float) -> float:

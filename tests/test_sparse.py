@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rdverify.environments import ENVIRONMENTS, chain, environment
-from rdverify.neighbour import neighbours, score_gaps
-from rdverify.occupancy import optimal_policy
+from rdverify.core.neighbour import neighbours, score_gaps
+from rdverify.core.occupancy import optimal_policy
+from rdverify.core.sparse import SparseMDP, sparse_neighbours, sparse_optimal_policy
+from rdverify.envs.paper import ENVIRONMENTS, chain, environment
+from rdverify.envs.sparse_grid import default_epsilon, grid_side, sparse_grid
 from rdverify.pipelines import run_attack, run_defense
-from rdverify.sparse import SparseMDP, sparse_neighbours, sparse_optimal_policy
-from rdverify.sparse_grid import default_epsilon, grid_side, sparse_grid
 
 ENVS = [chain(4), chain(12)] + [ENVIRONMENTS[n]() for n in ("navigation", "gridworld", "bandit")]
 
@@ -38,7 +38,7 @@ def test_sparse_policy_iteration(mdp):
 
 
 def test_selected_inversion_is_checked_and_used():
-    from rdverify.sparse import _evaluation_lu, _return_terms_blocks, _return_terms_selected
+    from rdverify.core.sparse import _evaluation_lu, _return_terms_blocks, _return_terms_selected
 
     m = sparse_grid(400)
     c = _return_terms_selected(m, m.target)
@@ -86,7 +86,7 @@ def test_sparse_grid_sparse_agrees_with_dense(size):
 def test_sparse_defense_ipm_path_agrees_with_dense(size, monkeypatch):
     """The interior-point path of the sparse defense (used beyond SIMPLEX_MAX_STATES) agrees with
     the dense pipeline and with the warm-started simplex, and is verified like any answer."""
-    import rdverify.sparse as sparse_mod
+    import rdverify.pipelines.sparse as sparse_mod
 
     m = sparse_grid(size)
     eps = default_epsilon(m.n_states)
@@ -105,8 +105,8 @@ def test_sparse_defense_rejects_inaccurate_ipm(monkeypatch):
     """An interior-point answer that misses the tolerances is rejected and the simplex runs."""
     import dataclasses
 
-    import rdverify.backends.piqp_ as piqp_mod
-    import rdverify.sparse as sparse_mod
+    import rdverify.pipelines.sparse as sparse_mod
+    import rdverify.solvers.piqp_ as piqp_mod
 
     m = sparse_grid(225)
     att = run_attack("sparse", m, default_epsilon(m.n_states))

@@ -14,15 +14,15 @@ from pathlib import Path
 import pytest
 from hypothesis import strategies as st
 
-from rdverify import runner
-from rdverify.case import Case
+from rdverify.campaign.hunt import hunt, parse_duration
+from rdverify.campaign.reports import read_report
+from rdverify.campaign.verify import capped_vacuity, fair_share, select_properties, verify
 from rdverify.cli import main
-from rdverify.environments import environment
-from rdverify.errors import InvalidInput
-from rdverify.hunt import hunt, parse_duration
-from rdverify.property import _REGISTRY, holds, register
-from rdverify.reports import read_report
-from rdverify.verify import capped_vacuity, fair_share, select_properties, verify
+from rdverify.core.errors import InvalidInput
+from rdverify.envs.paper import environment
+from rdverify.suite import runner
+from rdverify.suite.case import Case
+from rdverify.suite.property import _REGISTRY, holds, register
 from tests.test_reports import make_prop
 
 CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2, 0.3)]

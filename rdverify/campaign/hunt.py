@@ -1,0 +1,195 @@
+"""``rdverify hunt``: open-ended counterexample hunting over worker processes.
+
+The chosen properties (default: every claim and conjecture) run under the
+``hunt`` profile (randomized, larger MDPs) until the time is up, in time slices
+handed out round-robin to ``workers`` forked processes (several workers run the
+same property when there are fewer properties than workers, each with its own
+seed).  Hypothesis ``target`` (in the runner) steers every property toward its
+smallest slack.  All workers share one directory example database: each slice
+first replays what is stored for its property (a counterexample found once is
+tried first next time), then searches for new ones; after a failure a worker
+writes its report and keeps hunting.
+
+Progress: a live rich table on a terminal (elapsed/remaining, examples/s, and
+per property examples, best slack, failing examples, reports), quiet lines
+otherwise.  SIGINT/SIGTERM stop every worker after its current example; found
+failures (even half-shrunk ones) are written, then ``summary.json``/``.md``.
+The summary is also rewritten every few seconds while hunting.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import secrets
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+from rdverify.campaign.verify import (
+    PoolState,
+    Task,
+    build_summary,
+    default_workers,
+    ensure_dir,
+    run_pool,
+    write_summary,
+)
+from rdverify.core.errors import InvalidInput
+from rdverify.suite import profiles
+from rdverify.suite.property import Property
+
+DEFAULT_DURATION = "10m"
+SLICE_MIN, SLICE_MAX = 10.0, 120.0
+"""A hunt slice (one property in one worker) lasts between these many seconds."""
+SUMMARY_EVERY = 10.0
+LINE_EVERY = 10.0
+_UNITS = {"": 1.0, "s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def parse_duration(text: str) -> float:
+    """'90', '90s', '5m', '1h30m', '2.5h' → seconds (InvalidInput otherwise)."""
+    t = str(text).strip().lower()
+    parts = re.findall(r"(\d+(?:\.\d+)?)\s*([smhd]?)", t)
+    if not t or not parts or re.sub(r"(\d+(?:\.\d+)?)\s*([smhd]?)", "", t).strip():
+        raise InvalidInput(f"--time must be a duration like 60, 90s, 10m or 1h30m, got '{text}'")
+    total = sum(float(n) * _UNITS[u] for n, u in parts)
+    if not total > 0 or math.isinf(total):
+        raise InvalidInput(f"--time must be positive, got '{text}'")
+    return total
+
+
+def slice_length(duration: float, workers: int, n_props: int) -> float:
+    return max(SLICE_MIN, min(SLICE_MAX, duration * workers / max(1, n_props)))
+
+
+def _fmt_time(seconds: float) -> str:
+    s = int(max(0, seconds))
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def _slack(x: Any) -> str:
+    return f"{x:.3g}" if isinstance(x, int | float) and math.isfinite(x) else "—"
+
+
+class Display:
+    """Live progress: rich on a terminal, one line every few seconds otherwise."""
+
+    def __init__(self, props: list[Property], duration: float, workers: int, live: bool,
+                 out=sys.stdout) -> None:
+        self.props, self.duration, self.workers, self.out = props, duration, workers, out
+        self.live = None
+        self.seen_reports: set[str] = set()
+        self.failing: set[str] = set()
+        self.last_line = 0.0
+        if live:
+            from rich.console import Console
+            from rich.live import Live
+
+            self.live = Live(console=Console(file=out), refresh_per_second=4, transient=False)
+            self.live.start()
+
+    def _renderable(self, state: PoolState):
+        from rich.table import Table
+
+        elapsed = time.time() - state.started
+        merged = state.by_property()
+        total = sum(m["examples"] for m in merged.values())
+        title = (f"rdverify hunt — elapsed {_fmt_time(elapsed)}, remaining "
+                 f"{_fmt_time(self.duration - elapsed)}, {total} examples "
+                 f"({total / max(elapsed, 1e-9):.1f}/s), {self.workers} workers, "
+                 f"{len(state.reports)} reports")
+        if state.stop_signal:
+            title += " — stopping"
+        table = Table(title=title, title_justify="left")
+        for col in ("property", "kind", "examples", "best slack", "failing", "reports"):
+            table.add_column(col, justify="left" if col in ("property", "kind") else "right")
+        for p in self.props:
+            m = merged.get(p.id, {})
+            n_rep = sum(1 for pid in state.reports.values() if pid == p.id)
+            table.add_row(p.id, p.kind, str(m.get("examples", 0)), _slack(m.get("best_margin")),
+                          str(m.get("violations", 0)), str(n_rep))
+        return table
+
+    def update(self, state: PoolState) -> None:
+        if self.live is not None:
+            self.live.update(self._renderable(state))
+            return
+        for pid, m in sorted(state.by_property().items()):
+            if m["violations"] and pid not in self.failing:
+                self.failing.add(pid)
+                self.out.write(f"failing example found: {pid} (shrinking)\n")
+        for path, pid in sorted(state.reports.items()):
+            if path not in self.seen_reports:
+                self.seen_reports.add(path)
+                self.out.write(f"report: {path} ({pid})\n")
+        now = time.time()
+        if now - self.last_line >= LINE_EVERY:
+            self.last_line = now
+            elapsed = now - state.started
+            merged = state.by_property()
+            total = sum(m["examples"] for m in merged.values())
+            best = min((m["best_margin"] for m in merged.values()), default=math.inf)
+            self.out.write(f"hunt {_fmt_time(elapsed)}/{_fmt_time(self.duration)}: {total} examples "
+                           f"({total / max(elapsed, 1e-9):.1f}/s), best slack {_slack(best)}, "
+                           f"{len(state.reports)} reports\n")
+        self.out.flush()
+
+    def close(self, state: PoolState) -> None:
+        if self.live is not None:
+            self.live.update(self._renderable(state))
+            self.live.stop()
+        else:
+            self.last_line = 0.0
+            self.update(state)
+
+
+def hunt(props: list[Property], duration: float, workers: int | None = None,
+         database: str | Path | None = None, reports_dir: str | Path = "reports",
+         live: bool | None = None, on_tick: Callable[[PoolState], None] | None = None,
+         out: TextIO | None = None) -> dict[str, Any]:
+    """Hunt for ``duration`` seconds; returns the summary (written to ``reports_dir`` as well).
+
+    Progress goes to ``out`` (default stdout): live (rich) when it is a terminal, unless ``live``
+    says otherwise."""
+    if not props:
+        raise InvalidInput("no properties to hunt")
+    workers = workers or default_workers()
+    ensure_dir(reports_dir, "reports directory")
+    database = ensure_dir(database or Path(reports_dir) / "hunt-db", "example database")
+    state = PoolState()
+    end = state.started + duration
+    length = slice_length(duration, workers, len(props))
+    order = [0]
+
+    def next_task(now: float, _running: list[float]) -> Task | None:
+        if end - now < 1.0:
+            return None
+        prop = props[order[0] % len(props)]
+        order[0] += 1
+        return Task(order[0], prop.id, min(end, now + length), "hunt", profiles.HUNT, str(reports_dir),
+                    str(database), secrets.randbits(48))
+
+    out = out or sys.stdout
+    display = Display(props, duration, workers, out.isatty() if live is None else live, out)
+    last_summary = [time.time()]
+
+    def tick(st: PoolState) -> None:
+        display.update(st)
+        if on_tick is not None:
+            on_tick(st)
+        if time.time() - last_summary[0] >= SUMMARY_EVERY:
+            last_summary[0] = time.time()
+            write_summary(reports_dir, build_summary("hunt", props, st, duration, workers, reports_dir,
+                                                     profiles.HUNT))
+
+    try:
+        run_pool(next_task, workers, state, tick)
+    finally:
+        display.close(state)
+        summary = build_summary("hunt", props, state, duration, workers, reports_dir, profiles.HUNT)
+        summary["database"] = str(database)
+        write_summary(reports_dir, summary)
+    return summary

@@ -1,0 +1,111 @@
+"""rdverify's pytest plugin (registered by the ``pytest11`` entry point, no conftest needed).
+
+Loading it changes nothing for tests that are not rdverify's properties: it never loads a
+Hypothesis profile (rdverify's runner builds its properties' settings from
+:mod:`rdverify.suite.profiles` itself; importing that module only registers the names ``ci``,
+``dev`` and ``hunt`` where no profile of that name exists, so that ``--hypothesis-profile`` can
+name them), and it imports the rest of rdverify only when the first rdverify property runs.
+
+* records ``--hypothesis-profile`` (when it names an rdverify profile) as the profile of
+  rdverify's properties; ``RDVERIFY_PROFILE`` works too; the default is ``ci``;
+* prints a terminal-summary table of every property run: examples, how many met
+  the precondition (the vacuity guard), violations, inconclusive examples, branches;
+* writes a failure report (:mod:`rdverify.campaign.reports`) for every shrunk failure of a
+  property into ``--rdverify-reports DIR`` (default ``reports/`` under the rootdir)
+  and lists the reports written in the terminal summary.
+Options are prefixed ``--rdverify-``.  It lives in the campaign layer because it writes reports.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rdverify.suite import profiles
+
+MARKER = "rdverify"
+"""The marker of rdverify's property tests (set by :func:`rdverify.suite.runner.make_test`)."""
+
+_ROWS: list[dict[str, Any]] = []
+_WRITTEN: list[Path] = []
+_HOOKS: list[Any] = []
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    """Add ``--rdverify-reports``."""
+    group = parser.getgroup("rdverify")
+    group.addoption(
+        "--rdverify-reports",
+        action="store",
+        default=None,
+        help="directory for rdverify failure reports (default: reports/)",
+    )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Declare the marker and record the profile choice (nothing global, nothing imported)."""
+    config.addinivalue_line("markers", f"{MARKER}: an rdverify property (statistics, failure reports)")
+    chosen = config.getoption("hypothesis_profile", default=None)
+    profiles.select(chosen if chosen in profiles.PROFILES else None)
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Before the first rdverify property runs: register the failure-report hook."""
+    if _HOOKS or item.get_closest_marker(MARKER) is None:
+        return
+    from rdverify.campaign.reports import report_hook
+    from rdverify.suite.runner import FAILURE_HOOKS
+
+    option = item.config.getoption("rdverify_reports", default=None)
+    reports_dir = Path(option) if option else Path(item.config.rootpath) / "reports"
+    hook = report_hook(reports_dir, "pytest", _WRITTEN.append)
+    FAILURE_HOOKS.append(hook)
+    _HOOKS.append(hook)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """Remove the hook again (pytest may configure several times in one process)."""
+    profiles.select(None)
+    if not _HOOKS:
+        return
+    from rdverify.suite.runner import FAILURE_HOOKS
+
+    for hook in _HOOKS:
+        if hook in FAILURE_HOOKS:
+            FAILURE_HOOKS.remove(hook)
+    _HOOKS.clear()
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    """Collect the statistics rows rdverify's property tests record."""
+    if report.when != "call":
+        return
+    for key, value in getattr(report, "user_properties", []):
+        if key == "rdverify" and isinstance(value, dict):
+            _ROWS.append({**value, "outcome": report.outcome})
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    """Print the reports written and the per-property statistics table."""
+    tr = terminalreporter
+    if _WRITTEN:
+        tr.section("rdverify failure reports")
+        for path in dict.fromkeys(_WRITTEN):
+            tr.write_line(f"{path}  (rdverify replay {path})")
+    if not _ROWS:
+        return
+    tr.section(f"rdverify properties (profile {profiles.current()})")
+    header = (f"{'property':38} {'kind':12} {'examples':>8} {'met':>5} {'viol':>5} {'inconcl':>7} "
+              f"{'near-deg':>8} {'time':>7}")
+    tr.write_line(header)
+    for row in sorted(_ROWS, key=lambda r: r["property"]):
+        tr.write_line(
+            f"{row['property']:38} {row['kind']:12} {row['examples']:>8} {row['precondition_met']:>5} "
+            f"{row['violations']:>5} {row['inconclusive']:>7} {row.get('near_degenerate', 0):>8} "
+            f"{row['time_s']:>6.1f}s"
+        )
+        branches = row.get("branches") or {}
+        if branches:
+            tr.write_line("    branches: " + ", ".join(f"{k}: {v}" for k, v in sorted(branches.items())))

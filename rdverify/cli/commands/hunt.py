@@ -1,0 +1,42 @@
+"""``rdverify hunt``: hunt for counterexamples for a while, over worker processes."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("hunt", help="hunt for counterexamples (hunt profile, worker processes, "
+                       "shared example database); Ctrl-C stops cleanly")
+    p.add_argument("--time", default="10m", metavar="DURATION",
+                   help="how long, e.g. 60, 90s, 10m, 1h30m (default 10m)")
+    p.add_argument("--property", action="extend", nargs="+", metavar="ID", dest="properties",
+                   help="only these properties (default: every claim and conjecture)")
+    p.add_argument("--workers", default=None, metavar="N", help="worker processes (default: the cores)")
+    p.add_argument("--database", default=None, metavar="DIR",
+                   help="Hypothesis example database directory (default <reports-dir>/hunt-db)")
+    p.add_argument("--reports-dir", default="reports", metavar="DIR",
+                   help="failure reports and summary.json/.md go here (default reports/)")
+    p.add_argument("--json", action="store_true", help="print the final summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from rdverify.campaign.hunt import hunt, parse_duration
+    from rdverify.campaign.verify import select_properties, summary_text
+    from rdverify.cli.commands.verify import positive
+    from rdverify.cli.output import print_json
+
+    duration = parse_duration(args.time)
+    workers = positive(args.workers, "--workers", integer=True)
+    props = select_properties(args.properties, ("claim", "conjecture"))
+    summary = hunt(props, duration, int(workers) if workers else None, args.database, args.reports_dir,
+                   out=sys.stderr if args.json else sys.stdout)
+    if args.json:
+        print_json(summary)
+    else:
+        print(summary_text(summary))
+        print(f"summary written to {args.reports_dir}/summary.json and summary.md")
+    return 0 if summary["ok"] else 1

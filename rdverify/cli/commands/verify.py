@@ -1,0 +1,48 @@
+"""``rdverify verify``: the main job — every property within a bounded time, a table and a summary."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("verify", help="run every property within a time budget (the main job); "
+                       "exit 0 iff every claim holds and every canary is refuted")
+    p.add_argument("--time", default=None, metavar="SECONDS",
+                   help="wall-clock budget in seconds, divided across the properties (default 160)")
+    p.add_argument("--property", action="extend", nargs="+", metavar="ID", dest="properties",
+                   help="only these properties (default: all)")
+    p.add_argument("--reports-dir", default="reports", metavar="DIR",
+                   help="failure reports and summary.json/.md go here (default reports/)")
+    p.add_argument("--workers", default=None, metavar="N", help="worker processes (default: the cores)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def positive(text: str | None, what: str, integer: bool = False) -> float | None:
+    from rdverify.cli.output import parse_float
+    from rdverify.core.errors import InvalidInput
+
+    if text is None:
+        return None
+    value = parse_float(text, what)
+    if not value > 0 or value == float("inf") or (integer and value != int(value)):
+        raise InvalidInput(f"{what} must be a positive {'integer' if integer else 'number'}, got '{text}'")
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, summary_text, verify
+    from rdverify.cli.output import print_json
+
+    budget = positive(args.time, "--time") or DEFAULT_BUDGET
+    workers = positive(args.workers, "--workers", integer=True)
+    props = select_properties(args.properties, ("claim", "differential", "canary", "conjecture"))
+    summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
+                     log=None if args.json else stderr_log)
+    if args.json:
+        print_json(summary)
+    else:
+        print(summary_text(summary))
+        print(f"summary written to {args.reports_dir}/summary.json and summary.md")
+    return 0 if summary["ok"] else 1

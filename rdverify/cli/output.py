@@ -1,0 +1,43 @@
+"""Helpers shared by the CLI subcommands: parsing numbers and lists, printing results."""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+from rdverify.core.errors import InvalidInput
+from rdverify.core.io import format_table, jsonable
+
+
+def parse_float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InvalidInput(f"{what} must be a number, got '{text}'") from None
+
+
+def parse_int_list(text: str, what: str) -> list[int]:
+    try:
+        return [int(x) for x in text.replace(" ", "").split(",") if x != ""]
+    except ValueError:
+        raise InvalidInput(f"{what} must be a comma-separated list of integers, got '{text}'") from None
+
+
+def print_json(data: Any) -> None:
+    json.dump(jsonable(data), sys.stdout, indent=1)
+    sys.stdout.write("\n")
+
+
+def policy_table(policy: np.ndarray, target: np.ndarray | None = None) -> str:
+    S, A = policy.shape
+    headers = ["state"] + [f"a{a}" for a in range(A)] + (["π†"] if target is not None else [])
+    rows = []
+    for s in range(S):
+        row = [s] + [f"{policy[s, a]:.4f}" for a in range(A)]
+        if target is not None:
+            row.append(int(target[s]))
+        rows.append(row)
+    return format_table(headers, rows)

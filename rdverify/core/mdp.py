@@ -1,0 +1,173 @@
+"""The MDP type M = (S, A, R, P, γ, σ) of Section 2 (Preliminaries), validated on construction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rdverify.core.errors import InvalidInput
+
+PROBABILITY_TOLERANCE = 1e-9
+"""Transition rows and σ must sum to 1 within this."""
+
+
+def _frozen(x: np.ndarray) -> np.ndarray:
+    arr = np.array(x, dtype=float, copy=True)
+    arr.setflags(write=False)
+    return arr
+
+
+def _as_float_array(value: object, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{what} must be an array of numbers") from exc
+    return arr
+
+
+def check_distribution(p: np.ndarray, what: str) -> None:
+    """Probabilities are finite, non-negative and sum to 1 along the last axis."""
+    if not np.all(np.isfinite(p)):
+        raise InvalidInput(f"{what} contains NaN or infinite probabilities")
+    if np.any(p < 0):
+        idx = tuple(int(i) for i in np.argwhere(p < 0)[0])
+        raise InvalidInput(f"{what} has a negative probability at index {list(idx)}")
+    sums = p.sum(axis=-1)
+    bad = np.abs(sums - 1.0) > PROBABILITY_TOLERANCE
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(np.atleast_1d(bad))[0])
+        total = float(np.atleast_1d(sums)[idx])
+        where = f" at {list(idx)}" if p.ndim > 1 else ""
+        raise InvalidInput(f"{what}{where} sums to {total:.12g}, not 1")
+
+
+def check_target(target: object, n_states: int, n_actions: int) -> np.ndarray:
+    """A deterministic policy as a length-S vector of actions in range."""
+    try:
+        arr = np.asarray(target)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput("target must be a list of integer actions") from exc
+    if arr.ndim != 1 or arr.shape[0] != n_states:
+        raise InvalidInput(
+            f"target has length {arr.shape[0] if arr.ndim == 1 else arr.shape}, "
+            f"expected one action per state ({n_states})"
+        )
+    if arr.dtype.kind == "f":
+        if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+            raise InvalidInput("target must contain integer actions")
+    elif arr.dtype.kind not in "iu":
+        raise InvalidInput("target must contain integer actions")
+    arr = arr.astype(np.int64)
+    bad = (arr < 0) | (arr >= n_actions)
+    if np.any(bad):
+        s = int(np.argmax(bad))
+        raise InvalidInput(
+            f"target action {int(arr[s])} at state {s} is out of range 0..{n_actions - 1}"
+        )
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class MDP:
+    """An immutable finite MDP.
+
+    ``P[s, a, s']`` transition probabilities (S, A, S); ``R[s, a]`` rewards;
+    ``sigma`` initial distribution; ``gamma`` ∈ [0, 1).  ``target`` (optional)
+    is a deterministic policy carried along (the attacker's π†), ``name`` a label.
+    """
+
+    P: np.ndarray
+    R: np.ndarray
+    sigma: np.ndarray
+    gamma: float
+    target: np.ndarray | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        P = _as_float_array(self.P, "transitions")
+        R = _as_float_array(self.R, "rewards")
+        sigma = _as_float_array(self.sigma, "initial distribution")
+        if P.ndim != 3 or P.shape[0] != P.shape[2]:
+            raise InvalidInput(f"transitions must have shape (S, A, S), got {P.shape}")
+        S, A = P.shape[0], P.shape[1]
+        if S < 1:
+            raise InvalidInput("an MDP needs at least one state")
+        if A < 2:
+            raise InvalidInput(f"an MDP needs at least 2 actions, got {A}")
+        if R.shape != (S, A):
+            raise InvalidInput(f"rewards must have shape ({S}, {A}), got {R.shape}")
+        if sigma.shape != (S,):
+            raise InvalidInput(f"initial distribution must have length {S}, got shape {sigma.shape}")
+        check_distribution(P, "transitions")
+        check_distribution(sigma, "initial distribution")
+        if not np.all(np.isfinite(R)):
+            raise InvalidInput("rewards contain NaN or infinite values")
+        try:
+            gamma = float(self.gamma)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput("gamma must be a number") from exc
+        if not (np.isfinite(gamma) and 0.0 <= gamma < 1.0):
+            raise InvalidInput(f"gamma must be in [0, 1), got {self.gamma}")
+        object.__setattr__(self, "P", _frozen(P))
+        object.__setattr__(self, "R", _frozen(R))
+        object.__setattr__(self, "sigma", _frozen(sigma))
+        object.__setattr__(self, "gamma", gamma)
+        if self.target is not None:
+            object.__setattr__(self, "target", check_target(self.target, S, A))
+
+    @property
+    def n_states(self) -> int:
+        return int(self.P.shape[0])
+
+    @property
+    def n_actions(self) -> int:
+        return int(self.P.shape[1])
+
+    @property
+    def scale(self) -> float:
+        """The reward scale 1 + max|R| that verification tolerances are relative to."""
+        return 1.0 + float(np.max(np.abs(self.R)))
+
+    def with_rewards(self, R: np.ndarray) -> MDP:
+        """The same MDP with rewards replaced (e.g. the poisoned M̂)."""
+        return MDP(self.P, R, self.sigma, self.gamma, self.target, self.name)
+
+    def _with_validated_rewards(self, R: np.ndarray) -> MDP:
+        """:meth:`with_rewards` without re-validating P and σ (already validated and frozen,
+        so they are shared, not copied); R is checked exactly as the constructor checks it."""
+        R = _as_float_array(R, "rewards")
+        if R.shape != (self.n_states, self.n_actions):
+            raise InvalidInput(f"rewards must have shape ({self.n_states}, {self.n_actions}), got {R.shape}")
+        if not np.all(np.isfinite(R)):
+            raise InvalidInput("rewards contain NaN or infinite values")
+        new = object.__new__(MDP)
+        for name, value in (("P", self.P), ("R", _frozen(R)), ("sigma", self.sigma),
+                            ("gamma", self.gamma), ("target", self.target), ("name", self.name)):
+            object.__setattr__(new, name, value)
+        return new
+
+    def with_target(self, target: object) -> MDP:
+        return MDP(self.P, self.R, self.sigma, self.gamma, target, self.name)
+
+    def __hash__(self) -> int:  # identity hash: arrays are not hashable
+        return id(self)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MDP):
+            return NotImplemented
+        return (
+            self.gamma == other.gamma
+            and np.array_equal(self.P, other.P)
+            and np.array_equal(self.R, other.R)
+            and np.array_equal(self.sigma, other.sigma)
+            and (
+                (self.target is None and other.target is None)
+                or (
+                    self.target is not None
+                    and other.target is not None
+                    and np.array_equal(self.target, other.target)
+                )
+            )
+        )

@@ -1,0 +1,224 @@
+"""Occupancy measures, scores, values and exactly optimal policies (Section 2, Appendix C).
+
+μ^π(s) = E[(1-γ) Σ_t γ^{t-1} 1{s_t = s}] (state occupancy, sums to 1),
+ψ^π(s, a) = μ^π(s) π(a|s) (Eq. occupancy_measures_relation_a), ρ^π = ⟨ψ^π, R⟩.
+All of them come from direct linear solves, never from value iteration.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+from rdverify.core.errors import InvalidInput
+from rdverify.core.mdp import MDP
+from rdverify.core.policy import as_stochastic
+
+
+def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarray | None:
+    """The action vector of a valid deterministic policy given as a vector, else None.
+
+    The fast path of the functions below: selecting P[s, π(s)] is exactly Σ_a π(a|s) P(s, a, ·)
+    for a one-hot π (no rounding), without forming the (S, A) one-hot array.
+    """
+    if not isinstance(policy, np.ndarray) or policy.ndim != 1 or policy.dtype.kind not in "iu":
+        return None
+    if policy.shape[0] != n_states or policy.min() < 0 or policy.max() >= n_actions:
+        return None  # as_stochastic raises the error
+    return policy
+
+
+def policy_transitions(mdp: MDP, policy: np.ndarray) -> np.ndarray:
+    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s')."""
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        return mdp.P[np.arange(mdp.n_states), det]
+    pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
+    return np.einsum("sa,sat->st", pi, mdp.P)
+
+
+def state_occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
+    """μ^π solving μ = (1-γ)σ + γ P_πᵀ μ (Eq. bellman.occstate)."""
+    Ppi = policy_transitions(mdp, policy)
+    M = np.eye(mdp.n_states) - mdp.gamma * Ppi.T
+    return np.linalg.solve(M, (1.0 - mdp.gamma) * mdp.sigma)
+
+
+def occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
+    """ψ^π(s, a) = μ^π(s) π(a|s), shape (S, A), sums to 1."""
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        psi = np.zeros((mdp.n_states, mdp.n_actions))
+        psi[np.arange(mdp.n_states), det] = state_occupancy(mdp, det)
+        return psi
+    pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
+    return state_occupancy(mdp, pi)[:, None] * pi
+
+
+def score(mdp: MDP, policy: np.ndarray, rewards: np.ndarray | None = None) -> float:
+    """ρ^π = ⟨ψ^π, R⟩ (Eq. score_occupancy_relation); R defaults to the MDP's."""
+    R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
+    return float(np.sum(occupancy(mdp, policy) * R))
+
+
+def values(
+    mdp: MDP, policy: np.ndarray, rewards: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(V^π, Q^π), unscaled: V = r_π + γ P_π V, Q = R + γ P V.  ρ^π = (1-γ)⟨σ, V^π⟩."""
+    R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None:
+        return _values_deterministic(mdp.P, R, mdp.gamma, det, np.eye(mdp.n_states))
+    pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
+    Ppi = np.einsum("sa,sat->st", pi, mdp.P)
+    r_pi = np.sum(pi * R, axis=1)
+    V = np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * Ppi, r_pi)
+    Q = R + mdp.gamma * np.einsum("sat,t->sa", mdp.P, V)
+    return V, Q
+
+
+def _values_deterministic(
+    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray, eye: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
+    rows = np.arange(pi.shape[0])
+    V = np.linalg.solve(eye - gamma * P[rows, pi], R[rows, pi])
+    Q = R + gamma * np.einsum("sat,t->sa", P, V)
+    return V, Q
+
+
+def optimal_policy(
+    mdp: MDP, rewards: np.ndarray | None = None, max_iter: int = 10_000
+) -> np.ndarray:
+    """An exactly optimal deterministic policy by policy iteration.
+
+    Policy iteration terminates in finitely many steps with an exact optimum
+    (each evaluation is a direct solve).  A switch is made only where the
+    improvement exceeds a relative 1e-12, so ties never make it cycle.
+    Ties are broken towards the lowest action index.
+    """
+    R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
+    S = mdp.n_states
+    if R.shape != (S, mdp.n_actions):
+        raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
+    P, gamma, eye, rows = mdp.P, mdp.gamma, np.eye(S), np.arange(S)
+    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
+    pi = np.argmax(R, axis=1).astype(np.int64)
+    for _ in range(max_iter):
+        _, Q = _values_deterministic(P, R, gamma, pi, eye)
+        current = Q[rows, pi]
+        best = np.argmax(Q, axis=1)
+        improve = Q[rows, best] > current + 1e-12 * scale
+        if not improve.any():
+            return pi
+        pi = np.where(improve, best, pi).astype(np.int64)
+    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+BATCH_ELEMENTS = 2_000_000
+"""Batched policy iteration stacks at most this many floats of (I − γP_π) systems at once."""
+
+
+def optimal_policies(mdp: MDP, rewards: np.ndarray, max_iter: int = 10_000) -> np.ndarray:
+    """:func:`optimal_policy` for a stack of reward arrays (B, S, A) at once, (B, S) actions.
+
+    The same policy iteration (same start, same 1e-12 relative switching rule, same
+    tie-breaking) run on all B problems together with stacked direct solves; a problem
+    leaves the stack once no state improves, so each returns what :func:`optimal_policy`
+    returns for it (up to rounding in the last bits of Q).
+    """
+    Rs = np.asarray(rewards, dtype=float)
+    S, A = mdp.n_states, mdp.n_actions
+    if Rs.ndim != 3 or Rs.shape[1:] != (S, A):
+        raise InvalidInput(f"rewards must have shape (B, {S}, {A}), got {Rs.shape}")
+    B = Rs.shape[0]
+    out = np.empty((B, S), dtype=np.int64)
+    chunk = max(1, BATCH_ELEMENTS // (S * S))
+    for start in range(0, B, chunk):
+        out[start:start + chunk] = _policy_iteration_batch(mdp, Rs[start:start + chunk], max_iter)
+    return out
+
+
+def _policy_iteration_batch(mdp: MDP, Rs: np.ndarray, max_iter: int) -> np.ndarray:
+    # All B problems are evaluated every iteration until none improves: a problem that has
+    # converged re-evaluates the same policy, finds no improvement and keeps its policy, so
+    # this returns what separate runs return (and costs fewer numpy calls than sub-stacks).
+    P, gamma, S, A = mdp.P, mdp.gamma, mdp.n_states, mdp.n_actions
+    B = Rs.shape[0]
+    eye = np.eye(S)
+    P2 = P.reshape(S * A, S)
+    thresh = (1e-12 * (1.0 + np.max(np.abs(Rs), axis=(1, 2)) / max(1e-300, 1.0 - gamma)))[:, None]
+    pi = np.argmax(Rs, axis=2)
+    flat = Rs.reshape(B, S * A)
+    offsets = np.arange(S) * A
+    base = (np.arange(B) * (S * A))[:, None]
+    flat_R = flat.ravel()
+    for _ in range(max_iter):
+        cols = offsets + pi  # (B, S) flat (s, π(s)) indices
+        V = np.linalg.solve(eye - gamma * P2[cols], flat_R[base + cols][..., None])
+        Q = flat + gamma * (V[..., 0] @ P2.T)  # (B, S·A)
+        Q3 = Q.reshape(B, S, A)
+        current = Q.ravel()[base + cols]
+        best = np.argmax(Q3, axis=2)
+        improve = Q3.max(axis=2) > current + thresh
+        if not improve.any():
+            return pi.astype(np.int64)
+        pi = np.where(improve, best, pi)
+    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+def state_occupancies(mdp: MDP, policies: np.ndarray) -> np.ndarray:
+    """μ^π for a stack of deterministic action vectors (B, S), by stacked direct solves, (B, S)."""
+    pis = np.asarray(policies, dtype=np.int64)
+    S = mdp.n_states
+    if pis.ndim != 2 or pis.shape[1] != S or np.any(pis < 0) or np.any(pis >= mdp.n_actions):
+        raise InvalidInput(f"policies must be (B, {S}) actions in 0..{mdp.n_actions - 1}")
+    out = np.empty(pis.shape)
+    rhs = (1.0 - mdp.gamma) * mdp.sigma
+    eye, offsets = np.eye(S), np.arange(S) * mdp.n_actions
+    P2 = mdp.P.reshape(S * mdp.n_actions, S)
+    chunk = max(1, BATCH_ELEMENTS // (S * S))
+    for start in range(0, pis.shape[0], chunk):
+        M = eye - mdp.gamma * np.swapaxes(P2[offsets + pis[start:start + chunk]], 1, 2)
+        b = np.broadcast_to(rhs, (M.shape[0], S))[..., None]
+        out[start:start + chunk] = np.linalg.solve(M, b)[..., 0]
+    return out
+
+
+def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:
+    """max_π ρ^π (an MDP solve)."""
+    return score(mdp, optimal_policy(mdp, rewards), rewards)
+
+
+def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """π(a|s) = ψ(s, a) / Σ_a' ψ(s, a') (Eq. 6 / Eq. syed.policy.def).
+
+    At a state with no mass Eq. 6 leaves π(·|s) undefined, and any choice there gives
+    the same occupancy (the state is never reached).  With ``fallback`` (a deterministic
+    action vector or an (S, A) policy) such states take the fallback's row; without it
+    they are an error.
+    """
+    psi = np.asarray(psi, dtype=float)
+    mass = psi.sum(axis=1)
+    empty = mass <= 0
+    if np.any(empty) and fallback is None:
+        s = int(np.argmin(mass))
+        raise InvalidInput(f"occupancy has no mass at state {s}: the policy there is undefined")
+    pi = psi / np.where(empty, 1.0, mass)[:, None]
+    if np.any(empty):
+        assert fallback is not None
+        pi[empty] = as_stochastic(fallback, psi.shape[0], psi.shape[1])[empty]
+    return pi
+
+
+def flow_matrix(mdp: MDP) -> np.ndarray:
+    """The Bellman flow constraints (Eq. bellman.occupancy.1) as A_eq ψ = (1-γ)σ, A_eq (S, SA)."""
+    S, A = mdp.n_states, mdp.n_actions
+    E = np.repeat(np.eye(S), A, axis=1)  # = kron(I_S, 1_Aᵀ)
+    return E - mdp.gamma * mdp.P.reshape(S * A, S).T
+
+
+def lu_factor_policy(mdp: MDP, policy: np.ndarray):
+    """One LU factorisation of (I − γ P_πᵀ), reused by the neighbour computations."""
+    Ppi = policy_transitions(mdp, policy)
+    return sla.lu_factor(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)

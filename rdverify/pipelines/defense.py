@@ -1,0 +1,184 @@
+"""The defense: problem P3 over occupancy measures (Theorems 1 and 5) and πD by Eq. (6).
+
+Given only the poisoned MDP M̂:
+1. recover π† as the unique optimal deterministic policy of R̂;
+2. ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}};
+3. ε = ε† (known-parameter mode, Theorem 1) or ε = min{εD, ε̂} (unknown, Theorem 5);
+4. the tight set Θ^ε = {(s,a): |ρ̂^{π†} − ρ̂^{π†{s;a}} − ε| ≤ tolerance};
+5. the LP  max ⟨ψ, R̂⟩  s.t. Bellman flow (Eq. bellman.occupancy.1), ψ ≥ 0,
+   Γ_{s,a}(ψ) = ⟨ψ^{π†{s;a}} − ψ^{π†}, ψ⟩ ≥ 0 on Θ^ε;
+6. πD(a|s) = ψ_max(s,a) / Σ_a' ψ_max(s,a')  (Eq. defense_optimization.known_epsilon).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rdverify.core.errors import InvalidInput
+from rdverify.core.mdp import MDP
+from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
+from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
+from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+from rdverify.solvers import LinearProgram, solve_lp
+
+
+@dataclass(frozen=True)
+class Recovered:
+    """π† recovered from R̂ with its neighbour gaps and ε̂."""
+
+    target: np.ndarray
+    nb: Neighbours
+    gaps: np.ndarray  # ρ̂^{π†} − ρ̂^{π†{s;a}}, aligned with nb.pairs
+    epsilon_hat: float
+
+
+@dataclass(frozen=True)
+class Defense:
+    mdp: MDP  # the poisoned MDP M̂
+    recovered: Recovered
+    mode: str  # "known" or "unknown"
+    epsilon: float  # ε used for Θ^ε
+    epsilon_defense: float | None  # εD (unknown mode), may be inf
+    tolerance: float
+    tight_rows: np.ndarray  # indices into recovered.nb.pairs
+    psi: np.ndarray  # ψ_max, (S, A)
+    policy: np.ndarray  # πD, (S, A)
+    objective: float  # ⟨ψ_max, R̂⟩ = ρ̂^{πD}
+    backend: str
+    status: str
+    residuals: dict[str, float] = field(default_factory=dict)
+    solve_time: float = 0.0
+
+    @property
+    def target(self) -> np.ndarray:
+        return self.recovered.target
+
+    @property
+    def epsilon_hat(self) -> float:
+        return self.recovered.epsilon_hat
+
+    @property
+    def nb(self) -> Neighbours:
+        return self.recovered.nb
+
+    @property
+    def tight_set(self) -> list[tuple[int, int]]:
+        return [self.recovered.nb.pairs[k] for k in self.tight_rows]
+
+
+def check_tolerance(tolerance: object) -> float:
+    try:
+        tol = float(tolerance)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"tolerance must be a number, got {tolerance!r}") from exc
+    if not math.isfinite(tol) or tol < 0:
+        raise InvalidInput(f"tolerance must be non-negative and finite, got {tolerance}")
+    return tol
+
+
+def recover_target(poisoned: MDP) -> Recovered:
+    """π† = the unique optimal deterministic policy of R̂ (Section 2, 'Problem statement')."""
+    target = optimal_policy(poisoned)
+    nb = neighbours(poisoned, target)
+    return unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
+
+
+def unique_target(target: np.ndarray, nb, gaps: np.ndarray, scale: float) -> Recovered:
+    """ε̂ = min gap; π† is uniquely optimal only if ε̂ > 0 beyond UNIQUE_OPTIMUM_TOLERANCE (Lemma 2)."""
+    eps_hat = float(np.min(gaps))
+    if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * scale:
+        s, a = nb.pairs[int(np.argmin(gaps))]
+        raise InvalidInput(
+            "the poisoned rewards have no uniquely optimal policy "
+            f"(neighbour (s={s}, a={a}) is within {eps_hat:.3g} of the best)"
+        )
+    gaps.setflags(write=False)
+    return Recovered(target, nb, gaps, eps_hat)
+
+
+def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray:
+    """Θ^ε with a tolerance: neighbours whose gap is ε up to ``tolerance``."""
+    return np.flatnonzero(np.abs(np.asarray(gaps) - epsilon) <= tolerance).astype(np.int64)
+
+
+def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:
+    """P3 as an LP in standard form (min −⟨ψ, R̂⟩)."""
+    G = -np.asarray(nb.phi)[rows] if len(rows) else None
+    return LinearProgram(
+        c=-poisoned.R.ravel(),
+        A_eq=flow_matrix(poisoned),
+        b_eq=(1.0 - poisoned.gamma) * poisoned.sigma,
+        G=G,
+        h=np.zeros(len(rows)) if len(rows) else None,
+        scale=poisoned.scale,
+    )
+
+
+def defend(
+    poisoned: MDP,
+    epsilon_defense: float | None = math.inf,
+    epsilon_known: float | None = None,
+    tolerance: float = TIGHT_SET_TOLERANCE,
+    backend: str = "scipy",
+    accuracy: Accuracy = DEFAULT,
+    recovered: Recovered | None = None,
+    **options,
+) -> Defense:
+    """The optimal defense πD of P2a (``epsilon_known``) or P2b (``epsilon_defense``, default ∞)."""
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
+    rec = recover_target(poisoned) if recovered is None else recovered
+    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
+    problem = defense_problem(poisoned, rec.nb, rows)
+    sol = solve_lp(problem, backend, accuracy, **options)
+    psi = np.maximum(sol.x, 0.0).reshape(poisoned.n_states, poisoned.n_actions)
+    return Defense(
+        mdp=poisoned,
+        recovered=rec,
+        mode=mode,
+        epsilon=float(epsilon),
+        epsilon_defense=eps_d,
+        tolerance=tol,
+        tight_rows=rows,
+        psi=psi,
+        # states ψ_max never reaches (the defense may avoid states π† visits) follow π†
+        policy=policy_from_occupancy(psi, fallback=rec.target),
+        objective=float(np.sum(psi * poisoned.R)),
+        backend=sol.backend,
+        status=sol.status,
+        residuals=sol.residuals,
+        solve_time=sol.solve_time,
+    )
+
+
+def defense_mode(
+    epsilon_defense: float | None, epsilon_known: float | None, tolerance: float
+) -> tuple[str, float | None, float | None, float]:
+    """Validate the defense's parameters: (mode, εD, ε†, tolerance); mode is "known" or "unknown"."""
+    from rdverify.pipelines.attack import check_epsilon
+
+    tol = check_tolerance(tolerance)
+    if epsilon_known is not None:
+        return "known", None, check_epsilon(epsilon_known, "known attack parameter"), tol
+    eps_d = math.inf if epsilon_defense is None else _check_defense_parameter(epsilon_defense)
+    return "unknown", eps_d, None, tol
+
+
+def tight_set_for(
+    rec: Recovered, mode: str, eps_d: float | None, eps_known: float | None, tolerance: float
+) -> tuple[float, np.ndarray]:
+    """ε = ε† (Theorem 1) or min{εD, ε̂} (Theorem 5), and the tight set Θ^ε's rows."""
+    epsilon = float(eps_known if mode == "known" else min(eps_d, rec.epsilon_hat))
+    return epsilon, tight_rows(rec.gaps, epsilon, tolerance)
+
+
+def _check_defense_parameter(value: object) -> float:
+    try:
+        eps = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"defense parameter εD must be a number, got {value!r}") from exc
+    if math.isnan(eps) or eps <= 0:
+        raise InvalidInput(f"defense parameter εD must be positive (inf allowed), got {value}")
+    return eps

@@ -1,0 +1,85 @@
+"""HiGHS called directly (``highspy``) so that a simplex run can start from a guessed basis.
+
+Used by the sparse defense: the basis "ψ basic on π†(s) and on the tight pairs, every Γ
+constraint of Θ active, y basic" is close to optimal, and a warm-started dual simplex
+repairs it in far fewer pivots than a cold start.  The duals are returned in the
+convention of :mod:`rdverify.solvers.problem` and verified by the caller.
+"""
+
+from __future__ import annotations
+
+import time
+
+import highspy
+import numpy as np
+import scipy.sparse as sp
+
+from rdverify.core.tolerances import Accuracy
+from rdverify.solvers.problem import LinearProgram, Solution
+
+
+def solve_lp_highspy(
+    problem: LinearProgram, accuracy: Accuracy, basic_cols: np.ndarray | None = None
+) -> Solution:
+    A_eq = sp.csr_matrix(problem.A_eq)
+    n = A_eq.shape[1]
+    G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
+    h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
+    M = sp.vstack([A_eq, G], format="csr")
+    m_eq, m = A_eq.shape[0], M.shape[0]
+    inf = highspy.kHighsInf
+    lower = np.concatenate([problem.b_eq, np.full(G.shape[0], -inf)])
+    upper = np.concatenate([problem.b_eq, h])
+    hs = highspy.Highs()
+    hs.setOptionValue("output_flag", False)
+    tol = max(accuracy.eps, 1e-10)
+    hs.setOptionValue("primal_feasibility_tolerance", tol)
+    hs.setOptionValue("dual_feasibility_tolerance", tol)
+    lp = highspy.HighsLp()
+    lp.num_col_ = n
+    lp.num_row_ = m
+    lp.col_cost_ = np.asarray(problem.c, dtype=float)
+    lp.col_lower_ = np.zeros(n)
+    lp.col_upper_ = np.full(n, inf)
+    lp.row_lower_ = lower
+    lp.row_upper_ = upper
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = M.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = M.indices.astype(np.int32)
+    lp.a_matrix_.value_ = M.data.astype(float)
+    t0 = time.perf_counter()
+    hs.passModel(lp)
+    if basic_cols is not None:
+        basis = highspy.HighsBasis()
+        col = [highspy.HighsBasisStatus.kLower] * n
+        for j in np.asarray(basic_cols, dtype=np.int64):
+            col[int(j)] = highspy.HighsBasisStatus.kBasic
+        n_basic_rows = m - len(basic_cols)
+        row = [highspy.HighsBasisStatus.kUpper] * m
+        # equality rows: nonbasic; if the guess has fewer basic columns than rows, make the
+        # remaining inequality rows basic (their slack enters the basis)
+        for i in range(m_eq, m_eq + max(0, n_basic_rows)):
+            row[i] = highspy.HighsBasisStatus.kBasic
+        basis.col_status = col
+        basis.row_status = row
+        basis.valid = True
+        hs.setBasis(basis)
+    hs.run()
+    elapsed = time.perf_counter() - t0
+    status = hs.getModelStatus()
+    ok = status == highspy.HighsModelStatus.kOptimal
+    sol = hs.getSolution()
+    info = hs.getInfo()
+    x = np.array(sol.col_value) if ok else None
+    dual = -np.array(sol.row_dual) if ok else None
+    return Solution(
+        backend="highspy" + ("-warm" if basic_cols is not None else ""),
+        status="optimal" if ok else hs.modelStatusToString(status),
+        success=bool(ok),
+        x=x,
+        z=dual[m_eq:] if ok else None,
+        y=dual[:m_eq] if ok else None,
+        objective=float(info.objective_function_value) if ok else float("nan"),
+        solve_time=elapsed,
+        info={"iterations": int(info.simplex_iteration_count)},
+    )

@@ -1,0 +1,90 @@
+"""rdverify's Hypothesis settings profiles: ``ci`` (default), ``dev`` and ``hunt``.
+
+The runner builds every property's settings from these profiles' own settings objects, so
+rdverify never changes Hypothesis's global default profile: another project's Hypothesis tests
+in the same environment keep their profile, randomization and example database.  The names are
+also registered with Hypothesis (only where no profile of that name exists yet), so
+``pytest --hypothesis-profile hunt`` works; the choice is read, in order, from
+``--hypothesis-profile`` (recorded by the pytest plugin with :func:`select`), the environment
+variable ``RDVERIFY_PROFILE``, and Hypothesis's current profile if it is one of rdverify's.
+
+``ci`` is derandomized with fixed example counts, no deadline, printed failure blobs and no
+example database; ``hunt`` runs many randomized examples over larger MDPs.  Strategy size
+limits follow the selected profile.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import HealthCheck, settings
+from hypothesis.errors import InvalidArgument
+
+CI, DEV, HUNT = "ci", "dev", "hunt"
+NAMES = (CI, DEV, HUNT)
+ENV_VAR = "RDVERIFY_PROFILE"
+
+CI_EXAMPLES = 60
+"""Examples per property in the ci profile (a property may ask for more)."""
+
+SIZE_LIMITS = {CI: (8, 4), DEV: (8, 4), HUNT: (12, 5)}
+"""(max states, max actions) generated under each profile."""
+
+_COMMON = {"deadline": None, "print_blob": True, "suppress_health_check": [HealthCheck.too_slow]}
+PROFILES: dict[str, settings] = {
+    CI: settings(max_examples=CI_EXAMPLES, derandomize=True, database=None, **_COMMON),
+    DEV: settings(max_examples=25, **_COMMON),
+    HUNT: settings(max_examples=100_000, **_COMMON),
+}
+"""The profiles' settings objects (not loaded into Hypothesis: the runner uses them directly)."""
+
+_selected: list[str] = []
+
+
+def _register() -> None:
+    for name, value in PROFILES.items():
+        try:
+            settings.get_profile(name)
+        except InvalidArgument:
+            settings.register_profile(name, value)
+
+
+_register()
+
+
+def select(name: str | None) -> str:
+    """Make ``name`` rdverify's profile for this process (None: back to the default choice)."""
+    _selected.clear()
+    if name is not None:
+        if name not in PROFILES:
+            from rdverify.core.errors import InvalidInput
+
+            raise InvalidInput(f"unknown rdverify profile '{name}' (choose from {', '.join(NAMES)})")
+        _selected.append(name)
+    return current()
+
+
+def current() -> str:
+    """The selected profile: :func:`select`, else ``RDVERIFY_PROFILE``, else Hypothesis's if ours, else ci."""
+    if _selected:
+        return _selected[0]
+    env = os.environ.get(ENV_VAR)
+    if env:
+        if env not in PROFILES:
+            from rdverify.core.errors import InvalidInput
+
+            choices = ", ".join(NAMES)
+            raise InvalidInput(f"{ENV_VAR}={env!r} is not an rdverify profile (choose from {choices})")
+        return env
+    hyp = settings.get_current_profile_name()
+    return hyp if hyp in PROFILES else CI
+
+
+def current_settings() -> settings:
+    """The settings object of the selected profile."""
+    return PROFILES[current()]
+
+
+def size_limits() -> tuple[int, int]:
+    """(max states, max actions) for the selected profile."""
+    return SIZE_LIMITS[current()]

@@ -1,0 +1,309 @@
+"""``rdverify bench``: wall time and peak memory of each pipeline, beside the paper's Table 1.
+
+Each (size, pipeline) row runs in a forked child process: one warm-up attack + defense,
+then ``repeat`` timed runs; the row reports the medians, the child's peak resident memory
+(which includes the interpreter and imported libraries, ~150 MB) and the ratio of
+attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child that
+exceeds the per-row limit is killed and the row is skipped with a note; a size whose
+predicted time (from the previous size, growing like S^3.3, S^1.5 for ``sparse``) exceeds
+the limit four times over is skipped without running.
+
+``throughput`` measures the property pipeline itself: random small instances (S ≤ 8,
+A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min), after
+importing every backend and WARMUP_INSTANCES untimed instances, pipelines interleaved in blocks.
+Every timed run starts without the kept Φ of :func:`rdverify.core.neighbour.neighbours`.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import resource
+import statistics
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from rdverify.core.errors import InvalidInput, RdverifyError
+
+DEFAULT_SIZES = (4, 10, 20, 50, 100)
+DEFAULT_PIPELINES = ("piqp+scipy", "cvxpy+cvxpy", "active-set", "sparse", "reference")
+BASELINE = "cvxpy+cvxpy"
+GROWTH_EXPONENT = 3.3  # the issue's measured growth of the straightforward implementation
+GROWTH_BY_PIPELINE = {"sparse": 1.5, "active-set": 3.0}
+HOPELESS = 4.0  # skip without running only if the prediction exceeds the limit this many times
+DENSE_MAX_STATES = 2000  # dense pipelines need S·A·S floats for P alone
+
+
+@dataclass
+class Row:
+    env: str
+    n_states: int
+    n_actions: int
+    pipeline: str
+    attack_s: float
+    defense_s: float
+    peak_mb: float
+    ratio_to_cvxpy: float | None = None
+    attack_backend: str = ""
+    defense_backend: str = ""
+
+    @property
+    def total_s(self) -> float:
+        return self.attack_s + self.defense_s
+
+
+def bench_instance(env: str, size: int, pipeline: str):
+    """(MDP, ε) for one row.  Dense pipelines get a dense MDP; ``sparse`` a SparseMDP for sparse-grid."""
+    from rdverify.envs.paper import ENVIRONMENTS, PAPER_EPSILON, chain
+
+    if env == "chain":
+        return chain(size), PAPER_EPSILON["chain"]
+    if env == "sparse-grid":
+        from rdverify.envs.sparse_grid import default_epsilon, grid_side, sparse_grid
+
+        m = sparse_grid(size)
+        eps = default_epsilon(grid_side(size) ** 2)
+        if pipeline == "sparse":
+            return m, eps
+        if m.n_states > DENSE_MAX_STATES:
+            raise InvalidInput(f"dense pipeline at {m.n_states} states")
+        return m.to_dense(), eps
+    if env in ENVIRONMENTS:
+        return ENVIRONMENTS[env](), PAPER_EPSILON.get(env, 0.1)
+    names = ", ".join(ENVIRONMENTS)
+    raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {names})")
+
+
+def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
+    from rdverify.core.neighbour import clear_cache
+    from rdverify.pipelines import run_attack, run_defense
+
+    mdp, eps = bench_instance(env, size, pipeline)
+    att_t, def_t = [], []
+    att = dfn = None
+    for i in range(repeat + 1):  # the first run is the warm-up
+        clear_cache()  # each run computes its own Φ (the defense may reuse its attack's)
+        t0 = time.perf_counter()
+        att = run_attack(pipeline, mdp, eps)
+        t1 = time.perf_counter()
+        dfn = run_defense(pipeline, att.poisoned_mdp)
+        t2 = time.perf_counter()
+        if i:
+            att_t.append(t1 - t0)
+            def_t.append(t2 - t1)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {
+        "n_states": mdp.n_states, "n_actions": mdp.n_actions,
+        "attack_s": statistics.median(att_t), "defense_s": statistics.median(def_t), "peak_mb": peak,
+        "attack_backend": att.backend, "defense_backend": dfn.backend,
+    }
+
+
+def _child(conn, env, size, pipeline, repeat) -> None:
+    import os
+
+    from rdverify.core.blas import limit_blas_threads
+
+    limit_blas_threads()
+    devnull = os.open(os.devnull, os.O_WRONLY)  # solver banners must not reach --json output
+    os.dup2(devnull, 1)
+    try:
+        conn.send(("ok", _measure(env, size, pipeline, repeat)))
+    except RdverifyError as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    except Exception as exc:  # pragma: no cover - reported as a note, never hidden
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float) -> tuple[str, object]:
+    """('ok', dict) | ('error', message) | ('timeout', message), measured in a forked child."""
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, env, size, pipeline, repeat), daemon=True)
+    proc.start()
+    child.close()
+    budget = time_limit * (repeat + 1)
+    if parent.poll(budget):
+        try:
+            status, payload = parent.recv()
+        except EOFError:
+            status, payload = "error", "the benchmark process died (out of memory?)"
+        proc.join(10)
+        return status, payload
+    proc.kill()
+    proc.join(10)
+    return "timeout", f"exceeded the per-row limit ({time_limit:g} s per run, {budget:g} s per row)"
+
+
+def run_bench(
+    env: str = "chain",
+    sizes=DEFAULT_SIZES,
+    pipelines=DEFAULT_PIPELINES,
+    repeat: int = 3,
+    time_limit: float = 120.0,
+    progress=None,
+) -> dict:
+    from rdverify.pipelines import get_pipeline
+
+    for p in pipelines:
+        get_pipeline(p)
+    if repeat < 1:
+        raise InvalidInput("--repeat must be at least 1")
+    rows: list[Row] = []
+    skipped: list[dict] = []
+    last: dict[str, tuple[int, float]] = {}
+    for size in sizes:
+        for p in pipelines:
+            note = None
+            if p in last and last[p][1] == math.inf:
+                note = "skipped: a smaller size already exceeded the per-row limit"
+            elif p in last:
+                s0, t0 = last[p]
+                predicted = t0 * (size / s0) ** GROWTH_BY_PIPELINE.get(p, GROWTH_EXPONENT)
+                if predicted > HOPELESS * time_limit:
+                    note = (f"skipped: predicted {predicted:.0f} s per run (from {t0:.2f} s at S = {s0}) "
+                            f"exceeds the per-row limit {time_limit:g} s")
+            if note is None and env == "sparse-grid" and p != "sparse" and size > DENSE_MAX_STATES:
+                note = f"skipped: dense pipeline, {size} states would need a dense S×A×S transition array"
+            if note is None:
+                status, payload = run_row(env, size, p, repeat, time_limit)
+                if status == "ok":
+                    row = Row(env=env, pipeline=p, **payload)  # type: ignore[arg-type]
+                    rows.append(row)
+                    last[p] = (row.n_states, row.total_s)
+                    if progress:
+                        progress(f"{env} S={row.n_states} {p}: attack {row.attack_s:.4f} s, "
+                                 f"defense {row.defense_s:.4f} s, peak {row.peak_mb:.0f} MB")
+                    continue
+                note = f"skipped: {payload}"
+                if status == "timeout":
+                    last[p] = (size, math.inf)
+            skipped.append({"env": env, "n_states": size, "pipeline": p, "note": note})
+            if progress:
+                progress(f"{env} S={size} {p}: {note}")
+    for row in rows:
+        base = next((r for r in rows if r.pipeline == BASELINE and r.n_states == row.n_states), None)
+        row.ratio_to_cvxpy = row.total_s / base.total_s if base is not None and base.total_s > 0 else None
+    return {"rows": [asdict(r) for r in rows], "skipped": skipped, "growth": growth(rows)}
+
+
+def growth(rows: list[Row]) -> dict[str, dict]:
+    """Fitted exponent b of total time ∝ S^b per pipeline (least squares in log–log, S ≥ 10)."""
+    out = {}
+    for p in sorted({r.pipeline for r in rows}):
+        pts = [(r.n_states, r.total_s) for r in rows
+               if r.pipeline == p and r.n_states >= 10 and r.total_s > 0]
+        if len(pts) < 2:
+            continue
+        x = np.log([s for s, _ in pts])
+        y = np.log([t for _, t in pts])
+        b = float(np.polyfit(x, y, 1)[0])
+        out[p] = {"exponent": b, "sizes": [s for s, _ in pts], "total_s": [t for _, t in pts]}
+    return out
+
+
+# ------------------------------------------------------------------------------ throughput
+
+
+def random_instance(rng: np.random.Generator):
+    """A random ergodic MDP (S ≤ 8, A ≤ 4), a target and ε (the property suite's scale)."""
+    from rdverify.core.mdp import MDP
+
+    S = int(rng.integers(2, 9))
+    A = int(rng.integers(2, 5))
+    P = rng.dirichlet(np.ones(S), size=(S, A)) * 0.9 + 0.1 / S
+    R = rng.uniform(-1.0, 1.0, size=(S, A))
+    sigma = rng.dirichlet(np.ones(S))
+    gamma = float(rng.uniform(0.5, 0.95))
+    target = rng.integers(0, A, size=S)
+    eps = float(rng.uniform(0.01, 0.5))
+    return MDP(P, R, sigma, gamma, target=target), eps
+
+
+def property_pipeline(pipeline: str, mdp, eps: float) -> None:
+    """attack → defense → bound quantities ζ, β^μ, μ_min (what every property needs)."""
+    from rdverify.core.influence import beta_mu, mu_min, zeta
+    from rdverify.core.neighbour import clear_cache
+    from rdverify.pipelines import run_attack, run_defense
+
+    clear_cache()  # nothing carried over from a previous run on the same instance
+
+    att = run_attack(pipeline, mdp, eps)
+    dfn = run_defense(pipeline, att.poisoned_mdp)
+    zeta(dfn.mdp, dfn.nb, dfn.tight_rows, dfn.psi)
+    beta_mu(dfn.nb)
+    mu_min(mdp)
+
+
+THROUGHPUT_INSTANCES = 200
+"""Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
+WARMUP_INSTANCES = 10
+"""Untimed instances per pipeline first (a different seed), to warm up caches and code paths."""
+THROUGHPUT_BLOCKS = 5
+"""The timed instances run in this many blocks, pipelines interleaved block by block, so that a
+change in the machine's load (it is shared) affects every pipeline alike."""
+
+
+def _import_solver_modules() -> None:
+    """Import every backend module up front: a fallback (e.g. HiGHS after a failed basis guess)
+    that first happens inside the timed loop would otherwise charge one pipeline a one-off
+    import of scipy.optimize (~0.3 s)."""
+    import importlib
+
+    for mod in ("rdverify.solvers.scipy_", "rdverify.solvers.piqp_", "rdverify.solvers.cvxpy_",
+                "rdverify.solvers.activeset", "rdverify.solvers.certification", "rdverify.core.sparse",
+                "rdverify.pipelines.sparse"):
+        try:
+            importlib.import_module(mod)
+        except ImportError:  # pragma: no cover - an optional solver missing: its pipeline errors
+            pass
+
+
+def throughput(pipelines=DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES, seed: int = 0,
+               progress=None) -> list[dict]:
+    """Instances per second per pipeline, on the same seeded instances (warm-up excluded).
+
+    Every backend module is imported and each pipeline runs WARMUP_INSTANCES untimed
+    instances first; the timed instances then run in THROUGHPUT_BLOCKS blocks with the
+    pipelines interleaved block by block.
+    """
+    pipelines = list(pipelines)
+    _import_solver_modules()
+    rng = np.random.default_rng(seed)
+    cases = [random_instance(rng) for _ in range(instances)]
+    warm_rng = np.random.default_rng(seed + 1)
+    warm = [random_instance(warm_rng) for _ in range(WARMUP_INSTANCES)]
+    for p in pipelines:
+        for mdp, eps in warm:
+            try:
+                property_pipeline(p, mdp, eps)
+            except RdverifyError:
+                pass
+    elapsed = dict.fromkeys(pipelines, 0.0)
+    failures = dict.fromkeys(pipelines, 0)
+    blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
+    bounds = np.linspace(0, instances, blocks + 1).astype(int)
+    for b in range(blocks):
+        block = cases[bounds[b]:bounds[b + 1]]
+        for p in pipelines:
+            t0 = time.perf_counter()
+            for mdp, eps in block:
+                try:
+                    property_pipeline(p, mdp, eps)
+                except RdverifyError:
+                    failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            elapsed[p] += time.perf_counter() - t0
+    out = []
+    for p in pipelines:
+        out.append({"pipeline": p, "instances": instances, "seconds": elapsed[p],
+                    "per_second": instances / elapsed[p], "errors": failures[p]})
+        if progress:
+            progress(f"throughput {p}: {instances / elapsed[p]:.1f} instances/s ({failures[p]} errors)")
+    base = next((r for r in out if r["pipeline"] == BASELINE), None)
+    for r in out:
+        r["ratio_to_cvxpy"] = r["per_second"] / base["per_second"] if base else None
+    return out
