@@ -1,4 +1,5 @@
-"""The paper's environments exactly as in ENVIRONMENTS.md, the scores the paper prints, attack and defense."""
+"""The paper's environments exactly as in docs/environments.md, the scores the paper prints, attack
+and defense."""
 
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ def test_gridworld_definition() -> None:
 
 
 def test_gridworld_target_arrows() -> None:
-    """π† by coordinates (column, row), as listed in ENVIRONMENTS.md."""
+    """π† by coordinates (column, row), as listed in docs/environments.md."""
     m = gridworld()
     cells = [(0, 0), (1, 0), (1, 1), (2, 1), (3, 1), (4, 1), (5, 1), (5, 2), (5, 3),
              (1, 2), (1, 3), (1, 4), (2, 4), (3, 4), (4, 4), (5, 4), (1, 5), (4, 5)]

@@ -12,7 +12,8 @@ from rdverify.cli import main
 from rdverify.suite.property import KINDS, all_properties
 
 FIELDS = {"id", "claim", "label", "kind", "statement", "module"}
-CLAIMS = Path(__file__).resolve().parents[1].parent / "shared" / "CLAIMS.md"
+PAPER_CLAIMS = Path(__file__).resolve().parents[1] / "docs" / "paper-claims.md"
+"""The paper's claims (transcribed from its LaTeX source), committed with the repository."""
 
 
 def listed(capsys, *args: str) -> list[dict]:
@@ -64,11 +65,34 @@ def test_bad_kind_is_a_usage_error(capsys):
     assert capsys.readouterr().err.startswith("rdverify: error:")
 
 
-@pytest.mark.skipif(not CLAIMS.exists(), reason="CLAIMS.md not available")
+def paper_claims() -> list[tuple[str, str]]:
+    """(claim, label) of every row of docs/paper-claims.md's claims table (before "Reproduction claims")."""
+    text = PAPER_CLAIMS.read_text(encoding="utf-8").split("Reproduction claims")[0]
+    return [(m.group(1), m.group(2)) for m in re.finditer(
+        r"^\| ((?:Lemma|Theorem|Proposition|Corollary) \d+) \| ([^ |]+)", text, re.M)]
+
+
 def test_claim_labels_of_my_lemmas_are_covered(capsys):
-    """Every lemma/corollary label of CLAIMS.md's first table has a `claim` property."""
-    text = CLAIMS.read_text().split("Reproduction claims")[0]
-    labels = {m.group(2) for m in re.finditer(r"^\| (Lemma \d+|Corollary 1) \| ([^ |]+)", text, re.M)}
+    """Every lemma/corollary label of docs/paper-claims.md's first table has a `claim` property."""
+    labels = {label for claim, label in paper_claims() if claim.startswith(("Lemma", "Corollary"))}
     assert len(labels) == 13
     claimed = {p["label"] for p in listed(capsys) if p["kind"] == "claim"}
     assert labels <= claimed, labels - claimed
+
+
+def test_every_paper_claim_has_a_claim_property_with_its_number(capsys):
+    """Each claim of the paper (number and label) is checked by a `claim` property naming both."""
+    rows = paper_claims()
+    assert len(rows) == 23 and len({label for _, label in rows}) == 23
+    props = [p for p in listed(capsys) if p["kind"] == "claim"]
+    for claim, label in rows:
+        named = [p["id"] for p in props if p["label"] == label and re.match(rf"{claim}\b", p["claim"])]
+        assert named, f"{claim} ({label}): no claim property"
+
+
+def test_every_property_label_occurs_in_the_paper_claims(capsys):
+    """No property cites a label that docs/paper-claims.md does not know."""
+    text = PAPER_CLAIMS.read_text(encoding="utf-8")
+    unknown = {label for label in {p["label"] for p in listed(capsys)}
+               if not re.search(rf"(?<![\w.]){re.escape(label)}(?!\w)", text)}
+    assert not unknown, unknown

@@ -1,5 +1,6 @@
-"""``rdverify reproduce`` (issue 6): the paper's printed numbers (CLAIMS.md, "Reproduction claims"),
-Figure 2's grid as a regression test (Theorems 5 and 6), Figure 3's robustness runs, Table 1, the CLI."""
+"""``rdverify reproduce`` (issue 6): the paper's printed numbers (docs/paper-claims.md,
+"Reproduction claims"), Figure 2's grid as a regression test (Theorems 5 and 6), Figure 3's
+robustness runs, Table 1, the CLI."""
 
 from __future__ import annotations
 
