@@ -15,8 +15,9 @@ import pytest
 from hypothesis import strategies as st
 
 from rdverify.campaign.hunt import hunt, parse_duration
+from rdverify.campaign.pool import capped_vacuity
 from rdverify.campaign.reports import read_report
-from rdverify.campaign.verify import capped_vacuity, fair_share, select_properties, verify
+from rdverify.campaign.verify import fair_share, select_properties, verify
 from rdverify.cli import main
 from rdverify.core.errors import InvalidInput
 from rdverify.envs.paper import environment

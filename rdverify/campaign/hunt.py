@@ -28,15 +28,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from rdverify.campaign.verify import (
-    PoolState,
-    Task,
-    build_summary,
-    default_workers,
-    ensure_dir,
-    run_pool,
-    write_summary,
-)
+from rdverify.campaign.pool import PoolState, Task, default_workers, ensure_dir, run_pool
+from rdverify.campaign.summary import build_summary, write_summary
 from rdverify.core.errors import InvalidInput
 from rdverify.suite import profiles
 from rdverify.suite.property import Property

@@ -25,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from rdverify.campaign.hunt import hunt, parse_duration
-    from rdverify.campaign.verify import select_properties, summary_text
+    from rdverify.campaign.summary import summary_text
+    from rdverify.campaign.verify import select_properties
     from rdverify.cli.commands.verify import positive
     from rdverify.cli.output import print_json
 

@@ -32,7 +32,8 @@ def positive(text: str | None, what: str, integer: bool = False) -> float | None
 
 
 def run(args: argparse.Namespace) -> int:
-    from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, summary_text, verify
+    from rdverify.campaign.summary import summary_text
+    from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, verify
     from rdverify.cli.output import print_json
 
     budget = positive(args.time, "--time") or DEFAULT_BUDGET

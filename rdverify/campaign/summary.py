@@ -1,0 +1,217 @@
+"""Run summaries of ``verify`` and ``hunt``: merged statistics, status words, the table, the files.
+
+:func:`build_summary` turns the pool's :class:`~rdverify.campaign.pool.PoolState` into the
+``rdverify.summary/1`` record; :func:`summary_text` and :func:`summary_markdown` render it
+(the table on the terminal, ``summary.md``) and :func:`write_summary` writes
+``summary.json`` and ``summary.md`` atomically.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from rdverify.campaign.reports import FAILURES, write_text_atomic
+from rdverify.core.io import format_table, jsonable
+from rdverify.suite.property import Property
+
+if TYPE_CHECKING:
+    from rdverify.campaign.pool import PoolState
+
+SUMMARY_FORMAT = "rdverify.summary/1"
+
+
+# ---------------------------------------------------------------- statistics
+
+
+def merge_stats(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Add up ``Stats.to_dict()``-like records of one property (several runs or workers)."""
+    out: dict[str, Any] = {"examples": 0, "precondition_met": 0, "violations": 0, "inconclusive": 0,
+                           "near_degenerate": 0, "best_margin": math.inf, "time_s": 0.0,
+                           "branches": {}, "pipelines": {}}
+    for p in parts:
+        for k in ("examples", "precondition_met", "violations", "inconclusive", "near_degenerate"):
+            out[k] += int(p.get(k, 0))
+        bm = p.get("best_margin", math.inf)
+        if isinstance(bm, int | float) and not math.isnan(bm):
+            out["best_margin"] = min(out["best_margin"], bm)
+        out["time_s"] += float(p.get("time_s", 0.0))
+        for key in ("branches", "pipelines"):
+            for name, n in (p.get(key) or {}).items():
+                out[key][name] = out[key].get(name, 0) + n
+    out["time_s"] = round(out["time_s"], 3)
+    return out
+
+
+def reports_on_disk(reports_dir: str | os.PathLike[str], since: float) -> dict[str, str]:
+    """Reports written into ``reports_dir`` since ``since`` (a message lost to termination is not
+    a report lost): path -> property id."""
+    import json
+
+    found = {}
+    for path in sorted((Path(reports_dir) / FAILURES).glob("*.json")):
+        try:
+            if path.stat().st_mtime < since - 1:
+                continue
+            data = json.loads(path.read_text(encoding="utf-8"))
+            found[str(path)] = str(data["property"]["id"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return found
+
+
+# ---------------------------------------------------------------- summary
+
+
+def status_of(prop: Property, rec: dict[str, Any] | None, mode: str) -> tuple[str, bool]:
+    """(status word, ok) of one property's merged result."""
+    if rec is None or "ok" not in rec:  # hunting is best effort: a property without a slice is no failure
+        return ("not run" if rec is None else "incomplete"), mode == "hunt" or prop.kind == "conjecture"
+    if mode == "hunt":
+        found = bool(rec.get("reports"))
+        if prop.kind == "canary":
+            return ("refuted" if found else "not refuted"), True
+        return ("COUNTEREXAMPLE" if found else "no counterexample"), not (found and prop.kind != "conjecture")
+    if prop.kind == "canary":
+        if rec["ok"]:
+            return "refuted", True
+        return ("NOT REFUTED (time-capped)" if rec.get("capped") else "NOT REFUTED"), False
+    if rec.get("examples", 0) == 0 and prop.kind != "conjecture":
+        return "NOT CHECKED (no example in its time share)", False
+    if prop.kind == "conjecture":
+        return ("counterexample" if rec.get("reports") else "no counterexample"), True
+    if rec["ok"]:
+        return ("holds (time-capped)" if rec.get("capped") else "holds"), True
+    return "FAILED", False
+
+
+def build_summary(mode: str, props: list[Property], state: PoolState, budget: float, workers: int,
+                  reports_dir: str | os.PathLike[str], profile: str) -> dict[str, Any]:
+    """The ``rdverify.summary/1`` record of a run: one row per property, totals, errors, reports."""
+    merged = state.by_property()
+    disk = reports_on_disk(reports_dir, state.started)
+    all_reports = {**disk, **state.reports}
+    finals: dict[str, list[dict[str, Any]]] = {}
+    for idx, done_rec in state.done.items():
+        finals.setdefault(state.task_prop[idx], []).append(done_rec)
+    rows = []
+    for prop in props:
+        rec = merged.get(prop.id)
+        done = finals.get(prop.id, [])
+        if rec is not None and done:
+            rec = {**rec, "ok": all(d["ok"] for d in done), "message": "; ".join(
+                dict.fromkeys(d["message"] for d in done)), "capped": any(d.get("capped") for d in done)}
+            if mode == "verify" and len(done) < sum(1 for p in state.task_prop.values() if p == prop.id):
+                rec["ok"] = False
+        reports = sorted(p for p, pid in all_reports.items() if pid == prop.id)
+        if rec is not None:
+            rec = {**rec, "reports": reports}
+        status, ok = status_of(prop, rec, mode)
+        rows.append({
+            "property": prop.id, "kind": prop.kind, "claim": prop.claim, "label": prop.label,
+            "status": status, "ok": ok, "reports": reports,
+            **{k: (rec or {}).get(k, 0) for k in ("examples", "precondition_met", "violations",
+                                                   "inconclusive", "near_degenerate", "time_s")},
+            "best_margin": (rec or {}).get("best_margin", math.inf),
+            "capped": bool((rec or {}).get("capped", False)),
+            "message": (rec or {}).get("message", ""),
+        })
+    elapsed = time.time() - state.started
+    canaries = [r for r in rows if r["kind"] == "canary"]
+    total_examples = sum(r["examples"] for r in rows)
+    summary = {
+        "format": SUMMARY_FORMAT,
+        "mode": mode,
+        "profile": profile,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(state.started)),
+        "elapsed_s": round(elapsed, 2),
+        "budget_s": budget,
+        "workers": workers,
+        "examples": total_examples,
+        "examples_per_s": round(total_examples / elapsed, 2) if elapsed > 0 else 0.0,
+        "interrupted": signal.Signals(state.stop_signal).name if state.stop_signal else None,
+        "ok": all(r["ok"] for r in rows) and not state.errors,
+        "canaries": {"total": len(canaries), "refuted": sum(r["status"] == "refuted" for r in canaries)},
+        "errors": list(state.errors),
+        "reports": sorted(all_reports),
+        "properties": rows,
+    }
+    result: dict[str, Any] = jsonable(summary)
+    return result
+
+
+TABLE_HEADERS = ["property", "claim", "kind", "examples", "precondition met", "violations", "inconclusive",
+                 "best slack", "time", "status"]
+
+
+def table_rows(summary: dict[str, Any]) -> list[list[Any]]:
+    """The cells of the summary table (:data:`TABLE_HEADERS`), one row per property."""
+    rows = []
+    for r in summary["properties"]:
+        bm = r["best_margin"]
+        rows.append([r["property"], r["claim"], r["kind"], r["examples"], r["precondition_met"],
+                     r["violations"], r["inconclusive"],
+                     f"{bm:.3g}" if isinstance(bm, int | float) else bm, f"{r['time_s']:.1f}s", r["status"]])
+    return rows
+
+
+def summary_text(summary: dict[str, Any]) -> str:
+    """The table, a totals line, interruptions, errors, problems and the result (the terminal's)."""
+    lines = [format_table(TABLE_HEADERS, table_rows(summary)), ""]
+    c = summary["canaries"]
+    lines.append(f"{summary['mode']}: {len(summary['properties'])} properties, "
+                 f"{summary['examples']} examples "
+                 f"in {summary['elapsed_s']:.1f}s ({summary['examples_per_s']:.1f}/s, "
+                 f"{summary['workers']} workers); canaries refuted {c['refuted']}/{c['total']}; "
+                 f"{len(summary['reports'])} reports")
+    if summary["interrupted"]:
+        lines.append(f"interrupted by {summary['interrupted']}")
+    for e in summary["errors"]:
+        lines.append(f"error: {e}")
+    for r in summary["properties"]:
+        if not r["ok"]:
+            lines.append(f"{r['property']}: {r['status']} — {r['message']}")
+    idle = [r["property"] for r in summary["properties"] if r["status"] == "not run"]
+    if idle and summary["mode"] == "hunt":
+        lines.append(f"{len(idle)} properties got no time slice (a longer --time or fewer --property)")
+    lines.append("result: OK" if summary["ok"] else "result: FAILED")
+    return "\n".join(lines)
+
+
+def summary_markdown(summary: dict[str, Any]) -> str:
+    """``summary.md``: the run's header line, the table, its reports and its problems."""
+    head = "| " + " | ".join(TABLE_HEADERS) + " |"
+    sep = "|" + "---|" * len(TABLE_HEADERS)
+    body = ["| " + " | ".join(str(c) for c in row) + " |" for row in table_rows(summary)]
+    c = summary["canaries"]
+    lines = [
+        f"# rdverify {summary['mode']} — {'OK' if summary['ok'] else 'FAILED'}",
+        "",
+        f"Started {summary['started']}, {summary['elapsed_s']:.1f}s of a {summary['budget_s']}s budget, "
+        f"{summary['workers']} workers, profile `{summary['profile']}`; {summary['examples']} examples "
+        f"({summary['examples_per_s']:.1f}/s). Canaries refuted: {c['refuted']}/{c['total']}."
+        + (f" Interrupted by {summary['interrupted']}." if summary["interrupted"] else ""),
+        "",
+        head, sep, *body, "",
+    ]
+    if summary["reports"]:
+        lines += ["## Reports", ""] + [f"- `{p}` (`rdverify replay {p}`)" for p in summary["reports"]] + [""]
+    problems = [r for r in summary["properties"] if not r["ok"]]
+    if problems or summary["errors"]:
+        lines += ["## Problems", ""]
+        lines += [f"- {r['property']}: {r['status']} — {r['message']}" for r in problems]
+        lines += [f"- error: {e}" for e in summary["errors"]] + [""]
+    return "\n".join(lines)
+
+
+def write_summary(reports_dir: str | os.PathLike[str], summary: dict[str, Any]) -> Path:
+    """``summary.json`` and ``summary.md`` in the reports directory (atomically)."""
+    import json
+
+    d = Path(reports_dir)
+    write_text_atomic(d / "summary.md", summary_markdown(summary))
+    return write_text_atomic(d / "summary.json", json.dumps(summary, indent=1) + "\n")
