@@ -1,6 +1,6 @@
 """Reproductions of the paper's experiments (Section 6, Appendix A/B): Figures 1–4 and Table 1.
 
-Each module (``fig1`` … ``table1``) has ``run(out, runs, seed, show_progress) -> Report``
+Each module (``fig1`` … ``table1``) has ``run(out, runs, seed, show_progress) -> Reproduction``
 which computes the numbers, writes a CSV and a PNG into ``out`` and returns them.
 Figures are drawn with matplotlib's Agg canvas only.
 """
@@ -11,14 +11,14 @@ from importlib import import_module
 from pathlib import Path
 
 from rdverify.core.errors import InvalidInput
-from rdverify.tools.reproduce._util import Report, output_dir
+from rdverify.tools.reproduce._util import Reproduction, output_dir
 
 FIGURES: tuple[str, ...] = ("fig1", "fig2", "fig3", "fig4", "table1")
 DEFAULT_OUT = Path("reports/paper")
 
 
 def reproduce(name: str, out: str | Path = DEFAULT_OUT, runs: int | None = None, seed: int = 0,
-              show_progress: bool = True) -> Report:
+              show_progress: bool = True) -> Reproduction:
     """Run one reproduction; ``runs`` (default per figure: fig3 100, table1 10) and ``seed`` where used."""
     if name not in FIGURES:
         raise InvalidInput(f"unknown figure '{name}' (choose from {', '.join(FIGURES)}, all)")
@@ -30,4 +30,4 @@ def reproduce(name: str, out: str | Path = DEFAULT_OUT, runs: int | None = None,
     return module.run(output_dir(out), runs=runs, seed=int(seed), show_progress=show_progress)
 
 
-__all__ = ["DEFAULT_OUT", "FIGURES", "Report", "reproduce"]
+__all__ = ["DEFAULT_OUT", "FIGURES", "Reproduction", "reproduce"]

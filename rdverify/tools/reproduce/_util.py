@@ -1,4 +1,4 @@
-"""Shared helpers of the paper reproductions: the report type, CSV files, statistics, progress."""
+"""Shared helpers of the paper reproductions: the Reproduction type, CSV files, statistics, progress."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from rdverify.core.errors import InvalidInput
 
 
 @dataclass(frozen=True)
-class Report:
+class Reproduction:
     """What one reproduction produced: its numbers (JSON-able), a text summary and the files written."""
 
     name: str

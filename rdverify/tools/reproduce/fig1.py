@@ -18,7 +18,7 @@ from rdverify.core.policy import as_stochastic
 from rdverify.envs.paper import chain
 from rdverify.pipelines.attack import attack
 from rdverify.pipelines.defense import defend
-from rdverify.tools.reproduce._util import Report, fmt, write_csv
+from rdverify.tools.reproduce._util import Reproduction, fmt, write_csv
 from rdverify.tools.reproduce.plotting import new_figure, save
 
 EPSILON_ATTACK = 0.1
@@ -136,7 +136,7 @@ def plot(r: Fig1, path: Path) -> Path:
     return save(fig, path)
 
 
-def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Report:
+def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
     """Figure 1 is deterministic: ``runs`` and ``seed`` are ignored."""
     r = compute()
-    return Report("fig1", to_dict(r), text(r), write(r, out))
+    return Reproduction("fig1", to_dict(r), text(r), write(r, out))

@@ -21,7 +21,7 @@ from rdverify.core.occupancy import optimal_score, score
 from rdverify.envs.paper import gridworld, navigation
 from rdverify.pipelines.attack import attack
 from rdverify.pipelines.defense import defend, recover_target
-from rdverify.tools.reproduce._util import Report, fmt, progress, write_csv
+from rdverify.tools.reproduce._util import Reproduction, fmt, progress, write_csv
 from rdverify.tools.reproduce.plotting import inf_label, new_figure, save
 
 EPSILON_ATTACK: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 11))
@@ -138,7 +138,7 @@ def plot(maps: dict[str, Heatmap], path: Path) -> Path:
     return save(fig, path)
 
 
-def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Report:
+def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
     """Figure 2 is deterministic: ``runs`` and ``seed`` are ignored."""
     maps = compute(show_progress=show_progress)
-    return Report("fig2", to_dict(maps), text(maps), write(maps, out))
+    return Reproduction("fig2", to_dict(maps), text(maps), write(maps, out))

@@ -38,7 +38,7 @@ from rdverify.core.occupancy import optimal_policy, optimal_score, score
 from rdverify.envs.paper import gridworld, navigation
 from rdverify.pipelines.attack import attack
 from rdverify.pipelines.defense import defend, recover_target
-from rdverify.tools.reproduce._util import Report, fmt, mean_stderr, progress, write_csv
+from rdverify.tools.reproduce._util import Reproduction, fmt, mean_stderr, progress, write_csv
 from rdverify.tools.reproduce.plotting import new_figure, save
 
 EPSILON_ATTACK = 0.1
@@ -236,6 +236,6 @@ def plot(r: Fig3, path: Path) -> Path:
     return save(fig, path)
 
 
-def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Report:
+def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
     r = compute(runs=DEFAULT_RUNS if runs is None else runs, seed=seed, show_progress=show_progress)
-    return Report("fig3", to_dict(r), text(r), write(r, out))
+    return Reproduction("fig3", to_dict(r), text(r), write(r, out))

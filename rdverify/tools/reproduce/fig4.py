@@ -17,7 +17,7 @@ from rdverify.core.policy import as_stochastic
 from rdverify.envs.paper import bandit
 from rdverify.pipelines.attack import attack
 from rdverify.pipelines.defense import defend
-from rdverify.tools.reproduce._util import Report, fmt, write_csv
+from rdverify.tools.reproduce._util import Reproduction, fmt, write_csv
 from rdverify.tools.reproduce.plotting import new_figure, save
 
 EPSILON_ATTACK = 1.0
@@ -113,7 +113,7 @@ def plot(r: Fig4, path: Path) -> Path:
     return save(fig, path)
 
 
-def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Report:
+def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
     """Figure 4 is deterministic: ``runs`` and ``seed`` are ignored."""
     r = compute()
-    return Report("fig4", to_dict(r), text(r), write(r, out))
+    return Reproduction("fig4", to_dict(r), text(r), write(r, out))

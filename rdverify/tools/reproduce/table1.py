@@ -25,7 +25,7 @@ from pathlib import Path
 from rdverify.core.io import format_table
 from rdverify.envs.paper import chain
 from rdverify.pipelines import run_attack, run_defense
-from rdverify.tools.reproduce._util import Report, mean_stderr, progress, write_csv
+from rdverify.tools.reproduce._util import Reproduction, mean_stderr, progress, write_csv
 from rdverify.tools.reproduce.plotting import new_figure, save
 
 SIZES: tuple[int, ...] = (4, 10, 20, 30, 50, 70, 100)
@@ -142,12 +142,12 @@ def load_average() -> float | None:
         return None
 
 
-def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Report:
+def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
     """Timings are not random: ``seed`` is ignored.  The load average before and after is reported."""
     before = load_average()
     rows = compute(runs=DEFAULT_RUNS if runs is None else runs, show_progress=show_progress)
     after = load_average()
     data = dict(to_dict(rows), load_average={"before": before, "after": after}, cpus=os.cpu_count())
     load = "n/a" if before is None or after is None else f"{before:.1f} before, {after:.1f} after"
-    return Report("table1", data, f"{text(rows)}\n1-minute load average: {load} ({os.cpu_count()} CPUs)",
-                  write(rows, out))
+    summary = f"{text(rows)}\n1-minute load average: {load} ({os.cpu_count()} CPUs)"
+    return Reproduction("table1", data, summary, write(rows, out))
