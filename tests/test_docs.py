@@ -244,6 +244,18 @@ def test_every_relative_link_points_at_an_existing_file():
     assert not problems, "\n".join(problems)
 
 
+def test_every_source_path_the_docs_name_exists():
+    """`rdverify/…`, `tests/…`, `strategies/…`, `properties/…` paths in the docs are real (outputs
+    under reports/ and patterns with placeholders are not checked)."""
+    pattern = re.compile(r"`((?:rdverify|tests|strategies|properties)/[^`\s]*)`")
+    missing = []
+    for md in _markdown_files():
+        for path in pattern.findall(md.read_text(encoding="utf-8")):
+            if not re.search(r"[<*…]", path) and not (ROOT / path).exists():
+                missing.append(f"{md.relative_to(ROOT)}: {path}")
+    assert not missing, "\n".join(missing)
+
+
 def test_docs_mention_every_file_format():
     text = (DOCS / "formats.md").read_text(encoding="utf-8")
     for name in FORMATS:
