@@ -505,7 +505,8 @@ def test_real_process_cvxpy_iteration_limit() -> None:
     r = _process(["attack", "--env", "chain", "--epsilon", "0.1", "--backend", "cvxpy"], prelude)
     assert r.returncode == 3 and r.stdout == ""
     assert r.stderr.splitlines() == [
-        "rdverify: error: solver backend 'cvxpy-clarabel' failed: status user_limit (no optimal solution)"
+        "rdverify: error: solver backend 'cvxpy-clarabel' failed: "
+        "status max-iterations (user_limit: no optimal solution)"
     ]
 
 

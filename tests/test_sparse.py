@@ -110,14 +110,14 @@ def test_sparse_defense_rejects_inaccurate_ipm(monkeypatch):
 
     m = sparse_grid(225)
     att = run_attack("sparse", m, default_epsilon(m.n_states))
-    real = piqp_mod.solve_lp_piqp_sparse
+    real = piqp_mod.solve_lp_piqp
 
     def sloppy(problem, accuracy):
         sol = real(problem, accuracy)
         return dataclasses.replace(sol, x=sol.x * (1.0 + 1e-3))  # violates the flow equations
 
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
-    monkeypatch.setattr(piqp_mod, "solve_lp_piqp_sparse", sloppy)
+    monkeypatch.setattr(piqp_mod, "solve_lp_piqp", sloppy)
     d = sparse_mod.sparse_defend(att.poisoned_mdp)
     assert d.backend == "sparse-tight-basis->piqp-rejected->highspy-warm"
     dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -40,6 +41,16 @@ def check_distribution(p: np.ndarray, what: str) -> None:
         total = float(np.atleast_1d(sums)[idx])
         where = f" at {list(idx)}" if p.ndim > 1 else ""
         raise InvalidInput(f"{what}{where} sums to {total:.12g}, not 1")
+
+
+def reward_shape(R: np.ndarray) -> tuple[int, int]:
+    """(|S|, |A|) of a reward table (shared by the dense and the sparse MDP)."""
+    return int(R.shape[0]), int(R.shape[1])
+
+
+def reward_scale(R: np.ndarray) -> float:
+    """1 + max|R|: the scale verification tolerances are relative to."""
+    return 1.0 + float(np.max(np.abs(R)))
 
 
 def check_target(target: object, n_states: int, n_actions: int) -> np.ndarray:
@@ -117,18 +128,10 @@ class MDP:
         if self.target is not None:
             object.__setattr__(self, "target", check_target(self.target, S, A))
 
-    @property
-    def n_states(self) -> int:
-        return int(self.P.shape[0])
-
-    @property
-    def n_actions(self) -> int:
-        return int(self.P.shape[1])
-
-    @property
-    def scale(self) -> float:
-        """The reward scale 1 + max|R| that verification tolerances are relative to."""
-        return 1.0 + float(np.max(np.abs(self.R)))
+    n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
+    n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
+    scale = property(lambda self: reward_scale(self.R),
+                     doc="The reward scale 1 + max|R| that verification tolerances are relative to.")
 
     def with_rewards(self, R: np.ndarray) -> MDP:
         """The same MDP with rewards replaced (e.g. the poisoned M̂)."""
@@ -171,3 +174,25 @@ class MDP:
                 )
             )
         )
+
+
+class Targeted(Protocol):
+    """Anything with a size and an optional target (the dense MDP and the sparse one)."""
+
+    @property
+    def target(self) -> np.ndarray | None: ...
+
+    @property
+    def n_states(self) -> int: ...
+
+    @property
+    def n_actions(self) -> int: ...
+
+
+def resolve_target(mdp: Targeted, target: object = None) -> np.ndarray:
+    """The target policy π†: ``target`` if given (validated), else the one the MDP carries."""
+    if target is None:
+        if mdp.target is None:
+            raise InvalidInput("no target policy given and the MDP carries none")
+        return np.array(mdp.target, dtype=np.int64)
+    return np.array(check_target(target, mdp.n_states, mdp.n_actions), dtype=np.int64)

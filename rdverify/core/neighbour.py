@@ -47,8 +47,19 @@ class Neighbours:
 
 
 def unvisited_state(mu: np.ndarray) -> int | None:
+    """The first state π† never visits (μ(s) ≤ UNVISITED_STATE), or None."""
     bad = np.flatnonzero(mu <= UNVISITED_STATE)
     return int(bad[0]) if bad.size else None
+
+
+def require_visited(mu: np.ndarray) -> None:
+    """The attack needs μ^{π†}(s) > 0 everywhere (else no reward change can make π† optimal there)."""
+    state = unvisited_state(mu)
+    if state is not None:
+        raise InvalidInput(
+            f"state {state} is never visited by the target policy (μ(s) = {mu[state]:.3g}): "
+            "the attack is infeasible"
+        )
 
 
 _LAST: list = [None]
@@ -95,12 +106,7 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     rhs[:, 1:] = D
     sol = np.linalg.solve(np.eye(S) - gamma * policy_transitions(mdp, target).T, rhs)
     mu = sol[:, 0].copy()
-    state = unvisited_state(mu)
-    if state is not None:
-        raise InvalidInput(
-            f"state {state} is never visited by the target policy (μ(s) = {mu[state]:.3g}): "
-            "the attack is infeasible"
-        )
+    require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D
     w_s = W[s_idx, np.arange(len(pairs))]
     coef = gamma * mu[s_idx] / (1.0 - gamma * w_s)

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from rdverify.core.errors import InvalidInput, SolverError
-from rdverify.core.mdp import MDP, PROBABILITY_TOLERANCE, check_target
-from rdverify.core.neighbour import UNVISITED_STATE
+from rdverify.core.mdp import MDP, PROBABILITY_TOLERANCE, check_target, reward_scale, reward_shape
+from rdverify.core.neighbour import require_visited
 from rdverify.core.policy import neighbour_pairs
 
 SELECTED_INVERSION_MAX_STATES = 12_000
@@ -93,23 +94,18 @@ class SparseMDP:
         return cls(sp.csr_matrix(mdp.P.reshape(S * A, S)), mdp.R, mdp.sigma, mdp.gamma, mdp.target,
                    mdp.name)
 
-    @property
-    def n_states(self) -> int:
-        return int(self.R.shape[0])
-
-    @property
-    def n_actions(self) -> int:
-        return int(self.R.shape[1])
-
-    @property
-    def scale(self) -> float:
-        return 1.0 + float(np.max(np.abs(self.R)))
+    n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
+    n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
+    scale = property(lambda self: reward_scale(self.R), doc="1 + max|R| (verification scale).")
 
     def with_rewards(self, R: np.ndarray) -> SparseMDP:
+        """The same MDP with rewards replaced."""
         return SparseMDP(self.P, R, self.sigma, self.gamma, self.target, self.name)
 
     def with_target(self, target: object) -> SparseMDP:
-        return SparseMDP(self.P, self.R, self.sigma, self.gamma, target, self.name)
+        """The same MDP with another target policy."""
+        tgt = None if target is None else check_target(target, *self.R.shape)
+        return SparseMDP(self.P, self.R, self.sigma, self.gamma, tgt, self.name)
 
     def to_dense(self) -> MDP:
         S, A = self.n_states, self.n_actions
@@ -181,7 +177,7 @@ class SparseNeighbours:
     pairs: tuple[tuple[int, int], ...]
     mu_target: np.ndarray  # μ^{π†}, (S,)
     mu_at_state: np.ndarray  # μ^{π†{s;a}}(s), (K,)
-    lu: object = field(repr=False, default=None)  # splu of I − γ P_{π†}
+    lu: Any = field(repr=False, default=None)  # splu of I − γ P_{π†}
 
     @property
     def s_idx(self) -> np.ndarray:
@@ -343,13 +339,7 @@ def sparse_neighbours(
     pairs = tuple(neighbour_pairs(target, A))
     lu, _ = _evaluation_lu(m, target)
     mu = lu.solve((1.0 - gamma) * m.sigma, trans="T")
-    bad = np.flatnonzero(mu <= UNVISITED_STATE)
-    if bad.size:
-        state = int(bad[0])
-        raise InvalidInput(
-            f"state {state} is never visited by the target policy (μ(s) = {mu[state]:.3g}): "
-            "the attack is infeasible"
-        )
+    require_visited(mu)
     c = None
     if method in ("auto", "selected") and S <= SELECTED_INVERSION_MAX_STATES:
         c = _return_terms_selected(m, target)

@@ -6,6 +6,16 @@ named pipelines (``piqp+scipy``, ``cvxpy+cvxpy``, ``active-set``, ``sparse``, ``
 :mod:`~rdverify.pipelines.registry`.  May import :mod:`rdverify.solvers` and :mod:`rdverify.core`.
 """
 
-from rdverify.pipelines.registry import CHECKED, PIPELINES, Pipeline, get_pipeline, run_attack, run_defense
+from rdverify.pipelines.registry import (
+    CHECKED,
+    PIPELINES,
+    Pipeline,
+    checked_pipelines,
+    get_pipeline,
+    register_pipeline,
+    run_attack,
+    run_defense,
+)
 
-__all__ = ["CHECKED", "PIPELINES", "Pipeline", "get_pipeline", "run_attack", "run_defense"]
+__all__ = ["CHECKED", "PIPELINES", "Pipeline", "checked_pipelines", "get_pipeline", "register_pipeline",
+           "run_attack", "run_defense"]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
 from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
-from rdverify.solvers import LinearProgram, solve_lp
+from rdverify.solvers import BasisHint, LinearProgram, Solution, solve_lp
 
 
 @dataclass(frozen=True)
@@ -30,14 +31,16 @@ class Recovered:
     """π† recovered from R̂ with its neighbour gaps and ε̂."""
 
     target: np.ndarray
-    nb: Neighbours
+    nb: Any  # Neighbours (dense) or SparseNeighbours (sparse pipeline), same pair order
     gaps: np.ndarray  # ρ̂^{π†} − ρ̂^{π†{s;a}}, aligned with nb.pairs
     epsilon_hat: float
 
 
 @dataclass(frozen=True)
 class Defense:
-    mdp: MDP  # the poisoned MDP M̂
+    """The defense's result: π†, ε̂, Θ^ε, ψ_max and πD (Eq. 6), with the verified certificate."""
+
+    mdp: Any  # the poisoned MDP M̂ (an MDP, or a SparseMDP for the sparse pipeline)
     recovered: Recovered
     mode: str  # "known" or "unknown"
     epsilon: float  # ε used for Θ^ε
@@ -54,22 +57,27 @@ class Defense:
 
     @property
     def target(self) -> np.ndarray:
+        """π†, recovered from R̂."""
         return self.recovered.target
 
     @property
     def epsilon_hat(self) -> float:
+        """ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}}."""
         return self.recovered.epsilon_hat
 
     @property
-    def nb(self) -> Neighbours:
+    def nb(self) -> Any:
+        """π†'s neighbours (Φ)."""
         return self.recovered.nb
 
     @property
     def tight_set(self) -> list[tuple[int, int]]:
+        """Θ^ε as (s, a) pairs."""
         return [self.recovered.nb.pairs[k] for k in self.tight_rows]
 
 
 def check_tolerance(tolerance: object) -> float:
+    """A non-negative, finite tight-set tolerance, or :class:`InvalidInput`."""
     try:
         tol = float(tolerance)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
@@ -86,7 +94,7 @@ def recover_target(poisoned: MDP) -> Recovered:
     return unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
 
 
-def unique_target(target: np.ndarray, nb, gaps: np.ndarray, scale: float) -> Recovered:
+def unique_target(target: np.ndarray, nb: Any, gaps: np.ndarray, scale: float) -> Recovered:
     """ε̂ = min gap; π† is uniquely optimal only if ε̂ > 0 beyond UNIQUE_OPTIMUM_TOLERANCE (Lemma 2)."""
     eps_hat = float(np.min(gaps))
     if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * scale:
@@ -105,8 +113,10 @@ def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray
 
 
 def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:
-    """P3 as an LP in standard form (min −⟨ψ, R̂⟩)."""
+    """P3 as an LP in standard form (min −⟨ψ, R̂⟩), with the guessed optimal basis as its hint."""
+    A = poisoned.n_actions
     G = -np.asarray(nb.phi)[rows] if len(rows) else None
+    tight_cols = np.array([s * A + a for s, a in (nb.pairs[k] for k in rows)], dtype=np.int64)
     return LinearProgram(
         c=-poisoned.R.ravel(),
         A_eq=flow_matrix(poisoned),
@@ -114,7 +124,54 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
         G=G,
         h=np.zeros(len(rows)) if len(rows) else None,
         scale=poisoned.scale,
+        hint=BasisHint(poisoned.n_states, A, np.asarray(nb.target, dtype=np.int64), tight_cols),
     )
+
+
+def build_defense(poisoned: Any, rec: Recovered, setup: DefenseSetup, psi: np.ndarray, solution: Solution,
+                  backend: str | None = None, residuals: dict[str, float] | None = None,
+                  solve_time: float | None = None) -> Defense:
+    """The one constructor of :class:`Defense`: πD from ψ_max by Eq. (6).
+
+    States ψ_max never reaches (the defense may avoid states π† visits; Eq. 6 leaves them free)
+    follow π†.
+    """
+    psi = np.maximum(np.asarray(psi, dtype=float), 0.0).reshape(poisoned.n_states, poisoned.n_actions)
+    return Defense(
+        mdp=poisoned,
+        recovered=rec,
+        mode=setup.mode,
+        epsilon=float(setup.epsilon),
+        epsilon_defense=setup.epsilon_defense,
+        tolerance=setup.tolerance,
+        tight_rows=setup.rows,
+        psi=psi,
+        policy=policy_from_occupancy(psi, fallback=rec.target),
+        objective=float(np.sum(psi * poisoned.R)),
+        backend=solution.backend if backend is None else backend,
+        status=str(solution.status),
+        residuals=dict(solution.residuals if residuals is None else residuals),
+        solve_time=solution.solve_time if solve_time is None else solve_time,
+    )
+
+
+@dataclass(frozen=True)
+class DefenseSetup:
+    """Steps 3–4 of the defense: the mode, ε for Θ^ε, εD, the tolerance and Θ^ε's rows."""
+
+    mode: str
+    epsilon: float
+    epsilon_defense: float | None
+    tolerance: float
+    rows: np.ndarray
+
+
+def defense_setup(rec: Recovered, epsilon_defense: float | None, epsilon_known: float | None,
+                  tolerance: float) -> DefenseSetup:
+    """Validate the parameters and choose ε and Θ^ε (Theorem 1: ε = ε†; Theorem 5: min{εD, ε̂})."""
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
+    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
+    return DefenseSetup(mode, epsilon, eps_d, tol, rows)
 
 
 def defend(
@@ -125,32 +182,15 @@ def defend(
     backend: str = "scipy",
     accuracy: Accuracy = DEFAULT,
     recovered: Recovered | None = None,
-    **options,
+    **options: Any,
 ) -> Defense:
     """The optimal defense πD of P2a (``epsilon_known``) or P2b (``epsilon_defense``, default ∞)."""
-    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
+    defense_mode(epsilon_defense, epsilon_known, tolerance)  # bad parameters fail before any solve
     rec = recover_target(poisoned) if recovered is None else recovered
-    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
-    problem = defense_problem(poisoned, rec.nb, rows)
-    sol = solve_lp(problem, backend, accuracy, **options)
-    psi = np.maximum(sol.x, 0.0).reshape(poisoned.n_states, poisoned.n_actions)
-    return Defense(
-        mdp=poisoned,
-        recovered=rec,
-        mode=mode,
-        epsilon=float(epsilon),
-        epsilon_defense=eps_d,
-        tolerance=tol,
-        tight_rows=rows,
-        psi=psi,
-        # states ψ_max never reaches (the defense may avoid states π† visits) follow π†
-        policy=policy_from_occupancy(psi, fallback=rec.target),
-        objective=float(np.sum(psi * poisoned.R)),
-        backend=sol.backend,
-        status=sol.status,
-        residuals=sol.residuals,
-        solve_time=sol.solve_time,
-    )
+    setup = defense_setup(rec, epsilon_defense, epsilon_known, tolerance)
+    sol = solve_lp(defense_problem(poisoned, rec.nb, setup.rows), backend, accuracy, **options)
+    assert sol.x is not None
+    return build_defense(poisoned, rec, setup, sol.x, sol)
 
 
 def defense_mode(
@@ -170,7 +210,11 @@ def tight_set_for(
     rec: Recovered, mode: str, eps_d: float | None, eps_known: float | None, tolerance: float
 ) -> tuple[float, np.ndarray]:
     """ε = ε† (Theorem 1) or min{εD, ε̂} (Theorem 5), and the tight set Θ^ε's rows."""
-    epsilon = float(eps_known if mode == "known" else min(eps_d, rec.epsilon_hat))
+    if mode == "known":
+        assert eps_known is not None
+        epsilon = float(eps_known)
+    else:
+        epsilon = float(min(math.inf if eps_d is None else eps_d, rec.epsilon_hat))
     return epsilon, tight_rows(rec.gaps, epsilon, tolerance)
 
 

@@ -16,15 +16,15 @@ exact sparse solves), with the tolerances of :mod:`rdverify.core.tolerances`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from rdverify.core.errors import InvalidInput, SolverError
-from rdverify.core.mdp import MDP, check_target
+from rdverify.core.errors import SolverError
+from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.sparse import (
     SparseMDP,
     SparseNeighbours,
@@ -34,115 +34,48 @@ from rdverify.core.sparse import (
     sparse_optimal_policy,
 )
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, Accuracy
-from rdverify.pipelines.attack import Attack, check_epsilon
-from rdverify.pipelines.defense import Defense, Recovered, unique_target
+from rdverify.pipelines.attack import Attack, build_attack, check_epsilon
+from rdverify.pipelines.defense import (
+    Defense,
+    Recovered,
+    build_defense,
+    defense_mode,
+    defense_setup,
+    unique_target,
+)
+from rdverify.solvers import BasisHint, LinearProgram, QuadraticProgram, Solution, raw_solve
+from rdverify.solvers.certification import check_residuals, polish_qp, sparse_kkt, verify_lp, verify_qp
 
 # ------------------------------------------------------------------------------ the attack
 
 
-@dataclass(frozen=True)
-class SparseAttack(Attack):
-    """An :class:`Attack` whose MDP may be a :class:`SparseMDP`."""
+def attack_problem_sparse(nb: SparseNeighbours, epsilon: float) -> QuadraticProgram:
+    """P1'' in advantage form, x = [R (S·A); V (S)]: min ½‖R − R̄‖² s.t. C x = 0 (Bellman), G x ≤ h.
 
-    @property
-    def poisoned_mdp(self):  # type: ignore[override]
-        if isinstance(self.mdp, SparseMDP):
-            return self.mdp.with_rewards(self.poisoned).with_target(self.target)
-        return MDP(self.mdp.P, self.poisoned, self.mdp.sigma, self.mdp.gamma, self.target, self.mdp.name)
-
-
-def _attack_matrices(nb: SparseNeighbours, epsilon: float):
-    """x = [R (S·A); V (S)]:  min ½‖R − R̄‖²  s.t.  C x = 0 (Bellman),  G x ≤ h (advantage form)."""
+    Row k of G x ≤ h is A^{π†}(s, a) ≤ −ε / μ^{π†{s;a}}(s) for the k-th neighbour (Φ_k R ≤ −ε
+    divided by μ^{π†{s;a}}(s) > 0).
+    """
     m = nb.mdp
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     n = S * A
     t_rows = _target_rows(S, A, nb.target)
     sel_t = sp.csr_matrix((np.ones(S), (np.arange(S), t_rows)), shape=(S, n))
-    P_t = m.P[t_rows]
-    C = sp.hstack([-sel_t, sp.identity(S) - gamma * P_t], format="csc")
+    C = sp.hstack([-sel_t, sp.identity(S) - gamma * m.P[t_rows]], format="csc")
     s_idx, a_idx = nb.s_idx, nb.a_idx
     K = len(nb.pairs)
     rows = s_idx * A + a_idx
     sel_k = sp.csr_matrix((np.ones(K), (np.arange(K), rows)), shape=(K, n))
     e_s = sp.csr_matrix((np.ones(K), (np.arange(K), s_idx)), shape=(K, S))
     G = sp.hstack([sel_k, gamma * m.P[rows] - e_s], format="csc")
-    h = -epsilon / nb.mu_at_state
-    Pq = sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc")
-    q = np.concatenate([-m.R.ravel(), np.zeros(S)])
-    return Pq, q, C, G, h
-
-
-def _qp_residuals(Pq, q, C, G, h, x, nu, z) -> dict[str, float]:
-    slack = G @ x - h
-    stat = Pq @ x + q + C.T @ nu + G.T @ z
-    zscale = 1.0 + float(np.max(np.abs(z), initial=0.0))
-    primal_obj = 0.5 * float(x @ (Pq @ x)) + float(q @ x)
-    dual_obj = -0.5 * float(x @ (Pq @ x)) - float(h @ z)
-    return {
-        "stationarity": float(np.max(np.abs(stat), initial=0.0)),
-        "equality": float(np.max(np.abs(C @ x), initial=0.0)),
-        "primal": float(np.max(slack, initial=0.0)),
-        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
-        "complementarity": float(np.max(np.abs(z * slack), initial=0.0)) / zscale,
-        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
-    }
-
-
-POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-4, 1e-3)
-"""Slack thresholds (relative to scale) tried, in order, to guess the attack's active set."""
-
-
-def _polish(Pq, q, C, G, h, x, accuracy: Accuracy, scale: float):
-    """Refine a verified interior-point answer to the exact KKT point of its active set.
-
-    The sparse twin of :func:`rdverify.solvers.certification.polish_qp`: on degenerate attacks
-    (tight pairs with zero multiplier) an interior-point iterate is only accurate to about
-    √(complementarity) even when every residual is below the solver accuracy.  Take the
-    constraints with slack within a threshold as active, solve the equality-constrained
-    QP's sparse KKT system by one sparse LU, and accept the point only if it satisfies the
-    full KKT conditions to the solver accuracy itself (a KKT point of a convex QP is its
-    optimum).  Returns (x, ν, z) or None (the solver's answer is kept).
-    """
-    from scipy.sparse.linalg import splu
-
-    n, n_eq = x.shape[0], C.shape[0]
-    slack = G @ x - h
-    strict = accuracy.eps * scale
-    tried: set[tuple[int, ...]] = set()
-    for threshold in POLISH_THRESHOLDS:
-        active = np.flatnonzero(slack >= -threshold * scale)
-        key = tuple(int(k) for k in active)
-        if key in tried:
-            continue
-        tried.add(key)
-        GA = G[active]
-        m = len(active)
-        kkt = sp.bmat(
-            [[Pq, C.T, GA.T], [C, None, None], [GA, None, None]], format="csc"
-        )
-        kkt = kkt + sp.diags(np.zeros(n + n_eq + m), format="csc")  # explicit diagonal for splu
-        rhs = np.concatenate([-q, np.zeros(n_eq), h[active]])
-        try:
-            sol = splu(kkt).solve(rhs)
-        except RuntimeError:  # singular: dependent active rows
-            continue
-        if not np.all(np.isfinite(sol)):
-            continue
-        xp, nu = sol[:n], sol[n:n + n_eq]
-        z = np.zeros(G.shape[0])
-        z[active] = np.maximum(sol[n + n_eq:], 0.0)
-        res = _qp_residuals(Pq, q, C, G, h, xp, nu, z)
-        if all(v <= strict for v in res.values()):
-            return xp, nu, z
-    return None
-
-
-def _check(backend: str, status: str, residuals: dict[str, float], tol: float) -> None:
-    worst = max(residuals, key=lambda k: residuals[k])
-    if not residuals[worst] <= tol:
-        raise SolverError(
-            backend, status, f"not verified: {worst} residual {residuals[worst]:.3g} > tolerance {tol:.3g}"
-        )
+    return QuadraticProgram(
+        P=sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc"),
+        q=np.concatenate([-m.R.ravel(), np.zeros(S)]),
+        G=G,
+        h=-epsilon / nb.mu_at_state,
+        A=C,
+        b=np.zeros(S),
+        scale=m.scale + epsilon / float(np.min(nb.mu_at_state, initial=1.0)),
+    )
 
 
 def sparse_attack(
@@ -150,62 +83,34 @@ def sparse_attack(
     epsilon: float,
     target: np.ndarray | None = None,
     accuracy: Accuracy = DEFAULT,
-) -> SparseAttack:
-    """R̂ = A(R̄, π†, ε) by the sparse advantage-form QP (piqp sparse), verified."""
-    import piqp
+) -> Attack:
+    """R̂ = A(R̄, π†, ε) by the sparse advantage-form QP (piqp sparse), verified and polished.
 
+    Besides the QP's own certificate, R̂ must be feasible *in the original formulation*: the
+    neighbour gaps of R̂ are recomputed by exact sparse solves.
+    """
     eps = check_epsilon(epsilon)
     m = as_sparse(mdp)
-    if target is None:
-        if m.target is None:
-            raise InvalidInput("no target policy given and the MDP carries none")
-        tgt = m.target
-    else:
-        tgt = check_target(target, m.n_states, m.n_actions)
+    tgt = resolve_target(m, target)
     t0 = time.perf_counter()
     nb = sparse_neighbours(m, tgt)
-    Pq, q, C, G, h = _attack_matrices(nb, eps)
-    solver = piqp.SparseSolver()
-    s = solver.settings
-    s.eps_abs = s.eps_rel = accuracy.eps
-    s.eps_duality_gap_abs = s.eps_duality_gap_rel = accuracy.eps
-    s.max_iter = 500
-    s.verbose = False
+    problem = attack_problem_sparse(nb, eps)
+    raw = raw_solve("qp", "piqp", problem, accuracy, sparse=True)
+    sol = polish_qp(problem, verify_qp(problem, dataclasses.replace(raw, backend=NAME), accuracy), accuracy,
+                    sparse_kkt)
+    assert sol.x is not None and sol.z is not None
     S, A = m.n_states, m.n_actions
-    solver.setup(Pq, q, C, np.zeros(S), G, None, h)
-    status = solver.solve()
-    name = "sparse-piqp"
-    status_text = str(status).split(".")[-1]
-    if status != piqp.PIQP_SOLVED:
-        raise SolverError(name, status_text, "no optimal solution")
-    res = solver.result
-    x, nu, z = np.array(res.x), np.array(res.y), np.array(res.z_u)
-    scale = m.scale + eps / float(np.min(nb.mu_at_state, initial=1.0))
-    residuals = _qp_residuals(Pq, q, C, G, h, x, nu, z)
-    _check(name, status_text, residuals, accuracy.verify(scale))
-    polished = _polish(Pq, q, C, G, h, x, accuracy, scale)
-    if polished is not None:
-        x, nu, z = polished
-        residuals = _qp_residuals(Pq, q, C, G, h, x, nu, z)
-    poisoned = x[: S * A].reshape(S, A)
-    # Feasibility in the original formulation: the neighbour gaps of R̂, recomputed exactly.
-    gaps = nb.gaps(poisoned)
-    residuals["original_primal"] = float(max(0.0, eps - float(np.min(gaps, initial=eps))))
-    tol = accuracy.verify(scale)
-    _check(name, status_text, residuals, tol)
-    lam = np.maximum(z, 0.0) / nb.mu_at_state  # duals of Φ_k R ≤ −ε (rows were divided by μ_k(s))
-    return SparseAttack(
-        mdp=mdp,
-        target=np.array(tgt, dtype=np.int64),
-        epsilon=eps,
-        poisoned=poisoned,
-        duals=lam,
-        nb=nb,
-        backend=name,
-        status="optimal",
-        residuals=residuals,
-        solve_time=time.perf_counter() - t0,
-    )
+    gaps = nb.gaps(sol.x[: S * A].reshape(S, A))
+    residuals = {**sol.residuals,
+                 "original_primal": float(max(0.0, eps - float(np.min(gaps, initial=eps))))}
+    check_residuals(NAME, str(sol.status), residuals, accuracy.verify(problem.scale))
+    lam = np.maximum(sol.z, 0.0) / nb.mu_at_state  # duals of Φ_k R ≤ −ε (rows were divided by μ_k(s))
+    return build_attack(mdp, tgt, eps, nb, sol, duals=lam, backend=NAME, residuals=residuals,
+                        solve_time=time.perf_counter() - t0)
+
+
+NAME = "sparse-piqp"
+"""The sparse attack's backend name in results and reports."""
 
 
 # ----------------------------------------------------------------------------- the defense
@@ -219,10 +124,11 @@ def sparse_recover_target(poisoned: MDP | SparseMDP) -> Recovered:
     return unique_target(target, nb, nb.gaps(m.R), m.scale)
 
 
-def _defense_lp(nb: SparseNeighbours, rows: np.ndarray):
-    """x = [ψ (S·A); y (S)] ≥ 0:  min −⟨ψ, R̂⟩  s.t. Bellman flow, y-equations, advantage ≥ 0 on Θ."""
-    from rdverify.solvers.problem import LinearProgram
+def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
+    """x = [ψ (S·A); y (S)] ≥ 0:  min −⟨ψ, R̂⟩  s.t. Bellman flow, y-equations, advantage ≥ 0 on Θ.
 
+    Its hint is the guessed optimal basis: ψ basic on π†(s) and on the tight pairs, y basic.
+    """
     m = nb.mdp
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     n = S * A
@@ -247,7 +153,9 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray):
         G = -sp.hstack([sel_k, gamma * m.P[sa] - e_s], format="csr")
         h = np.zeros(K)
     c = np.concatenate([-m.R.ravel(), np.zeros(S)])
-    return LinearProgram(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, scale=m.scale)
+    tight_cols = (nb.s_idx[rows] * A + nb.a_idx[rows]).astype(np.int64)
+    hint = BasisHint(S, A, np.asarray(nb.target, dtype=np.int64), tight_cols, n + np.arange(S))
+    return LinearProgram(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, scale=m.scale, hint=hint)
 
 
 def sparse_defend(
@@ -258,45 +166,35 @@ def sparse_defend(
     accuracy: Accuracy = DEFAULT,
     recovered: Recovered | None = None,
 ) -> Defense:
-    """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or piqp IPM), verified."""
-    from rdverify.core.occupancy import policy_from_occupancy
-    from rdverify.pipelines.defense import defense_mode, tight_set_for
-    from rdverify.solvers.certification import verify_lp
+    """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or piqp IPM), verified.
 
-    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)
+    Besides the LP's own certificate, ψ_max must be feasible in the original formulation: Γ on
+    Θ is recomputed exactly from ψ.
+    """
+    defense_mode(epsilon_defense, epsilon_known, tolerance)  # bad parameters fail before any solve
     t0 = time.perf_counter()
     rec = recovered if recovered is not None and isinstance(recovered.nb, SparseNeighbours) else None
     if rec is None:
         rec = sparse_recover_target(poisoned) if recovered is None else _resparse(poisoned, recovered)
-    epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
-    problem = _defense_lp(rec.nb, rows)
-    raw = _solve_defense_lp(problem, rec, rows, accuracy)
+    setup = defense_setup(rec, epsilon_defense, epsilon_known, tolerance)
+    problem = _defense_lp(rec.nb, setup.rows)
+    raw = _solve_defense_lp(problem, rec, setup.rows, accuracy)
     name = "sparse-" + raw.backend
-    sol = verify_lp(problem, _renamed(raw, name), accuracy)
+    sol = verify_lp(problem, dataclasses.replace(raw, backend=name), accuracy)
+    assert sol.x is not None
     S, A = rec.nb.mdp.n_states, rec.nb.mdp.n_actions
     psi = np.maximum(sol.x[: S * A], 0.0).reshape(S, A)
-    # Feasibility in the original formulation: Γ on Θ recomputed exactly from ψ.
     residuals = dict(sol.residuals)
-    if rows.size:
-        gamma_vals = rec.nb.alignment(psi, rows)
-        residuals["original_alignment"] = float(max(0.0, -float(np.min(gamma_vals))))
-        _check(name, sol.status, residuals, accuracy.verify(problem.scale))
-    return Defense(
-        mdp=poisoned,
-        recovered=rec,
-        mode=mode,
-        epsilon=float(epsilon),
-        epsilon_defense=eps_d,
-        tolerance=tol,
-        tight_rows=rows,
-        psi=psi,
-        policy=policy_from_occupancy(psi),
-        objective=float(np.sum(psi * poisoned.R)),
-        backend=name,
-        status=sol.status,
-        residuals=residuals,
-        solve_time=time.perf_counter() - t0,
-    )
+    if setup.rows.size:
+        residuals["original_alignment"] = _alignment_residual(rec, psi, setup.rows)
+        check_residuals(name, str(sol.status), residuals, accuracy.verify(problem.scale))
+    return build_defense(poisoned, rec, setup, psi, sol, residuals=residuals,
+                         solve_time=time.perf_counter() - t0)
+
+
+def _alignment_residual(rec: Recovered, psi: np.ndarray, rows: np.ndarray) -> float:
+    """How far Γ_{s,a}(ψ) ≥ 0 on Θ misses, recomputed exactly (one sparse solve)."""
+    return float(max(0.0, -float(np.min(rec.nb.alignment(psi, rows)))))
 
 
 SIMPLEX_MAX_STATES = 400
@@ -304,77 +202,42 @@ SIMPLEX_MAX_STATES = 400
 (an exact vertex, cheap there); beyond it piqp's sparse interior-point solver is tried first."""
 
 
-def _solve_defense_lp(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
+def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
+                      accuracy: Accuracy) -> Solution:
     """The guessed optimal basis first (every Γ of Θ active; sparse LU per vertex), then a solver.
 
     The guess is only accepted if it is primal and dual feasible.  Otherwise: on small MDPs
     HiGHS's simplex warm-started from the guess; on larger ones piqp's sparse interior-point
-    solver (measured on sparse-grid: 1.2 s at 2,500 states and 11 s at 10,000, where the
-    warm-started simplex needs ~10⁴ pivots, ≈ 240 s, at 2,500 and HiGHS's IPX 15 s at 2,500),
-    whose answer (no crossover) is kept only if it passes :func:`verify_lp` and the exact
-    recomputation of Γ on Θ; if it does not, the warm-started simplex runs after all.  The
-    caller verifies whichever answer is returned, with the same tolerances.
+    solver (docs/benchmarks.md: the warm-started simplex needs ~10⁴ pivots on sparse-grid at
+    2,500 states), whose answer (no crossover) is kept only if it passes :func:`verify_lp` and
+    the exact recomputation of Γ on Θ; if it does not, the warm-started simplex runs after all
+    and the rejection is named in the backend.  The caller verifies whichever answer is
+    returned, with the same tolerances.
     """
-    from rdverify.solvers.activeset import lp_from_basis_sparse
-
-    nb = rec.nb
-    S, A = nb.mdp.n_states, nb.mdp.n_actions
-    t0 = time.perf_counter()
-    tight_cols = nb.s_idx[rows] * A + nb.a_idx[rows]
-    sol, _ = lp_from_basis_sparse(problem, S, A, nb.target, tight_cols, S * A + np.arange(S))
-    if sol is not None:
-        import dataclasses
-
-        return dataclasses.replace(sol, solve_time=time.perf_counter() - t0)
+    S = rec.nb.mdp.n_states
+    sol = raw_solve("lp", "tight-basis", problem, accuracy, fallback=None)
+    if sol.success:
+        return sol
     rejected = ""
     if S > SIMPLEX_MAX_STATES:
-        ipm = _defense_ipm(problem, rec, rows, accuracy)
-        if isinstance(ipm, str):
-            rejected = ipm
-        else:
-            return _renamed(ipm, "tight-basis->" + ipm.backend)
-    # Not optimal: HiGHS's simplex, warm-started from the guessed basis.
-    from rdverify.solvers.highspy_ import solve_lp_highspy
-
-    basic = np.sort(np.concatenate([np.arange(S) * A + nb.target, tight_cols, S * A + np.arange(S)]))
-    fb = solve_lp_highspy(problem, accuracy, basic)
-    if rejected:
-        fb = _with_info(fb, {"rejected": rejected})
-    return _renamed(fb, "tight-basis->" + (rejected and "piqp-rejected->") + fb.backend)
-
-
-def _with_info(sol, extra: dict):
-    import dataclasses
-
-    return dataclasses.replace(sol, info={**sol.info, **extra})
+        ipm = raw_solve("lp", "piqp", problem, accuracy)
+        try:
+            checked = verify_lp(problem, ipm, accuracy)
+            assert checked.x is not None
+            worst = _alignment_residual(rec, np.maximum(checked.x[: S * rec.nb.mdp.n_actions], 0.0), rows) \
+                if rows.size else 0.0
+            if worst <= accuracy.verify(problem.scale):
+                return dataclasses.replace(ipm, backend="tight-basis->" + ipm.backend)
+            rejected = f"original_alignment residual {worst:.3g}"
+        except SolverError as exc:
+            rejected = str(exc)
+    fb = raw_solve("lp", "highspy", problem, accuracy)  # warm-started from problem.hint
+    info = {**fb.info, "rejected": rejected} if rejected else fb.info
+    return dataclasses.replace(fb, backend="tight-basis->" + (rejected and "piqp-rejected->") + fb.backend,
+                               info=info)
 
 
-def _defense_ipm(problem, rec: Recovered, rows: np.ndarray, accuracy: Accuracy):
-    """piqp's sparse IPM answer if it passes the full verification, else the reason (a str)."""
-    from rdverify.solvers.certification import verify_lp
-    from rdverify.solvers.piqp_ import solve_lp_piqp_sparse
-
-    sol = solve_lp_piqp_sparse(problem, accuracy)
-    try:
-        checked = verify_lp(problem, sol, accuracy)
-    except SolverError as exc:
-        return str(exc)
-    S, A = rec.nb.mdp.n_states, rec.nb.mdp.n_actions
-    if rows.size:
-        psi = np.maximum(checked.x[: S * A], 0.0).reshape(S, A)
-        worst = float(max(0.0, -float(np.min(rec.nb.alignment(psi, rows)))))
-        if not worst <= accuracy.verify(problem.scale):
-            return f"original_alignment residual {worst:.3g}"
-    return sol
-
-
-def _renamed(sol, name: str):
-    import dataclasses
-
-    return dataclasses.replace(sol, backend=name)
-
-
-def _resparse(poisoned, recovered: Recovered) -> Recovered:
+def _resparse(poisoned: MDP | SparseMDP, recovered: Recovered) -> Recovered:
     """A Recovered computed by the dense core, re-expressed with sparse neighbours."""
     nb = sparse_neighbours(poisoned, recovered.target)
     return Recovered(recovered.target, nb, recovered.gaps, recovered.epsilon_hat)

@@ -24,13 +24,15 @@ backend name (``…->piqp``), so nothing is ever papered over.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.solvers.problem import BasisHint, LinearProgram, QuadraticProgram, Solution, SolverStatus
 
 MAX_ACTIVE_SET_ITERATIONS = 50
 
@@ -109,25 +111,22 @@ def projection_active_set(
 
 
 def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Solution:
-    """The attack QP (P = I) by the dual active-set method; piqp if the method does not settle."""
+    """The attack QP (P = I, no equalities) by the dual active-set method; piqp if it does not settle."""
     t0 = time.perf_counter()
-    if _is_identity(problem.P):
+    out = None
+    if problem.A is None and _is_identity(problem.P):
         out = projection_active_set(-np.asarray(problem.q, float), problem.G, problem.h, problem.scale)
-    else:
-        out = None
     if out is None:
-        from rdverify.solvers.piqp_ import solve_qp_piqp
+        from rdverify.solvers.registry import raw_solve
 
-        sol = solve_qp_piqp(problem, accuracy)
-        return Solution(
-            backend="active-set->" + sol.backend, status=sol.status, success=sol.success, x=sol.x,
-            z=sol.z, objective=sol.objective, solve_time=time.perf_counter() - t0, info=sol.info,
-        )
+        sol = raw_solve("qp", "piqp", problem, accuracy)
+        return dataclasses.replace(sol, backend="active-set->" + sol.backend,
+                                   solve_time=time.perf_counter() - t0)
     x, lam, iterations = out
     objective = 0.5 * float(x @ x) + float(problem.q @ x)
     return Solution(
-        backend="active-set", status="optimal", success=True, x=x, z=lam, objective=objective,
-        solve_time=time.perf_counter() - t0, info={"iterations": iterations},
+        backend="active-set", status=SolverStatus.OPTIMAL, success=True, x=x, z=lam, objective=objective,
+        solve_time=time.perf_counter() - t0, info={"iterations": iterations, "interior_point": False},
     )
 
 
@@ -202,6 +201,25 @@ class _BasisCache:
         return (xb, dual) if ok else None
 
 
+def _slack_form(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray,
+                c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[A_eq 0; G I], the right-hand side and the costs of the LP with slacks s ≥ 0 for G x ≤ h."""
+    m_eq, m_in = A_eq.shape[0], G.shape[0]
+    M = np.block([[A_eq, np.zeros((m_eq, m_in))], [G, np.eye(m_in)]])
+    return M, np.concatenate([b_eq, h]), np.concatenate([c, np.zeros(m_in)])
+
+
+def _simplex_step(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.ndarray) -> Any:
+    """(LU of B, x_B, simplex multipliers, reduced costs) at ``basic``, or None if B is singular."""
+    B = M[:, basic]
+    lu = _lu(B)
+    if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+        return None
+    xb = _lu_solve(lu, rhs)
+    y = _lu_solve(lu, cost[basic], trans=1)
+    return lu, xb, y, cost - M.T @ y
+
+
 def _primal_simplex(
     A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
     basic: np.ndarray, tol: float, max_pivots: int,
@@ -214,18 +232,13 @@ def _primal_simplex(
     basis, unbounded, or more than ``max_pivots`` pivots).
     """
     m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
-    M = np.block([[A_eq, np.zeros((m_eq, m_in))], [G, np.eye(m_in)]])
-    rhs = np.concatenate([b_eq, h])
-    cost = np.concatenate([c, np.zeros(m_in)])
+    M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
     basic = np.array(basic, dtype=np.int64)
     for _ in range(max_pivots + 1):
-        B = M[:, basic]
-        lu = _lu(B)
-        if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+        step = _simplex_step(M, rhs, cost, basic)
+        if step is None:
             return None
-        xb = _lu_solve(lu, rhs)
-        y = _lu_solve(lu, cost[basic], trans=1)
-        reduced = cost - M.T @ y
+        lu, xb, y, reduced = step
         reduced[basic] = 0.0
         entering = np.flatnonzero(reduced < -tol)
         if entering.size == 0:
@@ -255,19 +268,14 @@ def _dual_simplex(
     more than ``max_pivots`` pivots).
     """
     m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
-    M = np.block([[A_eq, np.zeros((m_eq, m_in))], [G, np.eye(m_in)]])
-    rhs = np.concatenate([b_eq, h])
-    cost = np.concatenate([c, np.zeros(m_in)])
+    M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
     basic = np.array(basic, dtype=np.int64)
     nonbasic = np.ones(n + m_in, dtype=bool)
     for _ in range(max_pivots + 1):
-        B = M[:, basic]
-        lu = _lu(B)
-        if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(B))))):
+        step = _simplex_step(M, rhs, cost, basic)
+        if step is None:
             return None
-        xb = _lu_solve(lu, rhs)
-        y = _lu_solve(lu, cost[basic], trans=1)
-        reduced = cost - M.T @ y
+        lu, xb, y, reduced = step
         negative = np.flatnonzero(xb < -tol)
         if negative.size == 0:
             if np.min(np.delete(reduced, basic), initial=0.0) < -tol:
@@ -290,44 +298,69 @@ def _dual_simplex(
     return None
 
 
-def lp_from_basis(
-    problem: LinearProgram, n_states: int, n_actions: int, choice: np.ndarray, tight_cols: np.ndarray
-) -> tuple[Solution | None, int]:
-    """The defense LP's vertex where every inequality is active and the basic columns are
-    ψ(s, choice(s)) for every s plus the ``tight_cols``.
+def _sparse_vertex(M, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray):
+    """(x_B, dual, reduced costs) of the vertex with basic columns ``basic`` by one sparse LU."""
+    import scipy.sparse.linalg as spla
 
-    While some reduced cost of a free column is negative, the free action of those states is
-    switched to the most negative one (a policy-iteration step on the free actions) and the
-    vertex recomputed, at most MAX_BASIS_SWITCHES times.  A primal feasible vertex that is
-    not optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
-    multiplier comes out negative) is finished by the primal simplex method (Bland's rule)
-    from that basis; a dual feasible one that is primal infeasible, by the dual simplex
-    method.  A vertex is accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0 and no
-    negative reduced cost.
-    Returns (Solution if optimal else None, number of vertices tried).  Sign checks use
-    1e-12 relative to the data; the caller's verification decides on accuracy.
+    try:
+        lu = spla.splu(M[:, basic].tocsc(), permc_spec="COLAMD")
+    except RuntimeError:
+        return None
+    xb = lu.solve(rhs)
+    dual = lu.solve(-c[basic], trans="T")
+    if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
+        return None
+    return xb, dual, c + M.T @ dual
+
+
+def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | None, int]:
+    """The defense LP's vertex at ``hint``: every inequality active, ψ basic on ``hint.choice(s)``
+    for every s and on ``hint.tight_cols``, ``hint.extra_basic`` always basic.
+
+    Dense data: LAPACK LU (Woodbury-updated after a policy switch); sparse data: one sparse LU
+    per vertex.  While some reduced cost of a free column is negative, the free action of those
+    states is switched to the most negative one (a policy-iteration step on the free actions)
+    and the vertex recomputed, at most MAX_BASIS_SWITCHES times.  A dense vertex that is not
+    optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
+    multiplier comes out negative) is finished by the primal simplex method (Bland's rule) if
+    it is primal feasible, by the dual simplex method if it is dual feasible.  A vertex is
+    accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0 and no negative reduced cost.
+    Returns (Solution if optimal else None, number of vertices tried).  Sign checks use 1e-12
+    relative to the data; the caller's verification decides on accuracy.
     """
-    A_eq = np.asarray(problem.A_eq, dtype=float)
-    G = np.zeros((0, A_eq.shape[1])) if problem.G is None else np.asarray(problem.G, dtype=float)
+    import scipy.sparse as sp
+
+    sparse = sp.issparse(problem.A_eq)
+    n = problem.A_eq.shape[1]
     h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
-    M = np.vstack([A_eq, G])
+    if sparse:
+        A_eq = sp.csr_matrix(problem.A_eq)
+        G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
+        M = sp.vstack([A_eq, G], format="csc")
+    else:
+        A_eq = np.asarray(problem.A_eq, dtype=float)
+        G = np.zeros((0, n)) if problem.G is None else np.asarray(problem.G, dtype=float)
+        M = np.vstack([A_eq, G])
     rhs = np.concatenate([problem.b_eq, h])
     m_eq = A_eq.shape[0]
-    S, A = n_states, n_actions
-    tight_cols = np.asarray(tight_cols, dtype=np.int64)
-    is_tight = np.zeros(S * A, dtype=bool)
-    is_tight[tight_cols] = True
-    choice = np.array(choice, dtype=np.int64)
+    S, A = hint.n_states, hint.n_actions
+    tight_cols = np.asarray(hint.tight_cols, dtype=np.int64)
+    extra = np.asarray(hint.extra_basic, dtype=np.int64)
+    is_fixed = np.zeros(n, dtype=bool)
+    is_fixed[tight_cols] = True
+    is_fixed[extra] = True
+    choice = np.array(hint.choice, dtype=np.int64)
     tol = 1e-12 * max(1.0, problem.scale)
     seen = {choice.tobytes()}
-    cache = _BasisCache()
+    cache = None if sparse else _BasisCache()
     for attempt in range(1, MAX_BASIS_SWITCHES + 2):
-        # fixed positions (ψ(s, choice(s)) at position s, then the tight columns), so that a
-        # policy switch changes only the switched states' columns (see _BasisCache)
-        basic = np.concatenate([np.arange(S) * A + choice, tight_cols])
+        # fixed positions (ψ(s, choice(s)) at position s, then the tight and extra columns), so
+        # that a policy switch changes only the switched states' columns (see _BasisCache)
+        basic = np.concatenate([np.arange(S) * A + choice, tight_cols, extra])
         if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
             return None, attempt
-        out = _basis_vertex(M, rhs, problem.c, basic, cache)
+        out = _sparse_vertex(M, rhs, problem.c, basic) if sparse else _basis_vertex(
+            M, rhs, problem.c, basic, cache)
         if out is None:
             return None, attempt
         xb, dual, reduced = out
@@ -335,17 +368,16 @@ def lp_from_basis(
         feasible = np.min(xb, initial=0.0) >= -tol
         primal_ok = feasible and np.min(z, initial=0.0) >= -tol
         if primal_ok and np.min(reduced, initial=0.0) >= -tol:
-            x = np.zeros(A_eq.shape[1])
+            x = np.zeros(n)
             x[basic] = np.maximum(xb, 0.0)
-            sol = Solution(
-                backend="tight-basis", status="optimal", success=True, x=x, z=np.maximum(z, 0.0),
-                y=dual[:m_eq], objective=float(problem.c @ x), info={"vertices": attempt},
-            )
+            sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
             return sol, attempt
-        r = np.where(is_tight, np.inf, reduced).reshape(S, A)
+        r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
         best = np.argmin(r, axis=1)
         switch = r[np.arange(S), best] < -tol
         if not np.any(switch):
+            if sparse:
+                return None, attempt
             # not optimal, and no free action to switch: finish by simplex pivots from this
             # basis, primal if it is primal feasible, dual if it is dual feasible, else give up
             pivots = 10 * (M.shape[0] + M.shape[1])
@@ -358,11 +390,7 @@ def lp_from_basis(
             if done is None:
                 return None, attempt
             x, y, zz = done
-            sol = Solution(
-                backend="tight-basis+simplex", status="optimal", success=True, x=x, z=zz, y=y,
-                objective=float(problem.c @ x), info={"vertices": attempt},
-            )
-            return sol, attempt
+            return _vertex_solution("tight-basis+simplex", problem, x, y, zz, attempt), attempt
         choice = np.where(switch, best, choice)
         key = choice.tobytes()
         if key in seen:
@@ -371,99 +399,33 @@ def lp_from_basis(
     return None, MAX_BASIS_SWITCHES + 1
 
 
-def solve_lp_tight_basis(
-    problem: LinearProgram,
-    accuracy: Accuracy,
-    n_states: int,
-    n_actions: int,
-    choice: np.ndarray,
-    tight_cols: np.ndarray,
-) -> Solution:
-    """The defense LP from a guessed optimal basis; scipy-HiGHS if the guess is not optimal."""
+def _vertex_solution(name: str, problem: LinearProgram, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                     vertices: int) -> Solution:
+    return Solution(backend=name, status=SolverStatus.OPTIMAL, success=True, x=x, z=z, y=y,
+                    objective=float(problem.c @ x), info={"vertices": vertices, "interior_point": False})
+
+
+def solve_lp_tight_basis(problem: LinearProgram, accuracy: Accuracy,
+                         fallback: str | None = "scipy") -> Solution:
+    """The defense LP from ``problem.hint``'s guessed optimal basis.
+
+    The vertex is pre-checked against the caller's own tolerance, so that a numerically poor
+    vertex (or simplex finish) is not returned.  If the guess is not optimal, the ``fallback``
+    backend solves the LP (named in the result: ``tight-basis->scipy``); with ``fallback=None``
+    the answer is an unsuccessful :class:`Solution` with status ``not-optimal``.
+    """
+    from rdverify.solvers.certification import lp_residuals
+    from rdverify.solvers.registry import raw_solve
+
     t0 = time.perf_counter()
-    sol, tried = lp_from_basis(problem, n_states, n_actions, choice, tight_cols)
+    sol, tried = (None, 0) if problem.hint is None else lp_from_basis(problem, problem.hint)
+    if sol is not None and not max(lp_residuals(problem, sol).values()) <= accuracy.verify(problem.scale):
+        sol = None
     if sol is not None:
-        # checked here against the caller's own tolerance, so that a numerically poor vertex
-        # (or simplex finish) falls back to HiGHS instead of failing verification
-        from rdverify.solvers.certification import lp_residuals
-
-        res = lp_residuals(problem, sol)
-        if not max(res.values()) <= accuracy.verify(problem.scale):
-            sol = None
-    if sol is None:
-        from rdverify.solvers.scipy_ import solve_lp_highs
-
-        fb = solve_lp_highs(problem, accuracy)
-        return Solution(
-            backend="tight-basis->" + fb.backend, status=fb.status, success=fb.success, x=fb.x,
-            z=fb.z, y=fb.y, objective=fb.objective, solve_time=time.perf_counter() - t0,
-            info={**fb.info, "vertices_tried": tried},
-        )
-    return Solution(
-        backend=sol.backend, status=sol.status, success=True, x=sol.x, z=sol.z, y=sol.y,
-        objective=sol.objective, solve_time=time.perf_counter() - t0, info=sol.info,
-    )
-
-
-def lp_from_basis_sparse(
-    problem: LinearProgram,
-    n_states: int,
-    n_actions: int,
-    choice: np.ndarray,
-    tight_cols: np.ndarray,
-    extra_basic: np.ndarray,
-) -> tuple[Solution | None, int]:
-    """:func:`lp_from_basis` for sparse data, with ``extra_basic`` columns (the auxiliary y of the
-    sparse defense, positive at every feasible point) always basic; one sparse LU per vertex."""
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spla
-
-    A_eq = sp.csr_matrix(problem.A_eq)
-    n = A_eq.shape[1]
-    G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
-    h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
-    M = sp.vstack([A_eq, G], format="csc")
-    rhs = np.concatenate([problem.b_eq, h])
-    m_eq = A_eq.shape[0]
-    S, A = n_states, n_actions
-    tight_cols = np.asarray(tight_cols, dtype=np.int64)
-    extra_basic = np.asarray(extra_basic, dtype=np.int64)
-    is_fixed = np.zeros(n, dtype=bool)
-    is_fixed[tight_cols] = True
-    is_fixed[extra_basic] = True
-    choice = np.array(choice, dtype=np.int64)
-    tol = 1e-12 * max(1.0, problem.scale)
-    seen = {choice.tobytes()}
-    for attempt in range(1, MAX_BASIS_SWITCHES + 2):
-        basic = np.sort(np.concatenate([np.arange(S) * A + choice, tight_cols, extra_basic]))
-        if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
-            return None, attempt
-        try:
-            lu = spla.splu(M[:, basic].tocsc(), permc_spec="COLAMD")
-        except RuntimeError:
-            return None, attempt
-        xb = lu.solve(rhs)
-        dual = lu.solve(-problem.c[basic], trans="T")
-        if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(dual))):
-            return None, attempt
-        reduced = problem.c + M.T @ dual
-        z = dual[m_eq:]
-        primal_ok = np.min(xb, initial=0.0) >= -tol and np.min(z, initial=0.0) >= -tol
-        if primal_ok and np.min(reduced, initial=0.0) >= -tol:
-            x = np.zeros(n)
-            x[basic] = np.maximum(xb, 0.0)
-            return Solution(
-                backend="tight-basis", status="optimal", success=True, x=x, z=np.maximum(z, 0.0),
-                y=dual[:m_eq], objective=float(problem.c @ x), info={"vertices": attempt},
-            ), attempt
-        r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
-        best = np.argmin(r, axis=1)
-        switch = r[np.arange(S), best] < -tol
-        if not np.any(switch):
-            return None, attempt
-        choice = np.where(switch, best, choice)
-        key = choice.tobytes()
-        if key in seen:
-            return None, attempt
-        seen.add(key)
-    return None, MAX_BASIS_SWITCHES + 1
+        return dataclasses.replace(sol, solve_time=time.perf_counter() - t0)
+    if fallback is None:
+        return Solution(backend="tight-basis", status=SolverStatus.NOT_OPTIMAL, success=False, x=None,
+                        z=None, solve_time=time.perf_counter() - t0, info={"vertices_tried": tried})
+    fb = raw_solve("lp", fallback, problem, accuracy)
+    return dataclasses.replace(fb, backend="tight-basis->" + fb.backend, solve_time=time.perf_counter() - t0,
+                               info={**fb.info, "vertices_tried": tried})

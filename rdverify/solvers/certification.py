@@ -1,140 +1,212 @@
-"""Verification of every solver answer: feasibility and KKT residuals (Lemma 7 for the attack QP).
+"""Certification of every solver answer: residuals, verification, polishing (Lemma 7 for the attack QP).
 
-A backend's claim of optimality is never trusted on its own: the residuals are
-recomputed here from the problem data, and anything beyond the tolerance of
-:mod:`rdverify.core.tolerances` raises :class:`SolverError`.
+A backend's claim of optimality is never trusted on its own: the residuals are recomputed here
+from the problem data (one residual function per problem type), and anything beyond the
+tolerance of :mod:`rdverify.core.tolerances` raises :class:`SolverError`.  A verified
+interior-point answer to a QP is then polished to the exact KKT point of its active set
+(:func:`polish_qp`, one loop over :data:`POLISH_THRESHOLDS` with a dense or a sparse KKT solve).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from rdverify.core.errors import SolverError
 from rdverify.core.tolerances import Accuracy
 from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
 
 
-def _mul(M, x: np.ndarray) -> np.ndarray:
+def _mul(M: Any, x: np.ndarray) -> np.ndarray:
     return np.asarray(M @ x).ravel()
 
 
-def _tmul(M, z: np.ndarray) -> np.ndarray:
+def _tmul(M: Any, z: np.ndarray) -> np.ndarray:
     return np.asarray(M.T @ z).ravel()
 
 
 def _require(solution: Solution) -> None:
     if not solution.success or solution.x is None:
-        raise SolverError(solution.backend, solution.status, "no optimal solution")
+        native = solution.info.get("native_status")
+        detail = f"{native}: no optimal solution" if native and native != solution.status else (
+            "no optimal solution")
+        raise SolverError(solution.backend, str(solution.status), detail)
     if not np.all(np.isfinite(solution.x)):
-        raise SolverError(solution.backend, solution.status, "non-finite primal values")
+        raise SolverError(solution.backend, str(solution.status), "non-finite primal values")
 
 
-def _fail_if_over(solution: Solution, residuals: dict[str, float], tol: float) -> Solution:
-    worst = max(residuals, key=lambda k: residuals[k]) if residuals else None
-    if worst is not None and not residuals[worst] <= tol:
+def check_residuals(backend: str, status: str, residuals: dict[str, float], tol: float) -> None:
+    """Raise :class:`SolverError` naming the worst residual if any exceeds ``tol``."""
+    if not residuals:
+        return
+    worst = max(residuals, key=lambda k: residuals[k])
+    if not residuals[worst] <= tol:
         raise SolverError(
-            solution.backend,
-            solution.status,
-            f"not verified: {worst} residual {residuals[worst]:.3g} > tolerance {tol:.3g}",
+            backend, status, f"not verified: {worst} residual {residuals[worst]:.3g} > tolerance {tol:.3g}"
         )
-    return dataclasses.replace(solution, residuals=residuals)
 
 
-def qp_residuals(problem: QuadraticProgram, x: np.ndarray, z: np.ndarray) -> dict[str, float]:
-    """Stationarity, primal feasibility, dual feasibility and complementary slackness."""
+def qp_residuals(
+    problem: QuadraticProgram, x: np.ndarray, z: np.ndarray, y: np.ndarray | None = None
+) -> dict[str, float]:
+    """Stationarity, primal (equality and inequality) and dual feasibility, complementarity, gap."""
     slack = _mul(problem.G, x) - problem.h
-    stat = _mul(problem.P, x) + problem.q + _tmul(problem.G, z)
+    Px = _mul(problem.P, x)
+    stat = Px + problem.q + _tmul(problem.G, z)
+    res: dict[str, float] = {}
+    dual_obj = -0.5 * float(x @ Px) - float(problem.h @ z)
+    if problem.A is not None:
+        assert problem.b is not None
+        yy = np.zeros(problem.n_eq) if y is None else y
+        stat = stat + _tmul(problem.A, yy)
+        res["equality"] = float(np.max(np.abs(_mul(problem.A, x) - problem.b), initial=0.0))
+        dual_obj -= float(problem.b @ yy)
+    primal_obj = 0.5 * float(x @ Px) + float(problem.q @ x)
     zscale = 1.0 + float(np.max(np.abs(z), initial=0.0))
-    return {
+    res.update({
         "stationarity": float(np.max(np.abs(stat), initial=0.0)),
         "primal": float(np.max(slack, initial=0.0)),
         "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
         "complementarity": float(np.max(np.abs(z * slack), initial=0.0)) / zscale,
-    }
+        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
+    })
+    return res
 
 
 def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy) -> Solution:
+    """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
+    assert solution.x is not None
     if solution.z is None or not np.all(np.isfinite(solution.z)):
-        raise SolverError(solution.backend, solution.status, "no dual multipliers")
-    res = qp_residuals(problem, solution.x, solution.z)
-    return _fail_if_over(solution, res, accuracy.verify(problem.scale))
+        raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
+    if problem.A is not None and (solution.y is None or not np.all(np.isfinite(solution.y))):
+        raise SolverError(solution.backend, str(solution.status), "no equality multipliers")
+    res = qp_residuals(problem, solution.x, solution.z, solution.y)
+    check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
+    return dataclasses.replace(solution, residuals=res)
 
 
-POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-3)
-"""Slack thresholds (relative to the problem's scale) tried, in order, to guess the active set."""
+POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-4, 1e-3)
+"""Slack thresholds (relative to the problem's scale) tried, in order, to guess the active set.
+
+The largest ones matter on badly scaled problems: a hunt found an 18-state sparse attack whose
+interior-point answer had active slacks up to 7e-3 at scale 317 (``reports/regressions/``)."""
+
+KKTSolve = Callable[[QuadraticProgram, np.ndarray], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
+"""(problem, active rows) -> (x, y, z on the active rows), or None if the KKT system is singular."""
 
 
-def _dense(M) -> np.ndarray:
-    import scipy.sparse as sp
-
+def _dense(M: Any) -> np.ndarray:
     return M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
 
 
-def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy) -> Solution:
-    """Refine a verified interior-point answer to the exact KKT point of its active set.
+def dense_kkt(problem: QuadraticProgram, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The equality-constrained QP on ``active`` by least squares (consistent for dependent rows).
 
-    Small KKT residuals do not make x accurate when the QP is degenerate (constraints
-    with slack 0 *and* multiplier 0 at the optimum, common in the attack when R̄ has
-    ties): an interior-point iterate keeps both of order √gap there, so x can be
-    √(1e-9)-ish off while every residual is below 1e-9 (the two attack backends then
-    disagree on R̂ by 1e-5).  Polishing: take the constraints with slack within a
-    threshold as active, solve the equality-constrained QP (one least-squares KKT solve;
-    consistent even when the active rows are dependent), recover multipliers z ≥ 0 by
-    non-negative least squares, and accept the result only if it satisfies the full KKT
-    conditions to the solver accuracy itself (so a wrong guess is never accepted: a
-    KKT point of a convex QP is optimal).  Otherwise the solver's answer is kept.
+    Multipliers z ≥ 0 on the active rows by non-negative least squares.  For P = I and no
+    equalities (the attack) x is the projection of −q onto {G_A x = h_A} (min-norm step).
     """
     from scipy.optimize import nnls
 
+    G, P = _dense(problem.G), _dense(problem.P)
+    q, h = np.asarray(problem.q, dtype=float), np.asarray(problem.h, dtype=float)
+    n = q.shape[0]
+    E = np.zeros((0, n)) if problem.A is None else _dense(problem.A)
+    e = np.zeros(0) if problem.b is None else np.asarray(problem.b, dtype=float)
+    C = np.vstack([E, G[active]])
+    d = np.concatenate([e, h[active]])
+    m, n_eq = C.shape[0], E.shape[0]
+    if n_eq == 0 and P.shape == (n, n) and bool(np.array_equal(P, np.eye(n))):
+        x = -q - np.linalg.lstsq(C, C @ (-q) - d, rcond=None)[0] if m else -q
+    else:
+        kkt = np.block([[P, C.T], [C, np.zeros((m, m))]])
+        sol = np.linalg.lstsq(kkt, np.concatenate([-q, d]), rcond=None)[0]
+        x = sol[:n]
+        if n_eq:  # multipliers straight from the KKT solve (the acceptance check decides)
+            return x, sol[n:n + n_eq], np.maximum(sol[n + n_eq:], 0.0)
+    zA = nnls(G[active].T, -(P @ x + q))[0] if len(active) else np.zeros(0)
+    return x, np.zeros(0), zA
+
+
+def sparse_kkt(problem: QuadraticProgram,
+               active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The equality-constrained QP on ``active`` by one sparse LU of its KKT system (None if singular)."""
+    from scipy.sparse.linalg import splu
+
+    n = problem.q.shape[0]
+    A = sp.csr_matrix((0, n)) if problem.A is None else sp.csr_matrix(problem.A)
+    b = np.zeros(0) if problem.b is None else np.asarray(problem.b, dtype=float)
+    GA = sp.csr_matrix(problem.G)[active]
+    n_eq, m = A.shape[0], len(active)
+    kkt = sp.bmat([[sp.csc_matrix(problem.P), A.T, GA.T], [A, None, None], [GA, None, None]], format="csc")
+    kkt = kkt + sp.diags(np.zeros(n + n_eq + m), format="csc")  # explicit diagonal for splu
+    rhs = np.concatenate([-np.asarray(problem.q, dtype=float), b, np.asarray(problem.h)[active]])
+    try:
+        sol = splu(kkt).solve(rhs)
+    except RuntimeError:  # singular: dependent active rows
+        return None
+    if not np.all(np.isfinite(sol)):
+        return None
+    return sol[:n], sol[n:n + n_eq], np.maximum(sol[n + n_eq:], 0.0)
+
+
+def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy,
+              kkt_solve: KKTSolve | None = None) -> Solution:
+    """Refine a verified interior-point answer to the exact KKT point of its active set.
+
+    Small KKT residuals do not make x accurate when the QP is degenerate (constraints with
+    slack 0 *and* multiplier 0 at the optimum, common in the attack when R̄ has ties): an
+    interior-point iterate keeps both of order √gap there, so x can be √(1e-9)-ish off while
+    every residual is below 1e-9 (the two attack backends then disagree on R̂ by 1e-5).
+    Polishing: take the constraints with slack within a threshold as active, solve the
+    equality-constrained QP (``kkt_solve``: :func:`dense_kkt` for dense data, :func:`sparse_kkt`
+    for sparse), and accept the result only if it satisfies the full KKT conditions to the
+    solver accuracy itself (a KKT point of a convex QP is its optimum, so a wrong guess is
+    never accepted).  Otherwise the solver's answer is kept.
+    """
     assert solution.x is not None and solution.z is not None
-    G = _dense(problem.G)
-    P = _dense(problem.P)
-    q = np.asarray(problem.q, dtype=float)
-    h = np.asarray(problem.h, dtype=float)
-    n, scale = q.shape[0], max(1.0, problem.scale)
-    identity = P.shape == (n, n) and bool(np.array_equal(P, np.eye(n)))
-    slack = G @ solution.x - h
-    strict = accuracy.eps * scale
+    solve = kkt_solve or (sparse_kkt if sp.issparse(problem.G) else dense_kkt)
+    slack = _mul(problem.G, solution.x) - problem.h
+    strict = accuracy.eps * max(1.0, problem.scale)
     tried: set[tuple[int, ...]] = set()
     for threshold in POLISH_THRESHOLDS:
-        active = np.flatnonzero(slack >= -threshold * scale)
+        active = np.flatnonzero(slack >= -threshold * max(1.0, problem.scale))
         key = tuple(int(k) for k in active)
         if key in tried:
             continue
         tried.add(key)
-        GA = G[active]
-        m = len(active)
-        if identity:  # the attack: x is the projection of −q onto {G_A x = h_A} (min-norm step)
-            x = -q - np.linalg.lstsq(GA, GA @ (-q) - h[active], rcond=None)[0] if m else -q
-        else:
-            kkt = np.block([[P, GA.T], [GA, np.zeros((m, m))]])
-            x = np.linalg.lstsq(kkt, np.concatenate([-q, h[active]]), rcond=None)[0][:n]
-        z = np.zeros(G.shape[0])
-        if m:
-            z[active] = nnls(GA.T, -(P @ x + q))[0]
-        res = qp_residuals(problem, x, z)
+        out = solve(problem, active)
+        if out is None:
+            continue
+        x, y, zA = out
+        z = np.zeros(problem.G.shape[0])
+        z[active] = zA
+        res = qp_residuals(problem, x, z, y if problem.A is not None else None)
         if all(v <= strict for v in res.values()):
-            return dataclasses.replace(
-                solution, x=x, z=z, residuals=res, info={**solution.info, "polished": True}
-            )
+            return dataclasses.replace(solution, x=x, z=z, y=y if problem.A is not None else solution.y,
+                                       residuals=res, info={**solution.info, "polished": True})
     return solution
 
 
 def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]:
+    """Equality, inequality and bound feasibility, dual feasibility, reduced costs, duality gap."""
     x, y = solution.x, solution.y
+    assert x is not None and y is not None
     z = solution.z if solution.z is not None else np.zeros(0)
     c = problem.c
     eq = _mul(problem.A_eq, x) - problem.b_eq
     reduced = c + _tmul(problem.A_eq, y)
     ineq = np.zeros(0)
     if problem.G is not None and len(z):
+        assert problem.h is not None
         reduced = reduced + _tmul(problem.G, z)
         ineq = _mul(problem.G, x) - problem.h
     primal_obj = float(c @ x)
-    dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) else 0.0)
+    dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) and problem.h is not None else 0.0)
     return {
         "equality": float(np.max(np.abs(eq), initial=0.0)),
         "inequality": float(np.max(ineq, initial=0.0)),
@@ -146,8 +218,10 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
 
 
 def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:
+    """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
     if solution.y is None or not np.all(np.isfinite(solution.y)):
-        raise SolverError(solution.backend, solution.status, "no dual multipliers")
+        raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     res = lp_residuals(problem, solution)
-    return _fail_if_over(solution, res, accuracy.verify(problem.scale))
+    check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
+    return dataclasses.replace(solution, residuals=res)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, SolverStatus
 
 DEFAULT_SOLVER = "CLARABEL"
 
@@ -29,6 +30,20 @@ def solver_options(solver: str, accuracy: Accuracy) -> dict:
     return {}
 
 
+def _status(status: str) -> SolverStatus:
+    if status == cp.OPTIMAL:
+        return SolverStatus.OPTIMAL
+    if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        return SolverStatus.INFEASIBLE
+    if status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
+        return SolverStatus.UNBOUNDED
+    if status == cp.USER_LIMIT:
+        return SolverStatus.MAX_ITERATIONS
+    if status.startswith("solver error") or status == cp.OPTIMAL_INACCURATE:
+        return SolverStatus.NUMERICAL_ERROR
+    return SolverStatus.UNKNOWN
+
+
 def _solve(prob: cp.Problem, solver: str, accuracy: Accuracy) -> tuple[str, float]:
     if solver not in cp.installed_solvers():
         raise InvalidInput(f"cvxpy solver '{solver}' is not installed ({', '.join(cp.installed_solvers())})")
@@ -45,28 +60,41 @@ def _solve(prob: cp.Problem, solver: str, accuracy: Accuracy) -> tuple[str, floa
     return str(prob.status), time.perf_counter() - t0
 
 
-def solve_qp_cvxpy(problem: QuadraticProgram, accuracy: Accuracy, solver: str = DEFAULT_SOLVER) -> Solution:
-    n = problem.q.shape[0]
-    x = cp.Variable(n)
-    ineq = problem.G @ x <= problem.h
-    obj = 0.5 * cp.quad_form(x, cp.psd_wrap(problem.P)) + problem.q @ x
-    prob = cp.Problem(cp.Minimize(obj), [ineq])
+def _dual(constraint: Any) -> np.ndarray:
+    return np.asarray(constraint.dual_value, dtype=float).ravel()
+
+
+def _solution(solver: str, prob: cp.Problem, x: cp.Variable, ineq: Any, eq: Any,
+              accuracy: Accuracy) -> Solution:
+    """Solve and read the answer in the common convention (z of G x ≤ h, y of the equalities)."""
     status, elapsed = _solve(prob, solver, accuracy)
     ok = status == cp.OPTIMAL
     return Solution(
         backend=f"cvxpy-{solver.lower()}",
-        status=status,
+        status=_status(status),
         success=ok,
         x=np.asarray(x.value, dtype=float) if ok else None,
-        z=np.asarray(ineq.dual_value, dtype=float).ravel() if ok else None,
+        z=(_dual(ineq) if ineq is not None else np.zeros(0)) if ok else None,
+        y=_dual(eq) if ok and eq is not None else None,
         objective=float(prob.value) if ok else float("nan"),
         solve_time=elapsed,
+        info={"native_status": status, "interior_point": True},
     )
 
 
+def solve_qp_cvxpy(problem: QuadraticProgram, accuracy: Accuracy, solver: str = DEFAULT_SOLVER) -> Solution:
+    """min ½xᵀPx + qᵀx s.t. Ax = b, Gx ≤ h through cvxpy (default Clarabel)."""
+    x = cp.Variable(problem.q.shape[0])
+    ineq = problem.G @ x <= problem.h
+    eq = None if problem.A is None else problem.A @ x == problem.b
+    obj = 0.5 * cp.quad_form(x, cp.psd_wrap(problem.P)) + problem.q @ x
+    prob = cp.Problem(cp.Minimize(obj), [ineq] + ([] if eq is None else [eq]))
+    return _solution(solver, prob, x, ineq, eq, accuracy)
+
+
 def solve_lp_cvxpy(problem: LinearProgram, accuracy: Accuracy, solver: str = DEFAULT_SOLVER) -> Solution:
-    n = problem.c.shape[0]
-    x = cp.Variable(n)
+    """min cᵀx s.t. A_eq x = b_eq, Gx ≤ h, x ≥ 0 through cvxpy (default Clarabel)."""
+    x = cp.Variable(problem.c.shape[0])
     eq = problem.A_eq @ x == problem.b_eq
     cons = [eq, x >= 0]
     ineq = None
@@ -74,17 +102,4 @@ def solve_lp_cvxpy(problem: LinearProgram, accuracy: Accuracy, solver: str = DEF
         ineq = problem.G @ x <= problem.h
         cons.append(ineq)
     prob = cp.Problem(cp.Minimize(problem.c @ x), cons)
-    status, elapsed = _solve(prob, solver, accuracy)
-    ok = status == cp.OPTIMAL
-    return Solution(
-        backend=f"cvxpy-{solver.lower()}",
-        status=status,
-        success=ok,
-        x=np.asarray(x.value, dtype=float) if ok else None,
-        z=(np.asarray(ineq.dual_value, dtype=float).ravel() if ineq is not None else np.zeros(0))
-        if ok
-        else None,
-        y=np.asarray(eq.dual_value, dtype=float).ravel() if ok else None,
-        objective=float(prob.value) if ok else float("nan"),
-        solve_time=elapsed,
-    )
+    return _solution(solver, prob, x, ineq, eq, accuracy)

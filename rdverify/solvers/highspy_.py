@@ -15,12 +15,25 @@ import numpy as np
 import scipy.sparse as sp
 
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, Solution
+from rdverify.solvers.problem import LinearProgram, Solution, SolverStatus
 
 
-def solve_lp_highspy(
-    problem: LinearProgram, accuracy: Accuracy, basic_cols: np.ndarray | None = None
-) -> Solution:
+def _status(status: object) -> SolverStatus:
+    s = highspy.HighsModelStatus
+    if status == s.kOptimal:
+        return SolverStatus.OPTIMAL
+    if status == s.kInfeasible:
+        return SolverStatus.INFEASIBLE
+    if status == s.kUnbounded:
+        return SolverStatus.UNBOUNDED
+    if status in (s.kIterationLimit, s.kTimeLimit):
+        return SolverStatus.MAX_ITERATIONS
+    return SolverStatus.UNKNOWN
+
+
+def solve_lp_highspy(problem: LinearProgram, accuracy: Accuracy) -> Solution:
+    """The LP by HiGHS's simplex, warm-started from ``problem.hint``'s basis when it has one."""
+    basic_cols = None if problem.hint is None else problem.hint.basic_columns
     A_eq = sp.csr_matrix(problem.A_eq)
     n = A_eq.shape[1]
     G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
@@ -74,12 +87,13 @@ def solve_lp_highspy(
     dual = -np.array(sol.row_dual) if ok else None
     return Solution(
         backend="highspy" + ("-warm" if basic_cols is not None else ""),
-        status="optimal" if ok else hs.modelStatusToString(status),
+        status=_status(status),
         success=bool(ok),
         x=x,
-        z=dual[m_eq:] if ok else None,
-        y=dual[:m_eq] if ok else None,
+        z=dual[m_eq:] if dual is not None else None,
+        y=dual[:m_eq] if dual is not None else None,
         objective=float(info.objective_function_value) if ok else float("nan"),
         solve_time=elapsed,
-        info={"iterations": int(info.simplex_iteration_count)},
+        info={"iterations": int(info.simplex_iteration_count),
+              "native_status": hs.modelStatusToString(status)},
     )

@@ -1,23 +1,48 @@
-"""piqp backend for the attack QP (dense solver for small problems, sparse when it pays) and the sparse LP."""
+"""piqp backend: the QP (dense solver for small problems, sparse when it pays or the data is sparse)
+and the LP (sparse interior point, no crossover)."""
 
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import piqp
 import scipy.sparse as sp
 
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, SolverStatus
 
 SPARSE_MIN_VARIABLES = 400
 SPARSE_MAX_DENSITY = 0.1
+MAX_ITERATIONS = 500
+
+
+def _status(status: Any) -> tuple[SolverStatus, str]:
+    native = str(status).split(".")[-1]
+    mapping = {
+        "PIQP_SOLVED": SolverStatus.OPTIMAL,
+        "PIQP_MAX_ITER_REACHED": SolverStatus.MAX_ITERATIONS,
+        "PIQP_PRIMAL_INFEASIBLE": SolverStatus.INFEASIBLE,
+        "PIQP_DUAL_INFEASIBLE": SolverStatus.UNBOUNDED,
+        "PIQP_NUMERICS": SolverStatus.NUMERICAL_ERROR,
+    }
+    return mapping.get(native, SolverStatus.UNKNOWN), native
+
+
+def configure(solver: Any, accuracy: Accuracy) -> Any:
+    """The one place piqp's settings are chosen: every tolerance at the solver accuracy."""
+    s = solver.settings
+    s.eps_abs = s.eps_rel = accuracy.eps
+    s.eps_duality_gap_abs = s.eps_duality_gap_rel = accuracy.eps
+    s.max_iter = MAX_ITERATIONS
+    s.verbose = False
+    return solver
 
 
 def _use_sparse(problem: QuadraticProgram) -> bool:
     G = problem.G
-    if sp.issparse(G):
+    if sp.issparse(G) or sp.issparse(problem.P) or sp.issparse(problem.A):
         return True
     n = G.shape[1]
     if n < SPARSE_MIN_VARIABLES:
@@ -26,60 +51,57 @@ def _use_sparse(problem: QuadraticProgram) -> bool:
 
 
 def solve_qp_piqp(problem: QuadraticProgram, accuracy: Accuracy, sparse: bool | None = None) -> Solution:
-    """min ½xᵀPx + qᵀx s.t. Gx ≤ h with piqp; z ≥ 0 are the multipliers of Gx ≤ h."""
+    """min ½xᵀPx + qᵀx s.t. Ax = b, Gx ≤ h with piqp; y, z ≥ 0 are the multipliers."""
     use_sparse = _use_sparse(problem) if sparse is None else sparse
     n = problem.q.shape[0]
+    A = b = None
     if use_sparse:
-        solver = piqp.SparseSolver()
-        P = sp.csc_matrix(problem.P)
-        G = sp.csc_matrix(problem.G)
+        solver = configure(piqp.SparseSolver(), accuracy)
+        P, G = sp.csc_matrix(problem.P), sp.csc_matrix(problem.G)
+        if problem.A is not None:
+            A = sp.csc_matrix(problem.A)
     else:
-        solver = piqp.DenseSolver()
+        solver = configure(piqp.DenseSolver(), accuracy)
         P = np.asfortranarray(problem.P.toarray() if sp.issparse(problem.P) else problem.P, dtype=float)
         G = np.asfortranarray(problem.G, dtype=float)
-    s = solver.settings
-    s.eps_abs = accuracy.eps
-    s.eps_rel = accuracy.eps
-    s.eps_duality_gap_abs = accuracy.eps
-    s.eps_duality_gap_rel = accuracy.eps
-    s.max_iter = 500
-    s.verbose = False
+        if problem.A is not None:
+            A = np.asfortranarray(problem.A, dtype=float)
+    if problem.b is not None:
+        b = np.asarray(problem.b, dtype=float)
     t0 = time.perf_counter()
-    solver.setup(P, np.asarray(problem.q, dtype=float), None, None, G, None,
-                 np.asarray(problem.h, dtype=float))
-    status = solver.solve()
+    solver.setup(P, np.asarray(problem.q, dtype=float), A, b, G, None, np.asarray(problem.h, dtype=float))
+    raw = solver.solve()
+    return _solution("piqp" + ("-sparse" if use_sparse else "-dense"), solver, raw, t0, n,
+                     with_y=problem.A is not None, with_z=True)
+
+
+def _solution(name: str, solver: Any, raw: Any, t0: float, n: int, with_y: bool, with_z: bool) -> Solution:
+    """piqp's result in the common convention (z = the multipliers of G x ≤ h)."""
     elapsed = time.perf_counter() - t0
-    ok = status == piqp.PIQP_SOLVED
+    status, native = _status(raw)
+    ok = status is SolverStatus.OPTIMAL
     res = solver.result
-    x = np.array(res.x, dtype=float) if ok else None
-    z = np.array(res.z_u, dtype=float) if ok else None
-    info = res.info
     return Solution(
-        backend="piqp" + ("-sparse" if use_sparse else "-dense"),
-        status=str(status).split(".")[-1],
-        success=bool(ok),
-        x=x,
-        z=z,
-        objective=float(info.primal_obj) if ok else float("nan"),
+        backend=name,
+        status=status,
+        success=ok,
+        x=np.array(res.x, dtype=float) if ok else None,
+        z=(np.array(res.z_u, dtype=float) if with_z else np.zeros(0)) if ok else None,
+        y=(np.array(res.y, dtype=float) if with_y else None) if ok else None,
+        objective=float(res.info.primal_obj) if ok else float("nan"),
         solve_time=elapsed,
-        info={"iterations": int(info.iter), "n": n},
+        info={"iterations": int(res.info.iter), "n": n, "native_status": native, "interior_point": True},
     )
 
 
-def solve_lp_piqp_sparse(problem: LinearProgram, accuracy: Accuracy) -> Solution:
+def solve_lp_piqp(problem: LinearProgram, accuracy: Accuracy) -> Solution:
     """min cᵀx s.t. A_eq x = b_eq, Gx ≤ h, x ≥ 0 with piqp's sparse interior-point solver (P = 0).
 
     Used by the sparse defense at scale: piqp factorizes the sparse KKT system directly, where
-    HiGHS's IPX (basis-preconditioned CG) and simplex are slow on the sparse-grid LP.  Returns
-    the interior-point answer without crossover in the convention of
-    :mod:`rdverify.solvers.problem` (reduced costs c + A_eqᵀy + Gᵀz ≥ 0); the caller verifies it.
+    HiGHS's IPX and simplex are slow on the sparse-grid LP (docs/benchmarks.md).  Returns the
+    interior-point answer without crossover in the convention of :mod:`rdverify.solvers.problem`.
     """
-    solver = piqp.SparseSolver()
-    s = solver.settings
-    s.eps_abs = s.eps_rel = accuracy.eps
-    s.eps_duality_gap_abs = s.eps_duality_gap_rel = accuracy.eps
-    s.max_iter = 500
-    s.verbose = False
+    solver = configure(piqp.SparseSolver(), accuracy)
     c = np.asarray(problem.c, dtype=float)
     n = c.shape[0]
     A_eq = sp.csc_matrix(problem.A_eq)
@@ -88,19 +110,5 @@ def solve_lp_piqp_sparse(problem: LinearProgram, accuracy: Accuracy) -> Solution
     t0 = time.perf_counter()
     solver.setup(sp.csc_matrix((n, n)), c, A_eq, np.asarray(problem.b_eq, dtype=float), G, None, h,
                  np.zeros(n), None)
-    status = solver.solve()
-    elapsed = time.perf_counter() - t0
-    ok = status == piqp.PIQP_SOLVED
-    res = solver.result
-    info = res.info
-    return Solution(
-        backend="piqp-sparse-lp",
-        status=str(status).split(".")[-1],
-        success=bool(ok),
-        x=np.array(res.x, dtype=float) if ok else None,
-        z=(np.array(res.z_u, dtype=float) if G is not None else np.zeros(0)) if ok else None,
-        y=np.array(res.y, dtype=float) if ok else None,
-        objective=float(info.primal_obj) if ok else float("nan"),
-        solve_time=elapsed,
-        info={"iterations": int(info.iter), "n": n},
-    )
+    raw = solver.solve()
+    return _solution("piqp-sparse-lp", solver, raw, t0, n, with_y=True, with_z=G is not None)

@@ -1,52 +1,104 @@
-"""The problem and result types every backend shares.
+"""The problem and result types every backend shares (in the style of qpsolvers).
 
-QP:  min ½ xᵀPx + qᵀx   s.t.  G x ≤ h
+QP:  min ½ xᵀPx + qᵀx   s.t.  A x = b (optional),  G x ≤ h
 LP:  min cᵀx            s.t.  A_eq x = b_eq,  G x ≤ h,  x ≥ 0
 
 Duals use one sign convention for all backends (Lagrangian
-L = f(x) + yᵀ(A_eq x − b_eq) + zᵀ(G x − h) − wᵀx, z ≥ 0, w ≥ 0), so that for the
-QP  P x + q + Gᵀz = 0  and for the LP  c + A_eqᵀy + Gᵀz = w ≥ 0.
-Matrices may be dense numpy arrays or scipy.sparse matrices.
+L = f(x) + yᵀ(A x − b) + zᵀ(G x − h) − wᵀx, z ≥ 0, w ≥ 0), so that for the
+QP  P x + q + Aᵀy + Gᵀz = 0  and for the LP  c + A_eqᵀy + Gᵀz = w ≥ 0.
+Matrices may be dense numpy arrays or scipy.sparse matrices.  Every backend maps its own
+status to one :class:`SolverStatus` and keeps its native status in ``info["native_status"]``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
 
 
+class SolverStatus(StrEnum):
+    """A backend's outcome, the same words for every backend."""
+
+    OPTIMAL = "optimal"
+    INFEASIBLE = "infeasible"
+    UNBOUNDED = "unbounded"
+    MAX_ITERATIONS = "max-iterations"
+    NUMERICAL_ERROR = "numerical-error"
+    NOT_OPTIMAL = "not-optimal"  # a structured guess (basis, active set) that is not the optimum
+    UNKNOWN = "unknown"
+
+
 @dataclass(frozen=True)
 class QuadraticProgram:
+    """min ½ xᵀPx + qᵀx  s.t.  A x = b,  G x ≤ h; ``scale`` sets the verification tolerances."""
+
     P: Any
     q: np.ndarray
     G: Any
     h: np.ndarray
     scale: float = 1.0
+    A: Any | None = None
+    b: np.ndarray | None = None
+
+    @property
+    def n_eq(self) -> int:
+        """The number of equality rows."""
+        return 0 if self.A is None else int(self.A.shape[0])
+
+
+@dataclass(frozen=True)
+class BasisHint:
+    """The defense LP's guessed optimal basis: ψ basic on ``choice(s)`` and on ``tight_cols``.
+
+    ``extra_basic`` columns are always basic (the sparse defense's auxiliary variables).  Used
+    by the ``tight-basis`` backend and to warm-start ``highspy``; ignored by the others.
+    """
+
+    n_states: int
+    n_actions: int
+    choice: np.ndarray
+    tight_cols: np.ndarray
+    extra_basic: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def basic_columns(self) -> np.ndarray:
+        """Every column of the guessed basis, sorted."""
+        cols = np.arange(self.n_states) * self.n_actions + np.asarray(self.choice, dtype=np.int64)
+        return np.sort(np.concatenate([cols, self.tight_cols, self.extra_basic]).astype(np.int64))
 
 
 @dataclass(frozen=True)
 class LinearProgram:
+    """min cᵀx  s.t.  A_eq x = b_eq,  G x ≤ h,  x ≥ 0; ``scale`` sets the verification tolerances."""
+
     c: np.ndarray
     A_eq: Any
     b_eq: np.ndarray
     G: Any | None
     h: np.ndarray | None
     scale: float = 1.0
+    hint: BasisHint | None = None
 
 
 @dataclass(frozen=True)
 class Solution:
-    """A backend's answer.  ``residuals`` is filled in by verification."""
+    """A backend's answer.  ``residuals`` is filled in by certification."""
 
     backend: str
-    status: str
+    status: SolverStatus
     success: bool
     x: np.ndarray | None
     z: np.ndarray | None  # inequality duals, ≥ 0
-    y: np.ndarray | None = None  # equality duals (LP)
+    y: np.ndarray | None = None  # equality duals
     objective: float = float("nan")
     solve_time: float = 0.0
     residuals: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def native_status(self) -> str:
+        """The backend's own status word."""
+        return str(self.info.get("native_status", self.status))

@@ -8,7 +8,10 @@ import numpy as np
 from scipy.optimize import linprog
 
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, Solution
+from rdverify.solvers.problem import LinearProgram, Solution, SolverStatus
+
+_STATUS = {0: SolverStatus.OPTIMAL, 1: SolverStatus.MAX_ITERATIONS, 2: SolverStatus.INFEASIBLE,
+           3: SolverStatus.UNBOUNDED, 4: SolverStatus.NUMERICAL_ERROR}
 
 
 def solve_lp_highs(problem: LinearProgram, accuracy: Accuracy, method: str = "highs") -> Solution:
@@ -38,12 +41,12 @@ def solve_lp_highs(problem: LinearProgram, accuracy: Accuracy, method: str = "hi
     )
     return Solution(
         backend="scipy",
-        status="optimal" if ok else f"status {res.status}: {res.message}",
+        status=_STATUS.get(int(res.status), SolverStatus.UNKNOWN),
         success=bool(ok),
         x=np.asarray(res.x, dtype=float) if ok else None,
         z=z,
         y=y,
         objective=float(res.fun) if ok else float("nan"),
         solve_time=elapsed,
-        info={"iterations": int(getattr(res, "nit", 0))},
+        info={"iterations": int(getattr(res, "nit", 0)), "native_status": f"{res.status}: {res.message}"},
     )
