@@ -1,6 +1,6 @@
 """Differential, the defense LP P3 (Theorems 1 and 5): every defense backend attains the same optimum.
 
-LP optima need not be unique (DESIGN.md), so the pipelines may return different πD; the optimal
+LP optima need not be unique (docs/design.md), so the pipelines may return different πD; the optimal
 value ⟨ψ_max, R̂⟩ = ρ̂^{πD} must agree.  All pipelines defend the *same* poisoned MDP (the
 primary pipeline's R̂), so that only the defense differs, in both modes: known ε† (P2a) and
 unknown with the case's εD (P2b) — solved once when the two LPs coincide
@@ -15,7 +15,7 @@ from rdverify.strategies import cases
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
 from rdverify.pipelines import CHECKED
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import PRIMARY, make_test
 
 
@@ -53,7 +53,7 @@ PROPERTY = register(
         label="thm.defense_optimization.known_epsilon",
         statement="every checked defense backend attains the same optimal value ρ̂^{πD} of P3 on the same R̂ "
         "(known and unknown ε)",
-        kind="differential",
+        kind=Kind.DIFFERENTIAL,
         strategy=lambda: cases(target="any"),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

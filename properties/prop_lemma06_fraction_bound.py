@@ -5,7 +5,7 @@
 Checked in the multiplied-out form ‖μ^π − μ^{π†}‖∞ · μ_min ≤ β^μ (no 0/0 when β^μ = 0, e.g. in
 action-independent MDPs, where both sides vanish), with β^μ from Φ's neighbour occupancies
 (rdverify.core.influence.beta_mu) and μ_min an exact minimisation (one MDP solve per state,
-rdverify.core.influence.mu_min).  CLAIMS.md asks for deterministic π; the paper states it for all
+rdverify.core.influence.mu_min).  docs/paper-claims.md asks for deterministic π; the paper states it for all
 policies, so stochastic ones and πD are checked too (branch names the kind).  On MDPs with
 A^S ≤ 256 the exact μ_min is also compared with enumeration of the deterministic policies
 (min_π μ^π(s) is an MDP objective, attained by a deterministic policy).
@@ -22,7 +22,7 @@ from rdverify.core.neighbour import neighbours
 from rdverify.core.occupancy import state_occupancy
 from rdverify.core.policy import all_deterministic
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -54,7 +54,7 @@ PROPERTY = register(
         claim="Lemma 6",
         label="lemma.fraction.bound",
         statement="‖μ^π − μ^{π†}‖∞ / max_{s,a}‖μ^{π†{s;a}} − μ^{π†}‖∞ ≤ 1/μ_min",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=policy_extras()),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

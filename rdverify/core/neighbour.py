@@ -67,7 +67,7 @@ _LAST: list = [None]
 
 
 def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
-    """Φ and the neighbour state occupancies by one LU + Sherman–Morrison (DESIGN.md).
+    """Φ and the neighbour state occupancies by one LU + Sherman–Morrison (docs/design.md).
 
     Φ depends on P, σ, γ and π† only, not on the rewards: the attack on M̄ and the defense's
     recovery on M̂ (which shares M̄'s read-only P and σ arrays) ask for the same Φ.  The last
