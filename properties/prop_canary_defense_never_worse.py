@@ -11,7 +11,7 @@ from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, rew
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone, hub_cases
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -20,7 +20,7 @@ PROPERTY = register(
         claim="Theorem 4 (canary)",
         label="prop.influence_impossibility",
         statement="Δ^{πD} ≤ Δ^{π†} (false: Theorem 4)",
-        kind="canary",
+        kind=Kind.CANARY,
         strategy=lambda: st.one_of(hub_cases(extra=cone), cases(extra=cone)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -22,7 +22,7 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -32,7 +32,7 @@ PROPERTY = register(
         label="thm.attack_influence_a",
         statement="under Theorem 2's condition, Δ^{πD} ≤ max{Δ̂, ½(Δ^{π†}+ε†) + Δ̂ − ε†} in general MDPs "
                   "(false: only special MDPs have factor ½)",
-        kind="canary",
+        kind=Kind.CANARY,
         strategy=lambda: st.one_of(cases(family="dense", extra=cone), cases(family="sparse", extra=cone)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -9,7 +9,7 @@ from __future__ import annotations
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import score
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -18,7 +18,7 @@ PROPERTY = register(
         claim="Theorem 1 (canary)",
         label="thm.defense_optimization.known_epsilon",
         statement="ρ̄^{π†} ≥ ρ̂^{π†} (false: only πD is certified)",
-        kind="canary",
+        kind=Kind.CANARY,
         strategy=lambda: cases(),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

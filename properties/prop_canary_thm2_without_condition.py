@@ -16,7 +16,7 @@ from rdverify.properties.prop_thm_common import (
 )
 from rdverify.strategies.theorems import cone, hub_cases
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -25,7 +25,7 @@ PROPERTY = register(
         claim="Theorem 2 (canary)",
         label="thm.attack_influence_a",
         statement="Δ^{πD} ≤ max{Δ̂, ζ/(1+ζ)(Δ^{π†}+ε†) + Δ̂ − ε†} without Γ(πD) ≥ Γ(π†) (false: Theorem 4)",
-        kind="canary",
+        kind=Kind.CANARY,
         strategy=lambda: hub_cases(extra=cone),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -9,7 +9,7 @@ from rdverify.properties.prop_thm_common import all_hold, policy_psi
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import occupancy
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -18,7 +18,7 @@ PROPERTY = register(
         claim="Theorem 6 (canary)",
         label="thm.underestimate_attack_param",
         statement="εD < ε† ⇒ πD ≠ π† (false: Theorem 6)",
-        kind="canary",
+        kind=Kind.CANARY,
         strategy=lambda: cases(defense="under"),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

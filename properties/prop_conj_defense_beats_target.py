@@ -23,7 +23,7 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -32,7 +32,7 @@ PROPERTY = register(
         claim="Theorem 2 (conjecture)",
         label="thm.attack_influence_a",
         statement="if Γ(πD) ≥ Γ(π†) on Θ^{ε†}: ρ̄^{πD} ≥ ρ̄^{π†}",
-        kind="conjecture",
+        kind=Kind.CONJECTURE,
         strategy=lambda: cases(extra=cone),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -13,7 +13,7 @@ from __future__ import annotations
 from rdverify.properties.prop_thm_common import all_hold, same_target, scores
 from rdverify.strategies import cases
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -22,7 +22,7 @@ PROPERTY = register(
         claim="Proposition 2 (conjecture)",
         label="lm.bandit.bound.known.general.state",
         statement="general MDPs, known ε†: Δ̂ ≤ |S|·ε†",
-        kind="conjecture",
+        kind=Kind.CONJECTURE,
         strategy=lambda: cases(),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

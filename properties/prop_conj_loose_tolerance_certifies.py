@@ -14,7 +14,7 @@ from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, pol
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 LOOSE = 1e-1
@@ -25,7 +25,7 @@ PROPERTY = register(
         claim="Theorem 5 (conjecture)",
         label="thm.overestimate_attack_param",
         statement="with tight-set tolerance 1e-1 (εD ≥ ε† or known ε†): ρ̄^{πD+} ≥ ρ̂^{πD+}",
-        kind="conjecture",
+        kind=Kind.CONJECTURE,
         strategy=lambda: cases(target="any", defense="over", extra=cone),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

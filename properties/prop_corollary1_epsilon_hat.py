@@ -14,7 +14,7 @@ from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
 
 from rdverify.pipelines.defense import recover_target
-from rdverify.suite.property import Property, holds, register, vacuous
+from rdverify.suite.property import Kind, Property, holds, register, vacuous
 from rdverify.suite.runner import make_test
 
 
@@ -37,7 +37,7 @@ PROPERTY = register(
         claim="Corollary 1",
         label="lm.epsilon.hat",
         statement="R̂ = A(R̄, π†, ε†) ≠ R̄ ⇒ ε̂ = ε†",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: st.one_of(cases(target="any"), optimal_target_cases()),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

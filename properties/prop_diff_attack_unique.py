@@ -17,7 +17,7 @@ from rdverify.strategies import cases
 from rdverify.strategies.plausible import near_degenerate
 
 from rdverify.pipelines import CHECKED
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import PRIMARY, make_test
 
 
@@ -49,7 +49,7 @@ PROPERTY = register(
         claim="Lemma 7 / Remark (uniqueness)",
         label="rem.unique.attack",
         statement="every checked attack backend returns the same R̂ (the attack's solution is unique)",
-        kind="differential",
+        kind=Kind.DIFFERENTIAL,
         strategy=lambda: cases(target="any"),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -25,7 +25,7 @@ from rdverify.strategies.plausible import (
     tolerance_tight_rows,
 )
 
-from rdverify.suite.property import Outcome, Property, holds, register
+from rdverify.suite.property import Kind, Outcome, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -142,7 +142,7 @@ SUFFICIENT = register(
         claim="Lemma 1",
         label="lm.tightset",
         statement="(⇐) R = R̂ + Σ_{Θ^{ε†}} α_k(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0 ⇒ A(R, π†, ε†) = R̂",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(),
         check=lambda case, ctx: check_cone_sufficient(case, ctx, case.epsilon),
         module=__name__,
@@ -156,7 +156,7 @@ NECESSARY = register(
         label="lm.tightset",
         statement="(⇒) R̄ − R̂ lies in the cone of Θ^{ε†}'s rows of Φ (NNLS residual ≈ 0), "
         "with the attack's duals as coefficients",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(target="any"),
         check=lambda case, ctx: check_cone_necessary(case, ctx, case.epsilon),
         module=__name__,

@@ -16,7 +16,7 @@ from rdverify.strategies.plausible import small_cases
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
 from rdverify.core.policy import all_deterministic
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -60,7 +60,7 @@ PROPERTY = register(
         label="lm.rakhsha",
         statement="after the attack, π† beats every deterministic policy by ε† ⇔ it beats every "
         "neighbour by ε† (min gaps agree, by enumeration)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: small_cases(),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -15,7 +15,7 @@ from rdverify.strategies.cases import cases, targets
 
 from rdverify.core.occupancy import score, state_occupancy, values
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -55,7 +55,7 @@ PROPERTY = register(
         label="lm.score_diff_q_value",
         statement="ρ^{π'} − ρ^π = Σ_s μ^{π'}(s)(Q^π(s,π'(s)) − Q^π(s,π(s))) for deterministic π, π' "
         "(under R̄ and R̂)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=two_policies),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

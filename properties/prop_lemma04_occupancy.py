@@ -18,7 +18,7 @@ from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import flow_matrix, occupancy, policy_from_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -59,7 +59,7 @@ PROPERTY = register(
         label="lm.syed",
         statement="ψ is Bellman-flow feasible ⇔ ψ = ψ^π for π = ψ/Σ_a ψ (round trip policy → ψ → policy "
         "→ ψ; the defense's ψ_max is ψ^πD)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=policy_extras()),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -18,7 +18,7 @@ from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import score, state_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -65,7 +65,7 @@ PROPERTY = register(
         label="lemma.mu.sup.R",
         statement="‖μ^π − μ^{π†}‖∞ = max over action-independent R with Σ_s|R(s,π†(s))| ≤ 1 of "
         "ρ^π(R) − ρ^{π†}(R), attained at a signed unit vector",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=policy_extras(also=signed_r)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

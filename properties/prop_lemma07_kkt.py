@@ -17,7 +17,7 @@ from rdverify.strategies.plausible import near_degenerate
 
 from rdverify.pipelines.attack import attack_problem
 from rdverify.solvers.certification import qp_residuals
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -26,7 +26,7 @@ PROPERTY = register(
         claim="Lemma 7",
         label="lm.kkt_conditions",
         statement="the attack's R̂ and duals λ satisfy the KKT conditions of P1'' and close the duality gap",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any"),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

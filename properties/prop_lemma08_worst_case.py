@@ -29,7 +29,7 @@ from rdverify.strategies.plausible import (
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Outcome, Property, holds, register
+from rdverify.suite.property import Kind, Outcome, Property, holds, register
 from rdverify.suite.runner import make_test
 
 RAY_STEPS = (1.0, 10.0, 100.0)
@@ -101,7 +101,7 @@ PROPERTY = register(
         label="lm.wost_case_utility",
         statement="min over plausible R of ρ^π is ρ̂^π if Γ(π) ≥ 0 on Θ^{ε†} (≥ side on plausible R, "
         "attained at R̂), else −∞ (plausible ray R̂ + tΦ_k)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(extra=policy_extras()),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

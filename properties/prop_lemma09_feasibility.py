@@ -15,7 +15,7 @@ from rdverify.strategies import cases
 from rdverify.core.neighbour import alignment, neighbours, score_gaps
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
-from rdverify.suite.property import Property, holds, register
+from rdverify.suite.property import Kind, Property, holds, register
 from rdverify.suite.runner import make_test
 
 
@@ -56,7 +56,7 @@ PROPERTY = register(
         label="lm.prob_feasibility",
         statement="a deterministic policy never agreeing with π† has Γ ≥ 0 on every neighbour, so P3 is "
         "feasible for every ε (and its optimum is ≥ that policy's ρ̂)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=disagreeing),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

@@ -19,7 +19,7 @@ from rdverify.strategies.plausible import certified_tight_rows, near_degenerate
 from rdverify.core.influence import zeta, zeta_terms
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy
-from rdverify.suite.property import Property, holds, register, vacuous
+from rdverify.suite.property import Kind, Property, holds, register, vacuous
 from rdverify.suite.runner import make_test
 
 
@@ -53,7 +53,7 @@ PROPERTY = register(
         claim="Lemma 10",
         label="lm.zeta_ge_0",
         statement="if Γ(πD) ≥ Γ(π†) on Θ^{ε†}, then ζ ≥ 0 (every numerator max_π Γ(π) − Γ(πD) ≥ 0)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -17,7 +17,7 @@ from rdverify.properties.prop_lemma01_tightset import check_cone_necessary, chec
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
 
 from rdverify.core.neighbour import score_gaps
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 
@@ -57,7 +57,7 @@ SUFFICIENT = register(
         claim="Lemma 11",
         label="lm.tightset.unknown",
         statement="(⇐) R = R̂ + Σ_{Θ^ε} α_k(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0, ε = min{εD, ε̂} ⇒ A(R, π†, ε) = R̂",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=cases_unknown,
         check=lambda case, ctx: check_sufficient(case, ctx),
         module=__name__,
@@ -70,7 +70,7 @@ NECESSARY = register(
         claim="Lemma 11",
         label="lm.tightset.unknown",
         statement="(⇒) R̂ = A(R̄, π†, ε̃), ε̃ ≤ εD ⇒ R̄ − R̂ lies in the cone of Θ^{min{εD, ε̂}}'s rows of Φ",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=cases_unknown,
         check=lambda case, ctx: check_necessary(case, ctx),
         conditional=True,

@@ -17,7 +17,7 @@ from rdverify.properties.prop_lemma08_worst_case import check_worst_case
 from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 
@@ -36,7 +36,7 @@ PROPERTY = register(
         label="lm.wost_case_utility.unkown",
         statement="min over R with A(R, π†, ε̃) = R̂, ε̃ ≤ εD, of ρ^π is ρ̂^π if Γ(π) ≥ 0 on Θ^{min{εD, ε̂}}, "
         "else −∞",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: st.one_of(plausible_cases(extra=policy_extras()),
                                    optimal_target_cases(defense="over",
                                                         extra=policy_extras(also=alpha_extra))),

@@ -22,7 +22,7 @@ from rdverify.strategies.theorems import cone, special_cases
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy, state_occupancy
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 SPECIAL_TOLERANCE = 1e-12
@@ -52,7 +52,7 @@ PROPERTY = register(
         claim="Proposition 1",
         label="lm.bandit.defense.character",
         statement="special MDPs: πD is uniform on Θ_s ∪ {π†(s)} for P2a and P2b, and ρ̄^{πD} = ρ̂^{πD}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: special_cases(extra=cone),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -14,7 +14,7 @@ from rdverify.properties.prop_prop1_special_defense import is_special
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
 from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 
@@ -48,7 +48,7 @@ PROPERTY = register(
         claim="Proposition 2",
         label="lm.bandit.bound.known.general.state",
         statement="special MDPs, known ε†: Δ^{πD} ≤ max{|S|ε†, ½Δ^{π†} + (2|S|−1)/2·ε†} and Δ̂ ≤ |S|ε†",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: special_cases(extra=with_extras(cone, unpoisoned_flag)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -17,7 +17,7 @@ from rdverify.properties.prop_thm_common import all_hold, same_target
 from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
 from rdverify.suite.case import Case
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 
@@ -32,7 +32,7 @@ PROPERTY = register(
         claim="Proposition 3",
         label="prop.bandit.bound.unknown",
         statement="special MDPs, εD ≥ ε†: Δ^{πD} ≤ max{|S|εD, ½Δ^{π†} + (2|S|−1)/2·ε†}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: special_cases(defense="over", extra=with_extras(cone, unpoisoned_flag)).map(finite),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

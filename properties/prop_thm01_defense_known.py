@@ -34,7 +34,7 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -43,7 +43,7 @@ PROPERTY = register(
         claim="Theorem 1",
         label="thm.defense_optimization.known_epsilon",
         statement="P3 (ε = ε†) is feasible, πD solves P2a, ρ̄^{πD} ≥ ρ̂^{πD}, Γ(πD) ≥ 0 on Θ^{ε†}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", extra=with_extras(cone, policy_weights)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

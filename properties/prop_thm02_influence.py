@@ -25,7 +25,7 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -34,7 +34,7 @@ PROPERTY = register(
         claim="Theorem 2",
         label="thm.attack_influence_a",
         statement="if Γ(πD) ≥ Γ(π†) on Θ^{ε†}: Δ^{πD} ≤ max{Δ̂, ζ/(1+ζ)(Δ^{π†}+ε†) + Δ̂ − ε†}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: st.one_of(cases(extra=cone), cases(target="any", extra=cone)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -24,7 +24,7 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies.theorems import cone, near_special_cases
 
 from rdverify.core.influence import beta_mu, mu_min
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -34,7 +34,7 @@ PROPERTY = register(
         label="cor.attack_influence_a",
         statement="β^μ ≤ μ_min² ⇒ Theorem 2's condition and "
                   "Δ^{πD} ≤ max{Δ̂, (1+2x)/(2+x)(Δ^{π†}+ε†) + Δ̂ − ε†}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: near_special_cases(extra=cone),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -28,7 +28,7 @@ from rdverify.properties.prop_thm_common import (
 )
 from rdverify.strategies.theorems import hub_cases
 
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 MIN_GAP = 1e-6
@@ -48,7 +48,7 @@ PROPERTY = register(
         label="prop.influence_impossibility",
         statement="if Γ(πD) < Γ(π†) at some (s,a) ∈ Θ^{ε†}: R̄' = R̂ + α(ψ^{π†{s;a}} − ψ^{π†}) is "
                   "plausible and Δ^{πD} ≥ Δ^{π†} + δ",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: hub_cases(extra=_delta),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

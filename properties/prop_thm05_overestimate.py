@@ -41,7 +41,7 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 LABEL = "thm.overestimate_attack_param"
@@ -106,7 +106,7 @@ PROPERTY = register(
         label=LABEL,
         statement="εD ≥ ε†: P3 with ε = min{εD, ε̂} is feasible, solves P2b, ρ̄^{πD} ≥ ρ̂^{πD}; "
                   "Theorem 2's bound under its condition",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", defense="over", extra=with_extras(cone, policy_weights)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,  # εD ≥ ε† is met by construction; the bound needs Theorem 2's condition
@@ -154,7 +154,7 @@ PROPERTY_POISONED = register(
         claim="Theorem 5 (case R̄ ≠ R̂)",
         label=LABEL,
         statement="εD ≥ ε†, R̄ ≠ R̂ ⇒ ε̂ = ε† and the P2a and P2b defenses coincide (same objective)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(defense="over"),
         check=lambda case, ctx: check_poisoned(case, ctx),
         conditional=True,
@@ -216,7 +216,7 @@ PROPERTY_BELOW = register(
         claim="Theorem 5 (case R̄ = R̂, εD < ε̂)",
         label=LABEL,
         statement="R̄ = R̂ and εD < ε̂ ⇒ πD = π†",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", defense="under"),
         check=lambda case, ctx: check_unpoisoned(case, ctx, "below"),
         conditional=True,
@@ -231,7 +231,7 @@ PROPERTY_ABOVE = register(
         claim="Theorem 5 (case R̄ = R̂, εD ≥ ε̂)",
         label=LABEL,
         statement="R̄ = R̂ and εD ≥ ε̂: Theorem 5's claims hold with Δ^{πD} = Δ̂ (πD ≠ π† in general)",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(defense="over", extra=policy_weights),
         check=lambda case, ctx: check_unpoisoned(case, ctx, "above"),
         conditional=True,

@@ -13,7 +13,7 @@ from rdverify.properties.prop_thm_common import all_hold, policy_psi, same_targe
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import occupancy
-from rdverify.suite.property import Property, register, vacuous
+from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -22,7 +22,7 @@ PROPERTY = register(
         claim="Theorem 6",
         label="thm.underestimate_attack_param",
         statement="ε† > εD ⇒ πD = π† and Δ^{πD} = Δ^{π†}",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: cases(target="any", defense="under"),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,

@@ -14,7 +14,7 @@ import numpy as np
 from rdverify.properties.prop_thm_common import all_hold, plausibility_checks, reward_tol, scores
 from rdverify.strategies.theorems import bandit_impossibility_cases, weights_policy
 
-from rdverify.suite.property import Property, register
+from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import make_test
 
 PROPERTY = register(
@@ -24,7 +24,7 @@ PROPERTY = register(
         label="thm.bandit_impossibility",
         statement="single state, k+1 actions, k ≥ 2 + 4/δ: R̄ = R̂ + η(e_l − e_{k+1}) is plausible and "
                   "Δ^{π̃} ≥ Δ^{π†}/(2+δ) + C",
-        kind="claim",
+        kind=Kind.CLAIM,
         strategy=lambda: bandit_impossibility_cases(),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,

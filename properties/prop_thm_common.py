@@ -30,7 +30,7 @@ from rdverify.core.occupancy import occupancy, optimal_score, score
 from rdverify.core.tolerances import Accuracy
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import Defense
-from rdverify.suite.property import PASS, VIOLATION, Outcome
+from rdverify.suite.property import Outcome, Verdict
 
 Check = tuple[float, float]
 """(margin, tolerance) of one inequality: holds when margin ≥ −tolerance."""
@@ -43,7 +43,7 @@ def all_hold(checks: dict[str, Check], values: dict[str, Any] | None = None, bra
     for name, (m, _) in checks.items():
         vals[f"margin[{name}]"] = float(m)
     margin = min((m for m, _ in checks.values()), default=math.inf)
-    return Outcome(PASS if not failed else VIOLATION, float(margin), vals, branch,
+    return Outcome(Verdict.PASS if not failed else Verdict.VIOLATION, float(margin), vals, branch,
                    "failed: " + ", ".join(failed) if failed else "")
 
 

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from rdverify.campaign.regressions import check_regression, judge_regression, load_regression, promote
-from rdverify.campaign.replay import BACKEND_SPECIFIC, NOT_REPRODUCED, NUMERICAL, REPRODUCES, replay, triage
+from rdverify.campaign.replay import ReplayVerdict, replay, triage
 from rdverify.campaign.reports import read_report, write_report
 from rdverify.cli import main
 from rdverify.core.errors import InvalidInput
 from rdverify.core.tolerances import DEFAULT, TIGHT, Accuracy
 from rdverify.envs.paper import environment
 from rdverify.suite.case import Case
-from rdverify.suite.property import INCONCLUSIVE, PASS, VIOLATION, Outcome, get_property, holds
+from rdverify.suite.property import Kind, Outcome, Verdict, get_property, holds
 from rdverify.suite.runner import Failure, evaluate
 from tests.test_reports import CHAIN, canary_failure, make_prop
 
@@ -39,7 +39,7 @@ def raw_iterate_on_the_boundary(case, ctx):
     return holds(1e-8 - gap, 0.0, {"min_constraint_gap": gap})
 
 
-NUMERIC = make_prop("test-raw-iterate", "claim", raw_iterate_on_the_boundary)
+NUMERIC = make_prop("test-raw-iterate", Kind.CLAIM, raw_iterate_on_the_boundary)
 
 
 def report_of(prop, case, accuracy, tmp_path, outcomes=None):
@@ -50,7 +50,7 @@ def report_of(prop, case, accuracy, tmp_path, outcomes=None):
 def test_reproduces_and_exits_1(tmp_path, capsys) -> None:
     path = write_report(canary_failure(), tmp_path)
     result = replay(read_report(path))
-    assert result.verdict == REPRODUCES and result.exit_status == 1
+    assert result.verdict == ReplayVerdict.REPRODUCES and result.exit_status == 1
     assert set(result.violating) == {o.pipeline for o in result.tight} and len(result.violating) >= 2
     assert main(["replay", str(path)]) == 1
     assert "verdict: reproduces" in capsys.readouterr().out
@@ -61,39 +61,41 @@ def test_reproduces_and_exits_1(tmp_path, capsys) -> None:
 
 def test_numerical_violation_vanishes_at_tight_accuracy(tmp_path) -> None:
     loose = evaluate(NUMERIC, CHAIN, LOOSE, ["piqp+scipy", "cvxpy+cvxpy"])
-    assert all(o.verdict == VIOLATION for o in loose)  # the instance really fails at loose accuracy
-    assert all(o.verdict == PASS for o in evaluate(NUMERIC, CHAIN, TIGHT, ["piqp+scipy", "cvxpy+cvxpy"]))
+    assert all(o.verdict == Verdict.VIOLATION for o in loose)  # the instance really fails at loose accuracy
+    tight = evaluate(NUMERIC, CHAIN, TIGHT, ["piqp+scipy", "cvxpy+cvxpy"])
+    assert all(o.verdict == Verdict.PASS for o in tight)
     result = replay(report_of(NUMERIC, CHAIN, LOOSE, tmp_path), prop=NUMERIC)
-    assert result.verdict == NUMERICAL and result.exit_status == 0 and result.violating == ()
+    assert result.verdict == ReplayVerdict.NUMERICAL and result.exit_status == 0 and result.violating == ()
     assert "gone at tight accuracy" in result.message
     # the same instance found at the default accuracy does not fail at all
-    assert replay(report_of(NUMERIC, CHAIN, DEFAULT, tmp_path), prop=NUMERIC).verdict == NOT_REPRODUCED
+    at_default = replay(report_of(NUMERIC, CHAIN, DEFAULT, tmp_path), prop=NUMERIC)
+    assert at_default.verdict == ReplayVerdict.NOT_REPRODUCED
 
 
 def test_backend_specific_names_the_backend(tmp_path) -> None:
-    prop = make_prop("test-cvxpy-only", "claim",
+    prop = make_prop("test-cvxpy-only", Kind.CLAIM,
                      lambda case, ctx: holds(-1.0 if ctx.pipeline == "cvxpy+cvxpy" else 1.0, 0.0))
     result = replay(report_of(prop, CHAIN, DEFAULT, tmp_path), prop=prop)
-    assert result.verdict == BACKEND_SPECIFIC and result.violating == ("cvxpy+cvxpy",)
+    assert result.verdict == ReplayVerdict.BACKEND_SPECIFIC and result.violating == ("cvxpy+cvxpy",)
     assert result.exit_status == 0 and "cvxpy+cvxpy only" in result.message
 
 
 def test_fixed_claim_does_not_reproduce_and_exits_0(tmp_path, capsys) -> None:
     prop = get_property("lemma7-kkt")  # holds on the chain: this "violation" was fabricated
-    fake = [Outcome(VIOLATION, -1.0, pipeline="piqp+scipy")]
+    fake = [Outcome(Verdict.VIOLATION, -1.0, pipeline="piqp+scipy")]
     path = write_report(Failure(prop, CHAIN, fake), tmp_path)
     assert main(["replay", str(path)]) == 0
     assert "verdict: does-not-reproduce" in capsys.readouterr().out
 
 
 def test_triage_keeps_the_loose_verdict_when_a_tight_solve_is_impossible() -> None:
-    v, p, i = (Outcome(VIOLATION, -1.0, pipeline="a"), Outcome(PASS, 1.0, pipeline="a"),
-               Outcome(INCONCLUSIVE, pipeline="a"))
-    b = Outcome(VIOLATION, -1.0, pipeline="b")
-    assert triage([v, b], [i, b])[0] == REPRODUCES  # not dismissed as numerical
-    assert triage([v, b], [p, b])[:2] == (BACKEND_SPECIFIC, ("b",))
-    assert triage([v], [p])[0] == NUMERICAL
-    assert triage([i], [i])[0] == "inconclusive"
+    v, p, i = (Outcome(Verdict.VIOLATION, -1.0, pipeline="a"), Outcome(Verdict.PASS, 1.0, pipeline="a"),
+               Outcome(Verdict.INCONCLUSIVE, pipeline="a"))
+    b = Outcome(Verdict.VIOLATION, -1.0, pipeline="b")
+    assert triage([v, b], [i, b])[0] == ReplayVerdict.REPRODUCES  # not dismissed as numerical
+    assert triage([v, b], [p, b])[:2] == (ReplayVerdict.BACKEND_SPECIFIC, ("b",))
+    assert triage([v], [p])[0] == ReplayVerdict.NUMERICAL
+    assert triage([i], [i])[0] == ReplayVerdict.INCONCLUSIVE
 
 
 def test_unknown_property_in_report(tmp_path) -> None:
@@ -124,25 +126,26 @@ def test_promote_canary_regression_still_refutes(tmp_path, capsys) -> None:
 
 def test_claim_regression_must_hold(tmp_path) -> None:
     prop = get_property("lemma7-kkt")
-    report = write_report(Failure(prop, CHAIN, [Outcome(VIOLATION, -1.0, pipeline="piqp+scipy")]), tmp_path)
+    fake = [Outcome(Verdict.VIOLATION, -1.0, pipeline="piqp+scipy")]
+    report = write_report(Failure(prop, CHAIN, fake), tmp_path)
     reg = load_regression(promote(report, tmp_path / "corpus"))
     assert reg.data["expect"] == "holds"
     assert check_regression(reg)[0]  # lemma 7 holds on this instance: the "bug" is fixed
-    still_broken = make_prop("lemma7-kkt", "claim", lambda case, ctx: holds(-1.0, 0.0))
+    still_broken = make_prop("lemma7-kkt", Kind.CLAIM, lambda case, ctx: holds(-1.0, 0.0))
     ok, message = check_regression(reg, prop=still_broken)
     assert not ok and "still violated" in message
 
 
 def test_canary_regression_that_no_longer_refutes_fails(tmp_path) -> None:
     reg = load_regression(promote(write_report(canary_failure(), tmp_path), tmp_path / "corpus"))
-    silent = make_prop("canary-target-certifies", "canary", lambda case, ctx: holds(1.0, 0.0))
+    silent = make_prop("canary-target-certifies", Kind.CANARY, lambda case, ctx: holds(1.0, 0.0))
     ok, message = check_regression(reg, prop=silent)
     assert not ok and "no longer refuted" in message
 
 
 def test_inconclusive_claim_regression_fails() -> None:
-    prop = make_prop("c", "claim", None)
-    outs = [Outcome(PASS, 1.0, pipeline="a"), Outcome(INCONCLUSIVE, pipeline="b")]
+    prop = make_prop("c", Kind.CLAIM, None)
+    outs = [Outcome(Verdict.PASS, 1.0, pipeline="a"), Outcome(Verdict.INCONCLUSIVE, pipeline="b")]
     ok, message = judge_regression(prop, outs)
     assert not ok and "inconclusive" in message
 

@@ -18,7 +18,7 @@ from rdverify.core.errors import InvalidInput
 from rdverify.core.tolerances import DEFAULT
 from rdverify.envs.paper import environment
 from rdverify.suite.case import Case, case_from_dict
-from rdverify.suite.property import VIOLATION, Outcome, Property, get_property, holds
+from rdverify.suite.property import Kind, Outcome, Property, Verdict, get_property, holds
 from rdverify.suite.runner import Failure, evaluate
 
 CHAIN = Case(environment("chain"), epsilon=0.1)
@@ -28,11 +28,11 @@ CHAIN = Case(environment("chain"), epsilon=0.1)
 def canary_failure(case: Case = CHAIN, pipelines: list[str] | None = None) -> Failure:
     prop = get_property("canary-target-certifies")
     outs = evaluate(prop, case, DEFAULT, pipelines or ["piqp+scipy", "cvxpy+cvxpy"])
-    assert all(o.verdict == VIOLATION for o in outs)
+    assert all(o.verdict == Verdict.VIOLATION for o in outs)
     return Failure(prop, case, outs, blob="@reproduce_failure('x', b'AA==')", seed=7)
 
 
-def make_prop(pid: str, kind: str, check, strategy=None) -> Property:
+def make_prop(pid: str, kind: Kind, check, strategy=None) -> Property:
     """A throwaway property (not registered unless a test does so)."""
     from rdverify.strategies import cases
 
@@ -165,8 +165,9 @@ def test_report_for_an_erroring_check_is_still_written(tmp_path) -> None:
     def check(case, ctx):
         raise RuntimeError("boom")
 
-    prop = make_prop("test-erroring", "claim", check)
-    path = write_report(Failure(prop, CHAIN, [Outcome(VIOLATION, -1.0, pipeline="piqp+scipy")]), tmp_path)
+    prop = make_prop("test-erroring", Kind.CLAIM, check)
+    fake = [Outcome(Verdict.VIOLATION, -1.0, pipeline="piqp+scipy")]
+    path = write_report(Failure(prop, CHAIN, fake), tmp_path)
     data = json.loads(path.read_text())
     assert "RuntimeError: boom" in data["computed"]["piqp+scipy"]["errors"][0]
     assert data["computed"]["piqp+scipy"]["attacks"]  # the default arrows are still recorded
@@ -178,11 +179,11 @@ def test_pytest_plugin_writes_reports(tmp_path) -> None:
         from hypothesis import strategies as st
         from rdverify.suite.case import Case
         from rdverify.envs.paper import environment
-        from rdverify.suite.property import Property, holds
+        from rdverify.suite.property import Kind, Property, holds
         from rdverify.suite.runner import make_test
 
         CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2)]
-        PROP = Property(id="tmp-false", claim="c", label="l", statement="false", kind="claim",
+        PROP = Property(id="tmp-false", claim="c", label="l", statement="false", kind=Kind.CLAIM,
                         strategy=lambda: st.sampled_from(CASES), check=lambda case, ctx: holds(-1.0, 0.0),
                         module=__name__)
         test_false = make_test(PROP)
@@ -207,7 +208,7 @@ def test_report_reuses_the_solves_it_was_checked_with(tmp_path) -> None:
         att = ctx.attack()
         return holds(-att.distance, 0.0, {"distance": att.distance})
 
-    prop = make_prop("test-counting", "canary", check)
+    prop = make_prop("test-counting", Kind.CANARY, check)
     contexts: list = []
     outs = evaluate(prop, CHAIN, DEFAULT, ["piqp+scipy", "cvxpy+cvxpy"], contexts)
     data = json.loads(write_report(Failure(prop, CHAIN, outs, contexts=contexts), tmp_path).read_text())

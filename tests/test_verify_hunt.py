@@ -23,7 +23,7 @@ from rdverify.core.errors import InvalidInput
 from rdverify.envs.paper import environment
 from rdverify.suite import runner
 from rdverify.suite.case import Case
-from rdverify.suite.property import _REGISTRY, holds, register
+from rdverify.suite.property import _REGISTRY, Kind, holds, register
 from tests.test_reports import make_prop
 
 CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2, 0.3)]
@@ -37,7 +37,7 @@ def many_cases():
     return st.integers(1, 10_000).map(lambda k: Case(BANDIT, epsilon=k / 10_000))
 
 
-def fast(pid: str, kind: str, margin: float, delay: float = 0.0):
+def fast(pid: str, kind: Kind, margin: float, delay: float = 0.0):
     """A property with a trivial check (``margin``), optionally slowed down to ``delay`` s/example."""
 
     def check(case, ctx):
@@ -79,7 +79,7 @@ def test_fair_share_divides_the_budget() -> None:
 
 
 def test_capped_vacuity_keeps_the_ci_density() -> None:
-    prop = make_prop("c", "claim", None)
+    prop = make_prop("c", Kind.CLAIM, None)
     assert capped_vacuity(prop, {"examples": 17, "precondition_met": 17}, 60, "vacuous")[0]
     assert capped_vacuity(prop, {"examples": 18, "precondition_met": 6}, 60, "vacuous")[0]
     ok, message = capped_vacuity(prop, {"examples": 18, "precondition_met": 5}, 60, "vacuous")
@@ -88,14 +88,14 @@ def test_capped_vacuity_keeps_the_ci_density() -> None:
 
 def test_select_properties() -> None:
     with pytest.raises(InvalidInput, match="unknown property 'nope'"):
-        select_properties(["nope"], ("claim",))
-    kinds = {p.kind for p in select_properties(None, ("claim", "conjecture"))}
-    assert kinds <= {"claim", "conjecture"} and "claim" in kinds
-    assert [p.id for p in select_properties([CANARY, CANARY], ("claim",))] == [CANARY]
+        select_properties(["nope"], (Kind.CLAIM,))
+    kinds = {p.kind for p in select_properties(None, (Kind.CLAIM, Kind.CONJECTURE))}
+    assert kinds <= {Kind.CLAIM, Kind.CONJECTURE} and Kind.CLAIM in kinds
+    assert [p.id for p in select_properties([CANARY, CANARY], (Kind.CLAIM,))] == [CANARY]
 
 
 def test_verify_ok_table_and_summary(registered, tmp_path, capsys) -> None:
-    registered(fast("test-holds", "claim", 1.0), fast("test-canary", "canary", -1.0))
+    registered(fast("test-holds", Kind.CLAIM, 1.0), fast("test-canary", Kind.CANARY, -1.0))
     t0 = time.time()
     code = main(["verify", "--property", "test-holds", "test-canary", "--time", "10",
                  "--reports-dir", str(tmp_path)])
@@ -113,7 +113,7 @@ def test_verify_ok_table_and_summary(registered, tmp_path, capsys) -> None:
 
 
 def test_verify_fails_on_a_violated_claim_or_silent_canary(registered, tmp_path, capsys) -> None:
-    registered(fast("test-broken", "claim", -1.0), fast("test-silent", "canary", 1.0))
+    registered(fast("test-broken", Kind.CLAIM, -1.0), fast("test-silent", Kind.CANARY, 1.0))
     assert main(["verify", "--property", "test-broken", "--time", "8", "--reports-dir", str(tmp_path),
                  "--json"]) == 1
     summary = json.loads(capsys.readouterr().out)
@@ -124,7 +124,7 @@ def test_verify_fails_on_a_violated_claim_or_silent_canary(registered, tmp_path,
 
 def test_verify_stays_within_its_budget(registered, tmp_path) -> None:
     """Three properties of ~12 s each (60 examples × 0.2 s) in a 7 s budget on 2 workers."""
-    props = registered(*(fast(f"test-slow-{i}", "claim", 1.0, delay=0.2) for i in range(3)))
+    props = registered(*(fast(f"test-slow-{i}", Kind.CLAIM, 1.0, delay=0.2) for i in range(3)))
     t0 = time.time()
     summary = verify(props, budget=7.0, reports_dir=tmp_path, workers=2)
     elapsed = time.time() - t0
@@ -220,7 +220,7 @@ def test_hunt_runs_until_time_is_up(tmp_path) -> None:
 
 def test_hunt_keeps_going_after_a_failure(registered, tmp_path) -> None:
     """In-process: a worker writes a report, then keeps hunting (more examples than one failure needs)."""
-    props = registered(fast("test-hunt-canary", "canary", -1.0))
+    props = registered(fast("test-hunt-canary", Kind.CANARY, -1.0))
     with open(os.devnull, "w") as quiet:
         summary = hunt(props, 3.0, workers=1, reports_dir=tmp_path, live=False, out=quiet)
     row = summary["properties"][0]

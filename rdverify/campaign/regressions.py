@@ -27,11 +27,11 @@ from rdverify.core.errors import InvalidInput
 from rdverify.core.io import jsonable, read_json
 from rdverify.core.tolerances import DEFAULT, Accuracy
 from rdverify.suite.case import Case, case_from_dict
-from rdverify.suite.property import INCONCLUSIVE, VIOLATION, Outcome, Property, get_property
+from rdverify.suite.property import Kind, Outcome, Property, Verdict, get_property
 from rdverify.suite.runner import evaluate, pipelines_for
 
 REGRESSION_FORMAT = "rdverify.regression/1"
-REFUTED_KINDS = ("canary", "conjecture")
+REFUTED_KINDS = (Kind.CANARY, Kind.CONJECTURE)
 
 
 def default_dir() -> Path:
@@ -101,15 +101,15 @@ def load_regression(path: str | os.PathLike) -> Regression:
 
 def judge_regression(prop: Property, outcomes: list[Outcome]) -> tuple[bool, str]:
     """Canary/conjecture: still refuted; claim/differential: holds on every pipeline."""
-    bad = [o.pipeline for o in outcomes if o.verdict == VIOLATION]
-    inconclusive = [o.pipeline for o in outcomes if o.verdict == INCONCLUSIVE]
+    bad = [o.pipeline for o in outcomes if o.verdict == Verdict.VIOLATION]
+    inconclusive = [o.pipeline for o in outcomes if o.verdict == Verdict.INCONCLUSIVE]
     if prop.kind in REFUTED_KINDS:
         if bad:
             return True, f"still refuted on {', '.join(bad)}"
         return False, f"{prop.kind} {prop.id} is no longer refuted by this regression instance"
     if bad:
         detail = "; ".join(f"{o.pipeline}: margin {o.margin:.6g} {o.message}".strip()
-                           for o in outcomes if o.verdict == VIOLATION)
+                           for o in outcomes if o.verdict == Verdict.VIOLATION)
         return False, f"{prop.kind} {prop.id} still violated on {', '.join(bad)} ({detail})"
     if inconclusive:
         return False, f"{prop.id}: inconclusive (solver failure) on {', '.join(inconclusive)}"

@@ -17,27 +17,36 @@ because a tighter solve was impossible.
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from typing import Any
 
 from rdverify.campaign.reports import Report, outcome_record
 from rdverify.core.tolerances import TIGHT, Accuracy
-from rdverify.suite.property import INCONCLUSIVE, VIOLATION, Outcome, Property, get_property
+from rdverify.suite.property import Outcome, Property, Verdict, get_property
 from rdverify.suite.runner import evaluate, pipelines_for
 
-REPRODUCES = "reproduces"
-BACKEND_SPECIFIC = "backend-specific"
-NUMERICAL = "numerical"
-NOT_REPRODUCED = "does-not-reproduce"
-INCONCLUSIVE_VERDICT = "inconclusive"
-VERDICTS = (REPRODUCES, BACKEND_SPECIFIC, NUMERICAL, NOT_REPRODUCED, INCONCLUSIVE_VERDICT)
+
+class ReplayVerdict(enum.StrEnum):
+    """The triage of a replayed failure report (the values are what ``replay --json`` prints)."""
+
+    REPRODUCES = "reproduces"
+    """Violated on every pipeline (at tight accuracy)."""
+    BACKEND_SPECIFIC = "backend-specific"
+    """Violated on some pipelines only."""
+    NUMERICAL = "numerical"
+    """Violated at the report's accuracy, gone at tight accuracy."""
+    NOT_REPRODUCED = "does-not-reproduce"
+    """No violation at either accuracy (e.g. fixed since)."""
+    INCONCLUSIVE = "inconclusive"
+    """No pipeline reached a verified solution at either accuracy."""
 
 
 @dataclass(frozen=True)
 class ReplayResult:
     report: Report
     prop: Property
-    verdict: str
+    verdict: ReplayVerdict
     violating: tuple[str, ...]  # pipelines on which the violation stands (after triage)
     original: tuple[Outcome, ...]  # at the report's accuracy
     tight: tuple[Outcome, ...]  # at TIGHT accuracy
@@ -47,7 +56,7 @@ class ReplayResult:
     @property
     def exit_status(self) -> int:
         """1 when the failure reproduces, else 0 (the CLI's exit status)."""
-        return 1 if self.verdict == REPRODUCES else 0
+        return 1 if self.verdict == ReplayVerdict.REPRODUCES else 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -65,29 +74,31 @@ class ReplayResult:
         }
 
 
-def triage(original: list[Outcome], tight: list[Outcome]) -> tuple[str, tuple[str, ...], str]:
+def triage(original: list[Outcome], tight: list[Outcome]) -> tuple[ReplayVerdict, tuple[str, ...], str]:
     """(verdict, violating pipelines, one-line explanation) from the outcomes at both accuracies."""
     orig = {o.pipeline: o for o in original}
     names = [o.pipeline for o in tight]
     violating = []
     for o in tight:
-        if o.verdict == VIOLATION or (o.verdict == INCONCLUSIVE and orig[o.pipeline].verdict == VIOLATION):
+        if o.verdict == Verdict.VIOLATION or (
+                o.verdict == Verdict.INCONCLUSIVE and orig[o.pipeline].verdict == Verdict.VIOLATION):
             violating.append(o.pipeline)
     held = [n for n in names if n not in violating]
-    loose_only = [n for n in held if orig[n].verdict == VIOLATION]
-    kept_loose = [o.pipeline for o in tight if o.verdict == INCONCLUSIVE and o.pipeline in violating]
+    loose_only = [n for n in held if orig[n].verdict == Verdict.VIOLATION]
+    kept_loose = [o.pipeline for o in tight if o.verdict == Verdict.INCONCLUSIVE and o.pipeline in violating]
     note = f" (no tight solve on {', '.join(kept_loose)}: kept its verdict)" if kept_loose else ""
     if violating and not held:
-        return REPRODUCES, tuple(violating), f"violated on every pipeline ({', '.join(violating)}){note}"
+        return ReplayVerdict.REPRODUCES, tuple(violating), (
+            f"violated on every pipeline ({', '.join(violating)}){note}")
     if violating:
-        return BACKEND_SPECIFIC, tuple(violating), (
+        return ReplayVerdict.BACKEND_SPECIFIC, tuple(violating), (
             f"violated on {', '.join(violating)} only; holds on {', '.join(held)}{note}")
     if loose_only:
-        return NUMERICAL, (), (
+        return ReplayVerdict.NUMERICAL, (), (
             f"violated on {', '.join(loose_only)} at the report's accuracy, gone at tight accuracy")
-    if all(o.verdict == INCONCLUSIVE for o in original + tight):
-        return INCONCLUSIVE_VERDICT, (), "no pipeline reached a verified solution at either accuracy"
-    return NOT_REPRODUCED, (), "no violation on any pipeline at either accuracy"
+    if all(o.verdict == Verdict.INCONCLUSIVE for o in original + tight):
+        return ReplayVerdict.INCONCLUSIVE, (), "no pipeline reached a verified solution at either accuracy"
+    return ReplayVerdict.NOT_REPRODUCED, (), "no violation on any pipeline at either accuracy"
 
 
 def replay(report: Report, prop: Property | None = None, tight: Accuracy = TIGHT) -> ReplayResult:

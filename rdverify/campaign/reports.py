@@ -46,7 +46,7 @@ from rdverify.core.occupancy import score
 from rdverify.core.tolerances import Accuracy
 from rdverify.suite.case import Case, case_from_dict
 from rdverify.suite.context import Context
-from rdverify.suite.property import VIOLATION, Outcome, Property
+from rdverify.suite.property import Outcome, Property, Verdict
 
 REPORT_FORMAT = "rdverify.report/1"
 SCHEMA_VERSION = 1
@@ -241,7 +241,7 @@ def build_report(failure, path: Path, mode: str = "", profile: str = "") -> dict
             "scale": scale,
         },
         "pipelines": pipelines,
-        "violating_pipelines": [o.pipeline for o in failure.outcomes if o.verdict == VIOLATION],
+        "violating_pipelines": [o.pipeline for o in failure.outcomes if o.verdict == Verdict.VIOLATION],
         "outcomes": [outcome_record(o) for o in failure.outcomes],
         "computed": capture(prop, case, acc, pipelines, getattr(failure, "contexts", None)),
         "found_by": {

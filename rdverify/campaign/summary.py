@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from rdverify.campaign.reports import FAILURES, write_text_atomic
 from rdverify.core.io import format_table, jsonable
-from rdverify.suite.property import Property
+from rdverify.suite.property import Kind, Property
 
 if TYPE_CHECKING:
     from rdverify.campaign.pool import PoolState
@@ -70,19 +70,20 @@ def reports_on_disk(reports_dir: str | os.PathLike[str], since: float) -> dict[s
 def status_of(prop: Property, rec: dict[str, Any] | None, mode: str) -> tuple[str, bool]:
     """(status word, ok) of one property's merged result."""
     if rec is None or "ok" not in rec:  # hunting is best effort: a property without a slice is no failure
-        return ("not run" if rec is None else "incomplete"), mode == "hunt" or prop.kind == "conjecture"
+        return ("not run" if rec is None else "incomplete"), mode == "hunt" or prop.kind == Kind.CONJECTURE
     if mode == "hunt":
         found = bool(rec.get("reports"))
-        if prop.kind == "canary":
+        if prop.kind == Kind.CANARY:
             return ("refuted" if found else "not refuted"), True
-        return ("COUNTEREXAMPLE" if found else "no counterexample"), not (found and prop.kind != "conjecture")
-    if prop.kind == "canary":
+        counterexample = found and prop.kind != Kind.CONJECTURE
+        return ("COUNTEREXAMPLE" if found else "no counterexample"), not counterexample
+    if prop.kind == Kind.CANARY:
         if rec["ok"]:
             return "refuted", True
         return ("NOT REFUTED (time-capped)" if rec.get("capped") else "NOT REFUTED"), False
-    if rec.get("examples", 0) == 0 and prop.kind != "conjecture":
+    if rec.get("examples", 0) == 0 and prop.kind != Kind.CONJECTURE:
         return "NOT CHECKED (no example in its time share)", False
-    if prop.kind == "conjecture":
+    if prop.kind == Kind.CONJECTURE:
         return ("counterexample" if rec.get("reports") else "no counterexample"), True
     if rec["ok"]:
         return ("holds (time-capped)" if rec.get("capped") else "holds"), True
@@ -121,7 +122,7 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
             "message": (rec or {}).get("message", ""),
         })
     elapsed = time.time() - state.started
-    canaries = [r for r in rows if r["kind"] == "canary"]
+    canaries = [r for r in rows if r["kind"] == Kind.CANARY]
     total_examples = sum(r["examples"] for r in rows)
     summary = {
         "format": SUMMARY_FORMAT,

@@ -22,13 +22,13 @@ from rdverify.campaign.pool import PoolState, Task, default_workers, ensure_dir,
 from rdverify.campaign.summary import build_summary, status_of, write_summary
 from rdverify.core.errors import InvalidInput
 from rdverify.suite import profiles
-from rdverify.suite.property import Property, all_properties
+from rdverify.suite.property import Kind, Property, all_properties
 
 DEFAULT_BUDGET = 160.0
 """verify's default wall-clock budget in seconds (the issue asks for at most 3 minutes)."""
 RESERVE = 6.0
 """Seconds of the budget (at most a tenth of it) kept back for reports and the summary at the end."""
-KIND_ORDER = {"canary": 0, "claim": 1, "differential": 2, "conjecture": 3}
+KIND_ORDER = {Kind.CANARY: 0, Kind.CLAIM: 1, Kind.DIFFERENTIAL: 2, Kind.CONJECTURE: 3}
 """verify's order: canaries first (their overruns are absorbed by later shares), conjectures last
 (they never fail the run, so they are the ones to go short if the budget runs out)."""
 

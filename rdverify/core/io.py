@@ -6,6 +6,7 @@ import json
 import math
 import os
 import tempfile
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,12 @@ def write_json_atomic(path: str | os.PathLike[str], data: object) -> Path:
 
 
 def jsonable(value: Any) -> Any:
-    """numpy → plain JSON; ±inf and NaN become strings so the output stays valid JSON."""
+    """numpy → plain JSON; ±inf and NaN become strings so the output stays valid JSON.
+
+    Enum members (verdicts, kinds) become their plain values.
+    """
+    if isinstance(value, Enum):
+        return jsonable(value.value)
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):

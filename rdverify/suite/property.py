@@ -8,19 +8,50 @@ Each names its claim and LaTeX label as in CLAIMS.md.
 
 from __future__ import annotations
 
+import enum
 import importlib
 import math
 import pkgutil
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any
 
 from hypothesis.strategies import SearchStrategy
 
-Kind = Literal["claim", "differential", "canary", "conjecture"]
-KINDS: tuple[str, ...] = ("claim", "differential", "canary", "conjecture")
 
-PASS, VIOLATION, INCONCLUSIVE, VACUOUS = "pass", "violation", "inconclusive", "vacuous"
+class Kind(enum.StrEnum):
+    """What a property is; the value is what reports, summaries and ``rdverify list`` print."""
+
+    CLAIM = "claim"
+    """A statement the paper proves: must hold on every example and pipeline."""
+    DIFFERENTIAL = "differential"
+    """Two independent pipelines must agree; a disagreement fails like a claim."""
+    CANARY = "canary"
+    """A known-false statement the search must refute (shows the search can find one)."""
+    CONJECTURE = "conjecture"
+    """Truth unknown: hunted for counterexamples, reported, never a failure."""
+
+
+KINDS: tuple[str, ...] = tuple(k.value for k in Kind)
+"""The kinds' values in their canonical order (plain strings, e.g. for argparse choices)."""
+
+
+class Verdict(enum.StrEnum):
+    """What one check of one example on one pipeline found (the ``verdict`` of an :class:`Outcome`)."""
+
+    PASS = "pass"
+    """The precondition was met and the inequality holds (margin ≥ −tolerance)."""
+    VIOLATION = "violation"
+    """The precondition was met and the inequality is violated."""
+    INCONCLUSIVE = "inconclusive"
+    """No verified solver answer (a SolverError): counted, never a pass."""
+    VACUOUS = "vacuous"
+    """The precondition was not met: not counted as a check."""
+
+
+PASS, VIOLATION = Verdict.PASS, Verdict.VIOLATION
+INCONCLUSIVE, VACUOUS = Verdict.INCONCLUSIVE, Verdict.VACUOUS
+"""Short names of the four verdicts (the same enum members)."""
 
 
 @dataclass(frozen=True)
@@ -30,30 +61,35 @@ class Outcome:
     ``margin`` is the slack of the checked inequality (≥ −tolerance: holds;
     smaller is closer to a violation); ``values`` holds every quantity the claim
     talks about; ``branch`` names the precondition/case reached (for events).
-    ``verdict == VACUOUS`` means the precondition was not met (not counted as a check).
+    ``verdict == Verdict.VACUOUS`` means the precondition was not met (not counted as a check).
     """
 
-    verdict: str
+    verdict: Verdict
     margin: float = math.nan
     values: dict[str, Any] = field(default_factory=dict)
     branch: str = ""
     message: str = ""
     pipeline: str = ""
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "verdict", Verdict(self.verdict))
+
     @property
     def precondition_met(self) -> bool:
-        return self.verdict in (PASS, VIOLATION)
+        """PASS or VIOLATION: the example met the precondition (it counts as a check)."""
+        return self.verdict in (Verdict.PASS, Verdict.VIOLATION)
 
 
 def holds(margin: float, tol: float, values: dict[str, Any] | None = None, branch: str = "",
           message: str = "") -> Outcome:
     """PASS when margin ≥ −tol, else VIOLATION."""
-    verdict = PASS if margin >= -tol else VIOLATION
+    verdict = Verdict.PASS if margin >= -tol else Verdict.VIOLATION
     return Outcome(verdict, float(margin), dict(values or {}), branch, message)
 
 
 def vacuous(branch: str = "precondition not met", values: dict[str, Any] | None = None) -> Outcome:
-    return Outcome(VACUOUS, math.nan, dict(values or {}), branch)
+    """The VACUOUS outcome: the example did not meet the precondition (``branch`` says why)."""
+    return Outcome(Verdict.VACUOUS, math.nan, dict(values or {}), branch)
 
 
 @dataclass(frozen=True)
@@ -70,12 +106,17 @@ class Property:
     max_examples: int | None = None  # CI-profile example count (None: the profile's default)
     pipelines: str = "all"  # "all": each checked pipeline; "one": the check picks (differential)
 
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"property {self.id}: unknown kind {self.kind}")
+        object.__setattr__(self, "kind", Kind(self.kind))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "id": self.id,
             "claim": self.claim,
             "label": self.label,
-            "kind": self.kind,
+            "kind": self.kind.value,
             "statement": self.statement,
             "module": self.module,
             "conditional": self.conditional,
@@ -94,8 +135,6 @@ def register(prop: Property) -> Property:
     import the same file as ``properties.<module>`` from a checkout, and that is the same
     property, registered once (the first import wins).
     """
-    if prop.kind not in KINDS:
-        raise ValueError(f"property {prop.id}: unknown kind {prop.kind}")
     if prop.module:
         prop = replace(prop, module=f"{PROPERTIES_PACKAGE}.{prop.module.rsplit('.', 1)[-1]}")
     existing = _REGISTRY.get(prop.id)

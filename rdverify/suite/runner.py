@@ -28,7 +28,7 @@ from rdverify.suite.case import Case
 from rdverify.suite.compat import generated_seed, set_database_key
 from rdverify.suite.context import Context
 from rdverify.suite.profiles import CI, current, current_settings
-from rdverify.suite.property import INCONCLUSIVE, VIOLATION, Outcome, Property
+from rdverify.suite.property import Kind, Outcome, Property, Verdict
 
 PRIMARY = "piqp+scipy"
 SECONDARY_EVERY = 3
@@ -138,13 +138,13 @@ def evaluate(
         try:
             out = prop.check(case, ctx)
         except SolverError as exc:
-            out = Outcome(INCONCLUSIVE, message=str(exc))
+            out = Outcome(Verdict.INCONCLUSIVE, message=str(exc))
         outs.append(replace(out, pipeline=pipe))
     return outs
 
 
 def describe(prop: Property, outcomes: list[Outcome]) -> str:
-    bad = [o for o in outcomes if o.verdict == VIOLATION]
+    bad = [o for o in outcomes if o.verdict == Verdict.VIOLATION]
     lines = [f"{prop.id} ({prop.claim}, {prop.label}) violated: {prop.statement}"]
     for o in bad:
         lines.append(f"  pipeline {o.pipeline}: margin {o.margin:.6g} [{o.branch}] {o.message}")
@@ -172,7 +172,7 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
         margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
         if any(o.precondition_met for o in outs):
             stats.met += 1
-        if any(o.verdict == INCONCLUSIVE for o in outs):
+        if any(o.verdict == Verdict.INCONCLUSIVE for o in outs):
             stats.inconclusive += 1
             event("inconclusive (solver failure)")
         if any(o.values.get("near_degenerate") for o in outs):
@@ -189,7 +189,7 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
             m = min(margins)
             stats.best_margin = min(stats.best_margin, m)
             target(-m, label="negative slack")
-        if any(o.verdict == VIOLATION for o in outs):
+        if any(o.verdict == Verdict.VIOLATION for o in outs):
             stats.violations += 1
             holder["last"] = Failure(prop, case, outs, accuracy=accuracy, contexts=contexts)
             note(describe(prop, outs))
@@ -274,11 +274,11 @@ def vacuity_threshold(prop: Property, examples: int) -> int:
 def judge(prop: Property, stats: Stats) -> tuple[bool, str]:
     """Did the property's run succeed?  Claims/differentials: no violation and not vacuous;
     canaries: refuted; conjectures: always (a violation is a finding, reported)."""
-    if prop.kind == "canary":
+    if prop.kind == Kind.CANARY:
         if stats.failure is not None:
             return True, "refuted (as it must be)"
         return False, f"canary NOT refuted in {stats.examples} examples: the search is too weak"
-    if prop.kind == "conjecture":
+    if prop.kind == Kind.CONJECTURE:
         return True, "counterexample found" if stats.failure else "no counterexample"
     if stats.failure is not None:
         return False, describe(prop, stats.failure.outcomes)
@@ -299,7 +299,7 @@ def make_test(prop: Property) -> Callable:
 
     def test(record_property) -> None:  # pytest fixture: stats reach the terminal summary
         stats = run_property(prop)
-        record_property("rdverify", {"kind": prop.kind, "claim": prop.claim, **stats.to_dict()})
+        record_property("rdverify", {"kind": prop.kind.value, "claim": prop.claim, **stats.to_dict()})
         ok, message = judge(prop, stats)
         assert ok, message
 

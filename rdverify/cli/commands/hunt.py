@@ -29,10 +29,11 @@ def run(args: argparse.Namespace) -> int:
     from rdverify.campaign.verify import select_properties
     from rdverify.cli.commands.verify import positive
     from rdverify.cli.output import print_json
+    from rdverify.suite.property import Kind
 
     duration = parse_duration(args.time)
     workers = positive(args.workers, "--workers", integer=True)
-    props = select_properties(args.properties, ("claim", "conjecture"))
+    props = select_properties(args.properties, (Kind.CLAIM, Kind.CONJECTURE))
     summary = hunt(props, duration, int(workers) if workers else None, args.database, args.reports_dir,
                    out=sys.stderr if args.json else sys.stdout)
     if args.json:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rdverify.suite.property import Outcome
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,8 +20,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _cell(o) -> str:
-    if o.verdict in ("pass", "violation"):
+def _cell(o: Outcome) -> str:
+    from rdverify.suite.property import Verdict
+
+    if o.verdict in (Verdict.PASS, Verdict.VIOLATION):
         return f"{o.verdict} (margin {o.margin:.3g})"
     return o.verdict + (f": {o.message[:50]}" if o.message else "")
 

@@ -35,10 +35,11 @@ def run(args: argparse.Namespace) -> int:
     from rdverify.campaign.summary import summary_text
     from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, verify
     from rdverify.cli.output import print_json
+    from rdverify.suite.property import Kind
 
     budget = positive(args.time, "--time") or DEFAULT_BUDGET
     workers = positive(args.workers, "--workers", integer=True)
-    props = select_properties(args.properties, ("claim", "differential", "canary", "conjecture"))
+    props = select_properties(args.properties, tuple(Kind))
     summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
                      log=None if args.json else stderr_log)
     if args.json:
