@@ -152,7 +152,9 @@ class MDP:
         return new
 
     def with_target(self, target: object) -> MDP:
-        return MDP(self.P, self.R, self.sigma, self.gamma, target, self.name)
+        """The same MDP carrying another target policy π† (validated; None drops it)."""
+        checked = None if target is None else check_target(target, self.n_states, self.n_actions)
+        return MDP(self.P, self.R, self.sigma, self.gamma, checked, self.name)
 
     def __hash__(self) -> int:  # identity hash: arrays are not hashable
         return id(self)
@@ -180,13 +182,19 @@ class Targeted(Protocol):
     """Anything with a size and an optional target (the dense MDP and the sparse one)."""
 
     @property
-    def target(self) -> np.ndarray | None: ...
+    def target(self) -> np.ndarray | None:
+        """The carried target policy π† (an action per state), if any."""
+        ...
 
     @property
-    def n_states(self) -> int: ...
+    def n_states(self) -> int:
+        """|S|."""
+        ...
 
     @property
-    def n_actions(self) -> int: ...
+    def n_actions(self) -> int:
+        """|A|."""
+        ...
 
 
 def resolve_target(mdp: Targeted, target: object = None) -> np.ndarray:

@@ -22,6 +22,7 @@ REQUIRED = ("transitions", "rewards", "initial", "gamma")
 
 
 def mdp_to_dict(mdp: MDP) -> dict[str, Any]:
+    """The ``rdverify.mdp/1`` JSON object of an MDP (target and name only when present)."""
     out: dict[str, Any] = {
         "format": FORMAT,
         "transitions": mdp.P.tolist(),
@@ -37,6 +38,7 @@ def mdp_to_dict(mdp: MDP) -> dict[str, Any]:
 
 
 def mdp_from_dict(data: object, where: str = "MDP") -> MDP:
+    """Validate a parsed ``rdverify.mdp/1`` object into an MDP; InvalidInput names ``where``."""
     if not isinstance(data, dict):
         raise InvalidInput(f"{where}: expected a JSON object")
     fmt = data.get("format")
@@ -63,9 +65,11 @@ def mdp_from_dict(data: object, where: str = "MDP") -> MDP:
         raise InvalidInput(f"{where}: malformed arrays ({exc})") from None
 
 
-def read_mdp(path: str | os.PathLike) -> MDP:
+def read_mdp(path: str | os.PathLike[str]) -> MDP:
+    """Read and validate an MDP file (JSON only; InvalidInput naming the file and the problem)."""
     return mdp_from_dict(read_json(path), str(path))
 
 
-def write_mdp(path: str | os.PathLike, mdp: MDP) -> Path:
+def write_mdp(path: str | os.PathLike[str], mdp: MDP) -> Path:
+    """Write ``mdp`` as an ``rdverify.mdp/1`` file, atomically."""
     return write_json_atomic(path, mdp_to_dict(mdp))

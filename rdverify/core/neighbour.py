@@ -34,6 +34,7 @@ class Neighbours:
 
     @property
     def psi_target(self) -> np.ndarray:
+        """ψ^{π†} as an (S, A) array: μ^{π†}(s) at (s, π†(s)), zero elsewhere."""
         S = self.mu_target.shape[0]
         A = self.phi.shape[1] // S
         psi = np.zeros((S, A))
@@ -62,7 +63,9 @@ def require_visited(mu: np.ndarray) -> None:
         )
 
 
-_LAST: list = [None]
+_Kept = tuple[weakref.ref[np.ndarray], weakref.ref[np.ndarray], tuple[float, tuple[int, ...], bytes],
+              Neighbours]
+_LAST: list[_Kept | None] = [None]
 """The last :func:`neighbours` result with weak references to the arrays it came from."""
 
 

@@ -218,7 +218,7 @@ def flow_matrix(mdp: MDP) -> np.ndarray:
     return E - mdp.gamma * mdp.P.reshape(S * A, S).T
 
 
-def lu_factor_policy(mdp: MDP, policy: np.ndarray):
+def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One LU factorisation of (I − γ P_πᵀ), reused by the neighbour computations."""
     Ppi = policy_transitions(mdp, policy)
     return sla.lu_factor(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)

@@ -5,6 +5,8 @@ Neighbours π†{s;a} (Section 2, P1'): follow a ≠ π†(s) at s and π† els
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from rdverify.core.errors import InvalidInput
@@ -29,6 +31,7 @@ def as_stochastic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarr
 
 
 def is_deterministic(policy: np.ndarray) -> bool:
+    """An action vector, or a stochastic array with one action of probability 1 in every row."""
     arr = np.asarray(policy)
     if arr.ndim == 1:
         return True
@@ -46,18 +49,18 @@ def to_deterministic(policy: np.ndarray) -> np.ndarray:
 
 
 def neighbour_pairs(target: np.ndarray, n_actions: int) -> list[tuple[int, int]]:
-    """The (s, a) with a ≠ π†(s), ordered by s, then a ascending (the rows of Φ)."""
+    """The (s, a) with a ≠ π†(s), ordered by s, then a ascending (the rows of Φ; Section 2, P1')."""
     return [(s, a) for s in range(len(target)) for a in range(n_actions) if a != int(target[s])]
 
 
 def neighbour(target: np.ndarray, s: int, a: int) -> np.ndarray:
-    """π†{s;a} as an action vector."""
+    """The neighbour π†{s;a} (Section 2, P1') as an action vector."""
     out = np.array(target, dtype=np.int64, copy=True)
     out[s] = a
     return out
 
 
-def all_deterministic(n_states: int, n_actions: int):
+def all_deterministic(n_states: int, n_actions: int) -> Iterator[np.ndarray]:
     """Every deterministic policy (A^S of them); for exhaustive checks on tiny MDPs."""
     import itertools
 

@@ -112,6 +112,7 @@ PAPER_EPSILON = {"chain": 0.1, "navigation": 0.1, "gridworld": 0.1, "bandit": 1.
 
 
 def environment(name: str) -> MDP:
+    """The named environment of :data:`ENVIRONMENTS` (InvalidInput for an unknown name)."""
     try:
         return ENVIRONMENTS[name]()
     except KeyError:

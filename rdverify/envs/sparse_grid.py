@@ -35,17 +35,20 @@ def grid_side(n_states: int) -> int:
 
 
 def sparse_grid(n_states: int = 100, seed: int = 0, gamma: float = GAMMA) -> SparseMDP:
+    """The sparse-grid world with about ``n_states`` cells (rounded to a square), as a SparseMDP."""
     n = grid_side(n_states)
     S, A = n * n, 4
     r_of = np.arange(S) // n
     c_of = np.arange(S) % n
-    rows, cols, vals = [], [], []
-    nbrs = []
+    rows: list[np.ndarray] = []
+    cols: list[np.ndarray] = []
+    vals: list[np.ndarray] = []
+    columns = []
     for dr, dc in MOVES.values():
         rr, cc = r_of + dr, c_of + dc
         inside = (rr >= 0) & (rr < n) & (cc >= 0) & (cc < n)
-        nbrs.append(np.where(inside, rr * n + cc, -1))
-    nbrs = np.stack(nbrs, axis=1)  # (S, 4), −1 outside
+        columns.append(np.where(inside, rr * n + cc, -1))
+    nbrs = np.stack(columns, axis=1)  # (S, 4), −1 outside
     count = (nbrs >= 0).sum(axis=1)
     for a in range(A):
         intended = np.where(nbrs[:, a] >= 0, nbrs[:, a], np.arange(S))
