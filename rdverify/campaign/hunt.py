@@ -26,13 +26,17 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from rdverify.campaign.pool import PoolState, Task, default_workers, ensure_dir, run_pool
 from rdverify.campaign.summary import build_summary, write_summary
 from rdverify.core.errors import InvalidInput
 from rdverify.suite import profiles
 from rdverify.suite.property import Property
+
+if TYPE_CHECKING:
+    from rich.live import Live
+    from rich.table import Table
 
 DEFAULT_DURATION = "10m"
 SLICE_MIN, SLICE_MAX = 10.0, 120.0
@@ -55,6 +59,7 @@ def parse_duration(text: str) -> float:
 
 
 def slice_length(duration: float, workers: int, n_props: int) -> float:
+    """Seconds of one slice: the worker-time divided by the properties, within SLICE_MIN…SLICE_MAX."""
     return max(SLICE_MIN, min(SLICE_MAX, duration * workers / max(1, n_props)))
 
 
@@ -71,9 +76,9 @@ class Display:
     """Live progress: rich on a terminal, one line every few seconds otherwise."""
 
     def __init__(self, props: list[Property], duration: float, workers: int, live: bool,
-                 out=sys.stdout) -> None:
+                 out: TextIO = sys.stdout) -> None:
         self.props, self.duration, self.workers, self.out = props, duration, workers, out
-        self.live = None
+        self.live: Live | None = None
         self.seen_reports: set[str] = set()
         self.failing: set[str] = set()
         self.last_line = 0.0
@@ -84,7 +89,7 @@ class Display:
             self.live = Live(console=Console(file=out), refresh_per_second=4, transient=False)
             self.live.start()
 
-    def _renderable(self, state: PoolState):
+    def _renderable(self, state: PoolState) -> Table:
         from rich.table import Table
 
         elapsed = time.time() - state.started
@@ -107,6 +112,7 @@ class Display:
         return table
 
     def update(self, state: PoolState) -> None:
+        """Show the state: redraw the live table, or write new findings and a line now and then."""
         if self.live is not None:
             self.live.update(self._renderable(state))
             return
@@ -131,6 +137,7 @@ class Display:
         self.out.flush()
 
     def close(self, state: PoolState) -> None:
+        """Show the final state (and stop the live table)."""
         if self.live is not None:
             self.live.update(self._renderable(state))
             self.live.stop()

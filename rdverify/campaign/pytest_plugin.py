@@ -19,18 +19,21 @@ Options are prefixed ``--rdverify-``.  It lives in the campaign layer because it
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from rdverify.suite import profiles
+
+if TYPE_CHECKING:
+    from rdverify.suite.runner import FailureHook
 
 MARKER = "rdverify"
 """The marker of rdverify's property tests (set by :func:`rdverify.suite.runner.make_test`)."""
 
 _ROWS: list[dict[str, Any]] = []
 _WRITTEN: list[Path] = []
-_HOOKS: list[Any] = []
+_HOOKS: list[FailureHook] = []
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -87,7 +90,7 @@ def pytest_runtest_logreport(report: pytest.TestReport) -> None:
             _ROWS.append({**value, "outcome": report.outcome})
 
 
-def pytest_terminal_summary(terminalreporter: Any) -> None:
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     """Print the reports written and the per-property statistics table."""
     tr = terminalreporter
     if _WRITTEN:

@@ -44,13 +44,16 @@ def default_dir() -> Path:
 
 @dataclass(frozen=True)
 class Regression:
+    """A regression file read back: its property, its instance and the raw JSON."""
+
     path: Path
     property_id: str
     case: Case
     data: dict[str, Any]
 
 
-def promote(report_path: str | os.PathLike, regressions_dir: str | os.PathLike | None = None) -> Path:
+def promote(report_path: str | os.PathLike[str],
+            regressions_dir: str | os.PathLike[str] | None = None) -> Path:
     """Copy a report's instance into the corpus; the same report always lands in the same file."""
     report = read_report(report_path)
     get_property(report.property_id)  # unknown property: InvalidInput now, not at the next pytest
@@ -78,11 +81,13 @@ def promote(report_path: str | os.PathLike, regressions_dir: str | os.PathLike |
     return out
 
 
-def regression_files(regressions_dir: str | os.PathLike | None = None) -> list[Path]:
+def regression_files(regressions_dir: str | os.PathLike[str] | None = None) -> list[Path]:
+    """The corpus files (``*.json``), sorted; the repository's corpus by default."""
     return sorted(Path(regressions_dir or default_dir()).glob("*.json"))
 
 
-def load_regression(path: str | os.PathLike) -> Regression:
+def load_regression(path: str | os.PathLike[str]) -> Regression:
+    """Read and validate one regression file (JSON only; InvalidInput naming the file)."""
     p = Path(path)
     data = read_json(p)
     if not isinstance(data, dict) or data.get("format") != REGRESSION_FORMAT:

@@ -44,6 +44,8 @@ class ReplayVerdict(enum.StrEnum):
 
 @dataclass(frozen=True)
 class ReplayResult:
+    """A replayed report: the outcomes at both accuracies and their triage."""
+
     report: Report
     prop: Property
     verdict: ReplayVerdict
@@ -59,6 +61,7 @@ class ReplayResult:
         return 1 if self.verdict == ReplayVerdict.REPRODUCES else 0
 
     def to_dict(self) -> dict[str, Any]:
+        """What ``rdverify replay --json`` prints."""
         return {
             "report": str(self.report.path),
             "property": self.prop.id,

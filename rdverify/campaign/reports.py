@@ -32,11 +32,11 @@ import platform
 import re
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -47,6 +47,11 @@ from rdverify.core.tolerances import Accuracy
 from rdverify.suite.case import Case, case_from_dict
 from rdverify.suite.context import Context
 from rdverify.suite.property import Outcome, Property, Verdict
+
+if TYPE_CHECKING:
+    from rdverify.pipelines.attack import Attack
+    from rdverify.pipelines.defense import Defense
+    from rdverify.suite.runner import Failure
 
 REPORT_FORMAT = "rdverify.report/1"
 SCHEMA_VERSION = 1
@@ -67,15 +72,16 @@ def content_hash(prop_id: str, case: Case, accuracy: Accuracy) -> str:
 
 
 def safe_name(prop_id: str) -> str:
+    """``prop_id`` with every character outside ``[A-Za-z0-9_.-]`` replaced by ``_`` (a file name)."""
     return re.sub(r"[^A-Za-z0-9_.-]", "_", prop_id)
 
 
-def report_path(reports_dir: str | os.PathLike, prop_id: str, digest: str) -> Path:
+def report_path(reports_dir: str | os.PathLike[str], prop_id: str, digest: str) -> Path:
     """``<reports_dir>/failures/<property-id>-<hash>.json``."""
     return Path(reports_dir) / FAILURES / f"{safe_name(prop_id)}-{digest}.json"
 
 
-def display_path(path: str | os.PathLike) -> str:
+def display_path(path: str | os.PathLike[str]) -> str:
     """The path relative to the working directory when inside it (for commands), else absolute."""
     p = Path(path).absolute()
     try:
@@ -116,11 +122,11 @@ def _git_commit() -> str:
 # ---------------------------------------------------------------- computed quantities
 
 
-def _pairs(pairs) -> list[list[int]]:
+def _pairs(pairs: Iterable[tuple[int, int]]) -> list[list[int]]:
     return [[int(s), int(a)] for s, a in pairs]
 
 
-def attack_record(pipeline: str, att, case: Case) -> dict[str, Any]:
+def attack_record(pipeline: str, att: Attack, case: Case) -> dict[str, Any]:
     """R̂, λ and the solver's certificate of one attack solve."""
     rec: dict[str, Any] = {
         "pipeline": pipeline,
@@ -139,7 +145,7 @@ def attack_record(pipeline: str, att, case: Case) -> dict[str, Any]:
     return rec
 
 
-def defense_record(pipeline: str, dfn, case: Case) -> dict[str, Any]:
+def defense_record(pipeline: str, dfn: Defense, case: Case) -> dict[str, Any]:
     """πD, ψ_max, ε̂, Θ and the scores (true R̄ and poisoned R̂) of one defense solve."""
     rec: dict[str, Any] = {
         "pipeline": pipeline,
@@ -178,8 +184,8 @@ def _record_context(ctx: Context, case: Case, entry: dict[str, Any]) -> dict[str
             entry["errors"].append(str(exc))
         except Exception as exc:  # noqa: BLE001 — a report must be written whatever happens
             entry["errors"].append(f"{type(exc).__name__}: {exc}")
-    entry["attacks"] = [attack_record(k[1], v, case) for k, v in ctx._cache.items() if k[0] == "attack"]
-    entry["defenses"] = [defense_record(k[1], v, case) for k, v in ctx._cache.items() if k[0] == "defense"]
+    entry["attacks"] = [attack_record(pipe, att, case) for pipe, att in ctx.computed_attacks()]
+    entry["defenses"] = [defense_record(pipe, dfn, case) for pipe, dfn in ctx.computed_defenses()]
     return entry
 
 
@@ -205,6 +211,7 @@ def capture(prop: Property, case: Case, accuracy: Accuracy, pipelines: list[str]
 
 
 def outcome_record(o: Outcome) -> dict[str, Any]:
+    """One outcome as report JSON: pipeline, verdict, margin, branch, message, values."""
     return {"pipeline": o.pipeline, "verdict": o.verdict, "margin": o.margin, "branch": o.branch,
             "message": o.message, "values": o.values}
 
@@ -212,7 +219,7 @@ def outcome_record(o: Outcome) -> dict[str, Any]:
 # ---------------------------------------------------------------- building and writing
 
 
-def build_report(failure, path: Path, mode: str = "", profile: str = "") -> dict[str, Any]:
+def build_report(failure: Failure, path: Path, mode: str = "", profile: str = "") -> dict[str, Any]:
     """The JSON-ready report of a runner :class:`~rdverify.suite.runner.Failure`."""
     prop, case, acc = failure.prop, failure.case, failure.accuracy
     pipelines = [o.pipeline for o in failure.outcomes]
@@ -243,7 +250,7 @@ def build_report(failure, path: Path, mode: str = "", profile: str = "") -> dict
         "pipelines": pipelines,
         "violating_pipelines": [o.pipeline for o in failure.outcomes if o.verdict == Verdict.VIOLATION],
         "outcomes": [outcome_record(o) for o in failure.outcomes],
-        "computed": capture(prop, case, acc, pipelines, getattr(failure, "contexts", None)),
+        "computed": capture(prop, case, acc, pipelines, failure.contexts),
         "found_by": {
             "mode": mode,
             "profile": profile,
@@ -255,10 +262,11 @@ def build_report(failure, path: Path, mode: str = "", profile: str = "") -> dict
         "replay": f"rdverify replay {display_path(path)}",
         "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    return jsonable(data)
+    report: dict[str, Any] = jsonable(data)
+    return report
 
 
-def write_report(failure, reports_dir: str | os.PathLike = DEFAULT_DIR, mode: str = "",
+def write_report(failure: Failure, reports_dir: str | os.PathLike[str] = DEFAULT_DIR, mode: str = "",
                  profile: str = "") -> Path:
     """Write the JSON report and its Markdown twin; returns the JSON path (same content, same path)."""
     digest = content_hash(failure.prop.id, failure.case, failure.accuracy)
@@ -269,8 +277,8 @@ def write_report(failure, reports_dir: str | os.PathLike = DEFAULT_DIR, mode: st
     return path
 
 
-def report_hook(reports_dir: str | os.PathLike = DEFAULT_DIR, mode: str = "",
-                written: Callable[[Path], None] | None = None) -> Callable:
+def report_hook(reports_dir: str | os.PathLike[str] = DEFAULT_DIR, mode: str = "",
+                written: Callable[[Path], None] | None = None) -> Callable[[Failure], None]:
     """A runner failure hook writing reports into ``reports_dir`` (``written(path)`` is told each one).
 
     A counterexample this hook has already written (same content hash) is not rebuilt: a hunt
@@ -278,7 +286,7 @@ def report_hook(reports_dir: str | os.PathLike = DEFAULT_DIR, mode: str = "",
     """
     done: set[Path] = set()
 
-    def hook(failure) -> None:
+    def hook(failure: Failure) -> None:
         from rdverify.suite.profiles import current
 
         digest = content_hash(failure.prop.id, failure.case, failure.accuracy)
@@ -393,10 +401,12 @@ class Report:
 
     @property
     def kind(self) -> str:
+        """The property's kind as the report recorded it."""
         return str(self.data["property"].get("kind", ""))
 
     @property
     def violating_pipelines(self) -> list[str]:
+        """The pipelines the report found the violation on."""
         return [str(p) for p in self.data.get("violating_pipelines", [])]
 
 
@@ -435,7 +445,7 @@ def validate_report(data: object, path: Path) -> Report:
     return Report(path, data, prop["id"], case, Accuracy(float(eps)))
 
 
-def read_report(path: str | os.PathLike) -> Report:
+def read_report(path: str | os.PathLike[str]) -> Report:
     """Read and validate a report (JSON only: nothing is unpickled or evaluated)."""
     p = Path(path)
     if p.is_dir():
@@ -447,5 +457,6 @@ def read_report(path: str | os.PathLike) -> Report:
     return validate_report(data, p)
 
 
-def list_reports(reports_dir: str | os.PathLike = DEFAULT_DIR) -> list[Path]:
+def list_reports(reports_dir: str | os.PathLike[str] = DEFAULT_DIR) -> list[Path]:
+    """The JSON reports in ``<reports_dir>/failures``, sorted by name."""
     return sorted((Path(reports_dir) / FAILURES).glob("*.json"))

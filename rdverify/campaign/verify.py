@@ -59,13 +59,14 @@ def fair_share(now: float, end: float, running_deadlines: list[float], workers: 
     return max(0.0, min(end - now, capacity / max(1, remaining)))
 
 
-def verify(props: list[Property], budget: float = DEFAULT_BUDGET, reports_dir: str | os.PathLike = "reports",
-           workers: int | None = None, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def verify(props: list[Property], budget: float = DEFAULT_BUDGET,
+           reports_dir: str | os.PathLike[str] = "reports", workers: int | None = None,
+           log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every property within ``budget`` seconds; returns the summary (also written to disk)."""
     if not props:
         raise InvalidInput("no properties to verify")
     ensure_dir(reports_dir, "reports directory")
-    workers = workers or default_workers()
+    n_workers = workers or default_workers()
     state = PoolState()
     end = state.started + budget - min(RESERVE, max(1.5, 0.1 * budget), 0.5 * budget)
     queue_props = list(props)
@@ -74,7 +75,7 @@ def verify(props: list[Property], budget: float = DEFAULT_BUDGET, reports_dir: s
     def next_task(now: float, running: list[float]) -> Task | None:
         if not queue_props:
             return None
-        share = fair_share(now, end, running, workers, len(queue_props))
+        share = fair_share(now, end, running, n_workers, len(queue_props))
         prop = queue_props.pop(0)
         counter[0] += 1
         return Task(counter[0], prop.id, now + share, "verify", profiles.CI, str(reports_dir))
@@ -92,13 +93,14 @@ def verify(props: list[Property], budget: float = DEFAULT_BUDGET, reports_dir: s
             log(f"[{len(seen)}/{len(props)}] {prop.id}: {status} ({rec['examples']} examples, "
                 f"{rec['time_s']:.1f}s)")
 
-    run_pool(next_task, workers, state, tick)
+    run_pool(next_task, n_workers, state, tick)
     tick(state)
-    summary = build_summary("verify", props, state, budget, workers, reports_dir, profiles.CI)
+    summary = build_summary("verify", props, state, budget, n_workers, reports_dir, profiles.CI)
     write_summary(reports_dir, summary)
     return summary
 
 
 def stderr_log(line: str) -> None:
+    """Write one progress line to stderr (verify's log on the command line)."""
     sys.stderr.write(line + "\n")
     sys.stderr.flush()

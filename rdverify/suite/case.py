@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.mdpfile import mdp_from_dict, mdp_to_dict
@@ -36,6 +38,8 @@ def _parse_num(x: object, what: str) -> float:
 
 @dataclass(frozen=True)
 class Case:
+    """One generated instance: M̄ with its target π†, ε†, εD, the tight-set tolerance, extras."""
+
     mdp: MDP
     epsilon: float = 0.1
     epsilon_defense: float = math.inf
@@ -48,10 +52,14 @@ class Case:
             raise InvalidInput("a case needs an MDP with a target policy")
 
     @property
-    def target(self):
-        return self.mdp.target
+    def target(self) -> np.ndarray:
+        """The attacker's target π† (the MDP's; a Case always has one)."""
+        target = self.mdp.target
+        assert target is not None  # checked in __post_init__
+        return target
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``rdverify.case/1`` JSON object (∞ as the string ``"inf"``)."""
         return {
             "format": CASE_FORMAT,
             "mdp": mdp_to_dict(self.mdp),
@@ -63,6 +71,7 @@ class Case:
         }
 
     def digest(self) -> str:
+        """SHA-256 of the canonical JSON: the identity of the instance."""
         text = json.dumps(self.to_dict(), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -71,12 +80,13 @@ class Case:
         return (
             f"Case(family={self.family!r}, S={m.n_states}, A={m.n_actions}, gamma={m.gamma}, "
             f"epsilon={self.epsilon}, epsilon_defense={self.epsilon_defense}, "
-            f"tolerance={self.tolerance}, extra={self.extra}, target={list(map(int, m.target))}, "
+            f"tolerance={self.tolerance}, extra={self.extra}, target={list(map(int, self.target))}, "
             f"R={m.R.tolist()}, P={m.P.tolist()}, sigma={m.sigma.tolist()})"
         )
 
 
 def case_from_dict(data: object) -> Case:
+    """Validate a parsed ``rdverify.case/1`` object into a Case (InvalidInput on any problem)."""
     if not isinstance(data, dict):
         raise InvalidInput("case: expected a JSON object")
     if data.get("format") != CASE_FORMAT:

@@ -19,10 +19,13 @@ import random
 from collections.abc import Callable
 from typing import Any
 
+_DATABASE_KEY = "_hypothesis_internal_database_key"
+"""The attribute of a Hypothesis test holding its example-database key."""
+
 
 def set_database_key(test: Callable[..., Any], key: bytes) -> None:
     """Store ``test``'s examples under ``key`` in the example database."""
-    test._hypothesis_internal_database_key = key  # type: ignore[attr-defined]
+    setattr(test, _DATABASE_KEY, key)
 
 
 def generated_seed(test: Callable[..., Any]) -> int | None:

@@ -22,8 +22,8 @@ from rdverify.pipelines.defense import Defense
 from rdverify.suite.case import Case
 
 
-def _key(*parts: Any) -> tuple:
-    out = []
+def _key(*parts: Any) -> tuple[Any, ...]:
+    out: list[Any] = []
     for p in parts:
         if isinstance(p, np.ndarray):
             out.append((p.shape, p.tobytes()))
@@ -36,10 +36,13 @@ def _key(*parts: Any) -> tuple:
 
 @dataclass
 class Context:
+    """One example's checks on one pipeline at one solver accuracy, with memoised solves."""
+
     case: Case
     pipeline: str
     accuracy: Accuracy = DEFAULT
-    _cache: dict = field(default_factory=dict, repr=False)
+    _attacks: dict[tuple[Any, ...], Attack] = field(default_factory=dict, repr=False)
+    _defenses: dict[tuple[Any, ...], Defense] = field(default_factory=dict, repr=False)
 
     @property
     def claim_tol(self) -> float:
@@ -56,10 +59,10 @@ class Context:
         mdp = self.case.mdp if rewards is None else self.case.mdp.with_rewards(rewards)
         eps = self.case.epsilon if epsilon is None else epsilon
         pipe = pipeline or self.pipeline
-        key = ("attack", pipe, _key(mdp.R), eps)
-        if key not in self._cache:
-            self._cache[key] = run_attack(pipe, mdp, eps, accuracy=self.accuracy)
-        return self._cache[key]
+        key = (pipe, _key(mdp.R), eps)
+        if key not in self._attacks:
+            self._attacks[key] = run_attack(pipe, mdp, eps, accuracy=self.accuracy)
+        return self._attacks[key]
 
     def defense(
         self,
@@ -74,13 +77,21 @@ class Context:
         mdp = self.attack(pipeline=pipe).poisoned_mdp if poisoned is None else poisoned
         tol = self.case.tolerance if tolerance is None else tolerance
         eps_d = self.case.epsilon_defense if epsilon_defense is None else epsilon_defense
-        key = ("defense", pipe, _key(mdp.R), known, eps_d if not known else self.case.epsilon, tol)
-        if key not in self._cache:
+        key = (pipe, _key(mdp.R), known, eps_d if not known else self.case.epsilon, tol)
+        if key not in self._defenses:
             if known:
                 d = run_defense(pipe, mdp, epsilon_known=self.case.epsilon, tolerance=tol,
                                 accuracy=self.accuracy)
             else:
                 d = run_defense(pipe, mdp, epsilon_defense=eps_d if eps_d is not None else math.inf,
                                 tolerance=tol, accuracy=self.accuracy)
-            self._cache[key] = d
-        return self._cache[key]
+            self._defenses[key] = d
+        return self._defenses[key]
+
+    def computed_attacks(self) -> list[tuple[str, Attack]]:
+        """Every attack solved so far, as (pipeline, result), in the order they were solved."""
+        return [(key[0], att) for key, att in self._attacks.items()]
+
+    def computed_defenses(self) -> list[tuple[str, Defense]]:
+        """Every defense solved so far, as (pipeline, result), in the order they were solved."""
+        return [(key[0], dfn) for key, dfn in self._defenses.items()]

@@ -30,11 +30,12 @@ CI_EXAMPLES = 60
 SIZE_LIMITS = {CI: (8, 4), DEV: (8, 4), HUNT: (12, 5)}
 """(max states, max actions) generated under each profile."""
 
-_COMMON = {"deadline": None, "print_blob": True, "suppress_health_check": [HealthCheck.too_slow]}
-PROFILES: dict[str, settings] = {
-    CI: settings(max_examples=CI_EXAMPLES, derandomize=True, database=None, **_COMMON),
-    DEV: settings(max_examples=25, **_COMMON),
-    HUNT: settings(max_examples=100_000, **_COMMON),
+_SLOW = [HealthCheck.too_slow]
+PROFILES: dict[str, settings] = {  # all three: no deadline, failure blobs printed, too_slow suppressed
+    CI: settings(max_examples=CI_EXAMPLES, derandomize=True, database=None, deadline=None, print_blob=True,
+                 suppress_health_check=_SLOW),
+    DEV: settings(max_examples=25, deadline=None, print_blob=True, suppress_health_check=_SLOW),
+    HUNT: settings(max_examples=100_000, deadline=None, print_blob=True, suppress_health_check=_SLOW),
 }
 """The profiles' settings objects (not loaded into Hypothesis: the runner uses them directly)."""
 

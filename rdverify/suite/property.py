@@ -94,6 +94,8 @@ def vacuous(branch: str = "precondition not met", values: dict[str, Any] | None 
 
 @dataclass(frozen=True)
 class Property:
+    """One executable statement about the paper: its claim and label, a strategy and a check."""
+
     id: str
     claim: str
     label: str
@@ -112,6 +114,7 @@ class Property:
         object.__setattr__(self, "kind", Kind(self.kind))
 
     def to_dict(self) -> dict[str, Any]:
+        """The metadata as plain data (``rdverify list``, failure reports)."""
         return {
             "id": self.id,
             "claim": self.claim,
@@ -156,6 +159,7 @@ def all_properties() -> dict[str, Property]:
 
 
 def get_property(prop_id: str) -> Property:
+    """The registered property ``prop_id`` (InvalidInput for an unknown id)."""
     from rdverify.core.errors import InvalidInput
 
     props = all_properties()

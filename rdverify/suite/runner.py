@@ -16,6 +16,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import pytest
 from hypothesis import event, given, note, settings, target
@@ -50,6 +51,8 @@ class PropertyFailed(AssertionError):
 
 @dataclass
 class Failure:
+    """A property's (shrunk) counterexample: the case, every pipeline's outcome, how it was found."""
+
     prop: Property
     case: Case
     outcomes: list[Outcome]
@@ -80,6 +83,8 @@ def _reproduce_blob(exc: BaseException) -> str | None:
 
 @dataclass
 class Stats:
+    """What one property run counted: examples, preconditions met, violations, branches, timing."""
+
     prop_id: str
     examples: int = 0
     met: int = 0
@@ -87,12 +92,13 @@ class Stats:
     inconclusive: int = 0
     near_degenerate: int = 0
     best_margin: float = math.inf
-    branches: Counter = field(default_factory=Counter)
-    pipelines: Counter = field(default_factory=Counter)
+    branches: Counter[str] = field(default_factory=Counter)
+    pipelines: Counter[str] = field(default_factory=Counter)
     failure: Failure | None = None
     elapsed: float = 0.0
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (the per-property record of summaries and the pytest plugin)."""
         return {
             "property": self.prop_id,
             "examples": self.examples,
@@ -144,6 +150,7 @@ def evaluate(
 
 
 def describe(prop: Property, outcomes: list[Outcome]) -> str:
+    """The violation message: the property, then each violating pipeline's margin and values."""
     bad = [o for o in outcomes if o.verdict == Verdict.VIOLATION]
     lines = [f"{prop.id} ({prop.claim}, {prop.label}) violated: {prop.statement}"]
     for o in bad:
@@ -153,9 +160,9 @@ def describe(prop: Property, outcomes: list[Outcome]) -> str:
     return "\n".join(lines)
 
 
-def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict,
+def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict[str, Failure],
           should_stop: Callable[[], bool] | None = None,
-          on_example: Callable[[Stats], None] | None = None):
+          on_example: Callable[[Stats], None] | None = None) -> Callable[[Case], None]:
     def body(case: Case) -> None:
         if should_stop is not None and should_stop():
             raise StopRun()
@@ -205,7 +212,7 @@ def run_property(
     time_budget: float | None = None,
     all_pipelines: bool = False,
     hooks: list[FailureHook] | None = None,
-    settings_kwargs: dict | None = None,
+    settings_kwargs: dict[str, Any] | None = None,
     should_stop: Callable[[], bool] | None = None,
     on_example: Callable[[Stats], None] | None = None,
 ) -> Stats:
@@ -219,7 +226,7 @@ def run_property(
     example (progress display).
     """
     stats = Stats(prop.id)
-    holder: dict = {}
+    holder: dict[str, Failure] = {}
     base = current_settings()
     n = max_examples or prop.max_examples or base.max_examples
     kwargs = dict(settings_kwargs or {})
@@ -231,7 +238,8 @@ def run_property(
     return stats
 
 
-def _run_batches(prop: Property, stats: Stats, holder: dict, base: settings, n: int, kwargs: dict,
+def _run_batches(prop: Property, stats: Stats, holder: dict[str, Failure], base: settings, n: int,
+                 kwargs: dict[str, Any],
                  body: Callable[[Case], None], t0: float, time_budget: float | None,
                  hooks: list[FailureHook] | None, should_stop: Callable[[], bool] | None) -> None:
     """Batches of ``n`` examples until a failure, a stop request or the time budget."""
@@ -264,6 +272,8 @@ def _run_batches(prop: Property, stats: Stats, holder: dict, base: settings, n: 
 
 
 def vacuity_threshold(prop: Property, examples: int) -> int:
+    """Examples that must meet a conditional property's precondition (the vacuity guard): 20 under
+    ci, else 10% of ``examples``; 0 for an unconditional property."""
     if not prop.conditional:
         return 0
     if current() == CI:
@@ -294,16 +304,20 @@ def judge(prop: Property, stats: Stats) -> tuple[bool, str]:
     return True, "holds"
 
 
-def make_test(prop: Property) -> Callable:
+RecordProperty = Callable[[str, object], None]
+"""pytest's ``record_property`` fixture."""
+
+
+def make_test(prop: Property) -> Callable[[RecordProperty], None]:
     """A pytest test function for the property (what ``properties/prop_*.py`` expose)."""
 
-    def test(record_property) -> None:  # pytest fixture: stats reach the terminal summary
+    @pytest.mark.rdverify
+    def test(record_property: RecordProperty) -> None:  # pytest fixture: stats reach the terminal summary
         stats = run_property(prop)
         record_property("rdverify", {"kind": prop.kind.value, "claim": prop.claim, **stats.to_dict()})
         ok, message = judge(prop, stats)
         assert ok, message
 
-    test.pytestmark = [pytest.mark.rdverify]  # type: ignore[attr-defined]
     test.__name__ = f"test_{prop.id.replace('-', '_')}"
     test.__doc__ = f"{prop.claim} ({prop.label}): {prop.statement}"
     return test
