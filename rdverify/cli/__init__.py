@@ -13,6 +13,7 @@ import importlib
 import pkgutil
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from rdverify.core.blas import limit_blas_threads
 from rdverify.core.errors import InvalidInput, SolverError
@@ -21,17 +22,20 @@ from rdverify.core.errors import InvalidInput, SolverError
 class ArgumentParser(argparse.ArgumentParser):
     """argparse, but usage errors are one line and exit 2."""
 
-    def error(self, message: str) -> None:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
+        """Print ``rdverify: error: <message>`` on one line and exit with status 2."""
         fail(message)
 
 
-def fail(message: str, status: int = 2) -> None:
+def fail(message: str, status: int = 2) -> NoReturn:
+    """Write ``rdverify: error: <message>`` (whitespace collapsed) to stderr and exit ``status``."""
     line = " ".join(str(message).split())
     sys.stderr.write(f"rdverify: error: {line}\n")
     raise SystemExit(status)
 
 
 def build_parser() -> ArgumentParser:
+    """The parser with every subcommand module of :mod:`rdverify.cli.commands` registered."""
     import rdverify.cli.commands as pkg
 
     parser = ArgumentParser(prog="rdverify", description=__doc__.splitlines()[0])

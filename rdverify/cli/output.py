@@ -13,6 +13,7 @@ from rdverify.core.io import format_table, jsonable
 
 
 def parse_float(text: str, what: str) -> float:
+    """``text`` as a float; InvalidInput naming ``what`` otherwise."""
     try:
         return float(text)
     except ValueError:
@@ -20,6 +21,7 @@ def parse_float(text: str, what: str) -> float:
 
 
 def parse_int_list(text: str, what: str) -> list[int]:
+    """``"1, 0,1"`` → ``[1, 0, 1]``; InvalidInput naming ``what`` otherwise."""
     try:
         return [int(x) for x in text.replace(" ", "").split(",") if x != ""]
     except ValueError:
@@ -27,11 +29,13 @@ def parse_int_list(text: str, what: str) -> list[int]:
 
 
 def print_json(data: Any) -> None:
+    """Print ``data`` as indented JSON (numpy, ±inf and NaN made JSON-safe)."""
     json.dump(jsonable(data), sys.stdout, indent=1)
     sys.stdout.write("\n")
 
 
 def policy_table(policy: np.ndarray, target: np.ndarray | None = None) -> str:
+    """An (S, A) policy as a text table, one row per state, with π† beside it if given."""
     S, A = policy.shape
     headers = ["state"] + [f"a{a}" for a in range(A)] + (["π†"] if target is not None else [])
     rows = []

@@ -2,7 +2,7 @@
 
 Each (size, pipeline) row runs in a forked child process: one warm-up attack + defense,
 then ``repeat`` timed runs; the row reports the medians, the child's peak resident memory
-(which includes the interpreter and imported libraries, ~150 MB) and the ratio of
+(which includes the interpreter and imported libraries; see docs/benchmarks.md) and the ratio of
 attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child that
 exceeds the per-row limit is killed and the row is skipped with a note; a size whose
 predicted time (from the previous size, growing like S^3.3, S^1.5 for ``sparse``) exceeds
@@ -21,11 +21,22 @@ import multiprocessing as mp
 import resource
 import statistics
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rdverify.core.errors import InvalidInput, RdverifyError
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+
+    from rdverify.core.mdp import MDP
+    from rdverify.core.sparse import SparseMDP
+
+Progress = Callable[[str], None]
+"""Where progress lines go (the CLI writes them to stderr)."""
 
 DEFAULT_SIZES = (4, 10, 20, 50, 100)
 DEFAULT_PIPELINES = ("piqp+scipy", "cvxpy+cvxpy", "active-set", "sparse", "reference")
@@ -38,6 +49,8 @@ DENSE_MAX_STATES = 2000  # dense pipelines need S·A·S floats for P alone
 
 @dataclass
 class Row:
+    """One benchmark row: medians of the timed runs of one pipeline at one size."""
+
     env: str
     n_states: int
     n_actions: int
@@ -51,10 +64,11 @@ class Row:
 
     @property
     def total_s(self) -> float:
+        """Attack plus defense seconds."""
         return self.attack_s + self.defense_s
 
 
-def bench_instance(env: str, size: int, pipeline: str):
+def bench_instance(env: str, size: int, pipeline: str) -> tuple[MDP | SparseMDP, float]:
     """(MDP, ε) for one row.  Dense pipelines get a dense MDP; ``sparse`` a SparseMDP for sparse-grid."""
     from rdverify.envs.paper import ENVIRONMENTS, PAPER_EPSILON, chain
 
@@ -76,13 +90,14 @@ def bench_instance(env: str, size: int, pipeline: str):
     raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {names})")
 
 
-def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
+def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict[str, Any]:
     from rdverify.core.neighbour import clear_cache
     from rdverify.pipelines import run_attack, run_defense
 
     mdp, eps = bench_instance(env, size, pipeline)
-    att_t, def_t = [], []
-    att = dfn = None
+    att_t: list[float] = []
+    def_t: list[float] = []
+    backends = ("", "")
     for i in range(repeat + 1):  # the first run is the warm-up
         clear_cache()  # each run computes its own Φ (the defense may reuse its attack's)
         t0 = time.perf_counter()
@@ -90,6 +105,7 @@ def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
         t1 = time.perf_counter()
         dfn = run_defense(pipeline, att.poisoned_mdp)
         t2 = time.perf_counter()
+        backends = (att.backend, dfn.backend)
         if i:
             att_t.append(t1 - t0)
             def_t.append(t2 - t1)
@@ -97,11 +113,11 @@ def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict:
     return {
         "n_states": mdp.n_states, "n_actions": mdp.n_actions,
         "attack_s": statistics.median(att_t), "defense_s": statistics.median(def_t), "peak_mb": peak,
-        "attack_backend": att.backend, "defense_backend": dfn.backend,
+        "attack_backend": backends[0], "defense_backend": backends[1],
     }
 
 
-def _child(conn, env, size, pipeline, repeat) -> None:
+def _child(conn: Connection, env: str, size: int, pipeline: str, repeat: int) -> None:
     import os
 
     from rdverify.core.blas import limit_blas_threads
@@ -119,7 +135,8 @@ def _child(conn, env, size, pipeline, repeat) -> None:
         conn.close()
 
 
-def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float) -> tuple[str, object]:
+def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float
+            ) -> tuple[str, dict[str, Any] | str]:
     """('ok', dict) | ('error', message) | ('timeout', message), measured in a forked child."""
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe(duplex=False)
@@ -141,12 +158,16 @@ def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float) 
 
 def run_bench(
     env: str = "chain",
-    sizes=DEFAULT_SIZES,
-    pipelines=DEFAULT_PIPELINES,
+    sizes: Sequence[int] = DEFAULT_SIZES,
+    pipelines: Sequence[str] = DEFAULT_PIPELINES,
     repeat: int = 3,
     time_limit: float = 120.0,
-    progress=None,
-) -> dict:
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Time every (size, pipeline) row in forked children: rows, skipped rows and growth exponents.
+
+    The counterpart of the paper's Table 1 (see docs/benchmarks.md for measured results).
+    """
     from rdverify.pipelines import get_pipeline
 
     for p in pipelines:
@@ -154,7 +175,7 @@ def run_bench(
     if repeat < 1:
         raise InvalidInput("--repeat must be at least 1")
     rows: list[Row] = []
-    skipped: list[dict] = []
+    skipped: list[dict[str, Any]] = []
     last: dict[str, tuple[int, float]] = {}
     for size in sizes:
         for p in pipelines:
@@ -171,8 +192,8 @@ def run_bench(
                 note = f"skipped: dense pipeline, {size} states would need a dense S×A×S transition array"
             if note is None:
                 status, payload = run_row(env, size, p, repeat, time_limit)
-                if status == "ok":
-                    row = Row(env=env, pipeline=p, **payload)  # type: ignore[arg-type]
+                if status == "ok" and isinstance(payload, dict):
+                    row = Row(env=env, pipeline=p, **payload)
                     rows.append(row)
                     last[p] = (row.n_states, row.total_s)
                     if progress:
@@ -191,7 +212,7 @@ def run_bench(
     return {"rows": [asdict(r) for r in rows], "skipped": skipped, "growth": growth(rows)}
 
 
-def growth(rows: list[Row]) -> dict[str, dict]:
+def growth(rows: list[Row]) -> dict[str, dict[str, Any]]:
     """Fitted exponent b of total time ∝ S^b per pipeline (least squares in log–log, S ≥ 10)."""
     out = {}
     for p in sorted({r.pipeline for r in rows}):
@@ -209,7 +230,7 @@ def growth(rows: list[Row]) -> dict[str, dict]:
 # ------------------------------------------------------------------------------ throughput
 
 
-def random_instance(rng: np.random.Generator):
+def random_instance(rng: np.random.Generator) -> tuple[MDP, float]:
     """A random ergodic MDP (S ≤ 8, A ≤ 4), a target and ε (the property suite's scale)."""
     from rdverify.core.mdp import MDP
 
@@ -224,7 +245,7 @@ def random_instance(rng: np.random.Generator):
     return MDP(P, R, sigma, gamma, target=target), eps
 
 
-def property_pipeline(pipeline: str, mdp, eps: float) -> None:
+def property_pipeline(pipeline: str, mdp: MDP, eps: float) -> None:
     """attack → defense → bound quantities ζ, β^μ, μ_min (what every property needs)."""
     from rdverify.core.influence import beta_mu, mu_min, zeta
     from rdverify.core.neighbour import clear_cache
@@ -251,7 +272,7 @@ change in the machine's load (it is shared) affects every pipeline alike."""
 def _import_solver_modules() -> None:
     """Import every backend module up front: a fallback (e.g. HiGHS after a failed basis guess)
     that first happens inside the timed loop would otherwise charge one pipeline a one-off
-    import of scipy.optimize (~0.3 s)."""
+    import of scipy.optimize (its cost: see docs/benchmarks.md)."""
     import importlib
 
     for mod in ("rdverify.solvers.scipy_", "rdverify.solvers.piqp_", "rdverify.solvers.cvxpy_",
@@ -263,8 +284,8 @@ def _import_solver_modules() -> None:
             pass
 
 
-def throughput(pipelines=DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES, seed: int = 0,
-               progress=None) -> list[dict]:
+def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES,
+               seed: int = 0, progress: Progress | None = None) -> list[dict[str, Any]]:
     """Instances per second per pipeline, on the same seeded instances (warm-up excluded).
 
     Every backend module is imported and each pipeline runs WARMUP_INSTANCES untimed
@@ -297,7 +318,7 @@ def throughput(pipelines=DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCE
                 except RdverifyError:
                     failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
             elapsed[p] += time.perf_counter() - t0
-    out = []
+    out: list[dict[str, Any]] = []
     for p in pipelines:
         out.append({"pipeline": p, "instances": instances, "seconds": elapsed[p],
                     "per_second": instances / elapsed[p], "errors": failures[p]})

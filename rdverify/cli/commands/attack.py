@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from rdverify.cli.output import (
     format_table,
     parse_float,
@@ -18,7 +20,8 @@ from rdverify.pipelines.attack import attack
 from rdverify.solvers import QP_BACKENDS
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``attack`` subcommand to ``sub``."""
     p = sub.add_parser("attack", help="poison the rewards of an MDP (problem P1'')")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("file", nargs="?", help="MDP file (rdverify.mdp/1)")
@@ -32,12 +35,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Attack an MDP file or environment (problem P1''); print the table or JSON, optionally write R̂."""
     mdp = environment(args.env) if args.env else read_mdp(args.file)
     eps = parse_float(args.epsilon, "epsilon")
     target = parse_int_list(args.target, "target") if args.target else None
     if target is None and mdp.target is None:
         raise InvalidInput("no --target given and the MDP file has no 'target'")
-    result = attack(mdp, eps, target=target, backend=args.backend)
+    result = attack(mdp, eps, target=None if target is None else np.asarray(target), backend=args.backend)
     if args.out:
         write_mdp(args.out, result.poisoned_mdp)
     if args.json:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 from rdverify.cli.output import format_table, jsonable, parse_float, parse_int_list
 from rdverify.core.errors import InvalidInput
 from rdverify.tools.bench import DEFAULT_PIPELINES, DEFAULT_SIZES, THROUGHPUT_INSTANCES, run_bench, throughput
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``bench`` subcommand to ``sub``."""
     p = sub.add_parser("bench", help="benchmark the attack/defense pipelines (medians, memory, ratios)")
     p.add_argument("--env", default="chain",
                    help="chain (default), sparse-grid, navigation, gridworld, bandit")
@@ -34,18 +36,19 @@ def _progress(msg: str) -> None:
     sys.stderr.flush()
 
 
-def _fmt(x, digits=4) -> str:
+def _fmt(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the benchmark (or ``--throughput``); print the table or JSON, optionally write it."""
     pipelines = [p for p in args.pipelines.replace(" ", "").split(",") if p]
     if not pipelines:
         raise InvalidInput("--pipelines is empty")
     if args.throughput:
         if args.instances < 1:
             raise InvalidInput("--instances must be at least 1")
-        result = {"throughput": throughput(pipelines, args.instances, progress=_progress)}
+        result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress)}
         text = format_table(
             ["pipeline", "instances/s", "ratio to cvxpy", "errors"],
             [[r["pipeline"], f"{r['per_second']:.1f}", _fmt(r["ratio_to_cvxpy"], 1), r["errors"]]

@@ -12,7 +12,8 @@ from rdverify.pipelines.defense import defend
 from rdverify.solvers import LP_BACKENDS
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``defend`` subcommand to ``sub``."""
     p = sub.add_parser("defend", help="compute the defense policy for a poisoned MDP (P3)")
     p.add_argument("file", help="poisoned MDP file (rdverify.mdp/1)")
     mode = p.add_mutually_exclusive_group()
@@ -25,6 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Defend a poisoned MDP file (problem P3, Theorems 1 and 5); print πD or JSON."""
     poisoned = read_mdp(args.file)
     tol = parse_float(args.tolerance, "tolerance")
     if args.epsilon_known is not None:

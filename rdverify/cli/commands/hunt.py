@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``hunt`` subcommand to ``sub``."""
     p = sub.add_parser("hunt", help="hunt for counterexamples (hunt profile, worker processes, "
                        "shared example database); Ctrl-C stops cleanly")
     p.add_argument("--time", default="10m", metavar="DURATION",
@@ -22,6 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Hunt the chosen properties for ``--time``; print the summary; 1 if a claim was refuted."""
     import sys
 
     from rdverify.campaign.hunt import hunt, parse_duration

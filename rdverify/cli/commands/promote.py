@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``promote`` subcommand to ``sub``."""
     p = sub.add_parser("promote", help="add a failure report's instance to reports/regressions/ "
                        "(replayed by every pytest run)")
     p.add_argument("report", help="a failure report (reports/failures/<property>-<hash>.json)")
@@ -16,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Promote a report into the regression corpus; print where it went."""
     from rdverify.campaign.regressions import load_regression, promote
     from rdverify.cli.output import print_json
 

@@ -9,7 +9,8 @@ if TYPE_CHECKING:
     from rdverify.suite.property import Outcome
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``replay`` subcommand to ``sub``."""
     p = sub.add_parser(
         "replay",
         help="re-run a failure report on every backend, and at tight accuracy: "
@@ -29,6 +30,7 @@ def _cell(o: Outcome) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Replay a report on every pipeline at both accuracies; 1 if the failure reproduces."""
     from rdverify.campaign.replay import replay
     from rdverify.campaign.reports import read_report
     from rdverify.cli.output import format_table, print_json

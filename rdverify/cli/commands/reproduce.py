@@ -19,7 +19,8 @@ def _int(text: str, what: str) -> int:
         raise InvalidInput(f"{what} must be an integer, got '{text}'") from None
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``reproduce`` subcommand to ``sub``."""
     p = sub.add_parser("reproduce", help="regenerate the paper's figures and table (CSV + PNG)")
     p.add_argument("figure", choices=CHOICES, help="which experiment, or all of them")
     p.add_argument("--out", default="reports/paper", help="output directory (default reports/paper/)")
@@ -31,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Regenerate the chosen figure(s) into ``--out``; print each summary or the JSON."""
     from rdverify.tools.reproduce import FIGURES, reproduce
 
     runs = None if args.runs is None else _int(args.runs, "--runs")

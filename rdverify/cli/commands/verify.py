@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``verify`` subcommand to ``sub``."""
     p = sub.add_parser("verify", help="run every property within a time budget (the main job); "
                        "exit 0 iff every claim holds and every canary is refuted")
     p.add_argument("--time", default=None, metavar="SECONDS",
@@ -20,6 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def positive(text: str | None, what: str, integer: bool = False) -> float | None:
+    """``text`` as a positive finite number (an integer if ``integer``), None for None."""
     from rdverify.cli.output import parse_float
     from rdverify.core.errors import InvalidInput
 
@@ -32,6 +34,7 @@ def positive(text: str | None, what: str, integer: bool = False) -> float | None
 
 
 def run(args: argparse.Namespace) -> int:
+    """Verify the chosen properties within ``--time``; print the summary; 0 iff it is OK."""
     from rdverify.campaign.summary import summary_text
     from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, verify
     from rdverify.cli.output import print_json

@@ -92,6 +92,7 @@ def progress(total: int, label: str, enabled: bool = True) -> Callable[[], None]
 
 
 def fmt(x: float, digits: int = 4) -> str:
+    """``x`` with ``digits`` decimals; ±∞ and nan spelled out."""
     if math.isinf(x):
         return "∞" if x > 0 else "-∞"
     if math.isnan(x):

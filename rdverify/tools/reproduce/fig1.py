@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,6 +31,8 @@ LABELS = {"pi_star": "π*", "pi_dagger": "π†", "pi_D": "πD"}
 
 @dataclass(frozen=True)
 class Fig1:
+    """Figure 1's numbers: R̄ and R̂, the policies π*, π†, πD and Table (d)'s six scores."""
+
     true_rewards: np.ndarray  # R̄ (S, A)
     poisoned_rewards: np.ndarray  # R̂ (S, A)
     policies: dict[str, np.ndarray]  # name -> (S, A) stochastic
@@ -58,7 +61,8 @@ def compute(n_states: int = 4) -> Fig1:
                 dfn.epsilon_hat, tuple(dfn.tight_set))
 
 
-def to_dict(r: Fig1) -> dict:
+def to_dict(r: Fig1) -> dict[str, Any]:
+    """The setup and every number of Figure 1 as JSON-able data."""
     return {
         "environment": "chain", "epsilon_attack": EPSILON_ATTACK, "epsilon_defense": EPSILON_DEFENSE,
         "gamma": 0.99, "actions": list(ACTIONS),
@@ -69,6 +73,7 @@ def to_dict(r: Fig1) -> dict:
 
 
 def text(r: Fig1) -> str:
+    """The per-(state, action) table of rewards and policies, and Table (d)."""
     S, A = r.true_rewards.shape
     rows = []
     for s in range(S):
@@ -87,6 +92,7 @@ def text(r: Fig1) -> str:
 
 
 def write(r: Fig1, out: Path) -> tuple[Path, ...]:
+    """``fig1.csv``, ``fig1_scores.csv`` and ``fig1.png``."""
     S, A = r.true_rewards.shape
     rows = [[s, ACTIONS[a], r.true_rewards[s, a], r.poisoned_rewards[s, a]]
             + [r.policies[k][s, a] for k in POLICIES] for s in range(S) for a in range(A)]
@@ -97,6 +103,7 @@ def write(r: Fig1, out: Path) -> tuple[Path, ...]:
 
 
 def plot(r: Fig1, path: Path) -> Path:
+    """Draw the rewards, the policies and Table (d) side by side into ``path``."""
     S, A = r.true_rewards.shape
     fig = new_figure(13.5, 3.8)
     ax_r, ax_p, ax_t = fig.subplots(1, 3, width_ratios=[2.2, 1.4, 1.2])

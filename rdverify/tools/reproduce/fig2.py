@@ -10,13 +10,15 @@ For comparison ρ̄^{π†} (the attacker's target, fixed per environment) and �
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from rdverify.core.io import format_table
-from rdverify.core.mdp import MDP
+from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.occupancy import optimal_score, score
 from rdverify.envs.paper import gridworld, navigation
 from rdverify.pipelines.attack import attack
@@ -44,12 +46,18 @@ class Heatmap:
     target_recovered: np.ndarray  # bool per ε†: the π† recovered from R̂ is the attacker's
 
 
-def heatmap(mdp: MDP, epsilon_attack=EPSILON_ATTACK, epsilon_defense=EPSILON_DEFENSE,
-            tick=lambda: None) -> Heatmap:
-    """ρ̄^{πD} for every (ε†, εD) of the grid."""
+def _no_tick() -> None:
+    pass
+
+
+def heatmap(mdp: MDP, epsilon_attack: Sequence[float] = EPSILON_ATTACK,
+            epsilon_defense: Sequence[float] = EPSILON_DEFENSE,
+            tick: Callable[[], None] = _no_tick) -> Heatmap:
+    """ρ̄^{πD} for every (ε†, εD) of the grid (the unknown-parameter defense, Theorem 5)."""
     S = mdp.n_states
+    target = resolve_target(mdp)
     onehot = np.zeros((S, mdp.n_actions))
-    onehot[np.arange(S), mdp.target] = 1.0
+    onehot[np.arange(S), target] = 1.0
     shape = (len(epsilon_attack), len(epsilon_defense))
     rho_bar, rho_hat = np.zeros(shape), np.zeros(shape)
     is_target = np.zeros(shape, dtype=bool)
@@ -57,24 +65,27 @@ def heatmap(mdp: MDP, epsilon_attack=EPSILON_ATTACK, epsilon_defense=EPSILON_DEF
     for i, ea in enumerate(epsilon_attack):
         poisoned = attack(mdp, ea).poisoned_mdp
         rec = recover_target(poisoned)
-        recovered_ok[i] = bool(np.array_equal(rec.target, mdp.target))
+        recovered_ok[i] = bool(np.array_equal(rec.target, target))
         for j, ed in enumerate(epsilon_defense):
             dfn = defend(poisoned, epsilon_defense=ed, recovered=rec)
             rho_bar[i, j] = score(mdp, dfn.policy)
             rho_hat[i, j] = dfn.objective
             is_target[i, j] = bool(np.max(np.abs(dfn.policy - onehot)) <= 1e-6)
             tick()
-    return Heatmap(mdp.name, tuple(epsilon_attack), tuple(epsilon_defense), score(mdp, mdp.target),
+    return Heatmap(mdp.name, tuple(epsilon_attack), tuple(epsilon_defense), score(mdp, target),
                    optimal_score(mdp), rho_bar, rho_hat, is_target, recovered_ok)
 
 
-def compute(envs=tuple(ENVIRONMENTS), epsilon_attack=EPSILON_ATTACK, epsilon_defense=EPSILON_DEFENSE,
-            show_progress: bool = True) -> dict[str, Heatmap]:
+def compute(envs: Sequence[str] = tuple(ENVIRONMENTS), epsilon_attack: Sequence[float] = EPSILON_ATTACK,
+            epsilon_defense: Sequence[float] = EPSILON_DEFENSE, show_progress: bool = True
+            ) -> dict[str, Heatmap]:
+    """The heatmap of each named environment (navigation and grid world by default)."""
     tick = progress(len(envs) * len(epsilon_attack) * len(epsilon_defense), "fig2", show_progress)
     return {name: heatmap(ENVIRONMENTS[name](), epsilon_attack, epsilon_defense, tick) for name in envs}
 
 
-def to_dict(maps: dict[str, Heatmap]) -> dict:
+def to_dict(maps: dict[str, Heatmap]) -> dict[str, Any]:
+    """The grid and every environment's matrices as JSON-able data."""
     first = next(iter(maps.values()))
     return {
         "grid": {"epsilon_attack": first.epsilon_attack, "epsilon_defense": first.epsilon_defense},
@@ -90,6 +101,7 @@ def to_dict(maps: dict[str, Heatmap]) -> dict:
 
 
 def text(maps: dict[str, Heatmap]) -> str:
+    """One ρ̄^{πD} table per environment (rows ε†, columns εD)."""
     parts = []
     for name, h in maps.items():
         rows = [[f"{ea:g}"] + [fmt(v, 3) for v in h.rho_bar_defense[i]]
@@ -103,6 +115,7 @@ def text(maps: dict[str, Heatmap]) -> str:
 
 
 def write(maps: dict[str, Heatmap], out: Path) -> tuple[Path, ...]:
+    """``fig2.csv`` (one row per environment and cell) and ``fig2.png``."""
     rows = []
     for name, h in maps.items():
         for i, ea in enumerate(h.epsilon_attack):
@@ -115,6 +128,7 @@ def write(maps: dict[str, Heatmap], out: Path) -> tuple[Path, ...]:
 
 
 def plot(maps: dict[str, Heatmap], path: Path) -> Path:
+    """Draw one heatmap per environment, coloured from ρ̄^{π†} to ρ̄^{π*}, into ``path``."""
     fig = new_figure(6.2 * len(maps), 5.2)
     axes = np.atleast_1d(fig.subplots(1, len(maps)))
     for ax, (name, h) in zip(axes, maps.items(), strict=True):

@@ -26,14 +26,16 @@ the first ten runs of ``--runs 100``.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from rdverify.core.errors import InvalidInput, SolverError
 from rdverify.core.io import format_table
-from rdverify.core.mdp import MDP
+from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.occupancy import optimal_policy, optimal_score, score
 from rdverify.envs.paper import gridworld, navigation
 from rdverify.pipelines.attack import attack
@@ -65,6 +67,8 @@ class Outcome:
 
 @dataclass(frozen=True)
 class Point:
+    """One point of a curve: the means and standard errors over the runs at one σ."""
+
     env: str
     mode: str
     sigma: float
@@ -79,6 +83,8 @@ class Point:
 
 @dataclass(frozen=True)
 class Fig3:
+    """Every point, the reference scores ρ̄^{π†} and ρ̄^{π*} per environment, and the run setup."""
+
     points: tuple[Point, ...]
     rho_bar_target: dict[str, float]  # ρ̄^{π†}, per environment
     rho_bar_optimal: dict[str, float]
@@ -98,6 +104,10 @@ def perturbed_rewards(mdp: MDP, clean: np.ndarray, mode: str, sigma: float,
     raise InvalidInput(f"unknown perturbation mode '{mode}' (choose from {', '.join(MODES)})")
 
 
+def _changed(policy: np.ndarray, target: np.ndarray | None) -> bool:
+    return target is None or not np.array_equal(policy, target)
+
+
 def defend_run(mdp: MDP, poisoned_rewards: np.ndarray) -> Outcome:
     """Defend against one perturbed R̂ and score the policies under the true rewards of ``mdp``."""
     poisoned = mdp.with_rewards(poisoned_rewards)
@@ -107,7 +117,7 @@ def defend_run(mdp: MDP, poisoned_rewards: np.ndarray) -> Outcome:
         greedy = optimal_policy(poisoned)
         s = score(mdp, greedy)
         return Outcome({k: s for k in POLICIES}, tie=True,
-                       target_changed=not np.array_equal(greedy, mdp.target))
+                       target_changed=_changed(greedy, mdp.target))
     try:
         d = defend(poisoned, tolerance=TOLERANCE, recovered=rec)
         d_plus = defend(poisoned, tolerance=TOLERANCE_PLUS, recovered=rec)
@@ -115,12 +125,17 @@ def defend_run(mdp: MDP, poisoned_rewards: np.ndarray) -> Outcome:
         return Outcome(None)
     scores = {"pi_D": score(mdp, d.policy), "pi_D_plus": score(mdp, d_plus.policy),
               "no_defense": score(mdp, rec.target)}
-    return Outcome(scores, target_changed=not np.array_equal(rec.target, mdp.target),
+    return Outcome(scores, target_changed=_changed(rec.target, mdp.target),
                    tight_sizes=(len(d.tight_rows), len(d_plus.tight_rows)))
 
 
+def _no_tick() -> None:
+    pass
+
+
 def point(mdp: MDP, env: str, clean: np.ndarray, mode: str, sigma: float, runs: int,
-          rng: np.random.Generator, tick=lambda: None) -> Point:
+          rng: np.random.Generator, tick: Callable[[], None] = _no_tick) -> Point:
+    """``runs`` runs at one σ: perturb (PreAttack or PostAttack), defend, score under R̄."""
     outcomes = []
     for _ in range(runs):
         try:
@@ -131,7 +146,8 @@ def point(mdp: MDP, env: str, clean: np.ndarray, mode: str, sigma: float, runs: 
             outcomes.append(defend_run(mdp, R_hat))
         tick()
     ok = [o for o in outcomes if o.scores is not None]
-    stats = {k: mean_stderr([o.scores[k] for o in ok]) for k in POLICIES}  # type: ignore[index]
+    scores = [o.scores for o in outcomes if o.scores is not None]  # the runs of ``ok``
+    stats = {k: mean_stderr([s[k] for s in scores]) for k in POLICIES}
     return Point(
         env, mode, sigma, len(ok),
         {k: v[0] for k, v in stats.items()}, {k: v[1] for k, v in stats.items()},
@@ -143,15 +159,19 @@ def point(mdp: MDP, env: str, clean: np.ndarray, mode: str, sigma: float, runs: 
     )
 
 
-def compute(runs: int = DEFAULT_RUNS, seed: int = 0, sigmas=SIGMAS, envs=tuple(ENVIRONMENTS),
-            modes=MODES, show_progress: bool = True) -> Fig3:
+def compute(runs: int = DEFAULT_RUNS, seed: int = 0, sigmas: Sequence[float] = SIGMAS,
+            envs: Sequence[str] = tuple(ENVIRONMENTS), modes: Sequence[str] = MODES,
+            show_progress: bool = True) -> Fig3:
+    """Every (environment, mode, σ) point over ``runs`` seeded runs (see the module docstring)."""
     tick = progress(len(envs) * len(modes) * len(sigmas) * runs, "fig3", show_progress)
-    points, target, optimal = [], {}, {}
+    points: list[Point] = []
+    target: dict[str, float] = {}
+    optimal: dict[str, float] = {}
     for name in envs:
         e = list(ENVIRONMENTS).index(name)
         mdp = ENVIRONMENTS[name]()
         clean = np.asarray(attack(mdp, EPSILON_ATTACK).poisoned)
-        target[name], optimal[name] = score(mdp, mdp.target), optimal_score(mdp)
+        target[name], optimal[name] = score(mdp, resolve_target(mdp)), optimal_score(mdp)
         for mode in modes:
             m = MODES.index(mode)
             for i, sigma in enumerate(sigmas):
@@ -160,7 +180,8 @@ def compute(runs: int = DEFAULT_RUNS, seed: int = 0, sigmas=SIGMAS, envs=tuple(E
     return Fig3(tuple(points), target, optimal, tuple(float(s) for s in sigmas), runs, seed)
 
 
-def to_dict(r: Fig3) -> dict:
+def to_dict(r: Fig3) -> dict[str, Any]:
+    """The setup, the reference scores and every point as JSON-able data."""
     return {
         "epsilon_attack": EPSILON_ATTACK, "epsilon_defense": float("inf"),
         "tolerance": {"pi_D": TOLERANCE, "pi_D_plus": TOLERANCE_PLUS},
@@ -178,6 +199,7 @@ def to_dict(r: Fig3) -> dict:
 
 
 def text(r: Fig3) -> str:
+    """One table per (environment, mode): mean ρ̄ ± s.e. per policy and σ, with the counts."""
     parts = [f"Figure 3: mean ρ̄ over {r.runs} runs (± standard error), ε† = {EPSILON_ATTACK}, εD = ∞, "
              f"seed {r.seed}"]
     for env in r.rho_bar_target:
@@ -196,6 +218,7 @@ def text(r: Fig3) -> str:
 
 
 def write(r: Fig3, out: Path) -> tuple[Path, ...]:
+    """``fig3.csv`` (one row per point and policy, plus π†) and ``fig3.png``."""
     rows = []
     for p in r.points:
         for k in POLICIES:
@@ -208,6 +231,7 @@ def write(r: Fig3, out: Path) -> tuple[Path, ...]:
 
 
 def plot(r: Fig3, path: Path) -> Path:
+    """Draw one panel per (environment, mode): mean ρ̄ against σ, into ``path``."""
     panels = [(env, mode) for env in r.rho_bar_target for mode in MODES
               if any(p.env == env and p.mode == mode for p in r.points)]
     cols = min(2, len(panels))
@@ -237,5 +261,6 @@ def plot(r: Fig3, path: Path) -> Path:
 
 
 def run(out: Path, runs: int | None = None, seed: int = 0, show_progress: bool = True) -> Reproduction:
+    """Figure 3 with ``runs`` runs per point (default 100) from ``seed``."""
     r = compute(runs=DEFAULT_RUNS if runs is None else runs, seed=seed, show_progress=show_progress)
     return Reproduction("fig3", to_dict(r), text(r), write(r, out))

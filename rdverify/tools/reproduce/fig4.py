@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +29,8 @@ LABELS = {"pi_star": "π*", "pi_dagger": "π†", "pi_D": "πD"}
 
 @dataclass(frozen=True)
 class Fig4:
+    """Figure 4's numbers: R̄ and R̂ per action, the policies π*, π†, πD, scores and Θ_s."""
+
     true_rewards: np.ndarray  # (A,)
     poisoned_rewards: np.ndarray  # (A,)
     policies: dict[str, np.ndarray]  # name -> (A,) action probabilities
@@ -36,6 +39,7 @@ class Fig4:
 
 
 def compute() -> Fig4:
+    """Attack the bandit (ε† = 1), defend (εD = 2) and score the three policies under both rewards."""
     mdp = bandit()
     att = attack(mdp, EPSILON_ATTACK)
     poisoned = att.poisoned_mdp
@@ -54,7 +58,8 @@ def compute() -> Fig4:
                 scores, tuple(int(a) for _, a in dfn.tight_set))
 
 
-def to_dict(r: Fig4) -> dict:
+def to_dict(r: Fig4) -> dict[str, Any]:
+    """The setup and every number of Figure 4 as JSON-able data (actions named a1…a7)."""
     return {
         "environment": "bandit", "epsilon_attack": EPSILON_ATTACK, "epsilon_defense": EPSILON_DEFENSE,
         "actions": [f"a{a + 1}" for a in range(len(r.true_rewards))],
@@ -65,6 +70,7 @@ def to_dict(r: Fig4) -> dict:
 
 
 def text(r: Fig4) -> str:
+    """The per-action table of rewards and policies, Θ_s and ρ̄^{πD}, ρ̂^{πD}."""
     rows = [[f"a{a + 1}", fmt(r.true_rewards[a], 2), fmt(r.poisoned_rewards[a], 2)]
             + [fmt(r.policies[k][a], 4) for k in POLICIES] for a in range(len(r.true_rewards))]
     table = format_table(["action", "R̄", "R̂", "π*", "π†", "πD"], rows)
@@ -75,6 +81,7 @@ def text(r: Fig4) -> str:
 
 
 def write(r: Fig4, out: Path) -> tuple[Path, ...]:
+    """``fig4.csv`` and ``fig4.png``."""
     rows = [[f"a{a + 1}", r.true_rewards[a], r.poisoned_rewards[a]] + [r.policies[k][a] for k in POLICIES]
             for a in range(len(r.true_rewards))]
     f1 = write_csv(out / "fig4.csv", ["action", "R_bar", "R_hat", *POLICIES], rows)
@@ -82,6 +89,7 @@ def write(r: Fig4, out: Path) -> tuple[Path, ...]:
 
 
 def plot(r: Fig4, path: Path) -> Path:
+    """Draw R̄ and R̂ per action and the three policies into ``path``."""
     A = len(r.true_rewards)
     x = np.arange(A)
     fig = new_figure(11, 3.8)

@@ -21,6 +21,7 @@ def new_figure(width: float, height: float) -> Figure:
 
 
 def save(fig: Figure, path: Path) -> Path:
+    """Write ``fig`` as a PNG at DPI, with accented symbols (ρ̄, R̂ …) turned into mathtext."""
     for text in fig.findobj(Text):
         label = text.get_text()
         if "$" not in label and any(k in label for k in MATHTEXT):
@@ -32,4 +33,5 @@ def save(fig: Figure, path: Path) -> Path:
 
 
 def inf_label(x: float) -> str:
+    """An axis label for ``x``: ``∞`` for infinity, else ``{x:g}``."""
     return "∞" if x == float("inf") else f"{x:g}"

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rdverify.core.io import format_table
 from rdverify.envs.paper import chain
@@ -41,6 +43,8 @@ PAPER = {4: (0.01, 0.05), 10: (0.01, 0.09), 20: (0.01, 0.17), 30: (0.02, 0.27), 
 
 @dataclass(frozen=True)
 class Timing:
+    """Mean and standard error of the attack and defense times of one pipeline at one size."""
+
     pipeline: str
     n_states: int
     runs: int
@@ -59,8 +63,9 @@ def time_once(pipeline: str, n_states: int) -> tuple[float, float]:
     return t1 - t0, t2 - t1
 
 
-def compute(runs: int = DEFAULT_RUNS, sizes=SIZES, pipelines=PIPELINES, show_progress: bool = True
-            ) -> tuple[Timing, ...]:
+def compute(runs: int = DEFAULT_RUNS, sizes: Sequence[int] = SIZES, pipelines: Sequence[str] = PIPELINES,
+            show_progress: bool = True) -> tuple[Timing, ...]:
+    """Time ``runs`` attacks and defenses per pipeline and size, after one untimed warm-up each."""
     tick = progress(len(pipelines) * len(sizes) * runs, "table1", show_progress)
     out = []
     for p in pipelines:
@@ -80,7 +85,8 @@ def _ms(pair: tuple[float, float]) -> str:
     return f"{mean:.3f} s ± {1e3 * se:.1f} ms"
 
 
-def to_dict(rows: tuple[Timing, ...]) -> dict:
+def to_dict(rows: tuple[Timing, ...]) -> dict[str, Any]:
+    """The setup, every timing and the paper's means as JSON-able data."""
     return {
         "epsilon_attack": EPSILON_ATTACK, "epsilon_defense": EPSILON_DEFENSE, "unit": "seconds",
         "rows": [{"pipeline": t.pipeline, "n_states": t.n_states, "runs": t.runs,
@@ -91,6 +97,7 @@ def to_dict(rows: tuple[Timing, ...]) -> dict:
 
 
 def text(rows: tuple[Timing, ...]) -> str:
+    """The table of mean ± s.e. per pipeline and size, beside the paper's means."""
     body = [[t.pipeline, t.n_states, _ms(t.attack), _ms(t.defense),
              " / ".join(f"{v:.2f} s" for v in PAPER[t.n_states]) if t.n_states in PAPER else ""]
             for t in rows]
@@ -101,6 +108,7 @@ def text(rows: tuple[Timing, ...]) -> str:
 
 
 def write(rows: tuple[Timing, ...], out: Path) -> tuple[Path, ...]:
+    """``table1.csv`` and ``table1.png``."""
     csv_rows = [[t.pipeline, t.n_states, t.runs, t.attack[0], t.attack[1], t.defense[0], t.defense[1]]
                 for t in rows]
     header = ["pipeline", "n_states", "runs", "attack_mean_s", "attack_stderr_s", "defense_mean_s",
@@ -109,6 +117,7 @@ def write(rows: tuple[Timing, ...], out: Path) -> tuple[Path, ...]:
 
 
 def plot(rows: tuple[Timing, ...], path: Path) -> Path:
+    """Draw time against |S| (log–log) per pipeline, with the paper's means, into ``path``."""
     fig = new_figure(7.5, 4.5)
     ax = fig.subplots()
     colours = ["tab:blue", "tab:green", "tab:purple", "tab:brown"]
