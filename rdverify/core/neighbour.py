@@ -137,5 +137,5 @@ def alignment(nb: Neighbours, psi: np.ndarray) -> np.ndarray:
 
 
 def score_gaps(nb: Neighbours, rewards: np.ndarray) -> np.ndarray:
-    """ρ^{π†} − ρ^{π†{s;a}} under the given rewards, one per neighbour."""
+    """ρ^{π†} − ρ^{π†{s;a}} under the given rewards, one per neighbour (P1'' asks for ≥ ε†)."""
     return -(nb.phi @ np.asarray(rewards, dtype=float).ravel())
