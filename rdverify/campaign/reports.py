@@ -12,7 +12,7 @@ the true rewards R̄ and the target π†, plus ε†, εD, the tight-set tolera
 claim-specific extras); the solver accuracy and the verification tolerances
 derived from it; each pipeline's outcome (verdict, margin, every value the check
 recorded — both sides of the inequality); the computed quantities of the
-DESIGN.md arrows on each pipeline (R̂ and λ, πD, ψ_max, ε̂, Θ, the scores,
+docs/design.md arrows on each pipeline (R̂ and λ, πD, ψ_max, ε̂, Θ, the scores,
 solver statuses and residuals); library versions; the Hypothesis seed and
 reproduce blob; and the command that replays it.
 

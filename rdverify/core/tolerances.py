@@ -1,4 +1,4 @@
-"""The one place where numerical tolerances live (DESIGN.md, "Numerical policy").
+"""The one place where numerical tolerances live (docs/design.md, "Numerical policy").
 
 Two different kinds, never mixed up:
 

@@ -1,4 +1,4 @@
-"""The paper's environments, exactly as in ENVIRONMENTS.md (Figure 1, Section 6, Appendix A/B)."""
+"""The paper's environments, exactly as in docs/environments.md (Figure 1, Section 6, Appendix A/B)."""
 
 from __future__ import annotations
 

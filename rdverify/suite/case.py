@@ -1,4 +1,4 @@
-"""The Case: one generated instance (DESIGN.md, first arrow).
+"""The Case: one generated instance (docs/design.md, first arrow).
 
 A Case is the true MDP M̄ (rewards R̄, target π†) with the attack parameter ε†,
 the defense parameter εD (may be ∞), the defense's tight-set tolerance, and

@@ -1,6 +1,6 @@
 """The per-example context a property checks against: one pipeline, one accuracy, cached solves.
 
-``ctx.attack()`` and ``ctx.defense()`` run the DESIGN.md arrows
+``ctx.attack()`` and ``ctx.defense()`` run the docs/design.md arrows
 Case → Attack → Defense through the context's pipeline (or another one, for
 differential checks) and memoise them, so a property that needs R̂ twice
 solves the QP once.

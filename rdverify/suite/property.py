@@ -3,7 +3,7 @@
 A property is one executable statement about the paper: a claim (must hold), a
 differential check (two backend pairs agree), a canary (a known-false statement
 the search must refute) or a conjecture (truth unknown; hunted, never fails CI).
-Each names its claim and LaTeX label as in CLAIMS.md.
+Each names its claim and LaTeX label as in docs/paper-claims.md.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from hypothesis import event, given, note, settings, target
 from rdverify.core.blas import blas_threads
 from rdverify.core.errors import SolverError
 from rdverify.core.tolerances import DEFAULT, Accuracy
-from rdverify.pipelines import CHECKED
+from rdverify.pipelines import checked_pipelines
 from rdverify.suite.case import Case
 from rdverify.suite.compat import generated_seed, set_database_key
 from rdverify.suite.context import Context
@@ -122,7 +122,7 @@ def pipelines_for(prop: Property, case: Case, all_pipelines: bool = False) -> li
     """Every checked pipeline on every example, except under ci: non-primary ones on a subset."""
     if prop.pipelines == "one":
         return [PRIMARY]
-    names = [PRIMARY] + [p for p in CHECKED if p != PRIMARY]
+    names = [PRIMARY] + [p for p in checked_pipelines() if p != PRIMARY]
     if all_pipelines or current() != CI:
         return names
     bucket = int(hashlib.sha256(case.digest().encode()).hexdigest()[:8], 16) % SECONDARY_EVERY
