@@ -186,7 +186,7 @@ def test_readme_is_short():
 def test_readme_keeps_the_two_setup_commands():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     assert "pip install -e . && rdverify verify" in text
-    assert 'pip install -e ".[test]" && lint-imports && mypy rdverify && pytest' in text
+    assert 'pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify && pytest' in text
 
 
 _FENCE = re.compile(r"^\s*(`{3,}|~{3,})")
@@ -286,5 +286,5 @@ def test_no_tracked_file_refers_to_the_folder_beside_the_repository():
 def test_ci_runs_exactly_the_readme_test_command():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
-    command = 'pip install -e ".[test]" && lint-imports && mypy rdverify && pytest'
+    command = 'pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify && pytest'
     assert command in readme and command in ci.splitlines()

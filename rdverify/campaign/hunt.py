@@ -28,9 +28,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
-from rdverify.campaign.pool import PoolState, Task, default_workers, ensure_dir, run_pool
+from rdverify.campaign.pool import PoolState, Task, default_workers, run_pool
 from rdverify.campaign.summary import build_summary, write_summary
 from rdverify.core.errors import InvalidInput
+from rdverify.core.io import ensure_dir
 from rdverify.suite import profiles
 from rdverify.suite.property import Property
 

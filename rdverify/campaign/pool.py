@@ -25,7 +25,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from rdverify.campaign.summary import merge_stats
 from rdverify.core.blas import limit_blas_threads
-from rdverify.core.errors import InvalidInput
 from rdverify.suite import profiles
 from rdverify.suite.compat import reseed_forked_worker
 from rdverify.suite.property import Property
@@ -55,18 +54,6 @@ Mode = Literal["verify", "hunt"]
 # ---------------------------------------------------------------- setting a run up
 
 
-def ensure_dir(path: str | os.PathLike[str], what: str) -> Path:
-    """Create a directory the run writes into; InvalidInput (not a traceback) when impossible."""
-    p = Path(path)
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInput(f"{what} {p}: cannot create ({exc.strerror or exc})") from None
-    if not os.access(p, os.W_OK):
-        raise InvalidInput(f"{what} {p}: not writable")
-    return p
-
-
 def default_workers() -> int:
     """Worker processes by default: the CPUs this process may run on."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
@@ -90,48 +77,46 @@ class Task:
 
 
 @dataclass(frozen=True)
-class Progress:
-    """A worker's merged statistics so far (``Stats.to_dict()``-like, see :func:`merge_stats`)."""
+class _FromTask:
+    """What every message carries: the task's index and property."""
 
     index: int
     prop_id: str
+
+
+@dataclass(frozen=True)
+class Progress(_FromTask):
+    """A worker's merged statistics so far (``Stats.to_dict()``-like, see :func:`merge_stats`)."""
+
     stats: dict[str, Any]
 
 
 @dataclass(frozen=True)
-class ReportWritten:
+class ReportWritten(_FromTask):
     """A worker wrote (or re-found) the failure report at ``path``."""
 
-    index: int
-    prop_id: str
     path: str
 
 
 @dataclass(frozen=True)
-class ReportRetracted:
+class ReportRetracted(_FromTask):
     """A worker deleted the report at ``path`` (a half-shrunk failure superseded by a smaller one)."""
 
-    index: int
-    prop_id: str
     path: str
 
 
 @dataclass(frozen=True)
-class Done:
+class Done(_FromTask):
     """A worker's final record: merged statistics plus ok, message, capped, reports, interrupted,
     failure_shrunk (the per-task record the summary is built from)."""
 
-    index: int
-    prop_id: str
     result: dict[str, Any]
 
 
 @dataclass(frozen=True)
-class WorkerFailed:
+class WorkerFailed(_FromTask):
     """A worker ended with an exception (``"<type>: <message>"``); never a silent death."""
 
-    index: int
-    prop_id: str
     error: str
 
 

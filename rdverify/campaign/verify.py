@@ -18,9 +18,10 @@ import sys
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from rdverify.campaign.pool import PoolState, Task, default_workers, ensure_dir, run_pool
+from rdverify.campaign.pool import PoolState, Task, default_workers, run_pool
 from rdverify.campaign.summary import build_summary, status_of, write_summary
 from rdverify.core.errors import InvalidInput
+from rdverify.core.io import ensure_dir
 from rdverify.suite import profiles
 from rdverify.suite.property import Kind, Property, all_properties
 

@@ -45,3 +45,15 @@ def policy_table(policy: np.ndarray, target: np.ndarray | None = None) -> str:
             row.append(int(target[s]))
         rows.append(row)
     return format_table(headers, rows)
+
+
+def print_summary(summary: dict[str, Any], as_json: bool, reports_dir: str) -> int:
+    """Print a verify/hunt summary (one JSON document with ``--json``); the exit status 0 or 1."""
+    from rdverify.campaign.summary import summary_text
+
+    if as_json:
+        print_json(summary)
+    else:
+        print(summary_text(summary))
+        print(f"summary written to {reports_dir}/summary.json and summary.md")
+    return 0 if summary["ok"] else 1

@@ -15,6 +15,20 @@ import numpy as np
 from rdverify.core.errors import InvalidInput
 
 
+def ensure_dir(path: str | os.PathLike[str], what: str) -> Path:
+    """Create a directory to write into; :class:`InvalidInput` (not a traceback) when impossible."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InvalidInput(f"{what} {p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInput(f"{what} {p}: cannot create ({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK):
+        raise InvalidInput(f"{what} {p}: not writable")
+    return p
+
+
 def read_json(path: str | os.PathLike[str]) -> object:
     """Parse a JSON file; any problem is an :class:`InvalidInput` naming the file."""
     p = Path(path)

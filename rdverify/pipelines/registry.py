@@ -31,6 +31,7 @@ from rdverify.core.policy import neighbour, neighbour_pairs
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, Accuracy
 from rdverify.pipelines.attack import Attack, attack, check_epsilon
 from rdverify.pipelines.defense import Defense, Recovered, defend, unique_target
+from rdverify.pipelines.sparse import sparse_attack, sparse_defend
 
 AttackFn = Callable[[Any, float, "np.ndarray | None", Accuracy], Attack]
 DefenseFn = Callable[..., Defense]
@@ -110,19 +111,6 @@ def _reference_defense(poisoned: MDP, epsilon_defense: float | None, epsilon_kno
     return dataclasses.replace(d, backend="reference-" + d.backend)
 
 
-def _sparse_attack(mdp: Any, epsilon: float, target: np.ndarray | None, accuracy: Accuracy) -> Attack:
-    from rdverify.pipelines.sparse import sparse_attack
-
-    return sparse_attack(mdp, epsilon, target=target, accuracy=accuracy)
-
-
-def _sparse_defense(poisoned: Any, epsilon_defense: float | None, epsilon_known: float | None,
-                    tolerance: float, accuracy: Accuracy, recovered: Recovered | None) -> Defense:
-    from rdverify.pipelines.sparse import sparse_defend
-
-    return sparse_defend(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, recovered)
-
-
 def _registry() -> dict[str, Pipeline]:
     pipelines = [
         Pipeline("piqp+scipy", "piqp", "scipy",
@@ -138,7 +126,7 @@ def _registry() -> dict[str, Pipeline]:
         Pipeline("sparse", "sparse-piqp", "sparse-scipy",
                  "sparse advantage-form formulation (never forms Φ): piqp sparse for P1'', "
                  "guessed basis / HiGHS / piqp on sparse matrices for P3; accepts SparseMDP",
-                 attack_fn=_sparse_attack, defense_fn=_sparse_defense),
+                 attack_fn=sparse_attack, defense_fn=sparse_defend),
         Pipeline("reference", "cvxpy", "cvxpy",
                  "the paper's Table 1 approach, kept only as a baseline: one fresh linear solve per "
                  "neighbour to build Φ, cvxpy (Clarabel) for both problems",

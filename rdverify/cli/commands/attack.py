@@ -17,7 +17,7 @@ from rdverify.core.mdpfile import read_mdp, write_mdp
 from rdverify.core.occupancy import score
 from rdverify.envs.paper import ENVIRONMENTS, environment
 from rdverify.pipelines.attack import attack
-from rdverify.solvers import QP_BACKENDS
+from rdverify.solvers.registry import names
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     src.add_argument("--env", choices=sorted(ENVIRONMENTS), help="one of the paper's environments")
     p.add_argument("--epsilon", required=True, help="attack parameter ε† > 0")
     p.add_argument("--target", help="target policy as actions, e.g. 1,1,0,1 (default: the file's)")
-    p.add_argument("--backend", default="piqp", choices=QP_BACKENDS)
+    p.add_argument("--backend", default="piqp", choices=names("qp"))
     p.add_argument("--out", help="write the poisoned MDP (rewards R̂, target kept) to this file")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)

@@ -9,7 +9,7 @@ from rdverify.core.mdpfile import read_mdp
 from rdverify.core.occupancy import score
 from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
 from rdverify.pipelines.defense import defend
-from rdverify.solvers import LP_BACKENDS
+from rdverify.solvers.registry import names
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -20,7 +20,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     mode.add_argument("--epsilon-defense", help="εD, an upper bound on ε† (default inf)")
     mode.add_argument("--epsilon-known", help="the known attack parameter ε†")
     p.add_argument("--tolerance", default=str(TIGHT_SET_TOLERANCE), help="tight-set tolerance")
-    p.add_argument("--backend", default="scipy", choices=LP_BACKENDS)
+    p.add_argument("--backend", default="scipy", choices=names("lp"))
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 

@@ -27,10 +27,9 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from rdverify.campaign.hunt import hunt, parse_duration
-    from rdverify.campaign.summary import summary_text
     from rdverify.campaign.verify import select_properties
     from rdverify.cli.commands.verify import positive
-    from rdverify.cli.output import print_json
+    from rdverify.cli.output import print_summary
     from rdverify.suite.property import Kind
 
     duration = parse_duration(args.time)
@@ -38,9 +37,4 @@ def run(args: argparse.Namespace) -> int:
     props = select_properties(args.properties, (Kind.CLAIM, Kind.CONJECTURE))
     summary = hunt(props, duration, int(workers) if workers else None, args.database, args.reports_dir,
                    out=sys.stderr if args.json else sys.stdout)
-    if args.json:
-        print_json(summary)
-    else:
-        print(summary_text(summary))
-        print(f"summary written to {args.reports_dir}/summary.json and summary.md")
-    return 0 if summary["ok"] else 1
+    return print_summary(summary, args.json, args.reports_dir)

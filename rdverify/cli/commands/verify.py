@@ -35,9 +35,8 @@ def positive(text: str | None, what: str, integer: bool = False) -> float | None
 
 def run(args: argparse.Namespace) -> int:
     """Verify the chosen properties within ``--time``; print the summary; 0 iff it is OK."""
-    from rdverify.campaign.summary import summary_text
     from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, verify
-    from rdverify.cli.output import print_json
+    from rdverify.cli.output import print_summary
     from rdverify.suite.property import Kind
 
     budget = positive(args.time, "--time") or DEFAULT_BUDGET
@@ -45,9 +44,4 @@ def run(args: argparse.Namespace) -> int:
     props = select_properties(args.properties, tuple(Kind))
     summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
                      log=None if args.json else stderr_log)
-    if args.json:
-        print_json(summary)
-    else:
-        print(summary_text(summary))
-        print(f"summary written to {args.reports_dir}/summary.json and summary.md")
-    return 0 if summary["ok"] else 1
+    return print_summary(summary, args.json, args.reports_dir)

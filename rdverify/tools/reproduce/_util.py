@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -13,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from rdverify.core.errors import InvalidInput
+from rdverify.core.io import ensure_dir
 
 
 @dataclass(frozen=True)
@@ -28,16 +27,7 @@ class Reproduction:
 
 def output_dir(out: str | Path) -> Path:
     """Create ``out`` (with parents) and return it; an existing non-directory is bad input."""
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise InvalidInput(f"--out {path} exists and is not a directory")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InvalidInput(f"cannot create output directory {path}: {exc.strerror or exc}") from None
-    if not os.access(path, os.W_OK):
-        raise InvalidInput(f"output directory {path} is not writable")
-    return path
+    return ensure_dir(out, "--out")
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
