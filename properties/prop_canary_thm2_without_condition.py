@@ -29,6 +29,7 @@ PROPERTY = register(
         strategy=lambda: hub_cases(extra=cone),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,
+        max_examples=400,  # refuted within ~240 random examples on 99% of streams (measured)
     )
 )
 
