@@ -16,9 +16,8 @@ from rdverify.properties.prop_lemma01_tightset import attack_returns
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import near_degenerate
 
-from rdverify.pipelines import CHECKED
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test
+from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
 
 
 def check(case, ctx):
@@ -26,9 +25,7 @@ def check(case, ctx):
     degenerate = near_degenerate(base, case.epsilon, case.tolerance, ctx.accuracy)
     slacks: dict[str, float] = {}
     values: dict = {"near_degenerate": degenerate}
-    for pipe in CHECKED:
-        if pipe == PRIMARY:
-            continue
+    for pipe in pipelines_under_test():
         other = ctx.attack(pipeline=pipe)
         # each answer certifies the other: same optimal value, both feasible
         for a, b, tag in ((base, other, f"{PRIMARY} vs {pipe}"), (other, base, f"{pipe} vs {PRIMARY}")):

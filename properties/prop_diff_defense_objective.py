@@ -14,9 +14,8 @@ from rdverify.strategies import cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
-from rdverify.pipelines import CHECKED
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test
+from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
 
 
 def check(case, ctx):
@@ -31,7 +30,7 @@ def check(case, ctx):
     for mode, known in (("known", True),) + (() if same else (("unknown", False),)):
         base = ctx.defense(poisoned=poisoned, known=known, pipeline=PRIMARY)
         values[f"objective_{mode}_{PRIMARY}"] = base.objective
-        for pipe in CHECKED:
+        for pipe in (PRIMARY, *pipelines_under_test()):
             d = base if pipe == PRIMARY else ctx.defense(poisoned=poisoned, known=known, pipeline=pipe)
             rho = score(poisoned, d.policy)
             values[f"objective_{mode}_{pipe}"] = d.objective

@@ -27,6 +27,8 @@ DOCS = ROOT / "docs"
 SCHEMAS = DOCS / "schemas"
 README_MAX_LINES = 200
 FORMATS = ("mdp", "case", "report", "summary", "regression")
+PROTOCOL = ("impl-request", "impl-answer")
+"""The JSON-lines protocol of external implementations (docs/implementations.md)."""
 
 
 # ---------------------------------------------------------------- docs/claims.md
@@ -75,7 +77,7 @@ def assert_invalid(name: str, instance: object) -> None:
 
 def test_every_schema_is_a_valid_draft_2020_12_schema():
     schemas = _schemas()
-    assert sorted(schemas) == sorted(f"{n}.schema.json" for n in FORMATS)
+    assert sorted(schemas) == sorted(f"{n}.schema.json" for n in FORMATS + PROTOCOL)
     for schema in schemas.values():
         assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
         Draft202012Validator.check_schema(schema)

@@ -132,9 +132,13 @@ def _stats_from(prop: Property, d: dict[str, Any], failure: Failure | None) -> S
 
     from rdverify.suite.runner import Stats
 
-    return Stats(prop.id, d["examples"], d["precondition_met"], d["violations"], d["inconclusive"],
-                 d["near_degenerate"], d["best_margin"], Counter(d["branches"]), Counter(d["pipelines"]),
-                 failure, d["time_s"])
+    return Stats(prop.id, examples=d["examples"], met=d["precondition_met"], violations=d["violations"],
+                 inconclusive=d["inconclusive"], near_degenerate=d["near_degenerate"],
+                 implementation_errors=d.get("implementation_errors", 0),
+                 not_applicable=d.get("not_applicable", 0),
+                 first_implementation_error=d.get("first_implementation_error", ""),
+                 best_margin=d["best_margin"], branches=Counter(d["branches"]),
+                 pipelines=Counter(d["pipelines"]), failure=failure, elapsed=d["time_s"])
 
 
 def _worker(task: Task, out: Queue[WorkerMessage], stop_event: Event, parent: int) -> None:

@@ -45,6 +45,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         default=None,
         help="directory for rdverify failure reports (default: reports/)",
     )
+    group.addoption("--rdverify-impl", default=None, metavar="SPEC",
+                    help="check an external implementation (module:object, path.py:object, entry point)")
+    group.addoption("--rdverify-impl-cmd", default=None, metavar="COMMAND",
+                    help="check an external implementation speaking JSON lines on stdin/stdout")
+    group.addoption("--rdverify-impl-xfails", default=None, metavar="FILE",
+                    help="property ids the implementation is expected to fail")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -52,6 +58,17 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", f"{MARKER}: an rdverify property (statistics, failure reports)")
     chosen = config.getoption("hypothesis_profile", default=None)
     profiles.select(chosen if chosen in profiles.PROFILES else None)
+    impl = config.getoption("rdverify_impl", default=None)
+    command = config.getoption("rdverify_impl_cmd", default=None)
+    xfails = config.getoption("rdverify_impl_xfails", default=None)
+    if impl or command or xfails:  # only then is the rest of rdverify imported here
+        from rdverify.core.errors import InvalidInput
+        from rdverify.suite.subject import activate
+
+        try:
+            activate(impl, command, xfails)
+        except InvalidInput as exc:
+            raise pytest.UsageError(f"rdverify: {exc}") from None
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:
@@ -71,6 +88,10 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 def pytest_unconfigure(config: pytest.Config) -> None:
     """Remove the hook again (pytest may configure several times in one process)."""
     profiles.select(None)
+    if config.getoption("rdverify_impl", default=None) or config.getoption("rdverify_impl_cmd", default=None):
+        from rdverify.suite.subject import clear_subject
+
+        clear_subject()
     if not _HOOKS:
         return
     from rdverify.suite.runner import FAILURE_HOOKS

@@ -47,6 +47,7 @@ from rdverify.core.tolerances import Accuracy
 from rdverify.suite.case import Case, case_from_dict
 from rdverify.suite.context import Context
 from rdverify.suite.property import Outcome, Property, Verdict
+from rdverify.suite.subject import subject
 
 if TYPE_CHECKING:
     from rdverify.pipelines.attack import Attack
@@ -259,6 +260,7 @@ def build_report(failure: Failure, path: Path, mode: str = "", profile: str = ""
             "reproduce_blob": failure.blob,
         },
         "versions": versions(),
+        "implementation": None if subject() is None else subject().record(),  # type: ignore[union-attr]
         "replay": f"rdverify replay {display_path(path)}",
         "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 from rdverify.campaign.reports import FAILURES, write_text_atomic
 from rdverify.core.io import format_table, jsonable
 from rdverify.suite.property import Kind, Property
+from rdverify.suite.runner import NOT_APPLICABLE, XFAIL, XPASS
+from rdverify.suite.subject import subject
 
 if TYPE_CHECKING:
     from rdverify.campaign.pool import PoolState
@@ -30,12 +32,15 @@ SUMMARY_FORMAT = "rdverify.summary/1"
 
 def merge_stats(parts: list[dict[str, Any]]) -> dict[str, Any]:
     """Add up ``Stats.to_dict()``-like records of one property (several runs or workers)."""
-    out: dict[str, Any] = {"examples": 0, "precondition_met": 0, "violations": 0, "inconclusive": 0,
-                           "near_degenerate": 0, "best_margin": math.inf, "time_s": 0.0,
-                           "branches": {}, "pipelines": {}}
+    counts = ("examples", "precondition_met", "violations", "inconclusive", "near_degenerate",
+              "implementation_errors", "not_applicable")
+    out: dict[str, Any] = {**{k: 0 for k in counts}, "first_implementation_error": "",
+                           "best_margin": math.inf, "time_s": 0.0, "branches": {}, "pipelines": {}}
     for p in parts:
-        for k in ("examples", "precondition_met", "violations", "inconclusive", "near_degenerate"):
+        for k in counts:
             out[k] += int(p.get(k, 0))
+        out["first_implementation_error"] = out["first_implementation_error"] or p.get(
+            "first_implementation_error", "")
         bm = p.get("best_margin", math.inf)
         if isinstance(bm, int | float) and not math.isnan(bm):
             out["best_margin"] = min(out["best_margin"], bm)
@@ -71,6 +76,10 @@ def status_of(prop: Property, rec: dict[str, Any] | None, mode: str) -> tuple[st
     """(status word, ok) of one property's merged result."""
     if rec is None or "ok" not in rec:  # hunting is best effort: a property without a slice is no failure
         return ("not run" if rec is None else "incomplete"), mode == "hunt" or prop.kind == Kind.CONJECTURE
+    message = str(rec.get("message", ""))
+    for word in (XFAIL, XPASS, NOT_APPLICABLE):
+        if message.startswith(word):
+            return word, True
     if mode == "hunt":
         found = bool(rec.get("reports"))
         if prop.kind == Kind.CANARY:
@@ -141,6 +150,9 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
         "reports": sorted(all_reports),
         "properties": rows,
     }
+    s = subject()
+    if s is not None:
+        summary["implementation"] = s.record()
     result: dict[str, Any] = jsonable(summary)
     return result
 

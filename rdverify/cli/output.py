@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from typing import Any
@@ -57,3 +58,25 @@ def print_summary(summary: dict[str, Any], as_json: bool, reports_dir: str) -> i
         print(summary_text(summary))
         print(f"summary written to {reports_dir}/summary.json and summary.md")
     return 0 if summary["ok"] else 1
+
+
+def add_implementation_options(p: argparse.ArgumentParser) -> None:
+    """``--impl``, ``--impl-cmd``, ``--impl-xfails``, ``--impl-timeout`` (docs/implementations.md)."""
+    g = p.add_argument_group("checking an external implementation (docs/implementations.md)")
+    g.add_argument("--impl", default=None, metavar="SPEC",
+                   help="implementation under test: module:object, path/to/file.py:object, or an "
+                   "entry point of the group rdverify.implementations")
+    g.add_argument("--impl-cmd", default=None, metavar="COMMAND",
+                   help="implementation under test as a process speaking JSON lines on stdin/stdout")
+    g.add_argument("--impl-xfails", default=None, metavar="FILE",
+                   help="property ids the implementation is expected to fail (one per line, # comments)")
+    g.add_argument("--impl-timeout", default="30", metavar="SECONDS",
+                   help="per-call time limit for the implementation (default 30)")
+
+
+def activate_implementation(args: argparse.Namespace) -> None:
+    """Put the implementation the options name under test (nothing if they name none)."""
+    from rdverify.suite.subject import activate
+
+    timeout = parse_float(args.impl_timeout, "--impl-timeout")
+    activate(args.impl, args.impl_cmd, args.impl_xfails, timeout)

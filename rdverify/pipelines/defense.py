@@ -130,11 +130,11 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
 
 def build_defense(poisoned: Any, rec: Recovered, setup: DefenseSetup, psi: np.ndarray, solution: Solution,
                   backend: str | None = None, residuals: dict[str, float] | None = None,
-                  solve_time: float | None = None) -> Defense:
+                  solve_time: float | None = None, policy: np.ndarray | None = None) -> Defense:
     """The one constructor of :class:`Defense`: πD from ψ_max by Eq. (6).
 
     States ψ_max never reaches (the defense may avoid states π† visits; Eq. 6 leaves them free)
-    follow π†.
+    follow π†.  ``policy`` is given only for an external implementation's own πD (whose ψ it is).
     """
     psi = np.maximum(np.asarray(psi, dtype=float), 0.0).reshape(poisoned.n_states, poisoned.n_actions)
     return Defense(
@@ -146,7 +146,7 @@ def build_defense(poisoned: Any, rec: Recovered, setup: DefenseSetup, psi: np.nd
         tolerance=setup.tolerance,
         tight_rows=setup.rows,
         psi=psi,
-        policy=policy_from_occupancy(psi, fallback=rec.target),
+        policy=policy_from_occupancy(psi, fallback=rec.target) if policy is None else policy,
         objective=float(np.sum(psi * poisoned.R)),
         backend=solution.backend if backend is None else backend,
         status=str(solution.status),

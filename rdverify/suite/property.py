@@ -47,6 +47,10 @@ class Verdict(enum.StrEnum):
     """No verified solver answer (a SolverError): counted, never a pass."""
     VACUOUS = "vacuous"
     """The precondition was not met: not counted as a check."""
+    IMPLEMENTATION_ERROR = "implementation error"
+    """An external implementation under test raised, hung or returned garbage: counted, never a pass."""
+    NOT_APPLICABLE = "not applicable"
+    """The check needs a method the implementation under test does not have."""
 
 
 PASS, VIOLATION = Verdict.PASS, Verdict.VIOLATION

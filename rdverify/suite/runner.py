@@ -20,16 +20,19 @@ from typing import Any
 
 import pytest
 from hypothesis import event, given, note, settings, target
+from hypothesis import seed as hypothesis_seed
 
 from rdverify.core.blas import blas_threads
 from rdverify.core.errors import SolverError
 from rdverify.core.tolerances import DEFAULT, Accuracy
 from rdverify.pipelines import checked_pipelines
+from rdverify.pipelines.external import ImplementationError, MissingMethod, WrongAnswer
 from rdverify.suite.case import Case
 from rdverify.suite.compat import generated_seed, set_database_key
 from rdverify.suite.context import Context
 from rdverify.suite.profiles import CI, current, current_settings
 from rdverify.suite.property import Kind, Outcome, Property, Verdict
+from rdverify.suite.subject import subject
 
 PRIMARY = "piqp+scipy"
 SECONDARY_EVERY = 3
@@ -91,6 +94,9 @@ class Stats:
     violations: int = 0
     inconclusive: int = 0
     near_degenerate: int = 0
+    implementation_errors: int = 0
+    not_applicable: int = 0
+    first_implementation_error: str = ""
     best_margin: float = math.inf
     branches: Counter[str] = field(default_factory=Counter)
     pipelines: Counter[str] = field(default_factory=Counter)
@@ -106,6 +112,9 @@ class Stats:
             "violations": self.violations,
             "inconclusive": self.inconclusive,
             "near_degenerate": self.near_degenerate,
+            "implementation_errors": self.implementation_errors,
+            "not_applicable": self.not_applicable,
+            "first_implementation_error": self.first_implementation_error,
             "best_margin": self.best_margin,
             "branches": dict(self.branches),
             "pipelines": dict(self.pipelines),
@@ -118,10 +127,26 @@ FAILURE_HOOKS: list[FailureHook] = []
 """Called with the shrunk failure of every property run (the reports module registers here)."""
 
 
+def pipelines_under_test() -> tuple[str, ...]:
+    """What the differential properties compare with the primary pipeline: the implementation
+    under test if there is one, else every other checked pipeline."""
+    s = subject()
+    if s is not None:
+        return (s.pipeline,)
+    return tuple(p for p in checked_pipelines() if p != PRIMARY)
+
+
 def pipelines_for(prop: Property, case: Case, all_pipelines: bool = False) -> list[str]:
-    """Every checked pipeline on every example, except under ci: non-primary ones on a subset."""
+    """Every checked pipeline on every example, except under ci: non-primary ones on a subset.
+
+    With an implementation under test, every property runs on its pipeline alone (differential
+    properties run on the primary one and compare it, :func:`pipelines_under_test`).
+    """
     if prop.pipelines == "one":
         return [PRIMARY]
+    s = subject()
+    if s is not None:
+        return [s.pipeline]
     names = [PRIMARY] + [p for p in checked_pipelines() if p != PRIMARY]
     if all_pipelines or current() != CI:
         return names
@@ -145,6 +170,13 @@ def evaluate(
             out = prop.check(case, ctx)
         except SolverError as exc:
             out = Outcome(Verdict.INCONCLUSIVE, message=str(exc))
+        except WrongAnswer as exc:  # an implementation's answer, checked and wrong: a finding
+            out = Outcome(Verdict.VIOLATION, -exc.excess, {"implementation_check": str(exc)},
+                          "implementation answer rejected", str(exc))
+        except ImplementationError as exc:
+            out = Outcome(Verdict.IMPLEMENTATION_ERROR, message=str(exc))
+        except MissingMethod as exc:
+            out = Outcome(Verdict.NOT_APPLICABLE, message=str(exc))
         outs.append(replace(out, pipeline=pipe))
     return outs
 
@@ -179,6 +211,13 @@ def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool,
         margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
         if any(o.precondition_met for o in outs):
             stats.met += 1
+        errors = [o for o in outs if o.verdict == Verdict.IMPLEMENTATION_ERROR]
+        if errors:
+            stats.implementation_errors += 1
+            stats.first_implementation_error = stats.first_implementation_error or errors[0].message
+            event("implementation error")
+        if outs and all(o.verdict == Verdict.NOT_APPLICABLE for o in outs):
+            stats.not_applicable += 1
         if any(o.verdict == Verdict.INCONCLUSIVE for o in outs):
             stats.inconclusive += 1
             event("inconclusive (solver failure)")
@@ -238,13 +277,24 @@ def run_property(
     return stats
 
 
+def property_seed(prop_id: str) -> int:
+    """The fixed seed of a property's derandomized examples (a digest of its id)."""
+    return int(hashlib.sha256(f"rdverify:{prop_id}".encode()).hexdigest()[:16], 16)
+
+
 def _run_batches(prop: Property, stats: Stats, holder: dict[str, Failure], base: settings, n: int,
                  kwargs: dict[str, Any],
                  body: Callable[[Case], None], t0: float, time_budget: float | None,
                  hooks: list[FailureHook] | None, should_stop: Callable[[], bool] | None) -> None:
     """Batches of ``n`` examples until a failure, a stop request or the time budget."""
     while True:
-        test = settings(base, max_examples=n, **kwargs)(given(prop.strategy())(body))
+        chosen = settings(base, max_examples=n, **kwargs)
+        test = chosen(given(prop.strategy())(body))
+        if chosen.derandomize and chosen.database is None:
+            # derandomized (ci): each property's own fixed stream, seeded by its id, not by the
+            # shared body's source, so editing the runner does not reshuffle every property's
+            # examples (ci has no example database, which @seed would switch off)
+            test = hypothesis_seed(property_seed(prop.id))(test)
         # one database key per property (the body's source is the same for all of them)
         set_database_key(test, f"rdverify:{prop.id}".encode())
         failure = None
@@ -281,13 +331,43 @@ def vacuity_threshold(prop: Property, examples: int) -> int:
     return max(1, math.ceil(VACUITY_MIN_FRACTION * examples))
 
 
+MAX_IMPLEMENTATION_ERROR_FRACTION = 0.05
+"""More examples than this on which the implementation under test errs fail its run."""
+
+XFAIL, XPASS, NOT_APPLICABLE = "xfail", "xpass", "not applicable"
+"""Judgements of an implementation under test (the first word of the message)."""
+
+
 def judge(prop: Property, stats: Stats) -> tuple[bool, str]:
     """Did the property's run succeed?  Claims/differentials: no violation and not vacuous;
-    canaries: refuted; conjectures: always (a violation is a finding, reported)."""
+    canaries: refuted; conjectures: always (a violation is a finding, reported).
+
+    With an implementation under test: a property it has no method for is ``not applicable``;
+    one it errs on too often fails; one listed in its xfails file is ``xfail`` or ``xpass``.
+    """
+    ok, message = _judge(prop, stats)
+    s = subject()
+    if s is None:
+        return ok, message
+    if stats.examples and stats.not_applicable == stats.examples:
+        why = stats.first_implementation_error or "the implementation lacks the method it needs"
+        return True, f"{NOT_APPLICABLE}: {why}"
+    if prop.id in s.xfails:
+        reason = s.xfails.reasons[prop.id] or "listed in the xfails file"
+        return True, (f"{XPASS}: holds although expected to fail ({reason})" if ok
+                      else f"{XFAIL}: {reason}: {message.splitlines()[0]}")
+    return ok, message
+
+
+def _judge(prop: Property, stats: Stats) -> tuple[bool, str]:
     if prop.kind == Kind.CANARY:
         if stats.failure is not None:
             return True, "refuted (as it must be)"
         return False, f"canary NOT refuted in {stats.examples} examples: the search is too weak"
+    errors = stats.implementation_errors
+    if errors > MAX_IMPLEMENTATION_ERROR_FRACTION * max(1, stats.examples):
+        return False, (f"implementation error on {errors} of {stats.examples} examples "
+                       f"(first: {stats.first_implementation_error})")
     if prop.kind == Kind.CONJECTURE:
         return True, "counterexample found" if stats.failure else "no counterexample"
     if stats.failure is not None:
@@ -317,6 +397,10 @@ def make_test(prop: Property) -> Callable[[RecordProperty], None]:
         record_property("rdverify", {"kind": prop.kind.value, "claim": prop.claim, **stats.to_dict()})
         ok, message = judge(prop, stats)
         assert ok, message
+        if message.startswith(XFAIL):
+            pytest.xfail(message)
+        if message.startswith(NOT_APPLICABLE):
+            pytest.skip(message)
 
     test.__name__ = f"test_{prop.id.replace('-', '_')}"
     test.__doc__ = f"{prop.claim} ({prop.label}): {prop.statement}"

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
+from rdverify.cli.output import add_implementation_options
+
 if TYPE_CHECKING:
     from rdverify.suite.property import Outcome
 
@@ -18,6 +20,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("report", help="a failure report (reports/failures/<property>-<hash>.json)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_implementation_options(p)
     p.set_defaults(func=run)
 
 
@@ -33,10 +36,17 @@ def run(args: argparse.Namespace) -> int:
     """Replay a report on every pipeline at both accuracies; 1 if the failure reproduces."""
     from rdverify.campaign.replay import replay
     from rdverify.campaign.reports import read_report
-    from rdverify.cli.output import format_table, print_json
+    from rdverify.cli.output import activate_implementation, format_table, parse_float, print_json
     from rdverify.core.errors import InvalidInput
 
     report = read_report(args.report)
+    recorded = report.data.get("implementation")
+    if args.impl or args.impl_cmd:
+        activate_implementation(args)
+    elif isinstance(recorded, dict):  # re-run the implementation the report names
+        from rdverify.suite.subject import activate_recorded
+
+        activate_recorded(recorded, parse_float(args.impl_timeout, "--impl-timeout"))
     try:
         result = replay(report)
     except (KeyError, IndexError, TypeError, ValueError) as exc:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from rdverify.cli.output import add_implementation_options
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``verify`` subcommand to ``sub``."""
@@ -17,6 +19,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="failure reports and summary.json/.md go here (default reports/)")
     p.add_argument("--workers", default=None, metavar="N", help="worker processes (default: the cores)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_implementation_options(p)
     p.set_defaults(func=run)
 
 
@@ -36,11 +39,12 @@ def positive(text: str | None, what: str, integer: bool = False) -> float | None
 def run(args: argparse.Namespace) -> int:
     """Verify the chosen properties within ``--time``; print the summary; 0 iff it is OK."""
     from rdverify.campaign.verify import DEFAULT_BUDGET, select_properties, stderr_log, verify
-    from rdverify.cli.output import print_summary
+    from rdverify.cli.output import activate_implementation, print_summary
     from rdverify.suite.property import Kind
 
     budget = positive(args.time, "--time") or DEFAULT_BUDGET
     workers = positive(args.workers, "--workers", integer=True)
+    activate_implementation(args)
     props = select_properties(args.properties, tuple(Kind))
     summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
                      log=None if args.json else stderr_log)
