@@ -26,9 +26,10 @@ def per_call(impl: Implementation, states: int, calls: int) -> dict[str, float]:
     """Median seconds per attack and per defend call of ``impl`` on ``chain(states)``."""
     m = chain(states)
     poisoned = run_attack("active-set", m, 0.1).poisoned_mdp
-    assert impl.attack is not None and impl.defend is not None
-    attack_fn: Callable[[], object] = lambda: impl.attack(m.P, m.R, m.sigma, m.gamma, m.target, 0.1)  # noqa: E731
-    defend_fn: Callable[[], object] = lambda: impl.defend(  # noqa: E731
+    attack, defend = impl.attack, impl.defend
+    assert attack is not None and defend is not None
+    attack_fn: Callable[[], object] = lambda: attack(m.P, m.R, m.sigma, m.gamma, m.target, 0.1)  # noqa: E731
+    defend_fn: Callable[[], object] = lambda: defend(  # noqa: E731
         poisoned.P, poisoned.R, poisoned.sigma, poisoned.gamma, epsilon_defense=0.2)
     for _ in range(3):
         attack_fn(), defend_fn()
