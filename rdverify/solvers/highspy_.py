@@ -4,11 +4,23 @@ Used by the sparse defense: the basis "ψ basic on π†(s) and on the tight pai
 constraint of Θ active, y basic" is close to optimal, and a warm-started dual simplex
 repairs it in far fewer pivots than a cold start.  The duals are returned in the
 convention of :mod:`rdverify.solvers.problem` and verified by the caller.
+
+highspy (1.16) prints its banner ("Running HiGHS 1.16.0 …", two lines) from C++ on stdout
+when the first ``Highs`` of a process is constructed, before any option can switch output off.
+That one construction runs with file descriptor 1 captured (:func:`_new_highs`): the banner
+is dropped, anything else it printed goes to stderr, so ``--json`` output stays one JSON
+document and nothing but the banner is lost.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import os
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
 
 import highspy
 import numpy as np
@@ -31,6 +43,53 @@ def _status(status: object) -> SolverStatus:
     return SolverStatus.UNKNOWN
 
 
+_CONSTRUCTED = [False]
+"""Whether this process has constructed a Highs already (and so had its banner printed)."""
+
+BANNER_PREFIXES = ("Running HiGHS", "Includes third-party software", "Copyright (c)")
+"""Lines of HiGHS's start-up banner (dropped); any other captured line goes to stderr."""
+
+
+def _flush_c_stdio() -> None:
+    with contextlib.suppress(Exception):  # no C library to flush: nothing was buffered there
+        ctypes.CDLL(None).fflush(None)
+
+
+@contextlib.contextmanager
+def _captured_stdout() -> Iterator[list[str]]:
+    """File descriptor 1 (C/C++ output included) goes to a temporary file inside the block; the
+    list it yields receives the captured lines afterwards."""
+    lines: list[str] = []
+    sys.stdout.flush()
+    _flush_c_stdio()
+    saved = os.dup(1)
+    with tempfile.TemporaryFile() as capture:
+        try:
+            os.dup2(capture.fileno(), 1)
+            yield lines
+        finally:
+            _flush_c_stdio()  # C-buffered output lands in the file now, not on stdout at exit
+            os.dup2(saved, 1)
+            os.close(saved)
+            capture.seek(0)
+            lines.extend(capture.read().decode("utf-8", "replace").splitlines())
+
+
+def _new_highs() -> highspy.Highs:
+    """A ``Highs`` with its output switched off; the banner of the process's first one dropped."""
+    if _CONSTRUCTED[0]:
+        hs = highspy.Highs()
+    else:
+        with _captured_stdout() as printed:
+            hs = highspy.Highs()
+        _CONSTRUCTED[0] = True
+        other = [ln for ln in printed if ln.strip() and not ln.startswith(BANNER_PREFIXES)]
+        if other:
+            sys.stderr.write("\n".join(other) + "\n")
+    hs.setOptionValue("output_flag", False)
+    return hs
+
+
 def solve_lp_highspy(problem: LinearProgram, accuracy: Accuracy) -> Solution:
     """The LP by HiGHS's simplex, warm-started from ``problem.hint``'s basis when it has one."""
     basic_cols = None if problem.hint is None else problem.hint.basic_columns
@@ -43,8 +102,7 @@ def solve_lp_highspy(problem: LinearProgram, accuracy: Accuracy) -> Solution:
     inf = highspy.kHighsInf
     lower = np.concatenate([problem.b_eq, np.full(G.shape[0], -inf)])
     upper = np.concatenate([problem.b_eq, h])
-    hs = highspy.Highs()
-    hs.setOptionValue("output_flag", False)
+    hs = _new_highs()
     tol = max(accuracy.eps, 1e-10)
     hs.setOptionValue("primal_feasibility_tolerance", tol)
     hs.setOptionValue("dual_feasibility_tolerance", tol)
