@@ -150,11 +150,12 @@ class Display:
 def hunt(props: list[Property], duration: float, workers: int | None = None,
          database: str | Path | None = None, reports_dir: str | Path = "reports",
          live: bool | None = None, on_tick: Callable[[PoolState], None] | None = None,
-         out: TextIO | None = None) -> dict[str, Any]:
+         out: TextIO | None = None, primary: str | None = None) -> dict[str, Any]:
     """Hunt for ``duration`` seconds; returns the summary (written to ``reports_dir`` as well).
 
     Progress goes to ``out`` (default stdout): live (rich) when it is a terminal, unless ``live``
-    says otherwise."""
+    says otherwise.  ``primary`` names the workers' primary pipeline
+    (:func:`rdverify.suite.runner.set_primary`; None: the runner's default)."""
     if not props:
         raise InvalidInput("no properties to hunt")
     workers = workers or default_workers()
@@ -171,7 +172,7 @@ def hunt(props: list[Property], duration: float, workers: int | None = None,
         prop = props[order[0] % len(props)]
         order[0] += 1
         return Task(order[0], prop.id, min(end, now + length), "hunt", profiles.HUNT, str(reports_dir),
-                    str(database), secrets.randbits(48))
+                    str(database), secrets.randbits(48), primary)
 
     out = out or sys.stdout
     display = Display(props, duration, workers, out.isatty() if live is None else live, out)

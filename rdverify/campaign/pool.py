@@ -74,6 +74,7 @@ class Task:
     reports_dir: str
     database: str | None = None
     seed: int | None = None
+    primary: str | None = None  # the primary pipeline (rdverify.suite.runner.set_primary); None: default
 
 
 @dataclass(frozen=True)
@@ -167,9 +168,11 @@ def _run_task(task: Task, out: Queue[WorkerMessage], stop_event: Event, parent: 
 
     from rdverify.campaign.reports import report_hook
     from rdverify.suite.property import get_property
-    from rdverify.suite.runner import judge, run_property
+    from rdverify.suite.runner import judge, run_property, set_primary
 
     profiles.select(task.profile)
+    if task.primary is not None:
+        set_primary(task.primary)
     prop = get_property(task.prop_id)
     reports: list[str] = []
 

@@ -62,8 +62,11 @@ def fair_share(now: float, end: float, running_deadlines: list[float], workers: 
 
 def verify(props: list[Property], budget: float = DEFAULT_BUDGET,
            reports_dir: str | os.PathLike[str] = "reports", workers: int | None = None,
-           log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run every property within ``budget`` seconds; returns the summary (also written to disk)."""
+           log: Callable[[str], None] | None = None, primary: str | None = None) -> dict[str, Any]:
+    """Run every property within ``budget`` seconds; returns the summary (also written to disk).
+
+    ``primary`` names the primary pipeline the workers run the properties on first
+    (:func:`rdverify.suite.runner.set_primary`; None: the runner's default)."""
     if not props:
         raise InvalidInput("no properties to verify")
     ensure_dir(reports_dir, "reports directory")
@@ -79,7 +82,8 @@ def verify(props: list[Property], budget: float = DEFAULT_BUDGET,
         share = fair_share(now, end, running, n_workers, len(queue_props))
         prop = queue_props.pop(0)
         counter[0] += 1
-        return Task(counter[0], prop.id, now + share, "verify", profiles.CI, str(reports_dir))
+        return Task(counter[0], prop.id, now + share, "verify", profiles.CI, str(reports_dir),
+                    primary=primary)
 
     seen: set[int] = set()
 

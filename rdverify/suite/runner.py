@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -35,6 +36,9 @@ from rdverify.suite.property import Kind, Outcome, Property, Verdict
 from rdverify.suite.subject import subject
 
 PRIMARY = "piqp+scipy"
+"""The primary pipeline: every property runs on it first (and the ``one``-pipeline properties only
+on it); the differential properties compare the others with it.  This is the default; a run may
+choose another checked pipeline with :func:`set_primary` (``rdverify verify/hunt --pipeline``)."""
 SECONDARY_EVERY = 3
 """Under the ci profile, the non-primary pipelines run on every 3rd example (chosen by content hash)."""
 
@@ -125,6 +129,30 @@ class Stats:
 FailureHook = Callable[[Failure], None]
 FAILURE_HOOKS: list[FailureHook] = []
 """Called with the shrunk failure of every property run (the reports module registers here)."""
+
+
+def set_primary(name: str) -> str:
+    """Make the checked pipeline ``name`` the primary one for the rest of this process; returns the
+    previous primary (InvalidInput for an unknown or unchecked pipeline).
+
+    The property modules import ``PRIMARY`` by name (``from rdverify.suite.runner import
+    PRIMARY``), so the ones already imported have that name rebound as well.  Worker processes
+    call it with the primary their task names (:mod:`rdverify.campaign.pool`).
+    """
+    global PRIMARY
+    from rdverify.core.errors import InvalidInput
+    from rdverify.pipelines import get_pipeline
+
+    if not get_pipeline(name).checked:
+        raise InvalidInput(f"pipeline '{name}' is not checked by the property suite "
+                           f"(choose from {', '.join(checked_pipelines())})")
+    old, PRIMARY = PRIMARY, name
+    if old != name:
+        for mod_name, mod in list(sys.modules.items()):
+            in_properties = mod_name.split(".")[-2:-1] == ["properties"]  # (rdverify.)properties.*
+            if in_properties and getattr(mod, "PRIMARY", None) == old:
+                setattr(mod, "PRIMARY", name)  # noqa: B010 (a module found at run time)
+    return old
 
 
 def pipelines_under_test() -> tuple[str, ...]:
