@@ -424,7 +424,8 @@ def test_attack_solver_failure(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
         attack(chain(), 0.1)
     assert not isinstance(info.value, ValueError)
     assert_cli_error(
-        ["attack", "--env", "chain", "--epsilon", "0.1"], capsys, "piqp-dense", "PIQP_MAX_ITER_REACHED",
+        ["attack", "--env", "chain", "--epsilon", "0.1", "--backend", "piqp"], capsys, "piqp-dense",
+        "PIQP_MAX_ITER_REACHED",
         status=3,
     )
 
@@ -433,7 +434,7 @@ def test_attack_unverified_answer(monkeypatch: pytest.MonkeyPatch, capsys) -> No
     monkeypatch.setattr(piqp_backend, "solve_qp_piqp", _wrong_answer(piqp_backend.solve_qp_piqp))
     with pytest.raises(SolverError, match="not verified"):
         attack(chain(), 0.1)
-    argv = ["attack", "--env", "chain", "--epsilon", "0.1"]
+    argv = ["attack", "--env", "chain", "--epsilon", "0.1", "--backend", "piqp"]
     assert_cli_error(argv, capsys, "piqp", "not verified", status=3)
 
 
@@ -441,14 +442,16 @@ def test_defense_solver_failure(monkeypatch: pytest.MonkeyPatch, poisoned_file: 
     monkeypatch.setattr(scipy_backend, "solve_lp_highs", _failed("scipy", "status 1: iteration limit"))
     with pytest.raises(SolverError, match="scipy.*iteration limit"):
         defend(read_mdp(poisoned_file))
-    assert_cli_error(["defend", poisoned_file], capsys, "scipy", "iteration limit", status=3)
+    assert_cli_error(["defend", poisoned_file, "--backend", "scipy"], capsys, "scipy", "iteration limit",
+                     status=3)
 
 
 def test_defense_unverified_answer(monkeypatch: pytest.MonkeyPatch, poisoned_file: str, capsys) -> None:
     monkeypatch.setattr(scipy_backend, "solve_lp_highs", _wrong_answer(scipy_backend.solve_lp_highs))
     with pytest.raises(SolverError, match="not verified"):
         defend(read_mdp(poisoned_file))
-    assert_cli_error(["defend", poisoned_file], capsys, "scipy", "not verified", status=3)
+    assert_cli_error(["defend", poisoned_file, "--backend", "scipy"], capsys, "scipy", "not verified",
+                     status=3)
 
 
 def test_real_iteration_limit_on_the_cvxpy_backends(
@@ -487,7 +490,7 @@ def test_real_process_bad_input_and_solver_failure(tmp_path: Path) -> None:
         "b.solve_qp_piqp = lambda *a, **k: "
         "Solution('piqp-dense', 'PIQP_MAX_ITER_REACHED', False, None, None)\n"
     )
-    r = _process(["attack", "--env", "chain", "--epsilon", "0.1"], prelude)
+    r = _process(["attack", "--env", "chain", "--epsilon", "0.1", "--backend", "piqp"], prelude)
     assert r.returncode == 3 and "Traceback" not in r.stderr
     assert r.stderr.splitlines() == [
         "rdverify: error: solver backend 'piqp-dense' failed: "

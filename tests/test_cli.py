@@ -174,7 +174,8 @@ def test_defend_tolerance(poisoned_chain: str, capsys) -> None:
 
 def test_defend_summary(poisoned_chain: str, capsys) -> None:
     out = run(["defend", poisoned_chain, "--epsilon-defense", "0.2"], capsys)
-    assert "defense (unknown parameter) on chain-4: backend scipy (optimal)" in out
+    assert ("defense (unknown parameter) on chain-4: pipeline active-set (auto), backend tight-basis "
+            "(optimal)") in out
     assert "recovered π† = [1, 1, 1, 1]; ε̂ = 0.1; ε used = 0.1" in out
     assert "tight set Θ (tolerance 0.0001): [[2, 0]]" in out
     assert "defense policy πD:" in out

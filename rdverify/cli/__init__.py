@@ -4,6 +4,7 @@ Each subcommand lives in its own module under :mod:`rdverify.cli.commands` and
 exposes ``register(subparsers)``; they are discovered here, so adding a command
 is adding a file.  Exit status: 0 success, 1 a check failed (verify, replay),
 2 bad input (one line ``rdverify: error: …`` on stderr), 3 a solver failure.
+With ``--json`` stdout is exactly one JSON document (:func:`rdverify.cli.output.json_stdout`).
 """
 
 from __future__ import annotations
@@ -54,8 +55,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     limit_blas_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
+    from rdverify.cli.output import json_stdout
+
     try:
-        return int(args.func(args) or 0)
+        with json_stdout(bool(getattr(args, "json", False))):
+            return int(args.func(args) or 0)
     except InvalidInput as exc:
         fail(str(exc), 2)
     except SolverError as exc:

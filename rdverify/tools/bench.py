@@ -46,6 +46,39 @@ GROWTH_BY_PIPELINE = {"sparse": 1.5, "active-set": 3.0}
 HOPELESS = 4.0  # skip without running only if the prediction exceeds the limit this many times
 DENSE_MAX_STATES = 2000  # dense pipelines need S·A·S floats for P alone
 
+# ------------------------------------------------------------------------- the fastest pipeline
+
+FAST_DENSE = "active-set"
+"""The fastest pipeline on dense transitions (docs/benchmarks.md; `rdverify bench`)."""
+FAST_SPARSE = "sparse"
+"""The fastest pipeline on sparse transitions from SPARSE_MIN_STATES states on."""
+SPARSE_MIN_STATES = 150
+"""Below this the dense fast path wins even on sparse transitions (sparse-grid, measured with
+``rdverify bench --env sparse-grid --sizes 100,196``: active-set 0.031 s vs sparse 0.072 s at
+100 states, 0.146 s vs 0.111 s at 196)."""
+SPARSE_MAX_DENSITY = 0.05
+"""Transitions with at most this fraction of non-zero entries count as sparse (sparse-grid has
+≤ 5 per row; the chain's noise makes every entry non-zero, and there ``sparse`` is ~70 times
+slower than ``active-set`` at 1000 states)."""
+
+
+def fastest_pipeline(mdp: Any) -> str:
+    """``--pipeline auto`` for an instance: ``sparse`` for a SparseMDP or for large sparse
+    transitions, ``active-set`` otherwise (whatever the size: a dense P is already S·A·S floats,
+    and the sparse formulation of dense transitions is slower still)."""
+    from rdverify.core.mdp import MDP
+
+    if not isinstance(mdp, MDP):
+        return FAST_SPARSE
+    if mdp.n_states >= SPARSE_MIN_STATES and np.count_nonzero(mdp.P) <= SPARSE_MAX_DENSITY * mdp.P.size:
+        return FAST_SPARSE
+    return FAST_DENSE
+
+
+def fastest_for_env(env: str) -> str:
+    """``rdverify bench --pipeline auto``: ``sparse`` for sparse-grid, ``active-set`` otherwise."""
+    return FAST_SPARSE if env == "sparse-grid" else FAST_DENSE
+
 
 @dataclass
 class Row:

@@ -7,9 +7,24 @@ import json
 import sys
 from typing import Any
 
-from rdverify.cli.output import format_table, jsonable, parse_float, parse_int_list
+from rdverify.cli.output import (
+    AUTO,
+    check_pipeline,
+    format_table,
+    jsonable,
+    parse_float,
+    parse_int_list,
+    print_json,
+)
 from rdverify.core.errors import InvalidInput
-from rdverify.tools.bench import DEFAULT_PIPELINES, DEFAULT_SIZES, THROUGHPUT_INSTANCES, run_bench, throughput
+from rdverify.tools.bench import (
+    DEFAULT_PIPELINES,
+    DEFAULT_SIZES,
+    THROUGHPUT_INSTANCES,
+    fastest_for_env,
+    run_bench,
+    throughput,
+)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -19,7 +34,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="chain (default), sparse-grid, navigation, gridworld, bandit")
     p.add_argument("--sizes", default=",".join(map(str, DEFAULT_SIZES)),
                    help="state counts, e.g. 4,10,20,50,100")
-    p.add_argument("--pipelines", default=",".join(DEFAULT_PIPELINES), help="comma-separated pipeline names")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--pipelines", default=None,
+                       help=f"comma-separated pipeline names (default {','.join(DEFAULT_PIPELINES)})")
+    which.add_argument("--pipeline", default=None, metavar="NAME|auto",
+                       help="one pipeline, the same as --pipelines NAME; auto: the fastest for the env "
+                       "(sparse for sparse-grid, active-set otherwise)")
     p.add_argument("--repeat", type=int, default=3, help="timed runs per row after one warm-up (median)")
     p.add_argument("--time-limit", default="120", help="per-run limit in seconds; slower rows are skipped")
     p.add_argument("--throughput", action="store_true",
@@ -40,11 +60,22 @@ def _fmt(x: float | None, digits: int = 4) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark (or ``--throughput``); print the table or JSON, optionally write it."""
+def chosen_pipelines(args: argparse.Namespace) -> list[str]:
+    """``--pipeline NAME|auto`` (one), else ``--pipelines`` (default: every pipeline of the table)."""
+    if args.pipeline is not None:
+        name = check_pipeline(args.pipeline.strip())
+        return [fastest_for_env(args.env) if name == AUTO else name]
+    if args.pipelines is None:
+        return list(DEFAULT_PIPELINES)
     pipelines = [p for p in args.pipelines.replace(" ", "").split(",") if p]
     if not pipelines:
         raise InvalidInput("--pipelines is empty")
+    return pipelines
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark (or ``--throughput``); print the table or JSON, optionally write it."""
+    pipelines = chosen_pipelines(args)
     if args.throughput:
         if args.instances < 1:
             raise InvalidInput("--instances must be at least 1")
@@ -78,8 +109,7 @@ def run(args: argparse.Namespace) -> int:
         with open(args.out, "w") as fh:
             json.dump(jsonable(result), fh, indent=1)
     if args.json:
-        json.dump(jsonable(result), sys.stdout, indent=1)
-        sys.stdout.write("\n")
+        print_json(result)
     else:
         print(text)
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from rdverify.cli.commands.verify import add_primary_option
 from rdverify.cli.output import add_implementation_options
 
 
@@ -20,6 +21,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="Hypothesis example database directory (default <reports-dir>/hunt-db)")
     p.add_argument("--reports-dir", default="reports", metavar="DIR",
                    help="failure reports and summary.json/.md go here (default reports/)")
+    add_primary_option(p)
     p.add_argument("--json", action="store_true", help="print the final summary as JSON")
     add_implementation_options(p)
     p.set_defaults(func=run)
@@ -31,14 +33,18 @@ def run(args: argparse.Namespace) -> int:
 
     from rdverify.campaign.hunt import hunt, parse_duration
     from rdverify.campaign.verify import select_properties
-    from rdverify.cli.commands.verify import positive
+    from rdverify.cli.commands.verify import positive, primary
     from rdverify.cli.output import activate_implementation, print_summary
     from rdverify.suite.property import Kind
 
     duration = parse_duration(args.time)
     workers = positive(args.workers, "--workers", integer=True)
-    activate_implementation(args)
-    props = select_properties(args.properties, (Kind.CLAIM, Kind.CONJECTURE))
-    summary = hunt(props, duration, int(workers) if workers else None, args.database, args.reports_dir,
-                   out=sys.stderr if args.json else sys.stdout)
+    out = sys.stderr if args.json else sys.stdout
+    with primary(args.pipeline) as pipeline:
+        activate_implementation(args)
+        props = select_properties(args.properties, (Kind.CLAIM, Kind.CONJECTURE))
+        if not args.json:
+            out.write(f"primary pipeline {pipeline}\n")
+        summary = hunt(props, duration, int(workers) if workers else None, args.database,
+                       args.reports_dir, out=out, primary=pipeline)
     return print_summary(summary, args.json, args.reports_dir)

@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator
 
-from rdverify.cli.output import add_implementation_options
+from rdverify.cli.output import AUTO, add_implementation_options, add_pipeline_option
+
+AUTO_PRIMARY = "active-set"
+"""``--pipeline auto`` for verify and hunt: the fastest checked pipeline on the suite's small MDPs."""
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -18,9 +23,32 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--reports-dir", default="reports", metavar="DIR",
                    help="failure reports and summary.json/.md go here (default reports/)")
     p.add_argument("--workers", default=None, metavar="N", help="worker processes (default: the cores)")
+    add_primary_option(p)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     add_implementation_options(p)
     p.set_defaults(func=run)
+
+
+def add_primary_option(p: argparse.ArgumentParser) -> None:
+    """``--pipeline``: the primary pipeline of the properties (verify and hunt)."""
+    add_pipeline_option(p, f"the primary pipeline: every property runs on it first, the differential "
+                        f"ones compare the others with it; auto (default) = {AUTO_PRIMARY}. Every "
+                        "checked pipeline still runs, as without it")
+
+
+@contextlib.contextmanager
+def primary(name: str) -> Iterator[str]:
+    """The primary pipeline ``--pipeline`` names (auto: AUTO_PRIMARY), this process's inside the
+    block (the workers it forks inherit it, and their tasks name it too); the previous one after."""
+    from rdverify.cli.output import check_pipeline
+    from rdverify.suite.runner import set_primary
+
+    chosen = AUTO_PRIMARY if check_pipeline(name, checked_only=True) == AUTO else name
+    previous = set_primary(chosen)
+    try:
+        yield chosen
+    finally:
+        set_primary(previous)
 
 
 def positive(text: str | None, what: str, integer: bool = False) -> float | None:
@@ -44,8 +72,12 @@ def run(args: argparse.Namespace) -> int:
 
     budget = positive(args.time, "--time") or DEFAULT_BUDGET
     workers = positive(args.workers, "--workers", integer=True)
-    activate_implementation(args)
-    props = select_properties(args.properties, tuple(Kind))
-    summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
-                     log=None if args.json else stderr_log)
+    log = None if args.json else stderr_log
+    with primary(args.pipeline) as pipeline:
+        activate_implementation(args)
+        props = select_properties(args.properties, tuple(Kind))
+        if log is not None:
+            log(f"primary pipeline {pipeline}")
+        summary = verify(props, budget, args.reports_dir, int(workers) if workers else None,
+                         log=log, primary=pipeline)
     return print_summary(summary, args.json, args.reports_dir)
