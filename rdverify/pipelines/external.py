@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from rdverify.core.blas import blas_thread_count
 from rdverify.core.errors import InvalidInput, RdverifyError, SolverError
 from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.mdpfile import mdp_to_dict
@@ -257,6 +258,7 @@ class CommandClient:
             try:
                 self._proc = subprocess.Popen(
                     self.argv,
+                    env=child_environment(),
                     stdin=subprocess.PIPE,
                     stdout=subprocess.PIPE,
                     stderr=sys.stderr.fileno() if _has_fileno(sys.stderr) else None,
@@ -320,6 +322,24 @@ class CommandClient:
             self._buffer += chunk
         line, _, self._buffer = self._buffer.partition(b"\n")
         return line
+
+
+BLAS_ENV_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def child_environment() -> dict[str, str]:
+    """The implementation process's environment: ours, with rdverify's BLAS thread count.
+
+    Small solves are slower with multi-threaded BLAS (docs/benchmarks.md), and rdverify runs
+    its own with one thread; the implementation's process gets the same count through the
+    usual variables, unless the user set them (or ``RDVERIFY_BLAS_THREADS=auto``).
+    """
+    env = dict(os.environ)
+    n = blas_thread_count()
+    if n is not None:
+        for var in BLAS_ENV_VARS:
+            env.setdefault(var, str(n))
+    return env
 
 
 def _has_fileno(stream: Any) -> bool:
