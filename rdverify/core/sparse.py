@@ -29,8 +29,9 @@ from rdverify.core.mdp import MDP, PROBABILITY_TOLERANCE, check_target, reward_s
 from rdverify.core.neighbour import require_visited
 from rdverify.core.policy import neighbour_pairs
 
-SELECTED_INVERSION_MAX_STATES = 12_000
-"""Selected inversion keeps an S × S work array (1.15 GB at this size); beyond it, block solves."""
+SELECTED_INVERSION_MIN_STATES = 1000
+"""From this size on the neighbour scalars come from selected inversion (below it, S block solves
+with the evaluation LU cost less; docs/benchmarks.md)."""
 
 SOLVE_BLOCK = 512
 """States per block solve when computing the neighbour scalars."""
@@ -179,13 +180,49 @@ class SparseNeighbours:
     mu_at_state: np.ndarray  # μ^{π†{s;a}}(s), (K,)
     lu: Any = field(repr=False, default=None)  # splu of I − γ P_{π†}
 
-    @property
+    @cached_property
     def s_idx(self) -> np.ndarray:
-        return np.array([p[0] for p in self.pairs], dtype=np.int64)
+        """The neighbours' states (read-only)."""
+        out = np.array([p[0] for p in self.pairs], dtype=np.int64)
+        out.setflags(write=False)
+        return out
 
-    @property
+    @cached_property
     def a_idx(self) -> np.ndarray:
-        return np.array([p[1] for p in self.pairs], dtype=np.int64)
+        """The neighbours' actions (read-only)."""
+        out = np.array([p[1] for p in self.pairs], dtype=np.int64)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def pair_rows(self) -> np.ndarray:
+        """The rows s·A + a of P (and of R.ravel()) of the neighbours."""
+        return self.s_idx * self.mdp.n_actions + self.a_idx
+
+    @cached_property
+    def P_pairs(self) -> sp.csr_matrix:
+        """P(s, a, ·) of every neighbour (s, a), K × S."""
+        return sp.csr_matrix(self.mdp.P[self.pair_rows])
+
+    @cached_property
+    def P_target(self) -> sp.csr_matrix:
+        """P(s, π†(s), ·), S × S."""
+        m = self.mdp
+        return sp.csr_matrix(m.P[_target_rows(m.n_states, m.n_actions, self.target)])
+
+    @cached_property
+    def bellman_target(self) -> sp.csr_matrix:
+        """M = I − γ P_{π†} (the evaluation matrix of π†), S × S."""
+        S = self.mdp.n_states
+        return sp.csr_matrix(sp.identity(S, format="csr") - self.mdp.gamma * self.P_target)
+
+    @cached_property
+    def bellman_pairs(self) -> sp.csr_matrix:
+        """D with row k = e_s − γ P(s, a, ·) for the k-th neighbour (s, a), K × S: the advantage of
+        π† under r is r(s, a) − D_k·v for v the values of r."""
+        K, S = len(self.pairs), self.mdp.n_states
+        E = sp.csr_matrix((np.ones(K), (np.arange(K), self.s_idx)), shape=(K, S))
+        return sp.csr_matrix(E - self.mdp.gamma * self.P_pairs)
 
     @property
     def psi_target(self) -> np.ndarray:
@@ -216,8 +253,8 @@ class SparseNeighbours:
     def advantages(self, values_like: np.ndarray, rewards_like: np.ndarray) -> np.ndarray:
         """r(s,a) + γ P(s,a,·)·v − v(s) for every neighbour (the 'advantage' of π† under r)."""
         m = self.mdp
-        rows = self.s_idx * m.n_actions + self.a_idx
-        return rewards_like.ravel()[rows] + m.gamma * (m.P[rows] @ values_like) - values_like[self.s_idx]
+        return (rewards_like.ravel()[self.pair_rows] + m.gamma * (self.P_pairs @ values_like)
+                - values_like[self.s_idx])
 
     def gaps(self, rewards: np.ndarray) -> np.ndarray:
         """ρ^{π†} − ρ^{π†{s;a}} under ``rewards`` (exact: one sparse solve), aligned with pairs."""
@@ -253,16 +290,181 @@ def _return_terms_blocks(m: SparseMDP, lu, block: int) -> np.ndarray:
     return c
 
 
-def _return_terms_selected(m: SparseMDP, target: np.ndarray, checks: int = 8) -> np.ndarray | None:
+def _concat_ranges(first: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The concatenation of arange(first[i], first[i] + lengths[i]) over i."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, dtype=np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    return np.repeat(np.asarray(first, dtype=np.int64) - offsets, lengths) + np.arange(total, dtype=np.int64)
+
+
+SMALL_FRONT = 48
+"""Supernodes whose off-diagonal structure has at most this many rows gather Z_RR entry by entry
+(one vectorised look-up); larger ones copy whole blocks from their ancestors' panels."""
+
+SELECTED_INVERSION_MAX_ENTRIES = 400_000_000
+"""Largest selected inverse (entries of its panels, 8 bytes each, twice) attempted; beyond it,
+block solves."""
+
+
+class SelectedInverse:
+    """The entries of Z = B⁻¹ (B = L U, SuperLU without pivoting, B = M permuted symmetrically) on
+    the filled pattern of L + Uᵀ, by the supernodal Takahashi recurrences.
+
+    For a supernode K (consecutive columns with one off-diagonal structure R, a clique of the
+    filled graph) and every entry with both indices after K already known:
+
+        Z_RK = −Z_RR L_RK L_KK⁻¹,   Z_KR = −U_KK⁻¹ U_KR Z_RR,   Z_KK = U_KK⁻¹ (L_KK⁻¹ − U_KR Z_RK)
+
+    (from U Z = L⁻¹ and Z L = U⁻¹).  Z is kept as one dense column panel Z[K ∪ R, K] and one row
+    panel Z[K, K ∪ R] per supernode, O(nnz(L)) memory in all.
+    """
+
+    def __init__(self, lu: Any, S: int) -> None:
+        L = lu.L.tocsc()
+        U = lu.U.tocsr()
+        L.sort_indices()
+        U.sort_indices()
+        self.S = S
+        ones_l = sp.csc_matrix((np.ones(L.nnz), L.indices, L.indptr), shape=L.shape)
+        ones_u = sp.csr_matrix((np.ones(U.nnz), U.indices, U.indptr), shape=U.shape)
+        F = sp.tril(ones_l + ones_u.T, k=-1, format="csc")
+        F.sort_indices()
+        Fi, Fp = F.indices.astype(np.int64), F.indptr.astype(np.int64)
+        count = np.diff(Fp)
+        # fundamental supernodes: column i + 1 joins i's iff struct(i) = {i + 1} ∪ struct(i + 1)
+        join = np.zeros(S, dtype=bool)
+        for i in np.flatnonzero((count[:-1] == count[1:] + 1) & (count[:-1] > 0)):
+            a = Fp[i]
+            if Fi[a] == i + 1 and np.array_equal(Fi[a + 1:Fp[i + 1]], Fi[Fp[i + 1]:Fp[i + 2]]):
+                join[i + 1] = True
+        self.starts = np.flatnonzero(~join)
+        self.ends = np.append(self.starts[1:], S)
+        self.k = self.ends - self.starts
+        self.snode = np.repeat(np.arange(self.starts.size), self.k)
+        r = count[self.ends - 1]
+        self.n = self.k + r
+        self.key_off = np.concatenate([[0], np.cumsum(self.n)]).astype(np.int64)
+        index = np.empty(int(self.key_off[-1]), dtype=np.int64)
+        index[_concat_ranges(self.key_off[:-1], self.k)] = _concat_ranges(self.starts, self.k)
+        index[_concat_ranges(self.key_off[:-1] + self.k, r)] = Fi[_concat_ranges(Fp[self.ends - 1], r)]
+        self.index = index  # I_q = K ∪ R of supernode q, at key_off[q]:key_off[q + 1]
+        self.keys = index + np.repeat(np.arange(self.starts.size, dtype=np.int64) * S, self.n)
+        self.off = np.concatenate([[0], np.cumsum(self.n * self.k)]).astype(np.int64)
+        self.L, self.U = L, U
+
+    @property
+    def entries(self) -> int:
+        """Floats in the two panels."""
+        return 2 * int(self.off[-1])
+
+    def compute(self) -> bool:
+        """Run the recurrences (False: a needed entry is off the pattern, or a pivot is zero)."""
+        L, U = self.L, self.U
+        Li, Lp, Lx = L.indices, L.indptr, L.data
+        Ui, Up, Ux = U.indices, U.indptr, U.data
+        self.low = np.zeros(int(self.off[-1]))
+        self.up = np.zeros(int(self.off[-1]))
+        for q in range(self.starts.size - 1, -1, -1):
+            c0, c1, k, n = self.starts[q], self.ends[q], int(self.k[q]), int(self.n[q])
+            index = self.index[self.key_off[q]:self.key_off[q + 1]]
+            R = index[k:]
+            r = n - k
+            Lpan = np.zeros((n, k))
+            Lpan[np.searchsorted(index, Li[Lp[c0]:Lp[c1]]),
+                 np.repeat(np.arange(k), np.diff(Lp[c0:c1 + 1]))] = Lx[Lp[c0]:Lp[c1]]
+            Upan = np.zeros((k, n))
+            Upan[np.repeat(np.arange(k), np.diff(Up[c0:c1 + 1])),
+                 np.searchsorted(index, Ui[Up[c0]:Up[c1]])] = Ux[Up[c0]:Up[c1]]
+            if np.any(np.diag(Upan[:, :k]) == 0):
+                return False
+            low = self.low[self.off[q]:self.off[q + 1]].reshape(n, k)
+            up = self.up[self.off[q]:self.off[q + 1]].reshape(k, n)
+            if k == 1:
+                d = Upan[0, 0]
+                if r == 0:
+                    low[0, 0] = up[0, 0] = 1.0 / d
+                    continue
+                ZRR = self._gather(R)
+                if ZRR is None:
+                    return False
+                ZRK = -(ZRR @ Lpan[1:])
+                up[:, 1:] = -(Upan[:, 1:] / d) @ ZRR
+                low[0, 0] = up[0, 0] = (1.0 - float(Upan[0, 1:] @ ZRK[:, 0])) / d
+                low[1:] = ZRK
+                continue
+            Linv = np.linalg.inv(Lpan[:k])
+            Uinv = np.linalg.inv(Upan[:, :k])
+            if r == 0:
+                low[:] = up[:] = Uinv @ Linv
+                continue
+            ZRR = self._gather(R)
+            if ZRR is None:
+                return False
+            ZRK = -(ZRR @ (Lpan[k:] @ Linv))
+            up[:, k:] = -(Uinv @ Upan[:, k:]) @ ZRR
+            ZKK = Uinv @ (Linv - Upan[:, k:] @ ZRK)
+            low[:k] = ZKK
+            up[:, :k] = ZKK
+            low[k:] = ZRK
+        return True
+
+    def _gather(self, R: np.ndarray) -> np.ndarray | None:
+        """Z[R, R] for the (sorted) structure R of a supernode, from the panels already computed."""
+        r = R.size
+        if r <= SMALL_FRONT:
+            values = self.get(np.repeat(R, r), np.tile(R, r))
+            return None if values is None else values.reshape(r, r)
+        Z = np.empty((r, r))
+        owner = self.snode[R]
+        cut = np.flatnonzero(np.diff(owner)) + 1
+        for a, b in zip(np.concatenate([[0], cut]), np.concatenate([cut, [r]]), strict=True):
+            q = owner[a]
+            index = self.index[self.key_off[q]:self.key_off[q + 1]]
+            pos = np.searchsorted(index, R[a:])
+            if pos[-1] >= index.size or not np.array_equal(index[pos], R[a:]):
+                return None
+            cols = R[a:b] - self.starts[q]
+            k, n = int(self.k[q]), int(self.n[q])
+            Z[a:, a:b] = self.low[self.off[q]:self.off[q + 1]].reshape(n, k)[np.ix_(pos, cols)]
+            Z[a:b, a:] = self.up[self.off[q]:self.off[q + 1]].reshape(k, n)[np.ix_(cols, pos)]
+        return Z
+
+    def get(self, i: np.ndarray, j: np.ndarray) -> np.ndarray | None:
+        """Z[i, j] (permuted indices, vectorised), or None if some (i, j) is off the pattern."""
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        lower = i >= j
+        q = np.where(lower, self.snode[j], self.snode[i])  # whose panel holds the entry
+        other = np.where(lower, i, j)  # the index looked up in that panel's I_q
+        inner = np.where(lower, j, i) - self.starts[q]  # the index within the supernode
+        want = other + q * self.S
+        pos = np.searchsorted(self.keys, want)
+        if want.size and (int(pos.max()) >= self.keys.size or not np.array_equal(self.keys[pos], want)):
+            return None
+        local = pos - self.key_off[q]
+        k, n, off = self.k[q], self.n[q], self.off[q]
+        flat_low = off + local * k + inner
+        flat_up = off + inner * n + local
+        out = np.empty(i.size)
+        out[lower] = self.low[flat_low[lower]]
+        out[~lower] = self.up[flat_up[~lower]]
+        return out
+
+
+def _return_terms_selected(m: SparseMDP, target: np.ndarray, checks: int = 8, lu: Any = None
+                           ) -> np.ndarray | None:
     """c[s, a] = P(s, a, ·)·G e_s from the entries of G = (I − γP_{π†})⁻¹ on the pattern of its LU.
 
-    Selected inversion (Takahashi / Erisman–Tinney): with B = L·D·Ũ (no pivoting, symmetric
-    permutation; the pattern of I − γP_{π†} is symmetric when every action can slip to every
-    neighbouring cell), the entries of B⁻¹ on the filled pattern follow backwards from
-    Z_ii = 1/d_i − Ũ_{i,J} Z_{J,i},  Z_{i,J} = −Ũ_{i,J} Z_{J,J},  Z_{J,i} = −Z_{J,J} L_{J,i},
-    and the entries G(t, s), t ∈ supp P(s, ·, ·), lie on that pattern.  The result is checked
-    (Σ_t M(s,t) G(t,s) = 1 for every s, and full solves for a few random states); None means
-    "not applicable here or not verified", and the caller falls back to block solves.
+    Selected inversion (:class:`SelectedInverse`, Takahashi / Erisman–Tinney, supernodal): with
+    B = L U (no pivoting, a symmetric fill-reducing permutation; the pattern of I − γP_{π†} is
+    symmetric when every action can slip to every neighbouring cell), the entries of B⁻¹ on the
+    filled pattern follow backwards, and the entries G(t, s), t ∈ supp P(s, ·, ·), lie on that
+    pattern.  The result is checked (Σ_t M(s,t) G(t,s) = 1 for every s, and full solves with
+    ``lu``, the evaluation LU, for a few random states); None means "not applicable here or not
+    verified", and the caller falls back to block solves.
     """
     S, A = m.n_states, m.n_actions
     P_t = m.P[_target_rows(S, A, target)]
@@ -271,49 +473,35 @@ def _return_terms_selected(m: SparseMDP, target: np.ndarray, checks: int = 8) ->
     if (pattern != pattern.T).nnz:
         return None
     try:
-        lu = spla.splu(M, permc_spec="COLAMD", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        slu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                        options={"SymmetricMode": True})
     except RuntimeError:
         return None
-    if not np.array_equal(lu.perm_r, lu.perm_c):
+    if not np.array_equal(slu.perm_r, slu.perm_c):
         return None
-    p = lu.perm_c
-    L = lu.L.tocsc()
-    U = lu.U.tocsr()
-    d = U.diagonal()
-    if np.any(d == 0):
+    p = slu.perm_c.astype(np.int64)
+    inverse = SelectedInverse(slu, S)
+    if inverse.entries > SELECTED_INVERSION_MAX_ENTRIES:
         return None
-    Z = np.zeros((S, S))
-    for i in range(S - 1, -1, -1):
-        u_idx = U.indices[U.indptr[i]:U.indptr[i + 1]]
-        u_val = U.data[U.indptr[i]:U.indptr[i + 1]]
-        l_idx = L.indices[L.indptr[i]:L.indptr[i + 1]]
-        l_val = L.data[L.indptr[i]:L.indptr[i + 1]]
-        keep_u, keep_l = u_idx > i, l_idx > i
-        J = np.union1d(u_idx[keep_u], l_idx[keep_l])
-        if J.size == 0:
-            Z[i, i] = 1.0 / d[i]
-            continue
-        u = np.zeros(J.size)
-        u[np.searchsorted(J, u_idx[keep_u])] = u_val[keep_u] / d[i]
-        lv = np.zeros(J.size)
-        lv[np.searchsorted(J, l_idx[keep_l])] = l_val[keep_l]
-        ZJJ = Z[np.ix_(J, J)]
-        Z[i, J] = -(u @ ZJJ)
-        col = -(ZJJ @ lv)
-        Z[J, i] = col
-        Z[i, i] = 1.0 / d[i] - u @ col
+    del slu
+    if not inverse.compute():
+        return None
     coo = m.P.tocoo()
     s_of = coo.row // A
-    c = np.bincount(coo.row, weights=coo.data * Z[p[coo.col], p[s_of]], minlength=S * A).reshape(S, A)
+    G_ts = inverse.get(p[coo.col], p[s_of])
     # Checks: row s of M times column s of G is 1 (uses exactly the entries used above), and
     # full solves for a few random states.
     Mr = M.tocoo()
-    diag_check = np.bincount(Mr.row, weights=Mr.data * Z[p[Mr.col], p[Mr.row]], minlength=S)
+    G_diag = inverse.get(p[Mr.col], p[Mr.row])
+    if G_ts is None or G_diag is None:
+        return None
+    c = np.bincount(coo.row, weights=coo.data * G_ts, minlength=S * A).reshape(S, A)
+    diag_check = np.bincount(Mr.row, weights=Mr.data * G_diag, minlength=S)
     if not np.max(np.abs(diag_check - 1.0)) <= 1e-10:
         return None
-    del Z
+    del inverse
     rng = np.random.default_rng(S)
-    lu_full, _ = _evaluation_lu(m, target)
+    lu_full = lu if lu is not None else _evaluation_lu(m, target)[0]
     for s in rng.choice(S, size=min(checks, S), replace=False):
         e = np.zeros(S)
         e[s] = 1.0
@@ -330,8 +518,8 @@ def sparse_neighbours(
     """μ^{π†} and μ^{π†{s;a}}(s) for every neighbour from one sparse LU (module docstring).
 
     ``method``: "selected" (selected inversion, checked; falls back to blocks if not
-    applicable), "blocks" (S solves with the LU, in blocks), or "auto" (selected inversion up
-    to SELECTED_INVERSION_MAX_STATES states, it needs an S × S work array).
+    applicable), "blocks" (S solves with the LU, in blocks), or "auto" (selected inversion from
+    SELECTED_INVERSION_MIN_STATES states on; its memory is that of the LU factors).
     """
     m = as_sparse(mdp)
     S, A, gamma = m.n_states, m.n_actions, m.gamma
@@ -341,8 +529,8 @@ def sparse_neighbours(
     mu = lu.solve((1.0 - gamma) * m.sigma, trans="T")
     require_visited(mu)
     c = None
-    if method in ("auto", "selected") and S <= SELECTED_INVERSION_MAX_STATES:
-        c = _return_terms_selected(m, target)
+    if method == "selected" or (method == "auto" and S >= SELECTED_INVERSION_MIN_STATES):
+        c = _return_terms_selected(m, target, lu=lu)
     if c is None:
         c = _return_terms_blocks(m, lu, block)
     s_idx = np.array([p[0] for p in pairs], dtype=np.int64)

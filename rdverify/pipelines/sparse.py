@@ -19,9 +19,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from rdverify.core.errors import SolverError
 from rdverify.core.mdp import MDP, resolve_target
@@ -43,8 +45,8 @@ from rdverify.pipelines.defense import (
     defense_setup,
     unique_target,
 )
-from rdverify.solvers import BasisHint, LinearProgram, QuadraticProgram, Solution, raw_solve
-from rdverify.solvers.certification import check_residuals, polish_qp, sparse_kkt, verify_lp, verify_qp
+from rdverify.solvers import BasisHint, LinearProgram, QuadraticProgram, Solution, SolverStatus, raw_solve
+from rdverify.solvers.certification import KKTSolve, check_residuals, polish_qp, verify_lp, verify_qp
 
 # ------------------------------------------------------------------------------ the attack
 
@@ -56,26 +58,95 @@ def attack_problem_sparse(nb: SparseNeighbours, epsilon: float) -> QuadraticProg
     divided by μ^{π†{s;a}}(s) > 0).
     """
     m = nb.mdp
-    S, A, gamma = m.n_states, m.n_actions, m.gamma
+    S, A = m.n_states, m.n_actions
     n = S * A
     t_rows = _target_rows(S, A, nb.target)
-    sel_t = sp.csr_matrix((np.ones(S), (np.arange(S), t_rows)), shape=(S, n))
-    C = sp.hstack([-sel_t, sp.identity(S) - gamma * m.P[t_rows]], format="csc")
-    s_idx, a_idx = nb.s_idx, nb.a_idx
     K = len(nb.pairs)
-    rows = s_idx * A + a_idx
-    sel_k = sp.csr_matrix((np.ones(K), (np.arange(K), rows)), shape=(K, n))
-    e_s = sp.csr_matrix((np.ones(K), (np.arange(K), s_idx)), shape=(K, S))
-    G = sp.hstack([sel_k, gamma * m.P[rows] - e_s], format="csc")
     return QuadraticProgram(
         P=sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc"),
         q=np.concatenate([-m.R.ravel(), np.zeros(S)]),
-        G=G,
+        G=_unit_and(nb.pair_rows, -nb.bellman_pairs, n, K),
         h=-epsilon / nb.mu_at_state,
-        A=C,
+        A=_unit_and(t_rows, nb.bellman_target, n, S, sign=-1.0),
         b=np.zeros(S),
         scale=m.scale + epsilon / float(np.min(nb.mu_at_state, initial=1.0)),
     )
+
+
+def _unit_and(cols: np.ndarray, B: sp.csr_matrix, n: int, rows: int, sign: float = 1.0) -> sp.csc_matrix:
+    """[sign · e_{cols[i]}ᵀ (n columns) | B] row by row: the rows of the advantage-form problems
+    (one entry of R or ψ, then a row of a Bellman operator), built in one go."""
+    B = sp.csr_matrix(B)
+    B.sum_duplicates()
+    per_row = 1 + np.diff(B.indptr)
+    indptr = np.concatenate([[0], np.cumsum(per_row)]).astype(np.int64)
+    first = indptr[:-1]
+    indices = np.empty(int(indptr[-1]), dtype=np.int64)
+    data = np.empty(int(indptr[-1]))
+    indices[first] = cols
+    data[first] = sign
+    rest = np.ones(indices.size, dtype=bool)
+    rest[first] = False
+    indices[rest] = B.indices + n
+    data[rest] = B.data
+    return sp.csr_matrix((data, indices, indptr), shape=(rows, n + B.shape[1]))
+
+
+def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
+    """The equality-constrained attack QP on an active set, reduced to S unknowns (for polish_qp).
+
+    With y the multipliers of the Bellman rows and z those of the active rows 𝒜:
+    R = R̄ + y on π†'s pairs, R̄ − z on 𝒜's, R̄ elsewhere; y = M V − R̄_{π†} and
+    z = R̄_𝒜 − D_𝒜 V − h_𝒜 (M = I − γP_{π†}, D_k = e_s − γP(s, a, ·)); stationarity in V then
+    leaves one symmetric positive definite system (MᵀM + D_𝒜ᵀD_𝒜) V = MᵀR̄_{π†} + D_𝒜ᵀ(R̄_𝒜 − h_𝒜).
+    """
+    m = nb.mdp
+    S, A = m.n_states, m.n_actions
+    n = S * A
+    M = nb.bellman_target
+    t_rows = _target_rows(S, A, nb.target)
+
+    def solve(problem: QuadraticProgram,
+              active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        R_bar = -np.asarray(problem.q[:n], dtype=float)
+        active = np.asarray(active, dtype=np.int64)
+        D = nb.bellman_pairs[active]
+        rhs_a = R_bar[nb.pair_rows[active]] - np.asarray(problem.h, dtype=float)[active]
+        V = _spd_solve(sp.csr_matrix(M.T @ M + D.T @ D), M.T @ R_bar[t_rows] + D.T @ rhs_a)
+        if V is None:
+            return None
+        y = M @ V - R_bar[t_rows]
+        z = rhs_a - D @ V
+        R = R_bar.copy()
+        R[t_rows] += y
+        R[nb.pair_rows[active]] -= z
+        return np.concatenate([R, V]), y, np.maximum(z, 0.0)
+
+    return solve
+
+
+DENSE_SOLVE_MAX = 300
+"""Up to this size the reduced S × S systems are solved densely (LAPACK), beyond it by sparse LU."""
+
+
+def _spd_solve(K: sp.csr_matrix, rhs: np.ndarray | list[np.ndarray]) -> Any:
+    """K⁻¹ rhs for a sparse symmetric positive definite K (dense LAPACK if small, else SuperLU with
+    a symmetric ordering and no pivoting); None if singular or not finite.  ``rhs`` may be a
+    list: one factorisation, every right-hand side solved."""
+    many = isinstance(rhs, list)
+    B = np.column_stack(list(rhs)) if isinstance(rhs, list) else np.asarray(rhs, dtype=float)
+    try:
+        if K.shape[0] <= DENSE_SOLVE_MAX:
+            X = np.linalg.solve(K.toarray(), B)
+        else:
+            lu = spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+            X = lu.solve(B)
+    except (RuntimeError, np.linalg.LinAlgError):
+        return None
+    if not np.all(np.isfinite(X)):
+        return None
+    return [X[:, i] for i in range(X.shape[1])] if many else X
 
 
 def sparse_attack(
@@ -97,7 +168,7 @@ def sparse_attack(
     problem = attack_problem_sparse(nb, eps)
     raw = raw_solve("qp", "piqp", problem, accuracy, sparse=True)
     sol = polish_qp(problem, verify_qp(problem, dataclasses.replace(raw, backend=NAME), accuracy), accuracy,
-                    sparse_kkt)
+                    _attack_kkt(nb))
     assert sol.x is not None and sol.z is not None
     S, A = m.n_states, m.n_actions
     gaps = nb.gaps(sol.x[: S * A].reshape(S, A))
@@ -132,30 +203,65 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
     m = nb.mdp
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     n = S * A
-    E = sp.kron(sp.identity(S), np.ones((1, A)), format="csr")
-    flow = E - gamma * m.P.T
+    E = sp.csr_matrix((np.ones(n), (np.arange(n) // A, np.arange(n))), shape=(S, n))
+    flow = sp.csr_matrix(E - gamma * m.P.T)
     t_rows = _target_rows(S, A, nb.target)
-    sel_t = sp.csr_matrix((np.ones(S), (np.arange(S), t_rows)), shape=(S, n))
-    P_t = m.P[t_rows]
-    A_eq = sp.vstack(
-        [sp.hstack([flow, sp.csr_matrix((S, S))]), sp.hstack([-sel_t, sp.identity(S) - gamma * P_t])],
-        format="csr",
-    )
+    A_eq = sp.vstack([sp.csr_matrix((flow.data, flow.indices, flow.indptr), shape=(S, n + S)),
+                      _unit_and(t_rows, nb.bellman_target, n, S, sign=-1.0)], format="csr")
     b_eq = np.concatenate([(1.0 - gamma) * m.sigma, np.zeros(S)])
     rows = np.asarray(rows, dtype=np.int64)
     G = h = None
+    tight_cols = nb.pair_rows[rows].astype(np.int64)
     if rows.size:
-        s_idx, a_idx = nb.s_idx[rows], nb.a_idx[rows]
-        sa = s_idx * A + a_idx
-        K = rows.size
-        sel_k = sp.csr_matrix((np.ones(K), (np.arange(K), sa)), shape=(K, n))
-        e_s = sp.csr_matrix((np.ones(K), (np.arange(K), s_idx)), shape=(K, S))
-        G = -sp.hstack([sel_k, gamma * m.P[sa] - e_s], format="csr")
-        h = np.zeros(K)
+        G = _unit_and(tight_cols, nb.bellman_pairs[rows], n, rows.size, sign=-1.0)
+        h = np.zeros(rows.size)
     c = np.concatenate([-m.R.ravel(), np.zeros(S)])
-    tight_cols = (nb.s_idx[rows] * A + nb.a_idx[rows]).astype(np.int64)
     hint = BasisHint(S, A, np.asarray(nb.target, dtype=np.int64), tight_cols, n + np.arange(S))
     return LinearProgram(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, scale=m.scale, hint=hint)
+
+
+def _guessed_vertex(problem: LinearProgram, nb: SparseNeighbours, rows: np.ndarray) -> Solution | None:
+    """The defense LP's guessed optimal basis (ψ basic on π† and on Θ, every Γ of Θ active, y
+    basic), reduced to S unknowns; the Solution if it is optimal (primal and dual feasible), else
+    None.
+
+    With M = I − γP_{π†} and D_Θ the rows e_s − γP(s, a, ·) of Θ, the basis equations give
+    ψ_{π†} = M y, ψ_Θ = D_Θ y and (MᵀM + D_ΘᵀD_Θ) y = (1 − γ)σ; the duals v of the flow rows
+    solve the same matrix with MᵀR̂_{π†} + D_ΘᵀR̂_Θ, then w = M v − R̂_{π†} (y-rows) and
+    z = D_Θ v − R̂_Θ (Γ rows).  One factorisation, two solves: the same vertex as the
+    ``tight-basis`` backend's first one, which factorises the whole (2S + |Θ|)-row basis.
+    Sign checks use 1e-12 relative to the data, as there; the caller verifies the answer.
+    """
+    m = nb.mdp
+    S, A = m.n_states, m.n_actions
+    n = S * A
+    rows = np.asarray(rows, dtype=np.int64)
+    M, D = nb.bellman_target, nb.bellman_pairs[rows]
+    t_rows = _target_rows(S, A, nb.target)
+    R = m.R.ravel()
+    t0 = time.perf_counter()
+    out = _spd_solve(sp.csr_matrix(M.T @ M + D.T @ D),
+                     [(1.0 - m.gamma) * m.sigma, M.T @ R[t_rows] + D.T @ R[nb.pair_rows[rows]]])
+    if out is None:
+        return None
+    y, v = out
+    psi = np.zeros(n)
+    psi[t_rows] = M @ y
+    psi[nb.pair_rows[rows]] = D @ y
+    w = M @ v - R[t_rows]
+    z = D @ v - R[nb.pair_rows[rows]]
+    x = np.concatenate([psi, y])
+    duals = np.concatenate([v, w])
+    tol = 1e-12 * max(1.0, problem.scale)
+    reduced = problem.c + problem.A_eq.T @ duals
+    if problem.G is not None:
+        reduced = reduced + problem.G.T @ z
+    if min(np.min(x, initial=0.0), np.min(z, initial=0.0), np.min(reduced, initial=0.0)) < -tol:
+        return None
+    return Solution(backend="tight-basis", status=SolverStatus.OPTIMAL, success=True, x=np.maximum(x, 0.0),
+                    z=np.maximum(z, 0.0), y=duals, objective=float(problem.c @ x),
+                    solve_time=time.perf_counter() - t0,
+                    info={"vertices": 1, "interior_point": False, "reduced": True})
 
 
 def sparse_defend(
@@ -201,12 +307,19 @@ SIMPLEX_MAX_STATES = 400
 """Up to this size a guessed basis that is not optimal is repaired by HiGHS's warm-started simplex
 (an exact vertex, cheap there); beyond it piqp's sparse interior-point solver is tried first."""
 
+SWITCHES_MAX_STATES = 2000
+"""Up to this size a guessed basis that is not optimal is handed to the ``tight-basis`` backend,
+which follows policy switches from it (one sparse LU of the whole (2S + |Θ|)-row basis per
+vertex); beyond it only the guess itself is tried (docs/benchmarks.md: at 30,000 states six such
+vertices took 45 s, none optimal)."""
+
 
 def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
                       accuracy: Accuracy) -> Solution:
-    """The guessed optimal basis first (every Γ of Θ active; sparse LU per vertex), then a solver.
+    """The guessed optimal basis first (every Γ of Θ active; :func:`_guessed_vertex`), then a solver.
 
-    The guess is only accepted if it is primal and dual feasible.  Otherwise: on small MDPs
+    The guess is only accepted if it is primal and dual feasible.  Otherwise, up to
+    SWITCHES_MAX_STATES states, policy switches from it (``tight-basis``); then on small MDPs
     HiGHS's simplex warm-started from the guess; on larger ones piqp's sparse interior-point
     solver (docs/benchmarks.md: the warm-started simplex needs ~10⁴ pivots on sparse-grid at
     2,500 states), whose answer (no crossover) is kept only if it passes :func:`verify_lp` and
@@ -215,9 +328,13 @@ def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
     returned, with the same tolerances.
     """
     S = rec.nb.mdp.n_states
-    sol = raw_solve("lp", "tight-basis", problem, accuracy, fallback=None)
-    if sol.success:
-        return sol
+    guess = _guessed_vertex(problem, rec.nb, rows)
+    if guess is not None:
+        return guess
+    if S <= SWITCHES_MAX_STATES:  # policy switches from the guess (recomputes the guess first)
+        sol = raw_solve("lp", "tight-basis", problem, accuracy, fallback=None)
+        if sol.success:
+            return sol
     rejected = ""
     if S > SIMPLEX_MAX_STATES:
         ipm = raw_solve("lp", "piqp", problem, accuracy)
