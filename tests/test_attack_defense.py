@@ -9,7 +9,7 @@ import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
-from rdverify.core.errors import InvalidInput
+from rdverify.core.errors import InvalidInput, SolverError
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import UNVISITED_STATE, score_gaps
 from rdverify.core.occupancy import optimal_policy, optimal_score, score, state_occupancy
@@ -186,6 +186,8 @@ def test_defense_backends_agree_and_the_bound_holds(kind: str, data: st.DataObje
 
 
 WELL_CONDITIONED_MU = 1e-6
+BADLY_SCALED = 1e3
+"""ε/μ_min beyond this multiple of the reward scale: R̂ dwarfs R̄ (see test_reducible_instances)."""
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
@@ -201,9 +203,23 @@ def test_reducible_instances(inst: Instance) -> None:
             run_attack("piqp+scipy", m, inst.epsilon)
         event("target misses a state")
         return
-    # Visited, but barely (e.g. γ ≈ 0): the attack then needs rewards of order ε/μ(s) and the QP is
-    # too badly scaled for any solver (the core raises SolverError; see the report).  Out of scope.
+    # Visited, but barely (e.g. γ ≈ 0): the attack then needs rewards of order ε/μ(s) ≫ R̄ and the
+    # problems are badly scaled.  There the numerical policy is what is promised: a pipeline either
+    # raises SolverError or returns the exact attack (the dual active-set method's), never a wrong
+    # answer (tests/test_badly_scaled.py keeps two such instances a CI run found).
     assume(np.min(mu) >= WELL_CONDITIONED_MU)
+    if inst.epsilon / float(np.min(mu)) > BADLY_SCALED * m.scale:
+        event("badly scaled: ε/μ_min > 1e3 · scale")
+        exact = run_attack("active-set", m, inst.epsilon)
+        for pair in PAIRS:
+            try:
+                att = run_attack(pair, m, inst.epsilon)
+            except SolverError:
+                event(f"badly scaled: {pair} raised SolverError")
+                continue
+            scale = 1.0 + float(np.max(np.abs(exact.poisoned)))
+            assert np.max(np.abs(att.poisoned - exact.poisoned)) <= AGREEMENT * scale, pair
+        return
     event("solved")
     # μ(s) can still be small here, and R̂ correspondingly large: agreement is relative to the scale
     atts = [run_attack(pair, m, inst.epsilon) for pair in PAIRS]

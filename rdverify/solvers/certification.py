@@ -172,9 +172,13 @@ def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy,
     solve = kkt_solve or (sparse_kkt if sp.issparse(problem.G) else dense_kkt)
     slack = _mul(problem.G, solution.x) - problem.h
     strict = accuracy.eps * max(1.0, problem.scale)
+    # thresholds relative to the answer's own magnitude too: a badly scaled attack (small μ(s),
+    # R̂ of order ε/μ(s) ≫ R̄) leaves interior-point slacks far above eps·scale; the acceptance
+    # test below (the full KKT conditions at eps·scale) is unchanged
+    reach = max(1.0, problem.scale, float(np.max(np.abs(solution.x), initial=0.0)))
     tried: set[tuple[int, ...]] = set()
     for threshold in POLISH_THRESHOLDS:
-        active = np.flatnonzero(slack >= -threshold * max(1.0, problem.scale))
+        active = np.flatnonzero(slack >= -threshold * reach)
         key = tuple(int(k) for k in active)
         if key in tried:
             continue

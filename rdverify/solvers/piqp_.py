@@ -3,6 +3,7 @@ and the LP (sparse interior point, no crossover)."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -68,11 +69,24 @@ def solve_qp_piqp(problem: QuadraticProgram, accuracy: Accuracy, sparse: bool | 
             A = np.asfortranarray(problem.A, dtype=float)
     if problem.b is not None:
         b = np.asarray(problem.b, dtype=float)
+    # equilibrate the inequality rows (each scaled to max-abs 1; the multipliers are scaled back):
+    # the attack's rows have norm of order μ(s), which can be 1e-5 and makes piqp report a
+    # feasible problem infeasible; the answer is certified against the original problem
+    d = _row_scales(G)
+    G = (sp.diags(d) @ G).tocsc() if use_sparse else np.asfortranarray(G * d[:, None])
     t0 = time.perf_counter()
-    solver.setup(P, np.asarray(problem.q, dtype=float), A, b, G, None, np.asarray(problem.h, dtype=float))
+    solver.setup(P, np.asarray(problem.q, dtype=float), A, b, G, None, np.asarray(problem.h, dtype=float) * d)
     raw = solver.solve()
-    return _solution("piqp" + ("-sparse" if use_sparse else "-dense"), solver, raw, t0, n,
-                     with_y=problem.A is not None, with_z=True)
+    sol = _solution("piqp" + ("-sparse" if use_sparse else "-dense"), solver, raw, t0, n,
+                    with_y=problem.A is not None, with_z=True)
+    return sol if sol.z is None else dataclasses.replace(sol, z=sol.z * d)
+
+
+def _row_scales(G: Any) -> np.ndarray:
+    """1 / max|G_k| per row (1 for an all-zero row)."""
+    m = abs(G).max(axis=1)
+    norms = np.asarray(m.toarray() if sp.issparse(m) else m, dtype=float).ravel()
+    return np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
 
 
 def _solution(name: str, solver: Any, raw: Any, t0: float, n: int, with_y: bool, with_z: bool) -> Solution:
