@@ -388,6 +388,11 @@ def _call(impl: Implementation, method: str, fn: Callable[..., Any], *args: Any,
         raise ImplementationError(f"{method} raised {type(exc).__name__}: {_short(str(exc))}") from None
 
 
+def _arrays(m: MDP) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Copies of P, R, σ and γ for the implementation (it must not be able to change rdverify's)."""
+    return np.array(m.P), np.array(m.R), np.array(m.sigma), float(m.gamma)
+
+
 def _array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
@@ -432,17 +437,7 @@ def external_attack(impl: Implementation) -> Callable[[MDP, float, np.ndarray | 
             raise MissingMethod(f"implementation '{impl.name}' has no attack")
         S, A = mdp.n_states, mdp.n_actions
         t0 = time.perf_counter()
-        raw = _call(
-            impl,
-            "attack",
-            impl.attack,
-            np.array(mdp.P),
-            np.array(mdp.R),
-            np.array(mdp.sigma),
-            float(mdp.gamma),
-            tgt.copy(),
-            eps,
-        )
+        raw = _call(impl, "attack", impl.attack, *_arrays(mdp), tgt.copy(), eps)
         elapsed = time.perf_counter() - t0
         value, duals = _split(raw)
         poisoned = _array(value, (S, A), "attack's R̂")
@@ -503,10 +498,7 @@ def external_defense(impl: Implementation) -> Callable[..., Defense]:
             impl,
             "defend",
             impl.defend,
-            np.array(poisoned.P),
-            np.array(poisoned.R),
-            np.array(poisoned.sigma),
-            float(poisoned.gamma),
+            *_arrays(poisoned),
             epsilon_defense=None if setup.mode == "known" else _finite_or_none(setup.epsilon_defense),
             epsilon_known=epsilon_known,
             tolerance=setup.tolerance,
