@@ -111,45 +111,19 @@ def test_batched_attack_rejects_an_inaccurate_answer(monkeypatch: pytest.MonkeyP
 def test_batched_defense_rejects_an_inaccurate_answer(monkeypatch: pytest.MonkeyPatch) -> None:
     import rdverify.solvers.activeset as AS
 
-    real, real_simplex = AS.tight_basis_stacked, AS.simplex_stacked
+    real = AS.tight_basis_stacked
 
     def sloppy(*args):  # type: ignore[no-untyped-def]
-        x, *rest = real(*args)
-        return (x * (1 + 1e-4), *rest)
-
-    def sloppy_simplex(*args):  # type: ignore[no-untyped-def]
-        x, *rest = real_simplex(*args)
-        return (x * (1 + 1e-4), *rest)
+        x, y, z, vertices, solved = real(*args)
+        return x * (1 + 1e-4), y, z, vertices, solved
 
     monkeypatch.setattr(AS, "tight_basis_stacked", sloppy)
-    monkeypatch.setattr(AS, "simplex_stacked", sloppy_simplex)
-    atts = attack_many([chain(6), chain(7), ENVIRONMENTS["navigation"]()], [0.1, 0.1, PAPER_EPSILON["navigation"]])
+    atts = attack_many([chain(6), chain(7)], [0.1, 0.1])
     dfns = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)  # type: ignore[union-attr]
     for a, d in zip(atts, dfns.results, strict=True):  # solved alone, as a single run
         ref = run_defense("active-set", a.poisoned_mdp)  # type: ignore[union-attr]
         assert isinstance(d, Defense) and d.backend == ref.backend
         assert abs(d.objective - ref.objective) <= AGREE
-
-
-def test_batched_simplex_finish_equals_the_single_one() -> None:
-    """Guesses that need simplex pivots (navigation, and about 1 in 12 random instances) are
-    finished in the batch by the same pivots: the same backend and optimum as a single run."""
-    cases = [c for c in instances(120, seed=11) if stackable_case(c)]
-    atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
-    dfns = defend_many([a.poisoned_mdp for a in atts], attacks=atts)
-    pivoted = 0
-    for a, d in zip(atts, dfns, strict=True):
-        ref = run_defense("active-set", a.poisoned_mdp)
-        assert isinstance(d, Defense) and d.backend == ref.backend
-        assert abs(d.objective - ref.objective) <= AGREE * a.poisoned_mdp.scale
-        pivoted += d.backend == "tight-basis+simplex"
-    assert pivoted >= 5
-
-
-def stackable_case(case: tuple[MDP, float]) -> bool:
-    from rdverify.core.occupancy import stackable
-
-    return stackable(case[0])
 
 
 def test_bound_quantities_batch_equals_influence() -> None:

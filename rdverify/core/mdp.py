@@ -149,13 +149,14 @@ class MDP:
         """:meth:`with_rewards` without re-validating P and σ (already validated and frozen,
         so they are shared, not copied); R is checked exactly as the constructor checks it."""
         R = _as_float_array(R, "rewards")
-        if R.shape != self.R.shape:
+        if R.shape != (self.n_states, self.n_actions):
             raise InvalidInput(f"rewards must have shape ({self.n_states}, {self.n_actions}), got {R.shape}")
-        if not np.isfinite(R).all():
+        if not np.all(np.isfinite(R)):
             raise InvalidInput("rewards contain NaN or infinite values")
         new = object.__new__(MDP)
-        new.__dict__.update(P=self.P, R=_frozen(R), sigma=self.sigma, gamma=self.gamma, target=self.target,
-                            name=self.name)  # the fields, as object.__setattr__ would set them
+        for name, value in (("P", self.P), ("R", _frozen(R)), ("sigma", self.sigma),
+                            ("gamma", self.gamma), ("target", self.target), ("name", self.name)):
+            object.__setattr__(new, name, value)
         return new
 
     def with_target(self, target: object) -> MDP:

@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +27,7 @@ def check_epsilon(epsilon: object, what: str = "epsilon") -> float:
         eps = float(epsilon)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise InvalidInput(f"{what} must be a number, got {epsilon!r}") from exc
-    if not math.isfinite(eps) or eps <= 0:
+    if not np.isfinite(eps) or eps <= 0:
         raise InvalidInput(f"{what} must be positive and finite, got {epsilon}")
     return eps
 

@@ -96,7 +96,7 @@ def recover_target(poisoned: MDP) -> Recovered:
 
 def unique_target(target: np.ndarray, nb: Any, gaps: np.ndarray, scale: float) -> Recovered:
     """ε̂ = min gap; π† is uniquely optimal only if ε̂ > 0 beyond UNIQUE_OPTIMUM_TOLERANCE (Lemma 2)."""
-    eps_hat = float(gaps.min())
+    eps_hat = float(np.min(gaps))
     if not eps_hat > UNIQUE_OPTIMUM_TOLERANCE * scale:
         s, a = nb.pairs[int(np.argmin(gaps))]
         raise InvalidInput(
@@ -109,7 +109,7 @@ def unique_target(target: np.ndarray, nb: Any, gaps: np.ndarray, scale: float) -
 
 def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray:
     """Θ^ε with a tolerance: neighbours whose gap is ε up to ``tolerance``."""
-    return np.flatnonzero(np.abs(np.asarray(gaps) - epsilon) <= tolerance).astype(np.int64, copy=False)
+    return np.flatnonzero(np.abs(np.asarray(gaps) - epsilon) <= tolerance).astype(np.int64)
 
 
 def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:
@@ -147,7 +147,7 @@ def build_defense(poisoned: Any, rec: Recovered, setup: DefenseSetup, psi: np.nd
         tight_rows=setup.rows,
         psi=psi,
         policy=policy_from_occupancy(psi, fallback=rec.target) if policy is None else policy,
-        objective=float((psi * poisoned.R).sum()),
+        objective=float(np.sum(psi * poisoned.R)),
         backend=solution.backend if backend is None else backend,
         status=str(solution.status),
         residuals=dict(solution.residuals if residuals is None else residuals),
@@ -264,11 +264,10 @@ def defend_many(
     together from their guessed bases (:func:`~rdverify.solvers.activeset.tight_basis_stacked`);
     every answer is verified exactly as :func:`~rdverify.solvers.solve_lp` verifies the single
     one (the same residuals, by :func:`~rdverify.solvers.certification.flow_lp_residuals_stacked`,
-    the same tolerance); a guess that is not optimal is finished by the same simplex pivots, for
-    all such LPs together (:func:`~rdverify.solvers.activeset.simplex_stacked`).  An LP the
-    stacked methods do not solve (it needs a fallback, a check fails) is solved alone by
-    :func:`~rdverify.solvers.solve_lp`, as :func:`defend` would; so is every instance that is
-    not a small dense :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`).
+    the same tolerance).  An LP the stacked method does not solve (the guess needs simplex pivots
+    or a fallback, a check fails) is solved alone by :func:`~rdverify.solvers.solve_lp`, as
+    :func:`defend` would; so is every instance that is not a small dense :class:`MDP`
+    (:func:`~rdverify.core.occupancy.stackable`).
     ``attacks[i]`` (optional) is the attack that made ``poisoned[i]``: its Φ is reused when
     :func:`neighbours` would return it (same read-only P and σ, same γ, the recovered π† its
     target), as after that attack in a single run.
@@ -289,7 +288,7 @@ def defend_stacked(
 
     from rdverify.core.occupancy import MDPStack, policy_iteration_stacked, stackable
     from rdverify.solvers import SolverStatus
-    from rdverify.solvers.activeset import simplex_stacked, tight_basis_stacked
+    from rdverify.solvers.activeset import tight_basis_stacked
     from rdverify.solvers.certification import flow_lp_residuals_stacked
 
     mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)  # fail early
@@ -342,14 +341,8 @@ def defend_stacked(
     columns = stack.real.reshape(B, n)
     scale = np.array([poisoned[i].scale for i in dense])
     t0 = time.perf_counter()
-    x, y, z, vertices, solved, finish, start = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c,
-                                                                   columns, phi, pair_col, tight, pis, scale)
-    pivoted = np.zeros(B, dtype=bool)
-    if finish.any():  # where lp_from_basis finishes by simplex pivots
-        fx, fy, fz, pivoted = simplex_stacked(stack.P, stack.gamma, stack.sigma, c, columns, phi, pair_col,
-                                              tight, start, finish, scale)
-        x[pivoted], y[pivoted], z[pivoted] = fx[pivoted], fy[pivoted], fz[pivoted]
-        solved |= pivoted
+    x, y, z, vertices, solved = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c, columns, phi,
+                                                    pair_col, tight, pis, scale)
     res = flow_lp_residuals_stacked(stack.P, stack.gamma, (1.0 - stack.gamma)[:, None] * stack.sigma, c,
                                     -phi, tight, x, y, z, columns)
     share = (time.perf_counter() - t0) / B
@@ -374,8 +367,7 @@ def defend_stacked(
             continue
         xb = x[b].reshape(S, A)[:Sb, :Ab].ravel()
         sol = Solution(
-            backend="tight-basis+simplex" if pivoted[b] else "tight-basis", status=SolverStatus.OPTIMAL,
-            success=True, x=xb,
+            backend="tight-basis", status=SolverStatus.OPTIMAL, success=True, x=xb,
             z=z[b, setup.rows], y=y[b, :Sb], objective=float(objective[b]), solve_time=share,
             residuals={k: float(v[b]) for k, v in res.items()},
             info={"vertices": int(vertices[b]), "interior_point": False},
@@ -394,7 +386,7 @@ def _kept_neighbours(att: Any, poisoned: MDP, target: np.ndarray) -> bool:
         isinstance(src, MDP) and src.P is P and src.sigma is sigma
         and not (P.flags.writeable or sigma.flags.writeable)
         and float(src.gamma) == float(poisoned.gamma)
-        and att.nb.target.shape == target.shape and bool((att.nb.target == target).all())
+        and np.array_equal(np.asarray(att.nb.target), target)
     )
 
 

@@ -657,7 +657,7 @@ def _simplex_finish(problem: LinearProgram, A_eq: np.ndarray, G: np.ndarray, h: 
 def tight_basis_stacked(
     P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray, c: np.ndarray, columns: np.ndarray,
     phi: np.ndarray, pair_col: np.ndarray, tight: np.ndarray, choice: np.ndarray, scale: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`lp_from_basis` for B defense LPs at once, by the Schur complement of
     :class:`_TightSchur`: min cᵀψ s.t. the Bellman flow of (P (B, S, A, S), γ (B,)) with
     b_eq = (1 − γ)σ, Φ_k ψ ≥ 0 (G = −Φ, h = 0) for the ``tight`` (B, K) rows of ``phi``
@@ -668,13 +668,10 @@ def tight_basis_stacked(
     The same vertices as :func:`lp_from_basis` (the same switching of free actions, at most
     MAX_BASIS_SWITCHES times, the same 1e-12 sign checks relative to ``scale``), each used only
     if it solves the full basis systems to the relative residual 1e-12 of :func:`_schur_vertex`.
-    Returns (ψ, y, z, vertices, solved, finish, finish_choice).  Where :func:`lp_from_basis`
-    would finish by simplex pivots (no free action improves a vertex that is not optimal, the
-    choices cycle, the switches run out), ``finish`` says which (1 primal, 2 dual) and
-    ``finish_choice`` the choice of the starting basis (:func:`simplex_stacked` pivots from
-    there); a problem neither solved nor to be finished (a tight row with a zero diagonal
-    entry, a singular K, a failed residual check, no primal feasible basis for a finish) is
-    left to the caller, who solves it alone as :func:`solve_lp_tight_basis` would.
+    Returns (ψ, y, z, vertices, solved): a problem is not solved (the caller solves it alone,
+    as :func:`solve_lp_tight_basis` would) if a tight row has a zero diagonal entry, a K is
+    singular, a residual check fails, the choices cycle, the switches run out, or the vertex
+    is not optimal and no free action improves (where :func:`lp_from_basis` pivots).
     """
     B, S, A, _ = P.shape
     n = S * A
@@ -702,15 +699,6 @@ def tight_basis_stacked(
     vertices = np.zeros(B, dtype=np.int64)
     solved = np.zeros(B, dtype=bool)
     choice = np.array(choice, dtype=np.int64)
-    finish = np.zeros(B, dtype=np.int64)
-    finish_choice = np.zeros((B, S), dtype=np.int64)
-    feasible_choice = np.zeros((B, S), dtype=np.int64)  # the last primal feasible vertex's choice
-    has_feasible = np.zeros(B, dtype=bool)
-
-    def primal_from_last_feasible(idx: np.ndarray, attempt: int) -> None:
-        idx = idx[has_feasible[idx]]
-        finish[idx], finish_choice[idx], vertices[idx] = 1, feasible_choice[idx], attempt
-
     live = np.flatnonzero(structured)
     history: list[tuple[np.ndarray, np.ndarray]] = [(live, choice[live])]
     eye = np.eye(S)
@@ -722,9 +710,10 @@ def tight_basis_stacked(
         ri = np.arange(nL)[:, None]
         ccol = rs * A + ch  # the choice columns
         Ac = eye - gamma[L, None, None] * np.swapaxes(P[L[:, None], rs, ch], 1, 2)
-        Gc = Gm[L[:, None, None], rk[:, :, None], ccol[:, None, :]]  # (nL, K, S): G's choice columns
+        Gc = np.take_along_axis(Gm[L], ccol[:, None, :], axis=2)  # (nL, K, S)
         Kmat = Ac - Atw[L] @ Gc
-        rhs_y = Gc.transpose(0, 2, 1) @ (w[L] * c_t[L])[:, :, None] - c[L[:, None], ccol][:, :, None]
+        rhs_y = (Gc.transpose(0, 2, 1) @ (w[L] * c_t[L])[:, :, None]
+                 - np.take_along_axis(c[L], ccol, 1)[:, :, None])
         try:
             u = np.linalg.solve(Kmat, b_eq[L][:, :, None])[:, :, 0]
             y = np.linalg.solve(np.swapaxes(Kmat, 1, 2), rhs_y)[:, :, 0]
@@ -763,12 +752,8 @@ def tight_basis_stacked(
         # the sign checks of lp_from_basis
         tolL = tol[L]
         xb_min = np.minimum(u.min(axis=1, initial=0.0), np.where(tl, v, 0.0).min(axis=1, initial=0.0))
-        feasible = xb_min >= -tolL
-        dual_ok = np.where(tl, z, 0.0).min(axis=1, initial=0.0) >= -tolL
-        primal_ok = feasible & dual_ok
+        primal_ok = (xb_min >= -tolL) & (np.where(tl, z, 0.0).min(axis=1, initial=0.0) >= -tolL)
         optimal = ok & primal_ok & (np.where(columns[L], reduced, 0.0).min(axis=1, initial=0.0) >= -tolL)
-        rec = L[ok & feasible]
-        feasible_choice[rec], has_feasible[rec] = ch[ok & feasible], True
         done = L[optimal]
         x_out[done] = np.where(basic[optimal], np.maximum(x[optimal], 0.0), 0.0)
         y_out[done] = y[optimal]
@@ -779,13 +764,8 @@ def tight_basis_stacked(
         rest = ok & ~optimal
         r = np.where(fixed[L] | ~columns[L], np.inf, reduced).reshape(nL, S, A)
         best = r.argmin(axis=2)
-        switch = r.min(axis=2) < -tolL[:, None]  # r at best
-        stuck = rest & ~switch.any(axis=1)  # no switch: lp_from_basis pivots (here: simplex_stacked)
-        here = stuck & (feasible | ~dual_ok)  # primal from this vertex, or from the last feasible one
-        primal_from_last_feasible(L[here], attempt)
-        dual = stuck & ~feasible & dual_ok
-        finish[L[dual]], finish_choice[L[dual]], vertices[L[dual]] = 2, ch[dual], attempt
-        rest &= ~stuck
+        switch = np.take_along_axis(r, best[:, :, None], axis=2)[:, :, 0] < -tolL[:, None]
+        rest &= switch.any(axis=1)  # no switch: lp_from_basis pivots (the caller does)
         live = L[rest]
         choice[live] = np.where(switch[rest], best[rest], ch[rest])
         new = choice[live]
@@ -794,127 +774,9 @@ def tight_basis_stacked(
             pos = np.minimum(np.searchsorted(idx, live), max(idx.size - 1, 0))
             if idx.size:
                 keep &= ~((idx[pos] == live) & np.all(past[pos] == new, axis=1))
-        primal_from_last_feasible(live[~keep], attempt)
         live = live[keep]
         history.append((live, choice[live]))
-    primal_from_last_feasible(live, MAX_BASIS_SWITCHES + 1)  # the switches ran out
-    return x_out, y_out, z_out, vertices, solved, finish, finish_choice
-
-
-def simplex_stacked(
-    P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray, c: np.ndarray, columns: np.ndarray,
-    phi: np.ndarray, pair_col: np.ndarray, tight: np.ndarray, choice: np.ndarray, kind: np.ndarray,
-    scale: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_primal_simplex` (``kind`` 1) or :func:`_dual_simplex` (``kind`` 2) for the
-    problems of :func:`tight_basis_stacked` (the same data) at once, each from the basis of its
-    ``choice`` (ψ basic on the choice and the tight columns, every slack nonbasic), for the
-    problems with ``kind`` > 0.  Returns (ψ, y, z, solved).
-
-    The same steps (Bland's rule: the lowest eligible index enters, the lowest basic index
-    leaves among ties, the same 1e-12 thresholds and at most as many pivots) on the slack form
-    [A_eq 0; G I] padded inertly: a padded state's row and an untight row are identity rows
-    whose basic column never leaves, padded columns never enter.  A problem is not solved (the
-    caller solves it alone) if a basis is singular, it is unbounded or infeasible, it loses dual
-    feasibility or runs out of pivots, as the single methods would return None.
-    """
-    Ball, S, A, _ = P.shape
-    n = S * A
-    K = phi.shape[1]
-    x_all, y_all, z_all = np.zeros((Ball, n)), np.zeros((Ball, S)), np.zeros((Ball, K))
-    solved_all = np.zeros(Ball, dtype=bool)
-    which = np.flatnonzero(kind > 0)  # only these problems are set up
-    if which.size == 0:
-        return x_all, y_all, z_all, solved_all
-    P, gamma, sigma, c, columns = P[which], gamma[which], sigma[which], c[which], columns[which]
-    phi, pair_col, tight, choice, kind, scale = (phi[which], pair_col[which], tight[which], choice[which],
-                                                 kind[which], scale[which])
-    B = which.size
-    m, N = S + K, n + K
-    M = np.zeros((B, m, N))
-    M[:, :S, :n] = ((np.arange(S)[None, :, None] == (np.arange(n) // A)[None, None, :])
-                    - gamma[:, None, None] * np.swapaxes(P.reshape(B, n, S), 1, 2))
-    M[:, S:, :n] = -phi * tight[:, :, None]
-    M[:, S:, n:] = np.eye(K)
-    rhs = np.zeros((B, m))
-    rhs[:, :S] = (1.0 - gamma)[:, None] * sigma
-    cost = np.zeros((B, N))
-    cost[:, :n] = c
-    allowed = np.concatenate([columns, tight], axis=1)  # the LPs' own columns
-    basic = np.concatenate([np.arange(S)[None, :] * A + choice, np.where(tight, pair_col, n + np.arange(K))],
-                           axis=1)
-    n_s = columns.reshape(B, S, A).any(axis=2).sum(axis=1)
-    limit = 10 * (n_s + tight.sum(axis=1) + columns.sum(axis=1))  # 10·(rows + columns), as alone
-    tol = 1e-12 * np.maximum(1.0, scale)
-    x_out, y_out, z_out = np.zeros((B, n)), np.zeros((B, S)), np.zeros((B, K))
-    solved = np.zeros(B, dtype=bool)
-    live = np.flatnonzero(kind > 0)
-    big = np.iinfo(np.int64).max
-    for step in range(int(limit.max(initial=0)) + 1):
-        live = live[step <= limit[live]]
-        if live.size == 0:
-            break
-        L = live
-        nL = L.size
-        ri = np.arange(nL)[:, None]
-        ML, bL = M[L], basic[L]
-        Bm = ML[ri[:, :, None], np.arange(m)[None, :, None], bL[:, None, :]]  # the basis columns
-        try:
-            xb = np.linalg.solve(Bm, rhs[L][:, :, None])[:, :, 0]
-            y = np.linalg.solve(np.swapaxes(Bm, 1, 2), cost[L][ri, bL][:, :, None])[:, :, 0]
-        except np.linalg.LinAlgError:  # a singular basis: those are not solved
-            ok = np.array([np.linalg.matrix_rank(b) == m for b in Bm])
-            live = L[ok]
-            continue
-        reduced = cost[L] - (y[:, None, :] @ ML)[:, 0]
-        reduced[ri, bL] = 0.0
-        nonbasic = allowed[L].copy()
-        nonbasic[ri, bL] = False
-        tolL = tol[L][:, None]
-        primal = kind[L] == 1
-        # optimal: primal — no entering column; dual — no negative basic variable
-        enter = nonbasic & (reduced < -tolL)
-        negative = xb < -tolL
-        done = np.where(primal, ~enter.any(axis=1), ~negative.any(axis=1))
-        lost = done & ~primal & (np.where(nonbasic, reduced, 0.0).min(axis=1, initial=0.0) < -tol[L])
-        fin = done & ~lost
-        w = np.zeros((nL, N))
-        w[ri, bL] = np.maximum(xb, 0.0)
-        x_out[L[fin]] = w[fin, :n]
-        y_out[L[fin]] = -y[fin, :S]
-        z_out[L[fin]] = -y[fin, S:] * tight[L[fin]]
-        solved[L[fin]] = True
-        go = ~done
-        fail = np.zeros(nL, dtype=bool)
-        # primal pivot: the lowest index with a negative reduced cost enters (Bland)
-        pp = go & primal
-        if pp.any():
-            i = np.flatnonzero(pp)
-            j = enter[i].argmax(axis=1)
-            u = np.linalg.solve(Bm[i], ML[i, :, j][:, :, None])[:, :, 0]
-            rising = u > 1e-12
-            ratios = np.where(rising, np.maximum(xb[i], 0.0) / np.where(rising, u, 1.0), np.inf)
-            ties = rising & (ratios <= ratios.min(axis=1, keepdims=True) + 1e-15)
-            leave = np.where(ties, bL[i], big).argmin(axis=1)
-            fail[i] = ~rising.any(axis=1)  # unbounded direction
-            basic[L[i], leave] = j
-        # dual pivot: the negative basic variable of lowest index leaves
-        dp = go & ~primal
-        if dp.any():
-            i = np.flatnonzero(dp)
-            r = np.where(negative[i], bL[i], big).argmin(axis=1)
-            e = np.zeros((i.size, m))
-            e[np.arange(i.size), r] = 1.0
-            row = np.linalg.solve(np.swapaxes(Bm[i], 1, 2), e[:, :, None])[:, :, 0]  # row r of B⁻¹
-            alpha = (row[:, None, :] @ ML[i])[:, 0]
-            cand = nonbasic[i] & (alpha < -1e-12)
-            ratios = np.where(cand, np.maximum(reduced[i], 0.0) / np.where(cand, -alpha, 1.0), np.inf)
-            j = (cand & (ratios <= ratios.min(axis=1, keepdims=True) + 1e-15)).argmax(axis=1)
-            fail[i] = ~cand.any(axis=1)  # primal infeasible
-            basic[L[i], r] = j
-        live = L[go & ~fail]
-    x_all[which], y_all[which], z_all[which], solved_all[which] = x_out, y_out, z_out, solved
-    return x_all, y_all, z_all, solved_all
+    return x_out, y_out, z_out, vertices, solved
 
 
 def _vertex_solution(name: str, problem: LinearProgram, x: np.ndarray, y: np.ndarray, z: np.ndarray,
