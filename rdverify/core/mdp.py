@@ -128,18 +128,10 @@ class MDP:
         if self.target is not None:
             object.__setattr__(self, "target", check_target(self.target, S, A))
 
-    n_states = property(lambda self: self.R.shape[0], doc="|S|")  # = reward_shape(self.R)[0]
-    n_actions = property(lambda self: self.R.shape[1], doc="|A|")
-
-    @property
-    def scale(self) -> float:
-        """The reward scale 1 + max|R| that verification tolerances are relative to (computed
-        once: R is immutable)."""
-        s = self.__dict__.get("_scale")
-        if s is None:
-            s = reward_scale(self.R)
-            object.__setattr__(self, "_scale", s)
-        return s
+    n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
+    n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
+    scale = property(lambda self: reward_scale(self.R),
+                     doc="The reward scale 1 + max|R| that verification tolerances are relative to.")
 
     def with_rewards(self, R: np.ndarray) -> MDP:
         """The same MDP with rewards replaced (e.g. the poisoned M̂)."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
-from rdverify.core.occupancy import MDPStack, dense_solve, policy_transitions
+from rdverify.core.occupancy import policy_transitions
 
 UNVISITED_STATE = 1e-12
 """μ^{π†}(s) at or below this counts as 'never visited' (the attack is then infeasible)."""
@@ -98,35 +98,32 @@ def clear_cache() -> None:
 
 def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
-    P = mdp.P
     # the (s, a) with a ≠ π†(s) by s then a, as neighbour_pairs orders them (vectorised)
     s_idx, a_idx = np.nonzero(np.arange(A)[None, :] != target[:, None])
-    K = s_idx.size
-    pairs = tuple(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
-    P_pi = policy_transitions(mdp, target)  # P_{π†}, (S, S) (validates π†)
-    # one LAPACK gesv: a single LU of M = I − γP_{π†}ᵀ and one solve for all right-hand sides
-    # [(1−γ)σ, D], D = (P(s, a, ·) − P(s, π†(s), ·))ᵀ per neighbour, built in Fortran order
-    rhs = np.empty((S, 1 + K), order="F")
+    pairs = list(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
+    D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
+    # one LAPACK gesv: a single LU of M and one solve for all right-hand sides [(1−γ)σ, D]
+    # (scipy's lu_factor/lu_solve pair does the same with far more per-call overhead)
+    rhs = np.empty((S, 1 + len(pairs)))
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
-    np.subtract(P[s_idx, a_idx].T, P_pi[s_idx].T, out=rhs[:, 1:])
-    M = np.eye(S, order="F")
-    M -= gamma * P_pi.T
-    sol = dense_solve(M, rhs)
+    rhs[:, 1:] = D
+    sol = np.linalg.solve(np.eye(S) - gamma * policy_transitions(mdp, target).T, rhs)
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D
-    rows = np.arange(K)
-    mu_s = mu[s_idx]
-    coef = gamma * mu_s / (1.0 - gamma * W[s_idx, rows])
-    delta_mu = np.ascontiguousarray((W * coef).T)  # (K, S)
+    w_s = W[s_idx, np.arange(len(pairs))]
+    coef = gamma * mu[s_idx] / (1.0 - gamma * w_s)
+    delta_mu = (W * coef).T  # (K, S)
+    K = len(pairs)
     phi = np.zeros((K, S * A))
     phi[:, np.arange(S) * A + target] = delta_mu
-    phi[rows, s_idx * A + target[s_idx]] = -mu_s
-    phi[rows, s_idx * A + a_idx] = mu_s + delta_mu[rows, s_idx]
+    rows = np.arange(K)
+    phi[rows, s_idx * A + target[s_idx]] = -mu[s_idx]
+    phi[rows, s_idx * A + a_idx] = mu[s_idx] + delta_mu[rows, s_idx]
     target = target.copy()
     for arr in (target, mu, delta_mu, phi):
         arr.setflags(write=False)
-    return Neighbours(target, pairs, mu, delta_mu, phi)
+    return Neighbours(target, tuple(pairs), mu, delta_mu, phi)
 
 
 def neighbour_matrix(mdp: MDP, target: np.ndarray) -> np.ndarray:
@@ -142,85 +139,3 @@ def alignment(nb: Neighbours, psi: np.ndarray) -> np.ndarray:
 def score_gaps(nb: Neighbours, rewards: np.ndarray) -> np.ndarray:
     """ρ^{π†} − ρ^{π†{s;a}} under the given rewards, one per neighbour (P1'' asks for ≥ ε†)."""
     return -(nb.phi @ np.asarray(rewards, dtype=float).ravel())
-
-
-@dataclass(frozen=True, eq=False)
-class NeighbourStack:
-    """:func:`neighbours` for every instance of an :class:`~rdverify.core.occupancy.MDPStack` at
-    once (one stacked LU + Sherman–Morrison solve), in a padded layout.
-
-    With S, A the stack's padded sizes, pair k = s·(A−1) + j is the j-th action ≠ π†(s) of state
-    s; it is real for instance b iff s < S_b and j < A_b − 1, and the real pairs of instance b in
-    increasing k are its neighbours in Φ's row order (by s, then a).  ``phi`` has columns s·A + a
-    and is zero on unreal pairs and on padded (s, a); :meth:`instance` gives instance b's own
-    :class:`Neighbours` (the same arrays :func:`neighbours` computes, up to rounding).
-    """
-
-    targets: np.ndarray  # (B, S), 0 on padded states
-    pair_mask: np.ndarray  # (B, K) real pairs
-    pair_state: np.ndarray  # (K,)
-    pair_action: np.ndarray  # (B, K)
-    mu: np.ndarray  # (B, S) μ^{π†}, 0 on padded states
-    delta_mu: np.ndarray  # (B, K, S)
-    phi: np.ndarray  # (B, K, S·A)
-    n_states: np.ndarray  # (B,)
-    n_actions: np.ndarray  # (B,)
-
-    def visited(self) -> np.ndarray:
-        """(B,) whether π† visits every real state (μ > UNVISITED_STATE), as the attack needs."""
-        real = np.arange(self.mu.shape[1])[None, :] < self.n_states[:, None]
-        return np.all((self.mu > UNVISITED_STATE) | ~real, axis=1)
-
-    def instance(self, b: int) -> Neighbours:
-        """Instance b's :class:`Neighbours` (read-only); :class:`InvalidInput` if π† misses a state."""
-        S, A = int(self.n_states[b]), int(self.n_actions[b])
-        Sp = self.mu.shape[1]
-        J = self.phi.shape[1] // Sp  # padded actions − 1
-        mu = self.mu[b, :S].copy()
-        if not np.all(mu > UNVISITED_STATE):
-            require_visited(mu)
-        K = S * (A - 1)  # the real pairs: states s < S, their first A − 1 other actions
-        phi = np.array(self.phi[b].reshape(Sp, J, Sp, J + 1)[:S, :A - 1, :S, :A].reshape(K, S * A))
-        delta_mu = np.array(self.delta_mu[b].reshape(Sp, J, Sp)[:S, :A - 1, :S].reshape(K, S))
-        target = self.targets[b, :S].copy()
-        a = self.pair_action[b].reshape(Sp, J)[:S, :A - 1].ravel().tolist()
-        pairs = tuple(zip(np.repeat(np.arange(S), A - 1).tolist(), a, strict=True))
-        for arr in (target, mu, delta_mu, phi):
-            arr.setflags(write=False)
-        return Neighbours(target, pairs, mu, delta_mu, phi)
-
-
-def neighbours_stacked(stack: MDPStack, targets: list[np.ndarray] | tuple[np.ndarray, ...]) -> NeighbourStack:
-    """Φ for every instance of ``stack`` with its target π† (validated action vectors)."""
-    P, gamma = stack.P, stack.gamma
-    B, S, A, _ = P.shape
-    tg = np.zeros((B, S), dtype=np.int64)
-    for b, t in enumerate(targets):
-        tg[b, :t.shape[0]] = t
-    J = A - 1
-    K = S * J
-    s_of = np.repeat(np.arange(S), J)
-    j_of = np.tile(np.arange(J), S)
-    a_of = j_of[None, :] + (j_of[None, :] >= tg[:, s_of])  # (B, K)
-    pair_mask = (s_of[None, :] < stack.n_states[:, None]) & (j_of[None, :] < stack.n_actions[:, None] - 1)
-    rb = np.arange(B)[:, None]
-    P_pi = P[rb, np.arange(S)[None, :], tg]  # (B, S, S)
-    rhs = np.empty((B, S, 1 + K))
-    rhs[:, :, 0] = (1.0 - gamma)[:, None] * stack.sigma
-    D = (P[rb, s_of[None, :], a_of] - P_pi[:, s_of]) * pair_mask[:, :, None]  # (B, K, S)
-    rhs[:, :, 1:] = np.swapaxes(D, 1, 2)
-    M = np.eye(S) - gamma[:, None, None] * np.swapaxes(P_pi, 1, 2)
-    sol = np.linalg.solve(M, rhs)
-    mu = sol[:, :, 0]
-    W = sol[:, :, 1:]  # (B, S, K) = M⁻¹D
-    ks = np.arange(K)[None, :]
-    mu_s = mu[:, s_of]  # (B, K)
-    coef = gamma[:, None] * mu_s / (1.0 - gamma[:, None] * W[rb, s_of[None, :], ks])
-    delta_mu = np.swapaxes(W, 1, 2) * coef[:, :, None]  # (B, K, S)
-    phi = np.zeros((B, K, S * A))
-    target_cols = (np.arange(S) * A + tg)[:, None, :]  # (B, 1, S)
-    phi[np.arange(B)[:, None, None], np.arange(K)[None, :, None], target_cols] = delta_mu
-    phi[rb, ks, s_of * A + tg[:, s_of]] = -mu_s
-    phi[rb, ks, s_of * A + a_of] = mu_s + delta_mu[rb, ks, s_of]
-    phi *= pair_mask[:, :, None]
-    return NeighbourStack(tg, pair_mask, s_of, a_of, mu, delta_mu, phi, stack.n_states, stack.n_actions)

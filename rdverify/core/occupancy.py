@@ -7,26 +7,12 @@ All of them come from direct linear solves, never from value iteration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.policy import as_stochastic
-
-_gesv = sla.lapack.get_lapack_funcs("gesv", (np.zeros(1),))
-
-
-def dense_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.linalg.solve(M, b)`` for one square system (b a vector or a matrix of right-hand
-    sides) by one LAPACK gesv call, without numpy's per-call dispatch (several µs, more than
-    the solve of a small MDP); raises :class:`numpy.linalg.LinAlgError` if M is singular."""
-    _, _, x, info = _gesv(M, b)
-    if info != 0:
-        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"gesv failed ({info})")
-    return x
 
 
 def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarray | None:
@@ -55,7 +41,7 @@ def state_occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """μ^π solving μ = (1-γ)σ + γ P_πᵀ μ (Eq. bellman.occstate)."""
     Ppi = policy_transitions(mdp, policy)
     M = np.eye(mdp.n_states) - mdp.gamma * Ppi.T
-    return dense_solve(M, (1.0 - mdp.gamma) * mdp.sigma)
+    return np.linalg.solve(M, (1.0 - mdp.gamma) * mdp.sigma)
 
 
 def occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
@@ -96,8 +82,8 @@ def _values_deterministic(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
     rows = np.arange(pi.shape[0])
-    V = dense_solve(eye - gamma * P[rows, pi], R[rows, pi])
-    Q = R + gamma * (P @ V)  # Q(s, a) = R(s, a) + γ Σ_t P(s, a, t) V(t)
+    V = np.linalg.solve(eye - gamma * P[rows, pi], R[rows, pi])
+    Q = R + gamma * np.einsum("sat,t->sa", P, V)
     return V, Q
 
 
@@ -116,16 +102,16 @@ def optimal_policy(
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
     P, gamma, eye, rows = mdp.P, mdp.gamma, np.eye(S), np.arange(S)
-    scale = 1.0 + float(np.abs(R).max()) / max(1e-300, 1.0 - gamma)
-    pi = R.argmax(axis=1).astype(np.int64)
+    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
+    pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
         _, Q = _values_deterministic(P, R, gamma, pi, eye)
         current = Q[rows, pi]
-        best = Q.argmax(axis=1)
+        best = np.argmax(Q, axis=1)
         improve = Q[rows, best] > current + 1e-12 * scale
         if not improve.any():
             return pi
-        pi = np.where(improve, best, pi)
+        pi = np.where(improve, best, pi).astype(np.int64)
     raise RuntimeError("policy iteration did not converge")  # pragma: no cover
 
 
@@ -199,140 +185,6 @@ def state_occupancies(mdp: MDP, policies: np.ndarray) -> np.ndarray:
     return out
 
 
-STACK_MAX_STATES = 16
-STACK_MAX_ACTIONS = 8
-STACK_MAX_PAIRS = 32
-"""The batched computations stack a dense MDP only if S ≤ 16, A ≤ 8 and S·A ≤ 32 (every instance
-is padded to the largest, so one large instance would make every other cost as much; at larger
-sizes the linear algebra, not Python's per-call overhead, dominates and stacking gains nothing)."""
-
-
-def stackable(mdp: object) -> bool:
-    """Whether ``mdp`` joins an :class:`MDPStack` in the batched computations (a small dense MDP)."""
-    return (type(mdp) is MDP and mdp.n_states <= STACK_MAX_STATES and mdp.n_actions <= STACK_MAX_ACTIONS
-            and mdp.n_states * mdp.n_actions <= STACK_MAX_PAIRS)
-
-
-_LAST_STACK: list[tuple[tuple[tuple[np.ndarray, np.ndarray, float], ...], MDPStack] | None] = [None]
-"""The last :meth:`MDPStack.of` result with the (P, σ, γ) it was made from."""
-
-
-@dataclass(frozen=True, eq=False)
-class MDPStack:
-    """Dense MDPs of possibly different sizes in one zero-padded (B, S, A, S) array, for
-    computations run on many instances at once (the batched path of the throughput benchmark).
-
-    The padding is inert: a padded state s ≥ S_b or action a ≥ A_b of instance b has P = 0 (no
-    transition into or out of it) and σ = 0.  ``valid[b, s, a]`` marks the real pairs and, for
-    a padded state, its action 0 only, so that a padded state is a reward-free dead end whose
-    value and occupancy are 0: its row of I − γP_π (and column of I − γP_πᵀ) is the identity's.
-    Every stacked solve thus has a block-diagonal matrix whose real block is the instance's own
-    (partial pivoting never picks a row of the identity block for a real column), and the real
-    part of each solution is the instance's solution.  ``real`` marks the real pairs only.
-    """
-
-    P: np.ndarray  # (B, S, A, S)
-    sigma: np.ndarray  # (B, S)
-    gamma: np.ndarray  # (B,)
-    n_states: np.ndarray  # (B,)
-    n_actions: np.ndarray  # (B,)
-    valid: np.ndarray  # (B, S, A) bool
-    real: np.ndarray  # (B, S, A) bool
-
-    @staticmethod
-    def of(mdps: list[MDP] | tuple[MDP, ...]) -> MDPStack:
-        """The stack of ``mdps`` (padded to their largest S and A).  A stack depends on P, σ and γ
-        only, so the last one is kept and returned again for MDPs with the very same read-only P
-        and σ arrays and the same γ (e.g. the poisoned MDPs of the instances just attacked)."""
-        sources = tuple((m.P, m.sigma, float(m.gamma)) for m in mdps)
-        last = _LAST_STACK[0]
-        if last is not None and len(last[0]) == len(sources) and all(
-                p is q and s is t and g == h for (p, s, g), (q, t, h) in zip(last[0], sources, strict=True)):
-            return last[1]
-        B = len(sources)
-        n_states = np.array([P.shape[0] for P, _, _ in sources], dtype=np.int64)
-        n_actions = np.array([P.shape[1] for P, _, _ in sources], dtype=np.int64)
-        S, A = int(n_states.max()), int(n_actions.max())
-        P = np.zeros((B, S, A, S))
-        sigma = np.zeros((B, S))
-        for b, (Pb, sb, _) in enumerate(sources):
-            Sb, Ab = Pb.shape[0], Pb.shape[1]
-            P[b, :Sb, :Ab, :Sb] = Pb
-            sigma[b, :Sb] = sb
-        real_s = np.arange(S)[None, :] < n_states[:, None]
-        real = real_s[:, :, None] & (np.arange(A)[None, None, :] < n_actions[:, None, None])
-        valid = real.copy()
-        valid[:, :, 0] |= ~real_s
-        gamma = np.array([g for _, _, g in sources], dtype=float)
-        for arr in (P, sigma, gamma, n_states, n_actions, valid, real):
-            arr.setflags(write=False)
-        stack = MDPStack(P, sigma, gamma, n_states, n_actions, valid, real)
-        frozen = all(not (p.flags.writeable or s.flags.writeable) for p, s, _ in sources)
-        _LAST_STACK[0] = (sources, stack) if frozen else None
-        return stack
-
-    def pad(self, arrays: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
-        """Per-instance (S_b, A_b) arrays (e.g. rewards) zero-padded to (B, S, A)."""
-        out = np.zeros(self.valid.shape)
-        for b, arr in enumerate(arrays):
-            out[b, :arr.shape[0], :arr.shape[1]] = arr
-        return out
-
-
-def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
-                             max_iter: int = 10_000) -> np.ndarray:
-    """:func:`optimal_policy` for N problems at once, each with its own transitions, (N, S) actions.
-
-    ``P`` (N, S, A, S), ``gamma`` (N,), ``rewards`` (N, S, A); only the actions ``valid``
-    (N, S, A) are available (every state has one; see :class:`MDPStack` for padded instances,
-    whose padded entries must be inert).  The same policy iteration as :func:`optimal_policy`
-    (start at the best immediate reward, switch only where Q improves by more than 1e-12
-    relative to 1 + max|R|/(1 − γ) over the available pairs, ties to the lowest action); a
-    problem leaves the stack as soon as a step improves none of its states.
-    """
-    N, S, A = rewards.shape
-    R = np.where(valid, rewards, -np.inf)
-    scale = np.abs(np.where(valid, rewards, 0.0)).max(axis=(1, 2), initial=0.0)
-    thresh = (1e-12 * (1.0 + scale / np.maximum(1e-300, 1.0 - gamma)))[:, None]
-    out = R.argmax(axis=2)
-    eye = np.eye(S)
-    offsets = np.arange(S)[None, :] * A
-    P2 = P.reshape(N, S * A, S)
-    R2 = R.reshape(N, S * A)
-    live = np.arange(N)  # the problems whose last step improved some state
-    P2l, R2l, gl, tl, pi = P2, R2, gamma[:, None, None], thresh, out
-    for _ in range(max_iter):
-        rn = np.arange(live.size)[:, None]
-        cols = offsets + pi  # (n, S): the (s, π(s)) rows
-        V = np.linalg.solve(eye - gl * P2l[rn, cols], R2l[rn, cols][:, :, None])  # (n, S, 1)
-        Q = R2l + gl[:, :, 0] * (P2l @ V)[:, :, 0]
-        best = Q.reshape(live.size, S, A).argmax(axis=2)
-        improve = Q[rn, offsets + best] > Q[rn, cols] + tl
-        more = improve.any(axis=1)
-        new = np.where(improve, best, pi)
-        if not more.any():
-            out[live] = new
-            return out.astype(np.int64)
-        if 2 * int(np.count_nonzero(more)) <= live.size:  # most are done: the others go on alone
-            out[live] = new
-            live, P2l, R2l, gl, tl = live[more], P2l[more], R2l[more], gl[more], tl[more]
-            pi = new[more]
-        else:  # keep evaluating them all (a done problem keeps its policy)
-            pi = new
-    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
-
-
-def state_occupancies_stacked(P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray,
-                              policies: np.ndarray) -> np.ndarray:
-    """μ^π of N problems with their own transitions at once (``P`` (N, S, A, S), ``gamma`` (N,),
-    ``sigma`` (N, S), deterministic ``policies`` (N, S)), by stacked direct solves, (N, S)."""
-    N, S = policies.shape
-    Ppi = P[np.arange(N)[:, None], np.arange(S)[None, :], policies]  # (N, S, S)
-    M = np.eye(S) - gamma[:, None, None] * np.swapaxes(Ppi, 1, 2)
-    rhs = ((1.0 - gamma)[:, None] * sigma)[..., None]
-    return np.linalg.solve(M, rhs)[..., 0]
-
-
 def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:
     """max_π ρ^π (an MDP solve)."""
     return score(mdp, optimal_policy(mdp, rewards), rewards)
@@ -362,10 +214,8 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
 def flow_matrix(mdp: MDP) -> np.ndarray:
     """The Bellman flow constraints (Eq. bellman.occupancy.1) as A_eq ψ = (1-γ)σ, A_eq (S, SA)."""
     S, A = mdp.n_states, mdp.n_actions
-    out = np.empty((S, S * A))
-    np.multiply(mdp.P.reshape(S * A, S).T, -mdp.gamma, out=out)  # −γPᵀ, then + kron(I_S, 1_Aᵀ):
-    out.reshape(S, S, A)[np.arange(S), np.arange(S), :] += 1.0
-    return out
+    E = np.repeat(np.eye(S), A, axis=1)  # = kron(I_S, 1_Aᵀ)
+    return E - mdp.gamma * mdp.P.reshape(S * A, S).T
 
 
 def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

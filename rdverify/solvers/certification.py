@@ -22,42 +22,11 @@ from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
 
 
 def _mul(M: Any, x: np.ndarray) -> np.ndarray:
-    r = M @ x
-    return r if type(r) is np.ndarray and r.ndim == 1 else np.asarray(r).ravel()
+    return np.asarray(M @ x).ravel()
 
 
 def _tmul(M: Any, z: np.ndarray) -> np.ndarray:
-    r = M.T @ z
-    return r if type(r) is np.ndarray and r.ndim == 1 else np.asarray(r).ravel()
-
-
-# The reductions of the residuals, as floats, with exactly the values of the numpy expressions
-# they replace (a NaN propagates) but without np.max/np.min's per-call dispatch.
-
-def _amax(v: np.ndarray) -> float:
-    """``float(np.max(np.abs(v), initial=0.0))``."""
-    return float(np.abs(v).max()) if v.size else 0.0
-
-
-def _max0(v: np.ndarray) -> float:
-    """``float(np.max(v, initial=0.0))``."""
-    if not v.size:
-        return 0.0
-    m = float(v.max())
-    return m if not m < 0.0 else 0.0
-
-
-def _min0(v: np.ndarray) -> float:
-    """``float(np.min(v, initial=0.0))``."""
-    if not v.size:
-        return 0.0
-    m = float(v.min())
-    return m if not m > 0.0 else 0.0
-
-
-def _finite(v: np.ndarray) -> bool:
-    """``np.all(np.isfinite(v))``."""
-    return bool(np.isfinite(v).all())
+    return np.asarray(M.T @ z).ravel()
 
 
 def _require(solution: Solution) -> None:
@@ -66,7 +35,7 @@ def _require(solution: Solution) -> None:
         detail = f"{native}: no optimal solution" if native and native != solution.status else (
             "no optimal solution")
         raise SolverError(solution.backend, str(solution.status), detail)
-    if not _finite(np.asarray(solution.x)):
+    if not np.all(np.isfinite(solution.x)):
         raise SolverError(solution.backend, str(solution.status), "non-finite primal values")
 
 
@@ -85,26 +54,26 @@ def qp_residuals(
     problem: QuadraticProgram, x: np.ndarray, z: np.ndarray, y: np.ndarray | None = None
 ) -> dict[str, float]:
     """Stationarity, primal (equality and inequality) and dual feasibility, complementarity, gap."""
-    x, z = np.asarray(x), np.asarray(z)
     slack = _mul(problem.G, x) - problem.h
     Px = _mul(problem.P, x)
     stat = Px + problem.q + _tmul(problem.G, z)
     res: dict[str, float] = {}
-    xPx = float(x @ Px)
-    dual_obj = -0.5 * xPx - float(problem.h @ z)
+    dual_obj = -0.5 * float(x @ Px) - float(problem.h @ z)
     if problem.A is not None:
         assert problem.b is not None
         yy = np.zeros(problem.n_eq) if y is None else y
         stat = stat + _tmul(problem.A, yy)
-        res["equality"] = _amax(_mul(problem.A, x) - problem.b)
+        res["equality"] = float(np.max(np.abs(_mul(problem.A, x) - problem.b), initial=0.0))
         dual_obj -= float(problem.b @ yy)
-    primal_obj = 0.5 * xPx + float(problem.q @ x)
-    zscale = 1.0 + _amax(z)
-    res["stationarity"] = _amax(stat)
-    res["primal"] = _max0(slack)
-    res["dual"] = float(max(0.0, -_min0(z)))
-    res["complementarity"] = _amax(z * slack) / zscale
-    res["gap"] = abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj))
+    primal_obj = 0.5 * float(x @ Px) + float(problem.q @ x)
+    zscale = 1.0 + float(np.max(np.abs(z), initial=0.0))
+    res.update({
+        "stationarity": float(np.max(np.abs(stat), initial=0.0)),
+        "primal": float(np.max(slack, initial=0.0)),
+        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
+        "complementarity": float(np.max(np.abs(z * slack), initial=0.0)) / zscale,
+        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
+    })
     return res
 
 
@@ -112,68 +81,13 @@ def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy)
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
     assert solution.x is not None
-    if solution.z is None or not _finite(np.asarray(solution.z)):
+    if solution.z is None or not np.all(np.isfinite(solution.z)):
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
-    if problem.A is not None and (solution.y is None or not _finite(np.asarray(solution.y))):
+    if problem.A is not None and (solution.y is None or not np.all(np.isfinite(solution.y))):
         raise SolverError(solution.backend, str(solution.status), "no equality multipliers")
     res = qp_residuals(problem, solution.x, solution.z, solution.y)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
     return dataclasses.replace(solution, residuals=res)
-
-
-def projection_residuals_stacked(x: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray,
-                                 z: np.ndarray) -> dict[str, np.ndarray]:
-    """:func:`qp_residuals` of B problems with P = I and no equalities (the attack) at once:
-    x, q (B, n), G (B, K, n), h, z (B, K); each entry (B,) is that residual of each problem.
-
-    The same quantities with the same reductions (P x is x exactly for P = I); zero padding
-    (zero columns of G with zero x and q, zero rows with h = 0 and z = 0) changes none of them.
-    """
-    slack = (G @ x[:, :, None])[:, :, 0] - h
-    stat = x + q + (np.swapaxes(G, 1, 2) @ z[:, :, None])[:, :, 0]
-    xPx = np.einsum("bi,bi->b", x, x)
-    dual_obj = -0.5 * xPx - np.einsum("bk,bk->b", h, z)
-    primal_obj = 0.5 * xPx + np.einsum("bi,bi->b", q, x)
-    zscale = 1.0 + np.abs(z).max(axis=1, initial=0.0)
-    return {
-        "stationarity": np.abs(stat).max(axis=1, initial=0.0),
-        "primal": slack.max(axis=1, initial=0.0),
-        "dual": np.fmax(0.0, -z.min(axis=1, initial=0.0)),  # fmax: max(0.0, nan) is 0.0, as in Python
-        "complementarity": np.abs(z * slack).max(axis=1, initial=0.0) / zscale,
-        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
-    }
-
-
-def flow_lp_residuals_stacked(P: np.ndarray, gamma: np.ndarray, b_eq: np.ndarray, c: np.ndarray,
-                              G: np.ndarray, rows: np.ndarray, x: np.ndarray, y: np.ndarray,
-                              z: np.ndarray, columns: np.ndarray) -> dict[str, np.ndarray]:
-    """:func:`lp_residuals` of B LPs at once whose equalities are Bellman flow constraints, as
-    the defense's (A_eq ψ = Σ_a ψ(·, a) − γ Σ_{s,a} P(s, a, ·) ψ(s, a) = b_eq) and whose
-    inequality rows are the ``rows`` (B, K) of G (B, K, n) with h = 0.
-
-    ``P`` (B, S, A, S), ``gamma`` (B,), ``b_eq`` (B, S), ``c``, ``x`` (B, n = S·A), ``y`` (B, S),
-    ``z`` (B, K); ``columns`` (B, n) marks each LP's own columns.  Padding (states or columns not
-    an LP's own, with zero data and zero x, y; rows not in ``rows``) enters none of the residuals.
-    """
-    B, S, A, _ = P.shape
-    P2 = P.reshape(B, S * A, S)
-    flow = x.reshape(B, S, A).sum(axis=2) - gamma[:, None] * (x[:, None, :] @ P2)[:, 0]
-    eq = flow - b_eq
-    zr = np.where(rows, z, 0.0)
-    reduced = (c + np.repeat(y, A, axis=1) - gamma[:, None] * (P2 @ y[:, :, None])[:, :, 0]
-               + (zr[:, None, :] @ G)[:, 0])
-    reduced = np.where(columns, reduced, 0.0)
-    ineq = np.where(rows, (G @ x[:, :, None])[:, :, 0], 0.0)
-    primal_obj = np.einsum("bi,bi->b", c, x)
-    dual_obj = -np.einsum("bs,bs->b", b_eq, y)
-    return {
-        "equality": np.abs(eq).max(axis=1, initial=0.0),
-        "inequality": ineq.max(axis=1, initial=0.0),
-        "bounds": np.fmax(0.0, -x.min(axis=1, initial=0.0)),
-        "dual": np.fmax(0.0, -zr.min(axis=1, initial=0.0)),
-        "reduced_cost": np.fmax(0.0, -reduced.min(axis=1, initial=0.0)),
-        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
-    }
 
 
 POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-4, 1e-3)
@@ -286,8 +200,7 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
     """Equality, inequality and bound feasibility, dual feasibility, reduced costs, duality gap."""
     x, y = solution.x, solution.y
     assert x is not None and y is not None
-    x = np.asarray(x)
-    z = np.asarray(solution.z) if solution.z is not None else np.zeros(0)
+    z = solution.z if solution.z is not None else np.zeros(0)
     c = problem.c
     eq = _mul(problem.A_eq, x) - problem.b_eq
     reduced = c + _tmul(problem.A_eq, y)
@@ -299,11 +212,11 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
     primal_obj = float(c @ x)
     dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) and problem.h is not None else 0.0)
     return {
-        "equality": _amax(eq),
-        "inequality": _max0(ineq),
-        "bounds": float(max(0.0, -_min0(x))),
-        "dual": float(max(0.0, -_min0(z))),
-        "reduced_cost": float(max(0.0, -_min0(reduced))),
+        "equality": float(np.max(np.abs(eq), initial=0.0)),
+        "inequality": float(np.max(ineq, initial=0.0)),
+        "bounds": float(max(0.0, -float(np.min(x, initial=0.0)))),
+        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
+        "reduced_cost": float(max(0.0, -float(np.min(reduced, initial=0.0)))),
         "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
     }
 
@@ -311,7 +224,7 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
 def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
-    if solution.y is None or not _finite(np.asarray(solution.y)):
+    if solution.y is None or not np.all(np.isfinite(solution.y)):
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     res = lp_residuals(problem, solution)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))

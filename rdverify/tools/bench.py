@@ -293,90 +293,6 @@ def property_pipeline(pipeline: str, mdp: MDP, eps: float) -> None:
     mu_min(mdp)
 
 
-def property_batch(cases: Sequence[tuple[MDP, float]]) -> int:
-    """:func:`property_pipeline` of the ``active-set`` pipeline for many instances at once; the
-    number of instances that fail (an :class:`RdverifyError`, as :func:`property_pipeline` raises).
-
-    The attacks and defenses by the batched entry points
-    (:func:`~rdverify.pipelines.attack.attack_many`, :func:`~rdverify.pipelines.defense.defend_stacked`:
-    the same methods on all instances together, every answer verified as in a single run, any
-    instance they do not settle solved alone), then the bound quantities by
-    :func:`bound_quantities_batch`.
-    """
-    from rdverify.core.neighbour import clear_cache
-    from rdverify.pipelines.attack import Attack, attack_many
-    from rdverify.pipelines.defense import defend_stacked
-
-    clear_cache()  # nothing carried over from a previous run on the same instances
-    atts = attack_many([m for m, _ in cases], [e for _, e in cases])
-    attacks = [a for a in atts if isinstance(a, Attack)]
-    batch = defend_stacked([a.poisoned_mdp for a in attacks], attacks=attacks)
-    return len(cases) - len(bound_quantities_batch(batch))
-
-
-def bound_quantities_batch(batch: Any) -> list[tuple[float, float, float]]:
-    """(ζ, β^μ, μ_min) for each :class:`~rdverify.pipelines.defense.Defense` of a
-    :class:`~rdverify.pipelines.defense.DefenseBatch`, as :func:`property_pipeline` computes them
-    (:func:`~rdverify.core.influence.zeta` on the defense, ``beta_mu`` on its Φ, ``mu_min`` on
-    the MDP — it has the poisoned MDP's P, σ and γ, all ``mu_min`` uses), for all at once: the
-    policy iterations behind every max_π Γ_k(π) of ζ and every min_π μ^π(s) of μ_min are one
-    :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one solve.
-    """
-    from rdverify.core.influence import beta_mu, mu_min, zeta
-    from rdverify.core.occupancy import policy_iteration_stacked, state_occupancies_stacked
-    from rdverify.pipelines.defense import Defense
-
-    done = [(i, d) for i, d in enumerate(batch.results) if isinstance(d, Defense)]
-    out: dict[int, tuple[float, float, float]] = {}
-    for i, d in done:  # the instances that were not stacked: one by one
-        if batch.index[i] < 0:
-            out[i] = (zeta(d.mdp, d.nb, d.tight_rows, d.psi), beta_mu(d.nb), mu_min(d.mdp))
-    done = [(i, d) for i, d in done if batch.index[i] >= 0]
-    stack = batch.stack
-    if not done:
-        return list(out.values())
-    B, S, A = stack.valid.shape
-    sel = batch.index[[i for i, _ in done]]
-    # ζ: one problem per tight row k (rewards Φ_k); μ_min: one per state s (rewards −1{state = s})
-    tight = batch.tight[sel]
-    zi, zk = np.nonzero(tight)
-    Rz = batch.phi.reshape(B, -1, S, A)[sel[zi], zk]
-    n_s = stack.n_states[sel]
-    mi = np.repeat(np.arange(sel.size), n_s)
-    ms = np.arange(mi.size) - np.repeat(np.cumsum(n_s) - n_s, n_s)
-    Rm = np.zeros((mi.size, S, A))
-    Rm[np.arange(mi.size), ms] = np.where(stack.real[sel[mi], ms], -1.0, 0.0)
-    owner = np.concatenate([sel[zi], sel[mi]])
-    R = np.concatenate([Rz, Rm])
-    P, gamma = stack.P[owner], stack.gamma[owner]
-    pis = policy_iteration_stacked(P, gamma, R, stack.valid[owner])
-    mus = state_occupancies_stacked(P, gamma, stack.sigma[owner], pis)
-    nz = zi.size
-    # ζ (influence.zeta_terms): N = max_π Γ(π) − Γ(πD), D = Γ(πD) − Γ(π†); 0 if Θ = ∅, ∞ if some D ≤ 0
-    best = np.sum(mus[:nz] * Rz[np.arange(nz)[:, None], np.arange(S)[None, :], pis[:nz]], axis=1)
-    gamma_d = np.einsum("ni,ni->n", Rz.reshape(nz, -1), batch.psi[sel[zi]])
-    gamma_t = np.einsum("ni,ni->n", Rz.reshape(nz, -1), batch.psi_target[sel[zi]])
-    num, den = best - gamma_d, gamma_d - gamma_t
-    t = tight.sum(axis=1)
-    zetas = np.zeros(sel.size)
-    has = t > 0
-    if has.any():
-        starts = (np.cumsum(t) - t)[has]
-        ratio = np.divide(num, den, out=np.full(nz, np.inf), where=den > 0)
-        worst = np.maximum.reduceat(ratio, starts)
-        zetas[has] = np.where(np.logical_or.reduceat(den <= 0, starts), np.inf, worst)
-    # μ_min = min_{π, s} μ^π(s)
-    mu_mins = np.minimum.reduceat(mus[nz + np.arange(mi.size), ms], np.cumsum(n_s) - n_s)
-    for j, (i, d) in enumerate(done):
-        out[i] = (float(zetas[j]), float(np.max(np.abs(d.nb.delta_mu), initial=0.0)), float(mu_mins[j]))
-    return [out[i] for i in sorted(out)]
-
-
-BATCHED_PIPELINES: dict[str, Callable[[Sequence[tuple[MDP, float]]], int]] = {"active-set": property_batch}
-"""Pipelines whose throughput is measured through a batched property pipeline (all instances of a
-block at once, every answer verified as in a single run; the others run instance by instance)."""
-
-
 THROUGHPUT_INSTANCES = 200
 """Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
 WARMUP_INSTANCES = 10
@@ -416,9 +332,6 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
     warm_rng = np.random.default_rng(seed + 1)
     warm = [random_instance(warm_rng) for _ in range(WARMUP_INSTANCES)]
     for p in pipelines:
-        if p in BATCHED_PIPELINES:
-            BATCHED_PIPELINES[p](warm)
-            continue
         for mdp, eps in warm:
             try:
                 property_pipeline(p, mdp, eps)
@@ -432,14 +345,11 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
         block = cases[bounds[b]:bounds[b + 1]]
         for p in pipelines:
             t0 = time.perf_counter()
-            if p in BATCHED_PIPELINES:
-                failures[p] += BATCHED_PIPELINES[p](block)  # the block's instances at once
-            else:
-                for mdp, eps in block:
-                    try:
-                        property_pipeline(p, mdp, eps)
-                    except RdverifyError:
-                        failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            for mdp, eps in block:
+                try:
+                    property_pipeline(p, mdp, eps)
+                except RdverifyError:
+                    failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
             elapsed[p] += time.perf_counter() - t0
     out: list[dict[str, Any]] = []
     for p in pipelines:
