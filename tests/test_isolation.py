@@ -68,10 +68,21 @@ settings.register_profile("ci", max_examples=7)
 '''
 
 
+CI_VARIABLES = ("CI", "TF_BUILD", "BUILDKITE", "CIRCLECI", "CIRRUS_CI", "CODEBUILD_BUILD_ID",
+                "GITHUB_ACTIONS", "GITLAB_CI", "HEROKU_TEST_RUN_ID", "TEAMCITY_VERSION", "bamboo.buildKey")
+"""Variables from which Hypothesis itself infers a CI machine and loads its own ``ci`` profile."""
+
+
 def _clean_env(**extra: str) -> dict[str, str]:
-    """The environment without pytest/xdist/Hypothesis/rdverify variables of this session."""
+    """The environment without pytest/xdist/Hypothesis/rdverify variables of this session.
+
+    The CI-detection variables go too: on a CI machine Hypothesis (not rdverify) makes ``ci`` the
+    default profile, and these tests compare against Hypothesis's behaviour on a plain machine;
+    ``test_ci_machine_keeps_hypothesis_ci_default`` covers the CI case.
+    """
     env = {k: v for k, v in os.environ.items()
-           if not k.startswith(("PYTEST_", "HYPOTHESIS", "RDVERIFY_", "_HYPOTHESIS"))}
+           if not k.startswith(("PYTEST_", "HYPOTHESIS", "RDVERIFY_", "_HYPOTHESIS"))
+           and k not in CI_VARIABLES}
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     env.update(extra)
     return env
@@ -226,3 +237,48 @@ print(json.dumps(report))
     report = _blas_report(code, RDVERIFY_BLAS_THREADS="auto")
     assert report["inside_context"] == report["baseline"]
     assert report["after_limit"] == report["baseline"]
+
+
+PROFILE_PROBE = '''
+import json
+import os
+from pathlib import Path
+
+from hypothesis import settings
+
+
+def test_probe():
+    current = settings()
+    Path(os.environ["ISOLATION_OUT"]).write_text(json.dumps({
+        "profile": settings.get_current_profile_name(), "derandomize": current.derandomize,
+        "database": current.database is None, "max_examples": current.max_examples}))
+'''
+
+
+def test_ci_machine_keeps_hypothesis_ci_default(tmp_path: Path) -> None:
+    """On a CI machine another project gets Hypothesis's own ``ci`` default, as without rdverify."""
+    project = tmp_path / "other"
+    project.mkdir()
+    (project / "pytest.ini").write_text("[pytest]\n")
+    (project / "test_probe.py").write_text(PROFILE_PROBE)
+    seen = []
+    for plugin in ([], ["-p", "no:rdverify"]):
+        out = tmp_path / f"probe{len(seen)}.json"
+        res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *plugin,
+                              str(project)], cwd=project, env=_clean_env(ISOLATION_OUT=str(out), CI="true"),
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stdout + res.stderr
+        seen.append(json.loads(out.read_text()))
+    assert seen[0] == seen[1]
+    assert seen[0]["profile"] == "ci" and seen[0]["derandomize"] is True
+
+
+def test_rdverify_profiles_ignore_a_ci_machine() -> None:
+    """rdverify's ``dev`` and ``hunt`` stay randomized where Hypothesis detects CI (``CI`` set)."""
+    code = ("from rdverify.suite import profiles as p; "
+            "print(p.PROFILES['dev'].derandomize, p.PROFILES['hunt'].derandomize, "
+            "p.PROFILES['ci'].derandomize, p.current())")
+    res = subprocess.run([sys.executable, "-c", code], env=_clean_env(CI="true"), capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["False", "False", "True", "ci"]

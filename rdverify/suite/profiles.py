@@ -31,11 +31,17 @@ SIZE_LIMITS = {CI: (8, 4), DEV: (8, 4), HUNT: (12, 5)}
 """(max states, max actions) generated under each profile."""
 
 _SLOW = [HealthCheck.too_slow]
+_BASE = settings.get_profile("default")
+"""The parent of every profile: Hypothesis's ``default``, never its *current* profile, which is
+``ci`` (derandomized) whenever Hypothesis detects a CI environment (``CI`` set, GitHub Actions …);
+inheriting that would silently derandomize ``dev`` and ``hunt`` there."""
 PROFILES: dict[str, settings] = {  # all three: no deadline, failure blobs printed, too_slow suppressed
-    CI: settings(max_examples=CI_EXAMPLES, derandomize=True, database=None, deadline=None, print_blob=True,
-                 suppress_health_check=_SLOW),
-    DEV: settings(max_examples=25, deadline=None, print_blob=True, suppress_health_check=_SLOW),
-    HUNT: settings(max_examples=100_000, deadline=None, print_blob=True, suppress_health_check=_SLOW),
+    CI: settings(_BASE, max_examples=CI_EXAMPLES, derandomize=True, database=None, deadline=None,
+                 print_blob=True, suppress_health_check=_SLOW),
+    DEV: settings(_BASE, max_examples=25, derandomize=False, deadline=None, print_blob=True,
+                  suppress_health_check=_SLOW),
+    HUNT: settings(_BASE, max_examples=100_000, derandomize=False, deadline=None, print_blob=True,
+                   suppress_health_check=_SLOW),
 }
 """The profiles' settings objects (not loaded into Hypothesis: the runner uses them directly)."""
 

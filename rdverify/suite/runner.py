@@ -310,6 +310,13 @@ def property_seed(prop_id: str) -> int:
     return int(hashlib.sha256(f"rdverify:{prop_id}".encode()).hexdigest()[:16], 16)
 
 
+def database_key(prop: Property) -> bytes:
+    """The example-database key under which the property's examples are stored (Hypothesis also
+    uses ``key + b".secondary"`` and ``key + b".pareto"``); a distributed hunt's coordinator uses it
+    to send each slice the entries stored for its property."""
+    return f"rdverify:{prop.id}".encode()
+
+
 def _run_batches(prop: Property, stats: Stats, holder: dict[str, Failure], base: settings, n: int,
                  kwargs: dict[str, Any],
                  body: Callable[[Case], None], t0: float, time_budget: float | None,
@@ -324,7 +331,7 @@ def _run_batches(prop: Property, stats: Stats, holder: dict[str, Failure], base:
             # examples (ci has no example database, which @seed would switch off)
             test = hypothesis_seed(property_seed(prop.id))(test)
         # one database key per property (the body's source is the same for all of them)
-        set_database_key(test, f"rdverify:{prop.id}".encode())
+        set_database_key(test, database_key(prop))
         failure = None
         try:
             test()
