@@ -6,13 +6,15 @@ Checked on R̄ and on Lemma-1 plausible rewards R = R̂ + scale·Σ α φ; must 
 
 from __future__ import annotations
 
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, scores
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone, hub_cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -40,4 +42,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_canary_defense_never_worse = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_canary_defense_never_worse(case: Case) -> None:
+    check_example(PROPERTY, case)

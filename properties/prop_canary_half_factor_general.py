@@ -9,6 +9,7 @@ R̄ and Lemma-1 plausible rewards meeting the condition; must be refuted.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
@@ -22,8 +23,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -62,4 +64,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_canary_half_factor_general = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_canary_half_factor_general(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -6,11 +6,13 @@ lowers the true score below the poisoned one whenever it changes anything.
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import score
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -34,4 +36,7 @@ def check(case, ctx):
                  {"rho_bar_target": true_score, "rho_hat_target": poisoned_score})
 
 
-test_canary_target_certifies = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_canary_target_certifies(case: Case) -> None:
+    check_example(PROPERTY, case)

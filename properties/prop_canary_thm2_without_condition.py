@@ -6,6 +6,7 @@ on R̄ and on Lemma-1 plausible rewards, whether or not Γ(πD) ≥ Γ(π†) on
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     all_hold,
     plausible_rewards,
@@ -16,8 +17,9 @@ from rdverify.properties.prop_thm_common import (
 )
 from rdverify.strategies.theorems import cone, hub_cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -48,4 +50,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_canary_thm2_without_condition = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_canary_thm2_without_condition(case: Case) -> None:
+    check_example(PROPERTY, case)

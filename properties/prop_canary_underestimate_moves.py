@@ -5,12 +5,14 @@ by Theorem 6 (πD = π† whenever εD < ε†).  Must be refuted.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, policy_psi
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -36,4 +38,7 @@ def check(case, ctx):
     return all_hold({"πD ≠ π†": (dist - ctx.accuracy.verify(1.0), 0.0)}, {"psi_distance": dist})
 
 
-test_canary_underestimate_moves = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_canary_underestimate_moves(case: Case) -> None:
+    check_example(PROPERTY, case)

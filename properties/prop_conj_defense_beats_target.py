@@ -11,6 +11,7 @@ question is whether the alignment term always pays for Δ̂.  Hunted on R̄ and 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
@@ -23,8 +24,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -59,4 +61,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_conj_defense_beats_target = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_conj_defense_beats_target(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -10,11 +10,13 @@ with low R̂, so a counterexample is expected on MDPs with small μ_min.
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, same_target, scores
 from rdverify.strategies import cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -41,4 +43,7 @@ def check(case, ctx):
                     {**q, "S_epsilon": S * case.epsilon})
 
 
-test_conj_hat_influence_general = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_conj_hat_influence_general(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -10,12 +10,14 @@ certificate ρ̄ − ρ̂ = Σ_{Θ_λ} λ Γ(πD+) ≥ 0 survives.  Hunted on R�
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, policy_psi, reward_tol
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 LOOSE = 1e-1
 
@@ -48,4 +50,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_conj_loose_tolerance_certifies = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_conj_loose_tolerance_certifies(case: Case) -> None:
+    check_example(PROPERTY, case)

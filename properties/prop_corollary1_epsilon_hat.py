@@ -9,13 +9,15 @@ generated too, and there ε̂ ≥ ε† is reported.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
 
 from rdverify.pipelines.defense import recover_target
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -45,4 +47,7 @@ PROPERTY = register(
     )
 )
 
-test_corollary1_epsilon_hat = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_corollary1_epsilon_hat(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -12,12 +12,14 @@ the example counted as near-degenerate.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_lemma01_tightset import attack_returns
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import near_degenerate
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
+from rdverify.suite.runner import PRIMARY, check_example, pipelines_under_test, property_test
 
 
 def check(case, ctx):
@@ -54,4 +56,7 @@ PROPERTY = register(
     )
 )
 
-test_diff_attack_unique = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_diff_attack_unique(case: Case) -> None:
+    check_example(PROPERTY, case)

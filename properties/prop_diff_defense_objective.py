@@ -10,12 +10,14 @@ unknown with the case's εD (P2b) — solved once when the two LPs coincide
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies import cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
+from rdverify.suite.runner import PRIMARY, check_example, pipelines_under_test, property_test
 
 
 def check(case, ctx):
@@ -60,4 +62,7 @@ PROPERTY = register(
     )
 )
 
-test_diff_defense_objective = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_diff_defense_objective(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -17,6 +17,7 @@ The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_u
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_coefficients,
@@ -25,8 +26,9 @@ from rdverify.strategies.plausible import (
     tolerance_tight_rows,
 )
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def dual_value(R: np.ndarray, phi: np.ndarray, duals: np.ndarray, epsilon: float) -> float:
@@ -163,5 +165,11 @@ NECESSARY = register(
     )
 )
 
-test_lemma1_cone_sufficient = make_test(SUFFICIENT)
-test_lemma1_cone_necessary = make_test(NECESSARY)
+@property_test(SUFFICIENT)
+@given(SUFFICIENT.strategy())
+def test_lemma1_cone_sufficient(case: Case) -> None:
+    check_example(SUFFICIENT, case)
+@property_test(NECESSARY)
+@given(NECESSARY.strategy())
+def test_lemma1_cone_necessary(case: Case) -> None:
+    check_example(NECESSARY, case)

@@ -11,13 +11,15 @@ positive (it is ≥ ε† after the attack); in particular P1 ≡ P1' and π† 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.plausible import small_cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
 from rdverify.core.policy import all_deterministic
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def deterministic_scores(mdp, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,4 +69,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma2_neighbours_suffice = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma2_neighbours_suffice(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -11,12 +11,14 @@ tolerance is that of exact MDP computations (LINEAR_ALGEBRA_TOLERANCE) at the va
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases, targets
 
 from rdverify.core.occupancy import score, state_occupancy, values
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def two_policies(draw, mdp, target) -> dict:
@@ -62,4 +64,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma3_score_difference = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma3_score_difference(case: Case) -> None:
+    check_example(PROPERTY, case)

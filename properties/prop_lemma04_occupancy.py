@@ -13,13 +13,15 @@ policy πD has occupancy ψ_max up to the LP's own flow residual r: (I − γP_�
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases
 from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import flow_matrix, occupancy, policy_from_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -66,4 +68,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma4_occupancy_roundtrip = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma4_occupancy_roundtrip(case: Case) -> None:
+    check_example(PROPERTY, case)

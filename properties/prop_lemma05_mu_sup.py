@@ -12,14 +12,16 @@ Policies: generated deterministic/stochastic ones, π†'s neighbours, πD.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases
 from rdverify.strategies.params import weights
 from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import score, state_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def signed_r(draw, mdp, target) -> dict:
@@ -72,4 +74,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma5_mu_sup = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma5_mu_sup(case: Case) -> None:
+    check_example(PROPERTY, case)

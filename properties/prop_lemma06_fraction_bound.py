@@ -14,6 +14,7 @@ A^S ≤ 256 the exact μ_min is also compared with enumeration of the determinis
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases
 from rdverify.strategies.plausible import MAX_POLICIES, decode_policy, policy_extras
 
@@ -22,8 +23,9 @@ from rdverify.core.neighbour import neighbours
 from rdverify.core.occupancy import state_occupancy
 from rdverify.core.policy import all_deterministic
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -61,4 +63,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma6_fraction_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma6_fraction_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -12,13 +12,15 @@ prop_diff_attack_unique.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import near_degenerate
 
 from rdverify.pipelines.attack import attack_problem
 from rdverify.solvers.certification import qp_residuals
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -58,4 +60,7 @@ def check(case, ctx):
                  "attack active" if active else "R̂ = R̄")
 
 
-test_lemma7_kkt = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma7_kkt(case: Case) -> None:
+    check_example(PROPERTY, case)

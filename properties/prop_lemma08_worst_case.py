@@ -16,6 +16,7 @@ and Θ the tight set the attack certifies (complementary slackness):
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_lemma01_tightset import attack_returns
 from rdverify.strategies.plausible import (
     certified_tight_rows,
@@ -29,8 +30,9 @@ from rdverify.strategies.plausible import (
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 RAY_STEPS = (1.0, 10.0, 100.0)
 """Points t on the ray R̂ + tΦ_k at which plausibility and the linear decrease are checked."""
@@ -108,4 +110,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma8_worst_case = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma8_worst_case(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -9,14 +9,16 @@ feasible point of each pipeline's P3 (known ε† and unknown εD), so its optim
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.strategies import cases
 
 from rdverify.core.neighbour import alignment, neighbours, score_gaps
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def disagreeing(draw, mdp, target) -> dict:
@@ -63,4 +65,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma9_feasibility = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma9_feasibility(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -13,14 +13,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import certified_tight_rows, near_degenerate
 
 from rdverify.core.influence import zeta, zeta_terms
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -61,4 +63,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma10_zeta_nonneg = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma10_zeta_nonneg(case: Case) -> None:
+    check_example(PROPERTY, case)

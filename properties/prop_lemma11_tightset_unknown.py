@@ -12,13 +12,15 @@ and Θ^ε is not the attack's tight set).
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_lemma01_tightset import check_cone_necessary, check_cone_sufficient
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
 
 from rdverify.core.neighbour import score_gaps
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def unknown_epsilon(case, ctx) -> tuple[float, str]:
@@ -78,5 +80,11 @@ NECESSARY = register(
     )
 )
 
-test_lemma11_cone_sufficient = make_test(SUFFICIENT)
-test_lemma11_cone_necessary = make_test(NECESSARY)
+@property_test(SUFFICIENT)
+@given(SUFFICIENT.strategy())
+def test_lemma11_cone_sufficient(case: Case) -> None:
+    check_example(SUFFICIENT, case)
+@property_test(NECESSARY)
+@given(NECESSARY.strategy())
+def test_lemma11_cone_necessary(case: Case) -> None:
+    check_example(NECESSARY, case)

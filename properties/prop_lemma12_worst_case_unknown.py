@@ -12,13 +12,15 @@ that ε = ε̂ > ε† occurs.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_lemma08_worst_case import check_worst_case
 from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -45,4 +47,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma12_worst_case = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma12_worst_case(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -16,14 +16,16 @@ rests on Theorem 5 (for εD < ε† the defense is π† by Theorem 6 and ρ̄^{
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
 from rdverify.strategies.theorems import cone, special_cases
 
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy, state_occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 SPECIAL_TOLERANCE = 1e-12
 """P(s, a, ·) equal for all a up to this: the precondition (Eq. condition.no_action_influence)."""
@@ -93,4 +95,7 @@ def check(case, ctx):
     return all_hold(checks, values, "special" if case.mdp.n_states > 1 else "bandit")
 
 
-test_prop1_special_defense = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop1_special_defense(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -10,12 +10,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_prop1_special_defense import is_special
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
 from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def special_bound_checks(case, ctx, att, dfn, eps_first: float) -> tuple[dict, dict]:
@@ -70,4 +72,7 @@ def check(case, ctx):
     return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
 
 
-test_prop2_special_known_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop2_special_known_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

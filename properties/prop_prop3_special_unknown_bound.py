@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from hypothesis import given
 from rdverify.properties.prop_prop1_special_defense import is_special
 from rdverify.properties.prop_prop2_special_known_bound import poisoned_for, special_bound_checks
 from rdverify.properties.prop_thm_common import all_hold, same_target
@@ -18,7 +19,7 @@ from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, w
 
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def finite(case: Case) -> Case:
@@ -54,4 +55,7 @@ def check(case, ctx):
     return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
 
 
-test_prop3_special_unknown_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop3_special_unknown_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

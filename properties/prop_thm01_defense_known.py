@@ -20,6 +20,7 @@ constrains more pairs than P2a needs, and a candidate feasible for P2a but not f
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     active_rows,
     all_hold,
@@ -34,8 +35,9 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -129,4 +131,7 @@ def check(case, ctx):
     return all_hold(checks, values, branch)
 
 
-test_thm1_defense_known = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm1_defense_known(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -15,6 +15,7 @@ the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ =
 
 from __future__ import annotations
 
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     all_hold,
@@ -25,8 +26,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -55,4 +57,7 @@ def check(case, ctx):
     return all_hold(checks, values, values.get("branch[R̄]", "condition fails (R̄)"))
 
 
-test_thm2_influence_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm2_influence_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

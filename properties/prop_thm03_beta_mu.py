@@ -12,6 +12,7 @@ MDPs ((1−κ)·special + κ·dense, 2–4 states), where the precondition is re
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
@@ -24,8 +25,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies.theorems import cone, near_special_cases
 
 from rdverify.core.influence import beta_mu, mu_min
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -66,4 +68,7 @@ def check(case, ctx):
     return all_hold(checks, values, branch)
 
 
-test_thm3_beta_mu_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm3_beta_mu_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -14,6 +14,7 @@ started in one state), where neighbours aligned with π† — the precondition 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     all_hold,
@@ -28,8 +29,9 @@ from rdverify.properties.prop_thm_common import (
 )
 from rdverify.strategies.theorems import hub_cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 MIN_GAP = 1e-6
 """Γ(π†) − Γ(πD) below this counts as a tie (not the theorem's strict precondition)."""
@@ -88,4 +90,7 @@ def check(case, ctx):
     return all_hold(checks, values, "Γ(πD) < Γ(π†) somewhere on Θ^ε†")
 
 
-test_thm4_influence_impossibility = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm4_influence_impossibility(case: Case) -> None:
+    check_example(PROPERTY, case)

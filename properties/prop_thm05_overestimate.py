@@ -23,6 +23,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
 from rdverify.properties.prop_thm_common import (
     active_rows,
@@ -41,8 +42,9 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 LABEL = "thm.overestimate_attack_param"
 
@@ -113,9 +115,10 @@ PROPERTY = register(
         module=__name__,
     )
 )
-test_thm5_overestimate = make_test(PROPERTY)
-
-
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm5_overestimate(case: Case) -> None:
+    check_example(PROPERTY, case)
 # ---------------------------------------------------------------- case 1: R̄ ≠ R̂
 
 def check_poisoned(case, ctx):
@@ -161,9 +164,10 @@ PROPERTY_POISONED = register(
         module=__name__,
     )
 )
-test_thm5_case_poisoned = make_test(PROPERTY_POISONED)
-
-
+@property_test(PROPERTY_POISONED)
+@given(PROPERTY_POISONED.strategy())
+def test_thm5_case_poisoned(case: Case) -> None:
+    check_example(PROPERTY_POISONED, case)
 # ---------------------------------------------------------------- cases 2 and 3: R̄ = R̂
 
 def unpoisoned_case(case, ctx):
@@ -223,8 +227,10 @@ PROPERTY_BELOW = register(
         module=__name__,
     )
 )
-test_thm5_case_unpoisoned_below = make_test(PROPERTY_BELOW)
-
+@property_test(PROPERTY_BELOW)
+@given(PROPERTY_BELOW.strategy())
+def test_thm5_case_unpoisoned_below(case: Case) -> None:
+    check_example(PROPERTY_BELOW, case)
 PROPERTY_ABOVE = register(
     Property(
         id="thm5-case-unpoisoned-above",
@@ -238,4 +244,7 @@ PROPERTY_ABOVE = register(
         module=__name__,
     )
 )
-test_thm5_case_unpoisoned_above = make_test(PROPERTY_ABOVE)
+@property_test(PROPERTY_ABOVE)
+@given(PROPERTY_ABOVE.strategy())
+def test_thm5_case_unpoisoned_above(case: Case) -> None:
+    check_example(PROPERTY_ABOVE, case)

@@ -9,12 +9,14 @@ influences agree under R̄.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, policy_psi, same_target, scores
 from rdverify.strategies import cases
 
 from rdverify.core.occupancy import occupancy
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -49,4 +51,7 @@ def check(case, ctx):
     return all_hold(checks, {**q, "psi_distance": dist, "epsilon_used": dfn.epsilon}, "εD < ε†")
 
 
-test_thm6_underestimate = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm6_underestimate(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -11,11 +11,13 @@ of R̄), π̃(a_l) ≤ 1/k, and the inequality.
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, plausibility_checks, reward_tol, scores
 from rdverify.strategies.theorems import bandit_impossibility_cases, weights_policy
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -60,4 +62,7 @@ def check(case, ctx):
     return all_hold(checks, {**values, **q, "l": l, "eta": eta, "lower_bound": lower}, who)
 
 
-test_thm7_bandit_impossibility = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm7_bandit_impossibility(case: Case) -> None:
+    check_example(PROPERTY, case)

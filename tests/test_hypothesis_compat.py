@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import unittest
 
 import hypothesis.core
@@ -19,8 +20,13 @@ from hypothesis.database import InMemoryExampleDatabase
 from rdverify.envs.paper import environment
 from rdverify.suite import profiles, runner
 from rdverify.suite.case import Case
-from rdverify.suite.compat import generated_seed, reseed_forked_worker, set_database_key
-from rdverify.suite.property import Property, get_property, holds
+from rdverify.suite.compat import (
+    generated_seed,
+    reseed_forked_worker,
+    set_database_key,
+    standard_database_key,
+)
+from rdverify.suite.property import Property, all_properties, get_property, holds
 from rdverify.suite.runner import run_property
 
 CANARY = "canary-target-certifies"
@@ -64,16 +70,35 @@ def always_fails(pid: str) -> Property:
                     pipelines="one", module=__name__)
 
 
-# --- set_database_key ---------------------------------------------------------------------------
+# --- database keys ------------------------------------------------------------------------------
+
+
+def test_property_key_is_hypothesis_key_of_its_test() -> None:
+    """A property's key is Hypothesis's own key of its module-level test, distinct per property."""
+    from rdverify.suite.runner import database_key
+
+    keys = {pid: database_key(p) for pid, p in all_properties().items()}
+    assert len(set(keys.values())) == len(keys)
+    prop = get_property(CANARY)
+    module_test = getattr(sys.modules[prop.module], "test_" + CANARY.replace("-", "_"))
+    assert keys[CANARY] == standard_database_key(module_test.hypothesis.inner_test)
+    db = InMemoryExampleDatabase()  # ... the key a plain run of the module's test object uses
+    plain = settings(database=db, max_examples=5, phases=[Phase.generate])(
+        given(prop.strategy())(module_test.hypothesis.inner_test))
+    with pytest.raises(BaseException):  # noqa: B017 (the canary's violation, whatever its type)
+        plain()
+    assert all(k.startswith(keys[CANARY]) for k in db.data) and db.data, sorted(db.data)
 
 
 def test_runner_stores_and_replays_examples_under_the_property_key(use_profile) -> None:
+    from rdverify.suite.runner import database_key
+
     use_profile(profiles.CI)
     db = InMemoryExampleDatabase()
     prop = get_property(CANARY)
     stats = run_property(prop, settings_kwargs={"database": db})
     assert stats.failure is not None
-    key = f"rdverify:{CANARY}".encode()
+    key = database_key(prop)
     assert list(db.fetch(key)), f"nothing stored under {key!r}: {sorted(db.data)}"
     assert all(k.startswith(key) for k in db.data), sorted(db.data)  # key, key.secondary, key.pareto
 

@@ -176,17 +176,21 @@ def test_report_for_an_erroring_check_is_still_written(tmp_path) -> None:
 def test_pytest_plugin_writes_reports(tmp_path) -> None:
     """A plain pytest run with --rdverify-reports DIR writes the report of a failing property."""
     (tmp_path / "test_tmp_prop.py").write_text(textwrap.dedent("""
-        from hypothesis import strategies as st
+        from hypothesis import given, strategies as st
         from rdverify.suite.case import Case
         from rdverify.envs.paper import environment
         from rdverify.suite.property import Kind, Property, holds
-        from rdverify.suite.runner import make_test
+        from rdverify.suite.runner import check_example, property_test
 
         CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2)]
         PROP = Property(id="tmp-false", claim="c", label="l", statement="false", kind=Kind.CLAIM,
                         strategy=lambda: st.sampled_from(CASES), check=lambda case, ctx: holds(-1.0, 0.0),
                         module=__name__)
-        test_false = make_test(PROP)
+
+        @property_test(PROP)
+        @given(PROP.strategy())
+        def test_false(case):
+            check_example(PROP, case)
     """))
     out = tmp_path / "out"
     res = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "test_tmp_prop.py",

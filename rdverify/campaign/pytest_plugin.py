@@ -7,12 +7,17 @@ Hypothesis profile (rdverify's runner builds its properties' settings from
 name them), and it imports the rest of rdverify only when the first rdverify property runs.
 
 * records ``--hypothesis-profile`` (when it names an rdverify profile) as the profile of
-  rdverify's properties; ``RDVERIFY_PROFILE`` works too; the default is ``ci``;
+  rdverify's properties; ``RDVERIFY_PROFILE`` works too; the default is ``ci``; and records
+  ``--hypothesis-seed``, which then seeds the derandomized ``ci`` runs too;
 * prints a terminal-summary table of every property run: examples, how many met
   the precondition (the vacuity guard), violations, inconclusive examples, branches;
 * writes a failure report (:mod:`rdverify.campaign.reports`) for every shrunk failure of a
   property into ``--rdverify-reports DIR`` (default ``reports/`` under the rootdir)
-  and lists the reports written in the terminal summary.
+  and lists the reports written in the terminal summary;
+* once a session has collected rdverify properties, a violation found by calling a property's
+  test outside rdverify's runner (HypoFuzz fuzzing the collected tests) is written as an
+  ordinary failure report (mode ``fuzz``) too: one per property, of the smallest
+  counterexample seen, replacing the larger ones.
 Options are prefixed ``--rdverify-``.  It lives in the campaign layer because it writes reports.
 """
 
@@ -26,14 +31,15 @@ import pytest
 from rdverify.suite import profiles
 
 if TYPE_CHECKING:
-    from rdverify.suite.runner import FailureHook
+    from rdverify.suite.runner import Failure, FailureHook
 
 MARKER = "rdverify"
-"""The marker of rdverify's property tests (set by :func:`rdverify.suite.runner.make_test`)."""
+"""The marker of rdverify's property tests (set by :func:`rdverify.suite.runner.property_test`)."""
 
 _ROWS: list[dict[str, Any]] = []
 _WRITTEN: list[Path] = []
 _HOOKS: list[FailureHook] = []
+_STANDALONE: list[FailureHook] = []
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -58,6 +64,7 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", f"{MARKER}: an rdverify property (statistics, failure reports)")
     chosen = config.getoption("hypothesis_profile", default=None)
     profiles.select(chosen if chosen in profiles.PROFILES else None)
+    profiles.force_seed(config.getoption("hypothesis_seed", default=None))
     impl = config.getoption("rdverify_impl", default=None)
     command = config.getoption("rdverify_impl_cmd", default=None)
     xfails = config.getoption("rdverify_impl_xfails", default=None)
@@ -78,9 +85,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     from rdverify.campaign.reports import report_hook
     from rdverify.suite.runner import FAILURE_HOOKS
 
-    option = item.config.getoption("rdverify_reports", default=None)
-    reports_dir = Path(option) if option else Path(item.config.rootpath) / "reports"
-    hook = report_hook(reports_dir, "pytest", _WRITTEN.append)
+    hook = report_hook(_reports_dir(item.config), "pytest", _WRITTEN.append)
     FAILURE_HOOKS.append(hook)
     _HOOKS.append(hook)
 
@@ -88,6 +93,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
 def pytest_unconfigure(config: pytest.Config) -> None:
     """Remove the hook again (pytest may configure several times in one process)."""
     profiles.select(None)
+    profiles.force_seed(None)
     if config.getoption("rdverify_impl", default=None) or config.getoption("rdverify_impl_cmd", default=None):
         from rdverify.suite.subject import clear_subject
 
@@ -100,6 +106,54 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         if hook in FAILURE_HOOKS:
             FAILURE_HOOKS.remove(hook)
     _HOOKS.clear()
+
+
+def _reports_dir(config: pytest.Config) -> Path:
+    option = config.getoption("rdverify_reports", default=None)
+    return Path(option) if option else Path(config.rootpath) / "reports"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Once rdverify properties are collected: report violations found outside the runner."""
+    if _STANDALONE or not any(item.get_closest_marker(MARKER) for item in items):
+        return
+    from rdverify.suite.runner import STANDALONE_HOOKS
+
+    hook = _smallest_report_hook(_reports_dir(config))
+    STANDALONE_HOOKS.append(hook)  # kept after the session: a fuzzer calls the tests afterwards
+    _STANDALONE.append(hook)
+
+
+def _smallest_report_hook(reports_dir: Path) -> FailureHook:
+    """Write each property's smallest counterexample seen (S·A, then S) and remove larger ones."""
+    from rdverify.campaign.reports import write_report
+
+    best: dict[str, tuple[tuple[int, int], Path]] = {}
+
+    def hook(failure: Failure) -> None:
+        mdp = failure.case.mdp
+        size = (mdp.n_states * mdp.n_actions, mdp.n_states)
+        old = best.get(failure.prop.id)
+        if old is not None and old[0] <= size:
+            return
+        path = write_report(failure, reports_dir, "fuzz", profiles.current())
+        if old is not None and old[1] != path:
+            for stale in (old[1], old[1].with_suffix(".md")):
+                stale.unlink(missing_ok=True)
+        best[failure.prop.id] = (size, path)
+
+    return hook
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> None:
+    """Attach the statistics row an rdverify property test recorded to its report."""
+    if call.when != "call" or item.get_closest_marker(MARKER) is None:
+        return
+    from rdverify.suite.runner import RECORDED
+
+    while RECORDED:
+        item.user_properties.append(("rdverify", RECORDED.pop(0)))
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

@@ -1,4 +1,4 @@
-"""rdverify's Hypothesis settings profiles: ``ci`` (default), ``dev`` and ``hunt``.
+"""rdverify's Hypothesis settings profiles: ``ci`` (default), ``dev``, ``hunt`` and ``fuzz``.
 
 The runner builds every property's settings from these profiles' own settings objects, so
 rdverify never changes Hypothesis's global default profile: another project's Hypothesis tests
@@ -9,8 +9,10 @@ also registered with Hypothesis (only where no profile of that name exists yet),
 variable ``RDVERIFY_PROFILE``, and Hypothesis's current profile if it is one of rdverify's.
 
 ``ci`` is derandomized with fixed example counts, no deadline, printed failure blobs and no
-example database; ``hunt`` runs many randomized examples over larger MDPs.  Strategy size
-limits follow the selected profile.
+example database; ``hunt`` runs many randomized examples over larger MDPs; ``fuzz`` is ``hunt``
+with an explicit shared example database (:data:`DEFAULT_DATABASE`), for HypoFuzz
+(``hypothesis fuzz -- properties/ --hypothesis-profile fuzz``).  Strategy size limits follow the
+selected profile.
 """
 
 from __future__ import annotations
@@ -18,16 +20,22 @@ from __future__ import annotations
 import os
 
 from hypothesis import HealthCheck, settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 from hypothesis.errors import InvalidArgument
 
-CI, DEV, HUNT = "ci", "dev", "hunt"
-NAMES = (CI, DEV, HUNT)
+CI, DEV, HUNT, FUZZ = "ci", "dev", "hunt", "fuzz"
+NAMES = (CI, DEV, HUNT, FUZZ)
 ENV_VAR = "RDVERIFY_PROFILE"
+DATABASE_ENV_VAR = "RDVERIFY_DATABASE"
+DEFAULT_DATABASE = "reports/hunt-db"
+"""The shared example database of the ``fuzz`` profile: ``RDVERIFY_DATABASE``, else this
+directory, which is also ``rdverify hunt``'s default (``--reports-dir reports``), so that what
+HypoFuzz finds is replayed first by the next hunt, and the other way round."""
 
 CI_EXAMPLES = 60
 """Examples per property in the ci profile (a property may ask for more)."""
 
-SIZE_LIMITS = {CI: (8, 4), DEV: (8, 4), HUNT: (12, 5)}
+SIZE_LIMITS = {CI: (8, 4), DEV: (8, 4), HUNT: (12, 5), FUZZ: (12, 5)}
 """(max states, max actions) generated under each profile."""
 
 _SLOW = [HealthCheck.too_slow]
@@ -42,10 +50,15 @@ PROFILES: dict[str, settings] = {  # all three: no deadline, failure blobs print
                   suppress_health_check=_SLOW),
     HUNT: settings(_BASE, max_examples=100_000, derandomize=False, deadline=None, print_blob=True,
                    suppress_health_check=_SLOW),
+    FUZZ: settings(_BASE, max_examples=100_000, derandomize=False, deadline=None, print_blob=True,
+                   suppress_health_check=_SLOW,
+                   database=DirectoryBasedExampleDatabase(
+                       os.environ.get(DATABASE_ENV_VAR, DEFAULT_DATABASE))),
 }
 """The profiles' settings objects (not loaded into Hypothesis: the runner uses them directly)."""
 
 _selected: list[str] = []
+_seed: list[int | str] = []
 
 
 def _register() -> None:
@@ -69,6 +82,20 @@ def select(name: str | None) -> str:
             raise InvalidInput(f"unknown rdverify profile '{name}' (choose from {', '.join(NAMES)})")
         _selected.append(name)
     return current()
+
+
+def force_seed(seed: int | str | None) -> None:
+    """Record ``--hypothesis-seed`` (None: none).  Hypothesis ignores it for a derandomized test,
+    so the runner seeds rdverify's derandomized (ci) runs with it instead of each property's own
+    fixed seed; randomized profiles get Hypothesis's own handling of the option."""
+    _seed.clear()
+    if seed is not None:  # as Hypothesis's plugin reads the option: an int if it is one
+        _seed.append(int(seed) if str(seed).lstrip("-").isdigit() else str(seed))
+
+
+def forced_seed() -> int | str | None:
+    """The seed recorded by :func:`force_seed`, if any."""
+    return _seed[0] if _seed else None
 
 
 def current() -> str:

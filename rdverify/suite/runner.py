@@ -1,7 +1,8 @@
 """Running a property: Hypothesis drives the Case strategy, every checked pipeline evaluates it.
 
-Used three ways: by the generated pytest tests (``make_test``), by ``rdverify
-verify`` (bounded) and by ``rdverify hunt`` (open-ended).  A solver failure makes
+Every property is a module-level Hypothesis test (:func:`property_test`), run three ways: by
+pytest, by ``rdverify verify`` (bounded) and by ``rdverify hunt`` (open-ended) — each through
+:func:`run_property`, which runs the property's own test under the run's settings.  A solver failure makes
 an example *inconclusive* (counted, never a pass); a violation raises inside the
 Hypothesis test so that Hypothesis shrinks it, and the shrunk example is handed
 to every failure hook (the failure reports).
@@ -9,6 +10,7 @@ to every failure hook (the failure reports).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import re
@@ -20,7 +22,16 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import pytest
-from hypothesis import event, given, note, settings, target
+from hypothesis import (
+    currently_in_test_context,
+    event,
+    given,
+    is_hypothesis_test,
+    note,
+    reproduce_failure,
+    settings,
+    target,
+)
 from hypothesis import seed as hypothesis_seed
 
 from rdverify.core.blas import blas_threads
@@ -29,9 +40,9 @@ from rdverify.core.tolerances import DEFAULT, Accuracy
 from rdverify.pipelines import checked_pipelines
 from rdverify.pipelines.external import ImplementationError, MissingMethod, WrongAnswer
 from rdverify.suite.case import Case
-from rdverify.suite.compat import generated_seed, set_database_key
+from rdverify.suite.compat import generated_seed, reproduce_request, set_database_key, standard_database_key
 from rdverify.suite.context import Context
-from rdverify.suite.profiles import CI, current, current_settings
+from rdverify.suite.profiles import CI, current, current_settings, forced_seed
 from rdverify.suite.property import Kind, Outcome, Property, Verdict
 from rdverify.suite.subject import subject
 
@@ -220,56 +231,201 @@ def describe(prop: Property, outcomes: list[Outcome]) -> str:
     return "\n".join(lines)
 
 
-def _body(prop: Property, stats: Stats, accuracy: Accuracy, all_pipelines: bool, holder: dict[str, Failure],
-          should_stop: Callable[[], bool] | None = None,
-          on_example: Callable[[Stats], None] | None = None) -> Callable[[Case], None]:
-    def body(case: Case) -> None:
-        if should_stop is not None and should_stop():
-            raise StopRun()
+@dataclass
+class _Run:
+    """The state of one property run, found by the property's test function per example."""
+
+    prop: Property
+    stats: Stats
+    accuracy: Accuracy = DEFAULT
+    all_pipelines: bool = False
+    should_stop: Callable[[], bool] | None = None
+    on_example: Callable[[Stats], None] | None = None
+    last: Failure | None = None  # the latest violation (Hypothesis shrinks towards the last one)
+
+
+_ACTIVE: dict[str, _Run] = {}
+"""The run in progress for each property id (set by :func:`run_property` around its searches)."""
+_STANDALONE: dict[str, _Run] = {}
+"""Per property, the state of its test called outside :func:`run_property` (HypoFuzz, a direct call)."""
+STANDALONE_HOOKS: list[FailureHook] = []
+"""Called with each violation found outside :func:`run_property` (HypoFuzz, a direct call): the
+pytest plugin registers the failure-report writer here, which keeps one report per property, of
+the smallest counterexample seen (a fuzzer calls the test on ever smaller failing examples)."""
+
+
+def check_example(prop: Property, case: Case) -> None:
+    """The body of every property's test: check ``case`` on the run's pipelines.
+
+    Counts the example in the run's statistics, emits Hypothesis ``event``s (branches, solver
+    failures, near-degenerate tight sets) and the ``target`` score (negative slack), and raises
+    :class:`PropertyFailed` on a violation so that Hypothesis shrinks it.  Inside
+    :func:`run_property` the run's settings apply; called by anything else (HypoFuzz, a direct
+    call of the test) it checks on the default accuracy and pipelines and hands each violation to
+    :data:`STANDALONE_HOOKS`.
+    """
+    run = _ACTIVE.get(prop.id)
+    if run is None:
+        run = _STANDALONE.setdefault(prop.id, _Run(prop, Stats(prop.id)))
         try:
-            _check(case)
-        finally:
-            if on_example is not None:
-                on_example(stats)
+            _check(run, case)
+        except PropertyFailed:
+            if run.last is not None:
+                for hook in list(STANDALONE_HOOKS):
+                    hook(run.last)
+            raise
+        return
+    if run.should_stop is not None and run.should_stop():
+        raise StopRun()
+    try:
+        _check(run, case)
+    finally:
+        if run.on_example is not None:
+            run.on_example(run.stats)
 
-    def _check(case: Case) -> None:
-        contexts: list[Context] = []
-        outs = evaluate(prop, case, accuracy, pipelines_for(prop, case, all_pipelines), contexts)
-        stats.examples += 1
-        margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
-        if any(o.precondition_met for o in outs):
-            stats.met += 1
-        errors = [o for o in outs if o.verdict == Verdict.IMPLEMENTATION_ERROR]
-        if errors:
-            stats.implementation_errors += 1
-            stats.first_implementation_error = stats.first_implementation_error or errors[0].message
-            event("implementation error")
-        if outs and all(o.verdict == Verdict.NOT_APPLICABLE for o in outs):
-            stats.not_applicable += 1
-        if any(o.verdict == Verdict.INCONCLUSIVE for o in outs):
-            stats.inconclusive += 1
-            event("inconclusive (solver failure)")
-        if any(o.values.get("near_degenerate") for o in outs):
-            stats.near_degenerate += 1
-            event("near-degenerate tight set")
-        for o in outs:
-            stats.pipelines[o.pipeline] += 1
-            if o.branch:
-                stats.branches[o.branch] += 1
-        branches = sorted({o.branch for o in outs if o.branch})
-        for b in branches:
-            event(b)
-        if margins:
-            m = min(margins)
-            stats.best_margin = min(stats.best_margin, m)
-            target(-m, label="negative slack")
-        if any(o.verdict == Verdict.VIOLATION for o in outs):
-            stats.violations += 1
-            holder["last"] = Failure(prop, case, outs, accuracy=accuracy, contexts=contexts)
-            note(describe(prop, outs))
-            raise PropertyFailed(describe(prop, outs))
 
-    return body
+def _event(value: str) -> None:
+    if currently_in_test_context():  # not when the test function is called directly
+        event(value)
+
+
+def _target(observation: float, label: str) -> None:
+    if currently_in_test_context():
+        target(observation, label=label)
+
+
+def _note(value: str) -> None:
+    if currently_in_test_context():
+        note(value)
+
+
+def _check(run: _Run, case: Case) -> None:
+    prop, stats = run.prop, run.stats
+    contexts: list[Context] = []
+    outs = evaluate(prop, case, run.accuracy, pipelines_for(prop, case, run.all_pipelines), contexts)
+    stats.examples += 1
+    margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
+    if any(o.precondition_met for o in outs):
+        stats.met += 1
+    errors = [o for o in outs if o.verdict == Verdict.IMPLEMENTATION_ERROR]
+    if errors:
+        stats.implementation_errors += 1
+        stats.first_implementation_error = stats.first_implementation_error or errors[0].message
+        _event("implementation error")
+    if outs and all(o.verdict == Verdict.NOT_APPLICABLE for o in outs):
+        stats.not_applicable += 1
+    if any(o.verdict == Verdict.INCONCLUSIVE for o in outs):
+        stats.inconclusive += 1
+        _event("inconclusive (solver failure)")
+    if any(o.values.get("near_degenerate") for o in outs):
+        stats.near_degenerate += 1
+        _event("near-degenerate tight set")
+    for o in outs:
+        stats.pipelines[o.pipeline] += 1
+        if o.branch:
+            stats.branches[o.branch] += 1
+    branches = sorted({o.branch for o in outs if o.branch})
+    for b in branches:
+        _event(b)
+    if margins:
+        m = min(margins)
+        stats.best_margin = min(stats.best_margin, m)
+        _target(-m, "negative slack")
+    if any(o.verdict == Verdict.VIOLATION for o in outs):
+        stats.violations += 1
+        run.last = Failure(prop, case, outs, accuracy=run.accuracy, contexts=contexts)
+        _note(describe(prop, outs))
+        raise PropertyFailed(describe(prop, outs))
+
+
+PropertyTest = Callable[[], None]
+"""A property's module-level Hypothesis test (``@given`` over its case strategy)."""
+
+_TESTS: dict[str, PropertyTest] = {}
+"""The module-level Hypothesis test of each property id (registered by :func:`property_test`)."""
+_WRAPPERS: dict[str, PropertyTest] = {}
+"""... and the pytest test wrapping it (what the property module exposes)."""
+
+
+def property_test(prop: Property) -> Callable[[PropertyTest], PropertyTest]:
+    """Decorator for a property's module-level ``@given`` test: makes it the property's pytest test.
+
+    Every ``properties/prop_*.py`` module ends with ::
+
+        @property_test(PROPERTY)
+        @given(PROPERTY.strategy())
+        def test_<id>(case: Case) -> None:
+            check_example(PROPERTY, case)
+
+    The ``@given`` test is a real Hypothesis test: its inner function (in the property's own
+    module, named after the property) is what :func:`run_property` runs — under pytest, under
+    ``rdverify verify`` and ``hunt`` alike — so Hypothesis's example database stores the
+    property's examples under that function's standard key, observability records name it and
+    HypoFuzz can fuzz it.  The function returned is what pytest collects: it carries the
+    Hypothesis test's attributes (so pytest marks it ``hypothesis`` and Hypothesis's plugin
+    reports its statistics and seeds), is marked ``rdverify``, and runs the property under the
+    selected rdverify profile, then judges the run (:func:`judge`: a canary passes only when
+    refuted, a conjecture never fails, the vacuity guard) and records the statistics row.
+    """
+
+    def decorate(test: PropertyTest) -> PropertyTest:
+        if not is_hypothesis_test(test):
+            raise TypeError(f"property_test({prop.id}) must decorate a @given test")
+        if prop.kind == Kind.CANARY:
+            # a canary is refuted on purpose: derandomized, so that fuzzers (HypoFuzz skips
+            # derandomized tests) leave it out; rdverify's runs use their own settings
+            test = settings(derandomize=True, database=None)(test)
+        # pytest may import a property file a second time under another module name (the
+        # registry keeps the first import, :func:`register`); so does this
+        _TESTS.setdefault(prop.id, test)
+
+        @pytest.mark.rdverify
+        @functools.wraps(test)
+        def pytest_test() -> None:
+            stats = run_property(prop)
+            RECORDED.append({"kind": prop.kind.value, "claim": prop.claim, **stats.to_dict()})
+            ok, message = judge(prop, stats)
+            assert ok, message
+            if message.startswith(XFAIL):
+                pytest.xfail(message)
+            if message.startswith(NOT_APPLICABLE):
+                pytest.skip(message)
+
+        pytest_test.__doc__ = f"{prop.claim} ({prop.label}): {prop.statement}"
+        pytest_test.rdverify_property = prop  # type: ignore[attr-defined]
+        _WRAPPERS.setdefault(prop.id, pytest_test)
+        return pytest_test
+
+    return decorate
+
+
+RECORDED: list[dict[str, Any]] = []
+"""The statistics row of every property test run by pytest in this process (the plugin reads and
+clears it after each test)."""
+
+
+def _inner_test(prop: Property) -> Callable[..., None]:
+    """The function a run of ``prop`` hands to ``@given``: the inner function of the property's
+    module-level test, or, for a property built in code without one, a generic function whose
+    examples are stored under ``rdverify:<id>``."""
+    test = _TESTS.get(prop.id)
+    if test is not None:
+        inner: Callable[..., None] = test.hypothesis.inner_test  # type: ignore[attr-defined]
+        return inner
+
+    def generic(case: Case) -> None:
+        check_example(prop, case)
+
+    set_database_key(generic, f"rdverify:{prop.id}".encode())
+    return generic
+
+
+def database_key(prop: Property) -> bytes:
+    """The example-database key under which the property's examples are stored: Hypothesis's own
+    key of the property's test (Hypothesis also uses ``key + b".secondary"`` and
+    ``key + b".pareto"``); a distributed hunt's coordinator uses it to send each slice the
+    entries stored for its property."""
+    return standard_database_key(_inner_test(prop))
 
 
 def run_property(
@@ -283,26 +439,30 @@ def run_property(
     should_stop: Callable[[], bool] | None = None,
     on_example: Callable[[Stats], None] | None = None,
 ) -> Stats:
-    """Run one property under the selected profile; returns its statistics.
+    """Run one property's test under the selected profile; returns its statistics.
 
-    Stops at the first (shrunk) failure.  With ``time_budget`` it keeps running
-    batches of examples until the time is up (verify/hunt).  ``should_stop()`` is
-    polled before every example (hunt's deadline and signals): when true the run
-    ends at once, and a failure whose shrinking it interrupted is still handed to
-    the hooks (``shrunk=False``).  ``on_example(stats)`` is called after every
+    The test is the property's module-level ``@given`` test (:func:`property_test`), run with
+    the profile's settings (``max_examples``, ``settings_kwargs`` override them).  Stops at the
+    first (shrunk) failure.  With ``time_budget`` it keeps running batches of examples until the
+    time is up (verify/hunt).  ``should_stop()`` is polled before every example (hunt's deadline
+    and signals): when true the run ends at once, and a failure whose shrinking it interrupted is
+    still handed to the hooks (``shrunk=False``).  ``on_example(stats)`` is called after every
     example (progress display).
     """
-    stats = Stats(prop.id)
-    holder: dict[str, Failure] = {}
+    if prop.id in _ACTIVE:
+        raise RuntimeError(f"property {prop.id} is already running in this process")
+    run = _Run(prop, Stats(prop.id), accuracy, all_pipelines, should_stop, on_example)
     base = current_settings()
     n = max_examples or prop.max_examples or base.max_examples
-    kwargs = dict(settings_kwargs or {})
     t0 = time.perf_counter()
-    body = _body(prop, stats, accuracy, all_pipelines, holder, should_stop, on_example)
-    with blas_threads():
-        _run_batches(prop, stats, holder, base, n, kwargs, body, t0, time_budget, hooks, should_stop)
-    stats.elapsed = time.perf_counter() - t0
-    return stats
+    _ACTIVE[prop.id] = run
+    try:
+        with blas_threads():
+            _run_batches(run, base, n, dict(settings_kwargs or {}), t0, time_budget, hooks)
+    finally:
+        del _ACTIVE[prop.id]
+    run.stats.elapsed = time.perf_counter() - t0
+    return run.stats
 
 
 def property_seed(prop_id: str) -> int:
@@ -310,47 +470,46 @@ def property_seed(prop_id: str) -> int:
     return int(hashlib.sha256(f"rdverify:{prop_id}".encode()).hexdigest()[:16], 16)
 
 
-def database_key(prop: Property) -> bytes:
-    """The example-database key under which the property's examples are stored (Hypothesis also
-    uses ``key + b".secondary"`` and ``key + b".pareto"``); a distributed hunt's coordinator uses it
-    to send each slice the entries stored for its property."""
-    return f"rdverify:{prop.id}".encode()
+def _search(prop: Property, chosen: settings) -> Callable[[], None]:
+    """The Hypothesis test one batch runs: the property's own inner test under ``chosen``."""
+    inner = _inner_test(prop)
+    test = chosen(given(prop.strategy())(inner))
+    blob = reproduce_request(inner, _TESTS.get(prop.id), _WRAPPERS.get(prop.id))
+    if blob is not None:  # the user added @reproduce_failure(...) to the property's test
+        test = reproduce_failure(*blob)(test)
+    if chosen.derandomize and chosen.database is None:
+        # derandomized (ci): each property's own fixed stream, seeded by its id (or by
+        # --hypothesis-seed, which a derandomized Hypothesis test would otherwise ignore)
+        forced = forced_seed()
+        test = hypothesis_seed(property_seed(prop.id) if forced is None else forced)(test)
+    return test
 
 
-def _run_batches(prop: Property, stats: Stats, holder: dict[str, Failure], base: settings, n: int,
-                 kwargs: dict[str, Any],
-                 body: Callable[[Case], None], t0: float, time_budget: float | None,
-                 hooks: list[FailureHook] | None, should_stop: Callable[[], bool] | None) -> None:
+def _run_batches(run: _Run, base: settings, n: int, kwargs: dict[str, Any], t0: float,
+                 time_budget: float | None, hooks: list[FailureHook] | None) -> None:
     """Batches of ``n`` examples until a failure, a stop request or the time budget."""
     while True:
-        chosen = settings(base, max_examples=n, **kwargs)
-        test = chosen(given(prop.strategy())(body))
-        if chosen.derandomize and chosen.database is None:
-            # derandomized (ci): each property's own fixed stream, seeded by its id, not by the
-            # shared body's source, so editing the runner does not reshuffle every property's
-            # examples (ci has no example database, which @seed would switch off)
-            test = hypothesis_seed(property_seed(prop.id))(test)
-        # one database key per property (the body's source is the same for all of them)
-        set_database_key(test, database_key(prop))
+        test = _search(run.prop, settings(base, max_examples=n, **kwargs))
+        run.last = None
         failure = None
         try:
             test()
         except StopRun:
-            failure = holder.get("last")  # found, but shrinking was interrupted
+            failure = run.last  # found, but shrinking was interrupted
             if failure is not None:
                 failure.shrunk = False
         except (PropertyFailed, ExceptionGroup) as exc:
-            failure = holder.get("last")
+            failure = run.last
             if failure is None:
                 raise
             failure.blob = _reproduce_blob(exc)
         if failure is not None:
             failure.seed = generated_seed(test)
-            stats.failure = failure
+            run.stats.failure = failure
             for hook in list(FAILURE_HOOKS) + list(hooks or []):
                 hook(failure)
             break
-        if should_stop is not None and should_stop():
+        if run.should_stop is not None and run.should_stop():
             break
         if time_budget is None or time.perf_counter() - t0 >= time_budget:
             break
@@ -417,26 +576,3 @@ def _judge(prop: Property, stats: Stats) -> tuple[bool, str]:
             f"vacuous: precondition met in {stats.met} of {stats.examples} examples (need {need})"
         )
     return True, "holds"
-
-
-RecordProperty = Callable[[str, object], None]
-"""pytest's ``record_property`` fixture."""
-
-
-def make_test(prop: Property) -> Callable[[RecordProperty], None]:
-    """A pytest test function for the property (what ``properties/prop_*.py`` expose)."""
-
-    @pytest.mark.rdverify
-    def test(record_property: RecordProperty) -> None:  # pytest fixture: stats reach the terminal summary
-        stats = run_property(prop)
-        record_property("rdverify", {"kind": prop.kind.value, "claim": prop.claim, **stats.to_dict()})
-        ok, message = judge(prop, stats)
-        assert ok, message
-        if message.startswith(XFAIL):
-            pytest.xfail(message)
-        if message.startswith(NOT_APPLICABLE):
-            pytest.skip(message)
-
-    test.__name__ = f"test_{prop.id.replace('-', '_')}"
-    test.__doc__ = f"{prop.claim} ({prop.label}): {prop.statement}"
-    return test
