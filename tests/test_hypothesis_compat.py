@@ -235,3 +235,16 @@ def test_reseed_gives_a_forked_worker_its_own_stream(fresh_stream) -> None:
 def test_reseed_without_the_detail_is_a_no_op(monkeypatch) -> None:
     monkeypatch.delattr(hypothesis.core, "threadlocal")
     reseed_forked_worker(3)  # degrades to Hypothesis's own behaviour, never fails
+
+
+def test_a_property_built_in_code_is_stored_under_its_database_key(use_profile) -> None:
+    """A property without a module-level test runs the generic function, stored under rdverify:<id>."""
+    from rdverify.suite.runner import database_key
+
+    use_profile(profiles.DEV)
+    prop = always_fails("compat-code-built")
+    db = InMemoryExampleDatabase()
+    assert database_key(prop) == b"rdverify:compat-code-built"
+    stats = run_property(prop, max_examples=10, settings_kwargs={"database": db})
+    assert stats.failure is not None
+    assert list(db.fetch(database_key(prop))), sorted(db.data)

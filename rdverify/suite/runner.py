@@ -474,6 +474,8 @@ def _search(prop: Property, chosen: settings) -> Callable[[], None]:
     """The Hypothesis test one batch runs: the property's own inner test under ``chosen``."""
     inner = _inner_test(prop)
     test = chosen(given(prop.strategy())(inner))
+    if prop.id not in _TESTS:  # the generic function: Hypothesis reads the key from the test
+        set_database_key(test, database_key(prop))
     blob = reproduce_request(inner, _TESTS.get(prop.id), _WRAPPERS.get(prop.id))
     if blob is not None:  # the user added @reproduce_failure(...) to the property's test
         test = reproduce_failure(*blob)(test)
