@@ -19,6 +19,7 @@ The summary is also rewritten every few seconds while hunting.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import secrets
@@ -81,6 +82,8 @@ class Display:
         self.props, self.duration, self.workers, self.out = props, duration, workers, out
         self.live: Live | None = None
         self.seen_reports: set[str] = set()
+        self.seen_workers: set[str] = set()
+        self.said = {"lost slice": 0, "infrastructure failure": 0}  # lines already written, by kind
         self.failing: set[str] = set()
         self.last_line = 0.0
         if live:
@@ -100,6 +103,12 @@ class Display:
                  f"{_fmt_time(self.duration - elapsed)}, {total} examples "
                  f"({total / max(elapsed, 1e-9):.1f}/s), {self.workers} workers, "
                  f"{len(state.reports)} reports")
+        if len(state.workers_seen) > self.workers:
+            title += f", {len(state.workers_seen)} workers seen"
+        if state.lost:
+            title += f", {len(state.lost)} slices lost to dead workers"
+        if state.infrastructure:
+            title += f", {len(state.infrastructure)} infrastructure failures"
         if state.stop_signal:
             title += " — stopping"
         table = Table(title=title, title_justify="left")
@@ -117,6 +126,14 @@ class Display:
         if self.live is not None:
             self.live.update(self._renderable(state))
             return
+        for wid, where in sorted(state.workers_seen.items()):
+            if wid not in self.seen_workers and not wid.isdigit():  # cluster workers (not forked pids)
+                self.seen_workers.add(wid)
+                self.out.write(f"worker {wid} ({where}) joined\n")
+        for what, items in (("lost slice", state.lost), ("infrastructure failure", state.infrastructure)):
+            for item in items[self.said[what]:]:
+                self.out.write(f"{what}: {item}\n")
+            self.said[what] = len(items)
         for pid, m in sorted(state.by_property().items()):
             if m["violations"] and pid not in self.failing:
                 self.failing.add(pid)
@@ -150,48 +167,73 @@ class Display:
 def hunt(props: list[Property], duration: float, workers: int | None = None,
          database: str | Path | None = None, reports_dir: str | Path = "reports",
          live: bool | None = None, on_tick: Callable[[PoolState], None] | None = None,
-         out: TextIO | None = None, primary: str | None = None) -> dict[str, Any]:
+         out: TextIO | None = None, primary: str | None = None, cluster: str | None = None) -> dict[str, Any]:
     """Hunt for ``duration`` seconds; returns the summary (written to ``reports_dir`` as well).
 
     Progress goes to ``out`` (default stdout): live (rich) when it is a terminal, unless ``live``
     says otherwise.  ``primary`` names the workers' primary pipeline
-    (:func:`rdverify.suite.runner.set_primary`; None: the runner's default)."""
+    (:func:`rdverify.suite.runner.set_primary`; None: the runner's default).  ``database`` is a
+    directory or a Redis URL (:mod:`rdverify.campaign.database`; default
+    ``<reports_dir>/hunt-db``).  ``cluster`` (``local:N`` or a Dask scheduler address) runs the
+    slices on Dask (:mod:`rdverify.campaign.cluster`) instead of ``workers`` forked processes."""
+    from rdverify.campaign.database import describe, open_database, prepare
+    from rdverify.suite.subject import subject
+
     if not props:
         raise InvalidInput("no properties to hunt")
-    workers = workers or default_workers()
+    if cluster is not None and subject() is not None:
+        raise InvalidInput("--cluster cannot hunt an implementation under test (--impl, --impl-cmd): "
+                           "its workers would not load it; hunt it with --workers")
     ensure_dir(reports_dir, "reports directory")
-    database = ensure_dir(database or Path(reports_dir) / "hunt-db", "example database")
-    state = PoolState()
-    end = state.started + duration
-    length = slice_length(duration, workers, len(props))
-    order = [0]
+    database = prepare(database or Path(reports_dir) / "hunt-db")
+    with contextlib.ExitStack() as stack:
+        dask = None
+        if cluster is not None:
+            from rdverify.campaign.cluster import connect
 
-    def next_task(now: float, _running: list[float]) -> Task | None:
-        if end - now < 1.0:
-            return None
-        prop = props[order[0] % len(props)]
-        order[0] += 1
-        return Task(order[0], prop.id, min(end, now + length), "hunt", profiles.HUNT, str(reports_dir),
-                    str(database), secrets.randbits(48), primary)
+            dask = stack.enter_context(connect(cluster))
+            workers = dask.slots()
+        workers = workers or default_workers()
+        state = PoolState()
+        end = state.started + duration
+        length = slice_length(duration, workers, len(props))
+        order = [0]
 
-    out = out or sys.stdout
-    display = Display(props, duration, workers, out.isatty() if live is None else live, out)
-    last_summary = [time.time()]
+        def next_task(now: float, _running: list[float]) -> Task | None:
+            if end - now < 1.0:
+                return None
+            prop = props[order[0] % len(props)]
+            order[0] += 1
+            return Task(order[0], prop.id, min(end, now + length), "hunt", profiles.HUNT, str(reports_dir),
+                        database, secrets.randbits(48), primary)
 
-    def tick(st: PoolState) -> None:
-        display.update(st)
-        if on_tick is not None:
-            on_tick(st)
-        if time.time() - last_summary[0] >= SUMMARY_EVERY:
-            last_summary[0] = time.time()
-            write_summary(reports_dir, build_summary("hunt", props, st, duration, workers, reports_dir,
-                                                     profiles.HUNT))
+        out = out or sys.stdout
+        display = Display(props, duration, workers, out.isatty() if live is None else live, out)
+        last_summary = [time.time()]
 
-    try:
-        run_pool(next_task, workers, state, tick)
-    finally:
-        display.close(state)
-        summary = build_summary("hunt", props, state, duration, workers, reports_dir, profiles.HUNT)
-        summary["database"] = str(database)
-        write_summary(reports_dir, summary)
+        def summary_now() -> dict[str, Any]:
+            summary = build_summary("hunt", props, state, duration, workers or 1, reports_dir, profiles.HUNT)
+            summary["database"] = describe(database)
+            summary["cluster"] = cluster
+            return summary
+
+        def tick(st: PoolState) -> None:
+            display.update(st)
+            if on_tick is not None:
+                on_tick(st)
+            if time.time() - last_summary[0] >= SUMMARY_EVERY:
+                last_summary[0] = time.time()
+                write_summary(reports_dir, summary_now())
+
+        try:
+            if dask is not None:
+                from rdverify.campaign.cluster import run_cluster
+
+                run_cluster(dask, next_task, state, open_database(database), tick)
+            else:
+                run_pool(next_task, workers, state, tick)
+        finally:
+            display.close(state)
+            summary = summary_now()
+            write_summary(reports_dir, summary)
     return summary

@@ -1,51 +1,46 @@
 """The process pool shared by ``verify`` and ``hunt``: tasks, worker messages, the worker, the parent.
 
-A :class:`Task` (a property, a deadline, a mode) runs in a forked worker, which reports
-through a queue with one small frozen dataclass per message kind — :class:`Progress`,
-:class:`ReportWritten`, :class:`ReportRetracted`, :class:`Done` and :class:`WorkerFailed`.
-The parent (:func:`run_pool`) starts tasks while slots are free and folds every message into
-a :class:`PoolState`.  A stop request (SIGINT/SIGTERM in the parent, or the worker's own
-signal) ends every worker after its current example, and each still writes its reports and
-statistics.
+A :class:`Task` (a property, a deadline, a mode) runs in a forked worker
+(:func:`rdverify.campaign.timeslice.run_slice`), which reports through its own pipe with one
+small frozen dataclass per message kind — :class:`Progress`, :class:`ReportWritten`,
+:class:`ReportRetracted`, :class:`Done` and :class:`WorkerFailed`.  The parent
+(:func:`run_pool`) starts tasks while slots are free and folds every message into a
+:class:`PoolState`.  A stop request (SIGINT/SIGTERM in the parent, or the worker's own signal)
+ends every worker after its current example, and each still writes its reports and statistics.
+
+A worker that dies without a word (``kill -9``, the OOM killer) loses only its slice: the slot
+gets a new worker, the slice is re-queued once with the time it had left, and the run says so
+(``PoolState.lost``); a slice lost again is an infrastructure failure (``PoolState.infrastructure``),
+which ``rdverify hunt`` reports with its own exit status.
 """
 
 from __future__ import annotations
 
-import math
 import multiprocessing as mp
 import os
-import queue as queue_mod
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from ctypes import c_bool
+from dataclasses import dataclass, field, replace
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any, Literal
 
 from rdverify.campaign.summary import merge_stats
+from rdverify.campaign.timeslice import capped_vacuity as capped_vacuity  # (re-exported)
 from rdverify.core.blas import limit_blas_threads
-from rdverify.suite import profiles
-from rdverify.suite.compat import reseed_forked_worker
-from rdverify.suite.property import Property
 
 if TYPE_CHECKING:
     from multiprocessing.context import ForkProcess
-    from multiprocessing.queues import Queue
-    from multiprocessing.synchronize import Event
 
-    from rdverify.suite.runner import Failure, Stats
+    from rdverify.suite.runner import Failure
 
-PROGRESS_EVERY = 0.5
-"""Seconds between progress messages from a worker."""
 STOP_GRACE = 4.0
 """After a stop request, workers get this long to finish their example before being terminated."""
-SHRINK_BUDGET = 20.0
-"""hunt: seconds a worker spends shrinking one failure before writing it as found (``shrunk: false``);
-the next run replays it from the example database and shrinks on from there."""
-VERIFY_SHRINK_BUDGET = 10.0
-"""verify: seconds spent shrinking a failure before reporting it as found (the verdict needs no
-shrinking; the time goes back to the other properties)."""
+REQUEUE_MIN = 1.0
+"""A lost slice is re-queued only if at least this many seconds of its time are left."""
 
 Mode = Literal["verify", "hunt"]
 """What a task is run for: a bounded ``verify`` share or an open-ended ``hunt`` slice."""
@@ -75,6 +70,7 @@ class Task:
     database: str | None = None
     seed: int | None = None
     primary: str | None = None  # the primary pipeline (rdverify.suite.runner.set_primary); None: default
+    attempt: int = 0  # 1 for a slice re-queued after its worker died
 
 
 @dataclass(frozen=True)
@@ -128,22 +124,34 @@ WorkerMessage = Progress | ReportWritten | ReportRetracted | Done | WorkerFailed
 # ---------------------------------------------------------------- the worker side
 
 
-def _stats_from(prop: Property, d: dict[str, Any], failure: Failure | None) -> Stats:
-    from collections import Counter
+class _PipeSink:
+    """A fork-pool worker's results: reports written here, messages through the worker's pipe."""
 
-    from rdverify.suite.runner import Stats
+    def __init__(self, task: Task, emit: Callable[[WorkerMessage], None]) -> None:
+        from rdverify.campaign.reports import report_hook
 
-    return Stats(prop.id, examples=d["examples"], met=d["precondition_met"], violations=d["violations"],
-                 inconclusive=d["inconclusive"], near_degenerate=d["near_degenerate"],
-                 implementation_errors=d.get("implementation_errors", 0),
-                 not_applicable=d.get("not_applicable", 0),
-                 first_implementation_error=d.get("first_implementation_error", ""),
-                 best_margin=d["best_margin"], branches=Counter(d["branches"]),
-                 pipelines=Counter(d["pipelines"]), failure=failure, elapsed=d["time_s"])
+        self.task, self.emit = task, emit
+        self.written: list[str] = []
+        self.hook = report_hook(task.reports_dir, task.mode, lambda path: self.written.append(str(path)))
+
+    def progress(self, stats: dict[str, Any]) -> None:
+        self.emit(Progress(self.task.index, self.task.prop_id, stats))
+
+    def failure(self, failure: Failure) -> str:
+        self.hook(failure)
+        path = self.written[-1]
+        self.emit(ReportWritten(self.task.index, self.task.prop_id, path))
+        return path
+
+    def retract(self, path: str) -> None:
+        for suffix in (".json", ".md"):
+            Path(path).with_suffix(suffix).unlink(missing_ok=True)
+        self.emit(ReportRetracted(self.task.index, self.task.prop_id, path))
 
 
-def _worker(task: Task, out: Queue[WorkerMessage], stop_event: Event, parent: int) -> None:
-    """Run one task in a forked worker; every result goes through ``out``."""
+def _worker(task: Task, conn: Connection, stop_flag: c_bool, parent: int) -> None:
+    """Run one task in a forked worker; every result goes through its own pipe ``conn`` (a pipe per
+    worker: a worker killed mid-message breaks only its own)."""
     stopped = {"signal": 0}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -156,127 +164,19 @@ def _worker(task: Task, out: Queue[WorkerMessage], stop_event: Event, parent: in
     os.dup2(devnull, 1)  # solver banners must not interleave with the parent's table (fd level)
     os.close(devnull)
     try:
-        _run_task(task, out, stop_event, parent, stopped)
+        from rdverify.campaign.database import open_database
+        from rdverify.campaign.timeslice import run_slice
+
+        def external_stop() -> bool:
+            return bool(stopped["signal"]) or stop_flag.value or os.getppid() != parent
+
+        db = open_database(task.database) if task.mode == "hunt" and task.database else None
+        result = run_slice(task, _PipeSink(task, conn.send), external_stop, db)
+        conn.send(Done(task.index, task.prop_id, result))
     except BaseException as exc:  # noqa: BLE001 — reported to the parent, never a silent death
-        out.put(WorkerFailed(task.index, task.prop_id, f"{type(exc).__name__}: {exc}"))
-
-
-def _run_task(task: Task, out: Queue[WorkerMessage], stop_event: Event, parent: int,
-              stopped: dict[str, int]) -> None:
-    from hypothesis import Phase, Verbosity
-    from hypothesis.database import DirectoryBasedExampleDatabase
-
-    from rdverify.campaign.reports import report_hook
-    from rdverify.suite.property import get_property
-    from rdverify.suite.runner import judge, run_property, set_primary
-
-    profiles.select(task.profile)
-    if task.primary is not None:
-        set_primary(task.primary)
-    prop = get_property(task.prop_id)
-    reports: list[str] = []
-
-    def written(path: Path) -> None:
-        reports.append(str(path))
-        out.put(ReportWritten(task.index, task.prop_id, str(path)))
-
-    hit_deadline = False
-    failing_since: float | None = None
-
-    def stop_requested() -> bool:
-        """The deadline, a signal, a stop from the parent, or the parent gone."""
-        nonlocal hit_deadline
-        if time.time() >= task.deadline:
-            hit_deadline = True
-            return True
-        return bool(stopped["signal"]) or stop_event.is_set() or os.getppid() != parent
-
-    def should_stop() -> bool:
-        budget = SHRINK_BUDGET if task.mode == "hunt" else VERIFY_SHRINK_BUDGET
-        shrinking_too_long = failing_since is not None and time.time() - failing_since > budget
-        return stop_requested() or shrinking_too_long
-
-    hook = report_hook(task.reports_dir, task.mode, written)
-    finished: list[dict[str, Any]] = []
-    last_progress = 0.0
-
-    def on_example(stats: Stats) -> None:
-        nonlocal failing_since, last_progress
-        if stats.violations and failing_since is None:
-            failing_since = time.time()
-        now = time.monotonic()
-        if now - last_progress >= PROGRESS_EVERY:
-            last_progress = now
-            out.put(Progress(task.index, task.prop_id, merge_stats(finished + [stats.to_dict()])))
-
-    failure: Failure | None = None
-    quiet: dict[str, Any] = {"verbosity": Verbosity.quiet}  # no Hypothesis chatter from workers
-    if task.mode == "verify":
-        stats = run_property(prop, hooks=[hook], should_stop=should_stop, on_example=on_example,
-                             settings_kwargs=quiet)
-        finished.append(stats.to_dict())
-        failure = stats.failure
-    else:
-        db = DirectoryBasedExampleDatabase(task.database) if task.database else None
-        no_reuse = tuple(p for p in Phase if p != Phase.reuse)
-        reseed_forked_worker(task.seed)
-        resume = True  # replay the database first: at the start, and after a cut-short shrink
-        partial: list[str] = []  # reports of a shrink cut short, superseded once it is resumed
-        while not stop_requested():
-            failing_since = None
-            kwargs: dict[str, Any] = {"database": db, **quiet}
-            if not resume:  # the known counterexample is reported: search for new ones
-                kwargs["phases"] = no_reuse
-            before = len(reports)
-            stats = run_property(prop, hooks=[hook], should_stop=should_stop, on_example=on_example,
-                                 settings_kwargs=kwargs)
-            finished.append(stats.to_dict())
-            failure = failure or stats.failure
-            new = reports[before:]
-            if new and partial:
-                _retract([r for r in partial if r not in new], reports, out, task)
-                partial = []
-            resume = stats.failure is not None and not stats.failure.shrunk and not stop_requested()
-            if resume:
-                partial = list(new)
-    merged = merge_stats(finished)
-    ok, message = judge(prop, _stats_from(prop, merged, failure))
-    target = prop.max_examples or profiles.CI_EXAMPLES
-    capped = failure is None and task.mode == "verify" and hit_deadline and merged["examples"] < target
-    if capped and message.startswith("vacuous"):
-        ok, message = capped_vacuity(prop, merged, target, message)
-    out.put(Done(task.index, task.prop_id, {
-        **merged, "ok": ok, "message": message, "capped": capped, "reports": reports,
-        "interrupted": bool(stopped["signal"] or stop_event.is_set()),
-        "failure_shrunk": None if failure is None else failure.shrunk,
-    }))
-
-
-def capped_vacuity(prop: Property, merged: dict[str, Any], target: int, message: str) -> tuple[bool, str]:
-    """The vacuity guard for a run its time share cut short, at the ci profile's own density.
-
-    Under ci a conditional claim must meet its precondition in VACUITY_MIN_EXAMPLES (20) of its
-    ``target`` (60) examples; a run stopped after n < target examples must meet it in the same
-    proportion, ceil(20·n/60) — not in 20 of n, which a short run cannot (17 of 17 would count as
-    vacuous), and not in fewer.
-    """
-    from rdverify.suite.runner import VACUITY_MIN_EXAMPLES
-
-    n, met = merged["examples"], merged["precondition_met"]
-    need = max(1, math.ceil(VACUITY_MIN_EXAMPLES * n / target))
-    if met >= need:
-        return True, f"holds (time-capped: precondition met in {met} of {n} examples, need {need})"
-    return False, f"vacuous: precondition met in {met} of {n} examples (need {need} at the ci density)"
-
-
-def _retract(paths: list[str], reports: list[str], out: Queue[WorkerMessage], task: Task) -> None:
-    """Delete reports of a half-shrunk failure whose shrinking resumed and produced a smaller one."""
-    for path in paths:
-        for suffix in (".json", ".md"):
-            Path(path).with_suffix(suffix).unlink(missing_ok=True)
-        while path in reports:
-            reports.remove(path)
-        out.put(ReportRetracted(task.index, task.prop_id, path))
+        conn.send(WorkerFailed(task.index, task.prop_id, f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
 
 
 # ---------------------------------------------------------------- the pool
@@ -284,13 +184,17 @@ def _retract(paths: list[str], reports: list[str], out: Queue[WorkerMessage], ta
 
 @dataclass
 class PoolState:
-    """What the parent knows: per-task latest progress, final results, reports, errors."""
+    """What the parent knows: per-task latest progress, final results, reports, errors, the slices
+    lost to dead workers, infrastructure failures and the workers seen (fork pool and cluster)."""
 
     progress: dict[int, dict[str, Any]] = field(default_factory=dict)
     done: dict[int, dict[str, Any]] = field(default_factory=dict)
     task_prop: dict[int, str] = field(default_factory=dict)
     reports: dict[str, str] = field(default_factory=dict)  # path -> property id
     errors: list[str] = field(default_factory=list)
+    lost: list[str] = field(default_factory=list)  # slices lost to a dead worker (re-queued or not)
+    infrastructure: list[str] = field(default_factory=list)  # what could not be recovered
+    workers_seen: dict[str, str] = field(default_factory=dict)  # worker id -> where it ran
     stop_signal: int = 0
     started: float = field(default_factory=time.time)
 
@@ -319,9 +223,33 @@ class PoolState:
             case WorkerFailed(index=idx, prop_id=prop_id, error=error):
                 self.errors.append(f"[{idx}] {prop_id}: {error}")
 
+    def slice_lost(self, task: Task, why: str, now: float) -> Task | None:
+        """Record that ``task``'s worker died (``why``); returns the task to re-queue, if any.
+
+        The slice's examples are dropped (its progress is forgotten, its reports are kept); it is
+        re-queued once, with the time it had left; a re-queued slice lost again cannot be
+        recovered."""
+        examples = self.progress.pop(task.index, {}).get("examples", 0)
+        what = f"[{task.index}] {task.prop_id}: {why} after {examples} examples"
+        if task.attempt >= 1:
+            self.infrastructure.append(f"{what}; the slice was lost again after its re-queue")
+            return None
+        if task.deadline - now < REQUEUE_MIN:
+            self.lost.append(f"{what}; not re-queued (its time was up)")
+            return None
+        self.lost.append(f"{what}; slice re-queued")
+        return replace(task, attempt=task.attempt + 1)
+
 
 NextTask = Callable[[float, list[float]], Task | None]
 """next_task(now, deadlines of running tasks) -> the next task to start, or None (nothing more)."""
+
+
+@dataclass
+class _Running:
+    proc: ForkProcess
+    task: Task
+    conn: Connection | None  # None once the worker's pipe is closed
 
 
 def run_pool(next_task: NextTask, workers: int, state: PoolState,
@@ -331,19 +259,20 @@ def run_pool(next_task: NextTask, workers: int, state: PoolState,
     SIGINT/SIGTERM set ``state.stop_signal``: no new task starts, running workers
     are told to stop (they finish their example, write reports and statistics),
     and are terminated if they have not exited after :data:`STOP_GRACE` seconds; a
-    second signal terminates them at once.
+    second signal terminates them at once.  A worker that dies is replaced and its slice
+    re-queued (:meth:`PoolState.slice_lost`).
     """
     ctx = mp.get_context("fork")
-    out: Queue[WorkerMessage] = ctx.Queue()
-    stop_event = ctx.Event()
-    running: dict[int, tuple[ForkProcess, Task]] = {}
+    stop_flag = ctx.RawValue(c_bool, False)  # lock-free: a killed worker cannot leave it held
+    running: dict[int, _Running] = {}
+    requeued: list[Task] = []
     stop_at: list[float] = []
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
         if state.stop_signal:  # second signal: no more grace
             stop_at[:] = [0.0]
         state.stop_signal = signum
-        stop_event.set()
+        stop_flag.value = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     last_tick = 0.0
@@ -353,57 +282,84 @@ def run_pool(next_task: NextTask, workers: int, state: PoolState,
             if state.stop_signal and not stop_at:
                 stop_at.append(now + STOP_GRACE)
             while not state.stop_signal and len(running) < workers:
-                task = next_task(now, [t.deadline for _, t in running.values()])
+                deadlines = [r.task.deadline for r in running.values()]
+                task = requeued.pop(0) if requeued else next_task(now, deadlines)
                 if task is None:
                     break
-                proc = ctx.Process(target=_worker, args=(task, out, stop_event, os.getpid()),
+                reader, writer = ctx.Pipe(duplex=False)
+                proc = ctx.Process(target=_worker, args=(task, writer, stop_flag, os.getpid()),
                                    name=f"rdverify-{task.mode}-{task.prop_id}", daemon=True)
                 proc.start()
-                running[task.index] = (proc, task)
+                writer.close()  # the parent keeps only the reading end: EOF when the worker is gone
+                running[task.index] = _Running(proc, task, reader)
                 state.task_prop[task.index] = task.prop_id
+                state.workers_seen[str(proc.pid)] = f"pid {proc.pid}"
             if not running:
                 break
-            _drain(out, state, timeout=0.2)
-            for idx, (proc, task) in list(running.items()):
-                if proc.exitcode is None:
-                    continue
-                proc.join(0.1)
+            _drain(running, state, timeout=0.2)
+            for idx, run in list(running.items()):
+                if run.proc.exitcode is None or run.conn is not None:
+                    continue  # alive, or its last messages are still in the pipe
+                run.proc.join(0.1)
                 running.pop(idx)
-                if idx not in state.done:  # its last messages may still be in the pipe
-                    _drain(out, state, timeout=0.3)
-                if idx not in state.done and not any(e.startswith(f"[{idx}]") for e in state.errors):
-                    state.errors.append(f"[{idx}] {task.prop_id}: worker exited with status {proc.exitcode}")
+                if idx in state.done or any(e.startswith(f"[{idx}]") for e in state.errors):
+                    continue
+                again = state.slice_lost(run.task, f"worker (pid {run.proc.pid}) exited with status "
+                                         f"{run.proc.exitcode}", time.time())
+                if again is not None and not state.stop_signal:
+                    requeued.append(again)
             if stop_at and time.time() >= stop_at[0]:
-                for proc, _task in running.values():
-                    if proc.is_alive():
-                        proc.terminate()
-                for proc, task in running.values():
-                    proc.join(2.0)
-                    if proc.is_alive():
-                        proc.kill()
-                        proc.join(1.0)
-                    if task.index not in state.done:
-                        state.errors.append(f"[{task.index}] {task.prop_id}: terminated after the stop grace")
-                running.clear()
+                _terminate(running, state)
             if tick is not None and time.monotonic() - last_tick >= tick_every:
                 last_tick = time.monotonic()
                 tick(state)
-        _drain(out, state, timeout=0.1)
     finally:
-        for proc, _task in running.values():  # only on an exception in the parent itself
-            if proc.is_alive():
-                proc.kill()
+        for run in running.values():  # only on an exception in the parent itself
+            if run.proc.is_alive():
+                run.proc.kill()
         for s, h in old.items():
             signal.signal(s, h)
     return state
 
 
-def _drain(out: Queue[WorkerMessage], state: PoolState, timeout: float) -> None:
+def _terminate(running: dict[int, _Running], state: PoolState) -> None:
+    """The stop grace is over: terminate what still runs (its statistics are lost, its reports kept)."""
+    for run in running.values():
+        if run.proc.is_alive():
+            run.proc.terminate()
+    for run in running.values():
+        run.proc.join(2.0)
+        if run.proc.is_alive():
+            run.proc.kill()
+            run.proc.join(1.0)
+        if run.conn is not None:
+            _drain({run.task.index: run}, state, timeout=0.1)
+        if run.task.index not in state.done:
+            state.errors.append(f"[{run.task.index}] {run.task.prop_id}: terminated after the stop grace")
+    running.clear()
+
+
+def _drain(running: dict[int, _Running], state: PoolState, timeout: float) -> None:
+    """Fold every message the running workers have sent (waiting up to ``timeout`` for the first);
+    a pipe at EOF (its worker gone) is closed."""
+    by_conn = {run.conn: run for run in running.values() if run.conn is not None}
+    if not by_conn:
+        time.sleep(timeout)
+        return
     deadline = time.monotonic() + timeout
-    while True:
-        try:
-            msg = out.get(timeout=max(0.0, deadline - time.monotonic()))
-        except queue_mod.Empty:
+    while by_conn:
+        ready = wait(list(by_conn), timeout=max(0.0, deadline - time.monotonic()))
+        if not ready:
             return
-        state.receive(msg)
+        for conn in ready:
+            assert isinstance(conn, Connection)
+            run = by_conn[conn]
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):  # the worker is gone (a torn last message included)
+                conn.close()
+                run.conn = None
+                del by_conn[conn]
+                continue
+            state.receive(msg)
         deadline = min(deadline, time.monotonic() + 0.01)  # keep draining what is already there

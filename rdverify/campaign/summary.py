@@ -129,6 +129,7 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
             "best_margin": (rec or {}).get("best_margin", math.inf),
             "capped": bool((rec or {}).get("capped", False)),
             "message": (rec or {}).get("message", ""),
+            **({"first_failure_at": first_failure_at(done)} if mode == "hunt" else {}),
         })
     elapsed = time.time() - state.started
     canaries = [r for r in rows if r["kind"] == Kind.CANARY]
@@ -144,9 +145,13 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
         "examples": total_examples,
         "examples_per_s": round(total_examples / elapsed, 2) if elapsed > 0 else 0.0,
         "interrupted": signal.Signals(state.stop_signal).name if state.stop_signal else None,
-        "ok": all(r["ok"] for r in rows) and not state.errors,
+        "ok": all(r["ok"] for r in rows) and not state.errors and not state.infrastructure,
         "canaries": {"total": len(canaries), "refuted": sum(r["status"] == "refuted" for r in canaries)},
         "errors": list(state.errors),
+        "workers_seen": [f"{wid} ({where})" if where != f"pid {wid}" else where
+                         for wid, where in sorted(state.workers_seen.items())],
+        "lost_slices": list(state.lost),
+        "infrastructure_failures": list(state.infrastructure),
         "reports": sorted(all_reports),
         "properties": rows,
     }
@@ -155,6 +160,21 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
         summary["implementation"] = s.record()
     result: dict[str, Any] = jsonable(summary)
     return result
+
+
+def first_failure_at(done: list[dict[str, Any]]) -> int | None:
+    """Examples the property needed until its first violation: those the slice that failed first
+    (in time) ran up to and including its first violating example; None if none failed."""
+    failed = [d for d in done if d.get("first_failure_at") is not None]
+    if not failed:
+        return None
+    return int(min(failed, key=lambda d: float(d["first_failure_time"]))["first_failure_at"])
+
+
+def checks_ok(summary: dict[str, Any]) -> bool:
+    """Did every check succeed (no counterexample to a claim, no worker error), whatever the
+    infrastructure did?  (``ok`` also needs no infrastructure failure.)"""
+    return all(r["ok"] for r in summary["properties"]) and not summary["errors"]
 
 
 TABLE_HEADERS = ["property", "claim", "kind", "examples", "precondition met", "violations", "inconclusive",
@@ -185,14 +205,26 @@ def summary_text(summary: dict[str, Any]) -> str:
         lines.append(f"interrupted by {summary['interrupted']}")
     for e in summary["errors"]:
         lines.append(f"error: {e}")
+    seen = summary.get("workers_seen", [])
+    if summary["mode"] == "hunt" and seen:
+        lines.append(f"workers seen: {len(seen)} ({', '.join(seen)})")
+    lines += [f"lost slice: {x}" for x in summary.get("lost_slices", [])]
+    lines += [f"infrastructure failure: {x}" for x in summary.get("infrastructure_failures", [])]
     for r in summary["properties"]:
         if not r["ok"]:
             lines.append(f"{r['property']}: {r['status']} — {r['message']}")
     idle = [r["property"] for r in summary["properties"] if r["status"] == "not run"]
     if idle and summary["mode"] == "hunt":
         lines.append(f"{len(idle)} properties got no time slice (a longer --time or fewer --property)")
-    lines.append("result: OK" if summary["ok"] else "result: FAILED")
+    lines.append(f"result: {result_word(summary)}")
     return "\n".join(lines)
+
+
+def result_word(summary: dict[str, Any]) -> str:
+    """``OK``, ``FAILED`` (a check failed) or ``INCOMPLETE (infrastructure failure)``."""
+    if summary["ok"]:
+        return "OK"
+    return "FAILED" if not checks_ok(summary) else "INCOMPLETE (infrastructure failure)"
 
 
 def summary_markdown(summary: dict[str, Any]) -> str:
@@ -202,7 +234,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     body = ["| " + " | ".join(str(c) for c in row) + " |" for row in table_rows(summary)]
     c = summary["canaries"]
     lines = [
-        f"# rdverify {summary['mode']} — {'OK' if summary['ok'] else 'FAILED'}",
+        f"# rdverify {summary['mode']} — {result_word(summary)}",
         "",
         f"Started {summary['started']}, {summary['elapsed_s']:.1f}s of a {summary['budget_s']}s budget, "
         f"{summary['workers']} workers, profile `{summary['profile']}`; {summary['examples']} examples "
@@ -214,10 +246,14 @@ def summary_markdown(summary: dict[str, Any]) -> str:
     if summary["reports"]:
         lines += ["## Reports", ""] + [f"- `{p}` (`rdverify replay {p}`)" for p in summary["reports"]] + [""]
     problems = [r for r in summary["properties"] if not r["ok"]]
-    if problems or summary["errors"]:
+    infra = [f"- lost slice: {x}" for x in summary.get("lost_slices", [])] + [
+        f"- infrastructure failure: {x}" for x in summary.get("infrastructure_failures", [])]
+    if problems or summary["errors"] or infra:
         lines += ["## Problems", ""]
         lines += [f"- {r['property']}: {r['status']} — {r['message']}" for r in problems]
-        lines += [f"- error: {e}" for e in summary["errors"]] + [""]
+        lines += [f"- error: {e}" for e in summary["errors"]] + infra + [""]
+    if summary["mode"] == "hunt" and summary.get("workers_seen"):
+        lines += [f"Workers seen: {', '.join(summary['workers_seen'])}.", ""]
     return "\n".join(lines)
 
 
