@@ -110,6 +110,9 @@ def connect(address: str) -> Iterator[Cluster]:
                                      dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(local, timeout=CONNECT_TIMEOUT)
             client.wait_for_workers(n, timeout=CONNECT_TIMEOUT)
+            from rdverify.campaign.local_workers import IgnoreInterrupts
+
+            client.register_plugin(IgnoreInterrupts())  # Ctrl-C is the coordinator's to handle
         else:
             client = Client(where, timeout=CONNECT_TIMEOUT)
     except (OSError, TimeoutError) as exc:
@@ -234,6 +237,7 @@ def cluster_slice(task: Task, entries: Entries, seconds: float, stop_name: str |
         # Dask worker the event loop's own thread uses `random`, not rdverify's strategies
         warnings.filterwarnings("ignore", message="Do not use the `random` module inside strategies")
         done = run_slice(task, sink, external_stop, db)
+    done["stored_examples"] = sum(len(v) for v in entries.values())  # what it could replay first
     return {"done": done, "events": sink.events, "entries": {k: sorted(db.fetch(k)) for k in entries},
             **where}
 
