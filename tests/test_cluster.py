@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import jsonschema
 import pytest
 from hypothesis import strategies as st
 from hypothesis.database import choices_to_bytes
@@ -107,6 +108,8 @@ def test_a_cluster_hunt_writes_its_reports_and_the_next_hunt_replays_them(fake_r
     assert first["cluster"] == "local:2" and first["workers"] == 2 and len(first["workers_seen"]) == 2
     assert all(w.startswith("tcp://") for w in first["workers_seen"])
     assert not first["errors"] and not first["lost_slices"]
+    schema = json.loads((Path(__file__).parent.parent / "docs/schemas/summary.schema.json").read_text())
+    jsonschema.validate(first, schema)
     on_disk = sorted(str(p) for p in (tmp_path / "one" / "failures").glob("*.json"))
     assert first["reports"] == on_disk
     for path in on_disk:

@@ -275,6 +275,7 @@ def run_cluster(cluster: Cluster, next_task: NextTask, state: PoolState, databas
     as found, are kept); a second signal gives up on them at once.
     """
     from distributed import Event
+    from distributed.comm import CommClosedError
 
     from rdverify.suite.property import get_property
     from rdverify.suite.runner import database_key
@@ -368,6 +369,9 @@ def run_cluster(cluster: Cluster, next_task: NextTask, state: PoolState, databas
                 last_tick = time.monotonic()
                 tick(state)
             time.sleep(0.1)
+    except (CommClosedError, TimeoutError) as exc:  # the scheduler is gone
+        state.infrastructure.append(f"lost the connection to the scheduler of {cluster.address} "
+                                    f"({type(exc).__name__}: {exc})")
     finally:
         for s, h in old.items():
             signal.signal(s, h)

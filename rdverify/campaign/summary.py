@@ -207,7 +207,9 @@ def summary_text(summary: dict[str, Any]) -> str:
         lines.append(f"error: {e}")
     seen = summary.get("workers_seen", [])
     if summary["mode"] == "hunt" and seen:
-        lines.append(f"workers seen: {len(seen)} ({', '.join(seen)})")
+        forked = all(w.startswith("pid ") for w in seen)  # the fork pool: a process per slice
+        lines.append(f"worker processes: {len(seen)} (one per slice)" if forked
+                     else f"workers seen: {len(seen)} ({', '.join(seen)})")
     lines += [f"lost slice: {x}" for x in summary.get("lost_slices", [])]
     lines += [f"infrastructure failure: {x}" for x in summary.get("infrastructure_failures", [])]
     for r in summary["properties"]:
@@ -252,7 +254,7 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         lines += ["## Problems", ""]
         lines += [f"- {r['property']}: {r['status']} — {r['message']}" for r in problems]
         lines += [f"- error: {e}" for e in summary["errors"]] + infra + [""]
-    if summary["mode"] == "hunt" and summary.get("workers_seen"):
+    if summary["mode"] == "hunt" and summary.get("cluster") and summary.get("workers_seen"):
         lines += [f"Workers seen: {', '.join(summary['workers_seen'])}.", ""]
     return "\n".join(lines)
 
