@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
+from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.database import choices_to_bytes
 
@@ -26,7 +27,7 @@ from rdverify.campaign.reports import read_report
 from rdverify.cli import main
 from rdverify.core.errors import InvalidInput
 from rdverify.envs.paper import environment
-from rdverify.suite import profiles
+from rdverify.suite import profiles, runner
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, get_property, holds
 from rdverify.suite.runner import database_key
@@ -76,10 +77,26 @@ def needle():
     return make_prop("test-needle", Kind.CANARY, check, strategy=strategy)
 
 
-def test_a_slice_replays_the_entries_it_is_sent_first(registered, tmp_path) -> None:  # noqa: F811
+@pytest.fixture
+def needle_property(registered):  # noqa: F811
+    """:func:`needle`, registered with a module-level ``@given`` test as every property has
+    (its examples are stored under that test's key); removed again afterwards."""
+    [prop] = registered(needle())
+
+    @runner.property_test(prop)
+    @given(prop.strategy())
+    def test_needle(case: Case) -> None:
+        runner.check_example(prop, case)
+
+    yield prop
+    runner._TESTS.pop(prop.id, None)
+    runner._WRAPPERS.pop(prop.id, None)
+
+
+def test_a_slice_replays_the_entries_it_is_sent_first(needle_property, tmp_path) -> None:
     """In-process (no cluster): a slice sent the stored choice sequence of the one failing draw
     fails at its first example; sent nothing, it does not find it."""
-    [prop] = registered(needle())
+    prop = needle_property
     key = database_key(prop)
     task = Task(1, prop.id, 0.0, "hunt", profiles.HUNT, str(tmp_path), None, 7)
     try:
