@@ -2,25 +2,33 @@
 
 P3 with ε = ε† is feasible; πD from ψ_max (Eq. 6) solves P2a; ρ̄^{πD} ≥ ρ̂^{πD}; Γ(πD) ≥ 0 on Θ^{ε†}.
 
-Checked on every pipeline's own πD (``ctx.defense(known=True)``):
+Fidelity: checks the claim in full, for the tight set computed with the case's tolerance (drawn
+from 1e-6, 1e-4, 1e-3: ``cases(vary_tolerance=True)``).  Checked on every pipeline's own πD
+(``ctx.defense(known=True)``):
 
 * feasibility: ψ^{πD} satisfies the Bellman flow and Γ_{s,a}(πD) ≥ 0 on the defense's tight set;
-* optimality against random feasible occupancies: the occupancy of a random stochastic policy,
-  of Lemma 9's policy that never agrees with π†, and mixtures of those with ψ^{πD} (the feasible
-  set is convex); every candidate feasible for P3 must have ρ̂ ≤ ρ̂^{πD}.  By Lemma 8 a candidate
-  that is infeasible has worst case −∞, so this covers P2a's objective;
+* optimality, independently of the pipelines (``prop_p2_reference``): Θ^{ε†} rebuilt from its
+  definition (direct neighbour solves, exact gaps, the case's tolerance) must be the defense's;
+  P2a on it — by Lemma 8 the LP above — is solved by another algorithm from another formulation,
+  and ρ̂^{πD} must reach its optimum and the upper bound a dual certificate proves (the bound is
+  recomputed from the problem data, so it is valid whatever the solver did), and not exceed it;
+* the cost of the tolerance, asserted: P2a on the paper's exact Θ^{ε†} has optimum ≥ ρ̂^{πD}, equal
+  to it when the two tight sets coincide, and at least the gain of any random candidate that is
+  feasible for the exact Θ but not for the tolerance's (``tolerance_cost``);
+* optimality against random feasible occupancies (kept as a second, solver-free witness): a
+  random stochastic policy, Lemma 9's policy that never agrees with π†, and mixtures with ψ^{πD};
 * the certificate ρ̄^{πD} ≥ ρ̂^{πD} on the true R̄ and on a plausible R = R̂ + Σ_Θ α φ (Lemma 1);
-* Γ(πD) ≥ 0 on Θ_λ (the attack's active set) and on Θ^{ε†} up to solver accuracy.
+* Γ(πD) ≥ 0 on Θ_λ (the attack's active set) and on Θ^{ε†}, in units of μ^{π†}(s)².
 
-When the defense's 1e-4 tight set differs from Θ_λ the example is near-degenerate: P3 then
-constrains more pairs than P2a needs, and a candidate feasible for P2a but not for P3 may beat
-πD (the price of the tolerance, recorded as ``tolerance_cost``, not a violation of Theorem 1).
+Tolerances: Γ relative to μ(s)² (``alignment_tolerance``), scores relative to the reward range
+(``score_tolerance``), both in ``rdverify.core.tolerances``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from hypothesis import given
+from rdverify.properties.prop_p2_reference import optimality_checks
 from rdverify.properties.prop_thm_common import (
     active_rows,
     all_hold,
@@ -35,6 +43,7 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.core.tolerances import alignment_tolerance, certificate_tolerance, score_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import check_example, property_test
@@ -46,7 +55,7 @@ PROPERTY = register(
         label="thm.defense_optimization.known_epsilon",
         statement="P3 (ε = ε†) is feasible, πD solves P2a, ρ̄^{πD} ≥ ρ̂^{πD}, Γ(πD) ≥ 0 on Θ^{ε†}",
         kind=Kind.CLAIM,
-        strategy=lambda: cases(target="any", extra=with_extras(cone, policy_weights)),
+        strategy=lambda: cases(target="any", vary_tolerance=True, extra=with_extras(cone, policy_weights)),
         check=lambda case, ctx: check(case, ctx),
         module=__name__,
     )
@@ -77,12 +86,21 @@ def candidates(mdp, psi_d: np.ndarray, policy: np.ndarray, target: np.ndarray) -
     return out
 
 
+def plausible_coefficients(case, att, theta_ex: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """R̄ (= R̂ + Φᵀλ, the attack's duals) and the Lemma-1 cone reward, each with its coefficients."""
+    alpha, scale = case.extra["alpha"], case.extra["alpha_scale"]
+    coef = np.zeros(len(att.nb.pairs))
+    for k in theta_ex:
+        coef[k] = scale * float(alpha[int(k) % len(alpha)])
+    return {"R̄": (case.mdp.R, np.maximum(att.duals, 0.0)),
+            "cone": (cone_rewards(att, theta_ex, alpha, scale), coef)}
+
+
 def check(case, ctx):
     acc = ctx.accuracy
     att = ctx.attack()
     dfn = ctx.defense(known=True)
     poisoned = att.poisoned_mdp
-    tol = ctx.claim_tol
     if not same_target(att, dfn):
         return all_hold({"target recovered": (-1.0, 0.0)}, {"recovered": dfn.target.tolist()})
     nb = att.nb
@@ -92,15 +110,20 @@ def check(case, ctx):
     theta_act = active_rows(att, acc)
     theta_ex = exact_tight_rows(att, acc)
     near = is_near_degenerate(dfn, att, acc)
-    feas_tol = acc.verify(1.0)  # Γ and the flow are in occupancy units, independent of the reward scale
+    feas_tol = acc.verify(1.0)  # the flow is in occupancy units, independent of the reward scale
     flow = flow_matrix(poisoned) @ psi_d.ravel() - (1 - poisoned.gamma) * poisoned.sigma
+    gam_tol = alignment_tolerance(acc, nb.mu_target[[s for s, _ in nb.pairs]])  # units of μ(s)²
+    s_tol = score_tolerance(acc, poisoned.R)
+
+    def gamma_ok(rows: np.ndarray) -> tuple[float, float]:
+        return float(np.min(gam_d[rows] + gam_tol[rows], initial=np.inf)), 0.0
 
     checks = {
         "flow": (feas_tol - float(np.max(np.abs(flow))), 0.0),
-        "Γ(πD) ≥ 0 on P3's tight set": (float(np.min(gam_d[theta_def], initial=np.inf)), feas_tol),
-        "Γ(πD) ≥ 0 on Θ_λ": (float(np.min(gam_d[theta_act], initial=np.inf)), feas_tol),
-        "Γ(πD) ≥ 0 on Θ^ε†": (float(np.min(gam_d[theta_ex], initial=np.inf)), feas_tol),
-        "objective = ρ̂^{πD}": (tol - abs(dfn.objective - float(np.sum(psi_d * poisoned.R))), 0.0),
+        "Γ(πD) ≥ 0 on P3's tight set": gamma_ok(theta_def),
+        "Γ(πD) ≥ 0 on Θ_λ": gamma_ok(theta_act),
+        "Γ(πD) ≥ 0 on Θ^ε†": gamma_ok(theta_ex),
+        "objective = ρ̂^{πD}": (s_tol - abs(dfn.objective - float(np.sum(psi_d * poisoned.R))), 0.0),
     }
     # optimality against feasible candidates (P3's own feasible set)
     rho_d = float(np.sum(psi_d * poisoned.R))
@@ -114,17 +137,20 @@ def check(case, ctx):
             best_gap = min(best_gap, rho_d - rho)
         elif np.all(gam[theta_ex] >= -CANDIDATE_FEASIBILITY):
             tolerance_cost = max(tolerance_cost, rho - rho_d)
-    checks["no feasible policy has higher ρ̂"] = (best_gap, tol)
+    checks["no feasible policy has higher ρ̂"] = (best_gap, s_tol)
+    more, ref_values = optimality_checks(ctx, poisoned, dfn, psi_d, case.epsilon, tolerance_cost)
+    checks.update(more)
 
     # the certificate on R̄ and on a Lemma-1 plausible R
     values = {"near_degenerate": near, "feasible_candidates": n_feasible, "tolerance_cost": tolerance_cost,
-              "theta_defense": len(theta_def), "theta_active": len(theta_act), "theta_exact": len(theta_ex)}
-    plausible = {"R̄": case.mdp.R,
-                 "cone": cone_rewards(att, theta_ex, case.extra["alpha"], case.extra["alpha_scale"])}
-    for name, R in plausible.items():
+              "theta_defense": len(theta_def), "theta_active": len(theta_act), "theta_exact": len(theta_ex),
+              **ref_values}
+    mu_k = nb.mu_target[[s for s, _ in nb.pairs]]
+    for name, (R, coef) in plausible_coefficients(case, att, theta_ex).items():
         rho_bar = float(np.sum(psi_d * R))
-        scale_tol = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R))) + case.epsilon)
-        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rho_bar - rho_d, scale_tol)
+        residual = float(np.max(np.abs(R - poisoned.R - (np.asarray(nb.phi).T @ coef).reshape(R.shape))))
+        c_tol = certificate_tolerance(acc, poisoned.R, coef, mu_k, residual)
+        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rho_bar - rho_d, c_tol)
         values[f"rho_bar_D[{name}]"] = rho_bar
     values["rho_hat_D"] = rho_d
     branch = "Θ empty" if len(theta_act) == 0 else ("near-degenerate" if near else "Θ = Θ_λ")

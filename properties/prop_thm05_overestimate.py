@@ -24,6 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 from hypothesis import given
+from rdverify.properties.prop_p2_reference import optimality_checks
 from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
 from rdverify.properties.prop_thm_common import (
     active_rows,
@@ -42,6 +43,7 @@ from rdverify.strategies.theorems import cone, policy_weights, weights_policy, w
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.core.tolerances import alignment_tolerance, score_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import check_example, property_test
@@ -59,11 +61,16 @@ def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
     flow = flow_matrix(poisoned) @ psi.ravel() - (1 - poisoned.gamma) * poisoned.sigma
     eps_expected = min(case.epsilon_defense, dfn.epsilon_hat)
     rho_d = float(np.sum(psi * poisoned.R))
+    gam_tol = alignment_tolerance(acc, dfn.nb.mu_target[[s for s, _ in dfn.nb.pairs]])  # μ(s)² units
+    s_tol = score_tolerance(acc, poisoned.R)
     checks = {
         "ε = min{εD, ε̂}": (acc.verify(1.0) - abs(dfn.epsilon - eps_expected), 0.0),
         "flow": (feas - float(np.max(np.abs(flow))), 0.0),
-        "Γ(πD) ≥ 0 on Θ^ε": (float(np.min(gam[dfn.tight_rows], initial=np.inf)), feas),
+        "Γ(πD) ≥ 0 on Θ^ε": (float(np.min(gam[dfn.tight_rows] + gam_tol[dfn.tight_rows], initial=np.inf)),
+                             0.0),
     }
+    more, ref_values = optimality_checks(ctx, poisoned, dfn, psi, None)
+    checks.update(more)
     best, n = math.inf, 0
     if "policy_weights" in case.extra:
         pol = weights_policy(case.extra["policy_weights"])
@@ -72,9 +79,9 @@ def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
             if np.all(g[dfn.tight_rows] >= -CANDIDATE_FEASIBILITY):
                 n += 1
                 best = min(best, rho_d - float(np.sum(cand * poisoned.R)))
-        checks["no feasible policy has higher ρ̂"] = (best, ctx.claim_tol)
+        checks["no feasible policy has higher ρ̂"] = (best, s_tol)
     values = {"epsilon_used": dfn.epsilon, "epsilon_hat": dfn.epsilon_hat, "feasible_candidates": n,
-              "rho_hat_D": rho_d}
+              "rho_hat_D": rho_d, **ref_values}
     for name, R in true_R.items():
         rb = float(np.sum(psi * R))
         checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rho_d, reward_tol(acc, R, case.epsilon))
@@ -109,7 +116,8 @@ PROPERTY = register(
         statement="εD ≥ ε†: P3 with ε = min{εD, ε̂} is feasible, solves P2b, ρ̄^{πD} ≥ ρ̂^{πD}; "
                   "Theorem 2's bound under its condition",
         kind=Kind.CLAIM,
-        strategy=lambda: cases(target="any", defense="over", extra=with_extras(cone, policy_weights)),
+        strategy=lambda: cases(target="any", defense="over", vary_tolerance=True,
+                               extra=with_extras(cone, policy_weights)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,  # εD ≥ ε† is met by construction; the bound needs Theorem 2's condition
         module=__name__,

@@ -22,6 +22,7 @@ import math
 from typing import Any
 
 import numpy as np
+from rdverify.properties.prop_lemma01_tightset import attack_returns  # at import: it has a @given test
 
 from rdverify.core.influence import zeta_factor, zeta_terms
 from rdverify.core.mdp import MDP
@@ -211,8 +212,6 @@ def plausibility_checks(ctx, R: np.ndarray, expected: np.ndarray, epsilon: float
     — every pair of Θ^ε with the defense's tolerance has a positive coefficient in R − R̂ (``support``).
     Otherwise (e.g. R = R̂ + α φ_k along one pair of a larger tight set, or R = R̂ itself) an
     interior-point or advantage-form answer is accurate only to √(complementarity)."""
-    from rdverify.properties.prop_lemma01_tightset import attack_returns
-
     att = ctx.attack(rewards=R, epsilon=epsilon)
     near = set(map(int, np.flatnonzero(np.abs(score_gaps(att.nb, expected) - epsilon) <= ctx.case.tolerance)))
     strict = near.issubset(set(map(int, support)))

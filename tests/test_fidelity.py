@@ -1,0 +1,143 @@
+"""Issue 15: the properties check the defense at full strength (each test breaks the defense once).
+
+A defense with an over-inclusive tight set (tolerance × 100) and one with a suboptimal but feasible
+LP answer must each fail Theorem 1's or Theorem 5's property on general MDPs (the ``dense``
+family, not the special MDPs where the closed form of Proposition 1 would catch them), and
+errors of 1e-6 in Γ and of 1e-5 in a score must be caught by the tolerances in the quantities'
+own units.  The defense is broken by monkeypatching the pipeline's module; the properties' checks
+run on the primary pipeline (piqp+scipy) over a fixed, derandomized stream of cases.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from rdverify.properties import prop_thm01_defense_known as thm1
+from rdverify.properties import prop_thm05_overestimate as thm5
+from rdverify.strategies import cases
+from rdverify.strategies.theorems import cone, policy_weights, with_extras
+
+import rdverify.pipelines.defense as defense_module
+from rdverify.core.tolerances import DEFAULT, alignment_tolerance, score_tolerance
+from rdverify.suite.case import Case
+from rdverify.suite.property import Property, Verdict
+from rdverify.suite.runner import PRIMARY, evaluate
+
+EXAMPLES = 30
+
+
+def general_cases(defense: str = "any") -> list[Case]:
+    """A fixed stream of general (dense) cases with every tolerance of ``vary_tolerance``."""
+    out: list[Case] = []
+
+    @settings(max_examples=EXAMPLES, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(cases(family="dense", target="any", defense=defense, vary_tolerance=True,
+                 extra=with_extras(cone, policy_weights)))
+    def collect(case: Case) -> None:
+        out.append(case)
+
+    collect()
+    return out
+
+
+def failed_checks(prop: Property, stream: list[Case]) -> list[str]:
+    """The names of the checks that failed on any case of ``stream`` (the message of each outcome)."""
+    failed: list[str] = []
+    for case in stream:
+        for out in evaluate(prop, case, pipelines=[PRIMARY]):
+            assert out.verdict != Verdict.INCONCLUSIVE, out.message
+            if out.verdict == Verdict.VIOLATION:
+                failed.extend(out.message.removeprefix("failed: ").split(", "))
+    return failed
+
+
+@pytest.fixture(scope="module")
+def stream_any() -> list[Case]:
+    return general_cases()
+
+
+@pytest.fixture(scope="module")
+def stream_over() -> list[Case]:
+    return general_cases("over")
+
+
+def test_unbroken_defense_passes(stream_any: list[Case], stream_over: list[Case]) -> None:
+    assert failed_checks(thm1.PROPERTY, stream_any) == []
+    assert failed_checks(thm5.PROPERTY, stream_over) == []
+
+
+def over_inclusive(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The defense's tight set with 100 × the tolerance it was asked for."""
+    original = defense_module.tight_set_for
+
+    def wide(rec, mode, eps_d, eps_known, tolerance):  # type: ignore[no-untyped-def]
+        epsilon, _ = original(rec, mode, eps_d, eps_known, tolerance)
+        return epsilon, defense_module.tight_rows(rec.gaps, epsilon, 100 * tolerance)
+
+    monkeypatch.setattr(defense_module, "tight_set_for", wide)
+
+
+def suboptimal(monkeypatch: pytest.MonkeyPatch, loss: float | None = None) -> None:
+    """The LP's answer moved toward the worst feasible point of P3 (feasible: P3's set is convex).
+
+    ``loss`` None: by 1e-3 of the way; else so that ρ̂^{πD} drops by exactly ``loss``."""
+    original = defense_module.solve_lp
+
+    def worse(problem, backend, accuracy=DEFAULT, **options):  # type: ignore[no-untyped-def]
+        best = original(problem, backend, accuracy, **options)
+        worst = original(dataclasses.replace(problem, c=-problem.c), backend, accuracy, **options)
+        spread = float(problem.c @ worst.x - problem.c @ best.x)
+        t = 1e-3 if loss is None else (min(1.0, loss / spread) if spread > 0 else 0.0)
+        return dataclasses.replace(best, x=(1 - t) * best.x + t * worst.x)
+
+    monkeypatch.setattr(defense_module, "solve_lp", worse)
+
+
+def test_over_inclusive_tight_set_fails(monkeypatch: pytest.MonkeyPatch, stream_any: list[Case],
+                                        stream_over: list[Case]) -> None:
+    over_inclusive(monkeypatch)
+    for prop, stream in ((thm1.PROPERTY, stream_any), (thm5.PROPERTY, stream_over)):
+        failed = failed_checks(prop, stream)
+        assert "Θ of the defense = Θ from the definition" in failed, (prop.id, failed)
+
+
+def test_suboptimal_feasible_answer_fails(monkeypatch: pytest.MonkeyPatch, stream_any: list[Case],
+                                          stream_over: list[Case]) -> None:
+    suboptimal(monkeypatch)
+    for prop, stream in ((thm1.PROPERTY, stream_any), (thm5.PROPERTY, stream_over)):
+        failed = failed_checks(prop, stream)
+        assert "ρ̂^{πD} ≥ optimum of the reference solve" in failed, (prop.id, failed)
+        assert "ρ̂^{πD} ≥ certified bound (dual certificate)" in failed, (prop.id, failed)
+        assert "ρ̂^{πD} ≤ certified bound (πD feasible)" not in failed, (prop.id, failed)
+
+
+def test_score_error_of_1e5_is_caught(monkeypatch: pytest.MonkeyPatch, stream_any: list[Case]) -> None:
+    """πD worse than the optimum by exactly 1e-5 (the claim tolerance 1e4·eps·scale ≥ 1e-5 let it
+    through; the score tolerance, relative to the reward range, does not)."""
+    suboptimal(monkeypatch, loss=1e-5)
+    tols = [score_tolerance(DEFAULT, c.mdp.R) for c in stream_any]
+    assert max(tols) < 1e-5 <= min(DEFAULT.claim(c.mdp.scale) for c in stream_any)
+    assert "ρ̂^{πD} ≥ optimum of the reference solve" in failed_checks(thm1.PROPERTY, stream_any)
+
+
+def test_gamma_error_of_1e6_is_caught(monkeypatch: pytest.MonkeyPatch, stream_any: list[Case]) -> None:
+    """ψ^{πD} moved along −φ_k so that Γ_k(πD) drops by exactly 1e-6 on every pair of the defense's
+    tight set (the old absolute tolerance 1e-6 let it through; μ(s)² units do not)."""
+    original = thm1.policy_psi
+
+    def off(mdp, dfn):  # type: ignore[no-untyped-def]
+        psi = original(mdp, dfn).ravel()
+        phi = np.asarray(dfn.nb.phi)
+        for k in dfn.tight_rows:
+            psi = psi - 1e-6 * phi[k] / float(phi[k] @ phi[k])
+        return psi.reshape(mdp.R.shape)
+
+    monkeypatch.setattr(thm1, "policy_psi", off)
+    with_theta = [c for c in stream_any if c.mdp.n_states > 1]
+    assert float(alignment_tolerance(DEFAULT, np.array([0.99]))[0]) < 1e-6  # μ(s) < 1 when S > 1
+    failed = failed_checks(thm1.PROPERTY, with_theta)
+    assert "Γ(πD) ≥ 0 on P3's tight set" in failed, failed
