@@ -141,3 +141,15 @@ def test_gamma_error_of_1e6_is_caught(monkeypatch: pytest.MonkeyPatch, stream_an
     assert float(alignment_tolerance(DEFAULT, np.array([0.99]))[0]) < 1e-6  # μ(s) < 1 when S > 1
     failed = failed_checks(thm1.PROPERTY, with_theta)
     assert "Γ(πD) ≥ 0 on P3's tight set" in failed, failed
+
+
+def test_lemma10_enumeration_catches_a_wrong_maximum(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Lemma 10 by policy iteration alone cannot fail; against enumeration it can: a policy
+    iteration maximum 1e-6 (in μ(s)² units, far less) below the true one is caught."""
+    from rdverify.properties import prop_lemma10_zeta as lemma10
+
+    original = lemma10.max_alignment
+    monkeypatch.setattr(lemma10, "max_alignment", lambda mdp, nb, rows: original(mdp, nb, rows) - 1e-6)
+    stream = [c for c in general_cases() if c.mdp.n_actions ** c.mdp.n_states <= lemma10.ENUMERATION_LIMIT]
+    verdicts = [o.verdict for c in stream for o in evaluate(lemma10.PROPERTY, c, pipelines=[PRIMARY])]
+    assert Verdict.VIOLATION in verdicts
