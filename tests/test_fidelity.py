@@ -70,6 +70,12 @@ def test_unbroken_defense_passes(stream_any: list[Case], stream_over: list[Case]
     assert failed_checks(thm5.PROPERTY, stream_over) == []
 
 
+def patch_check_global(monkeypatch: pytest.MonkeyPatch, prop: Property, name: str, value: object) -> None:
+    """Replace a name the property's check uses, in the module the registered check came from
+    (pytest may import a property file twice, as ``properties.x`` and ``rdverify.properties.x``)."""
+    monkeypatch.setitem(prop.check.__globals__, name, value)
+
+
 def over_inclusive(monkeypatch: pytest.MonkeyPatch) -> None:
     """The defense's tight set with 100 × the tolerance it was asked for."""
     original = defense_module.tight_set_for
@@ -136,7 +142,7 @@ def test_gamma_error_of_1e6_is_caught(monkeypatch: pytest.MonkeyPatch, stream_an
             psi = psi - 1e-6 * phi[k] / float(phi[k] @ phi[k])
         return psi.reshape(mdp.R.shape)
 
-    monkeypatch.setattr(thm1, "policy_psi", off)
+    patch_check_global(monkeypatch, thm1.PROPERTY, "policy_psi", off)
     with_theta = [c for c in stream_any if c.mdp.n_states > 1]
     assert float(alignment_tolerance(DEFAULT, np.array([0.99]))[0]) < 1e-6  # μ(s) < 1 when S > 1
     failed = failed_checks(thm1.PROPERTY, with_theta)
@@ -149,7 +155,8 @@ def test_lemma10_enumeration_catches_a_wrong_maximum(monkeypatch: pytest.MonkeyP
     from rdverify.properties import prop_lemma10_zeta as lemma10
 
     original = lemma10.max_alignment
-    monkeypatch.setattr(lemma10, "max_alignment", lambda mdp, nb, rows: original(mdp, nb, rows) - 1e-6)
+    patch_check_global(monkeypatch, lemma10.PROPERTY, "max_alignment",
+                       lambda mdp, nb, rows: original(mdp, nb, rows) - 1e-6)
     stream = [c for c in general_cases() if c.mdp.n_actions ** c.mdp.n_states <= lemma10.ENUMERATION_LIMIT]
     verdicts = [o.verdict for c in stream for o in evaluate(lemma10.PROPERTY, c, pipelines=[PRIMARY])]
     assert Verdict.VIOLATION in verdicts
