@@ -5,7 +5,10 @@
 (⇐) build R from the attack's R̂ and generated α > 0 on the tight set the attack certifies
 (complementary slackness: λ > 0 and gap = ε), attack R, get R̂ back to solver precision: R̂ is
 feasible and optimal for A(R), certified by the duality gap with the backend's multipliers
-(attack_returns; the distance to the backend's primal answer is reported).
+(attack_returns).  "A(R) = R̂" by distance: where the problem is strictly complementary (every
+pair of Θ^ε with the case's tolerance has α > 0) ‖A(R) − R̂‖₂ ≤ 1e3·eps·(1 + ‖R‖₂) is asserted;
+otherwise the bound strong convexity gives, ‖R̂ − A(R)‖₂ ≤ √(2·duality gap) (branch
+"(degenerate)"; an interior-point answer is then only √(complementarity)-accurate).
 (⇒) R̄ − R̂ lies in the cone spanned by the tight rows of Φ — Θ as the defense computes it from
 R̂ alone (tolerance-based) — by non-negative least squares, and the cone coefficients are the
 attack's duals where those rows are linearly independent (else: on the certified rows if those
@@ -22,10 +25,13 @@ from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_coefficients,
     cone_rewards,
+    degenerate_rows,
+    on_degenerate,
     plausible_cases,
     tolerance_tight_rows,
 )
 
+from rdverify.core.tolerances import distance_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
 from rdverify.suite.runner import check_example, property_test
@@ -47,8 +53,10 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     Strong convexity then bounds ‖expected − A(R)‖₂ ≤ √(2·gap) (reported).  This does not depend
     on the accuracy of the backend's primal point, which is only √(complementarity) where strict
     complementarity fails (e.g. attacking R̂ itself) and can be loose on badly scaled instances.
-    With ``distance`` (differential checks, strictly complementary problems) also
-    ‖got − expected‖∞ ≤ the claim tolerance.
+    With ``distance`` (strictly complementary problems, where the backend's answer is accurate)
+    the distance itself is asserted: ‖got − expected‖₂ ≤ distance_tolerance(R), relative to ‖R‖₂.
+    Otherwise the distance asserted is the strong-convexity bound: ‖expected − A(R)‖₂ ≤ √(2·gap)
+    ≤ √(2·gap tolerance) (``values["distance_check"]`` says which applied).
     """
     scale = 1.0 + float(np.max(np.abs(R))) + epsilon
     phi = np.asarray(nb.phi)
@@ -57,12 +65,18 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     gap = value - dual_value(R, phi, got.duals, epsilon)
     gap_tol = accuracy.claim(1.0 + value)
     dist = float(np.max(np.abs(got.poisoned - expected)))
+    dist2 = float(np.linalg.norm(got.poisoned - expected))
+    d_tol = distance_tolerance(accuracy, R)
+    bound = float(np.sqrt(2.0 * max(gap, 0.0)))
     slacks = {"feasibility": accuracy.verify(scale) - infeasible, "duality gap": gap_tol - gap}
     if distance:
-        slacks["distance"] = accuracy.claim(scale) - dist
-    values = {"max_abs_attack_R_minus_R_hat": dist, "duality_gap": gap, "duality_gap_tolerance": gap_tol,
-              "certified_distance_bound": float(np.sqrt(2.0 * max(gap, 0.0))), "infeasibility": infeasible,
-              "distance_tolerance": accuracy.claim(scale)}
+        slacks["distance"] = d_tol - dist2
+    else:
+        slacks["distance (strong-convexity bound)"] = float(np.sqrt(2.0 * gap_tol)) - bound
+    values = {"max_abs_attack_R_minus_R_hat": dist, "distance_attack_R_hat": dist2, "duality_gap": gap,
+              "duality_gap_tolerance": gap_tol, "certified_distance_bound": bound,
+              "infeasibility": infeasible, "distance_tolerance": d_tol,
+              "distance_check": "asserted" if distance else "strong-convexity bound"}
     return slacks, values
 
 
@@ -76,7 +90,7 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
     back = ctx.attack(rewards=R, epsilon=epsilon)
     near = tolerance_tight_rows(att, epsilon, case.tolerance)
     strict = bool(np.all(alpha[near] > 0))
-    slacks, values = attack_returns(R, att.poisoned, back, att.nb, epsilon, ctx.accuracy)
+    slacks, values = attack_returns(R, att.poisoned, back, att.nb, epsilon, ctx.accuracy, strict)
     moved = float(np.max(np.abs(R - att.poisoned)))
     if rows.size == 0:
         where = "Θ empty (R = R̂)"
@@ -84,8 +98,12 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
         where = "α = 0 on Θ (R = R̂)"
     else:
         where = "R ≠ R̂ in the cone"
+    degenerate = np.intersect1d(rows, degenerate_rows(att, ctx.accuracy))
+    if degenerate.size and moved > 0.0:
+        where += ", along λ = 0 pairs"
     worst = min(slacks, key=lambda k: slacks[k])
     values.update({
+        "degenerate_pairs": [list(att.nb.pairs[k]) for k in degenerate],
         "tight_set": [list(att.nb.pairs[k]) for k in rows],
         "alpha_on_tight_set": alpha[rows].tolist(),
         "epsilon": epsilon,
@@ -146,7 +164,7 @@ SUFFICIENT = register(
         statement="(⇐) R = R̂ + Σ_{Θ^{ε†}} α_k(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0 ⇒ A(R, π†, ε†) = R̂",
         kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(),
-        check=lambda case, ctx: check_cone_sufficient(case, ctx, case.epsilon),
+        check=lambda case, ctx: on_degenerate(check_cone_sufficient)(case, ctx, case.epsilon),
         module=__name__,
     )
 )
@@ -160,7 +178,7 @@ NECESSARY = register(
         "with the attack's duals as coefficients",
         kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(target="any"),
-        check=lambda case, ctx: check_cone_necessary(case, ctx, case.epsilon),
+        check=lambda case, ctx: on_degenerate(check_cone_necessary)(case, ctx, case.epsilon),
         module=__name__,
     )
 )

@@ -22,6 +22,8 @@ from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_rewards,
     decode_policy,
+    degenerate_rows,
+    on_degenerate,
     plausible_cases,
     policy_extras,
     tolerance_tight_rows,
@@ -77,16 +79,28 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
             values["rho_bar_pi"] = rho_bar
     else:
         branch = "some Γ(π) < 0 on Θ: unbounded"
-        j = int(np.argmin(G))
-        k, gamma_k = int(rows[j]), float(G[j])
-        values.update({"ray_pair": list(nb.pairs[k]), "ray_alignment": gamma_k})
-        for t in RAY_STEPS:
-            R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
-            plausible(R_t, f"t = {t:g}")
-            drop = float(np.sum(psi * R_t)) - rho_hat
-            tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
-            slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k (t = {t:g})"] = tol_t - abs(drop - t * gamma_k)
-            values[f"rho_pi_minus_rho_hat (t = {t:g})"] = drop
+        # the ray along the most negative Γ_k, and along the most negative degenerate one (gap = ε,
+        # λ = 0: a constraint only the tight set, not the attack's multipliers, justifies)
+        degenerate = set(map(int, degenerate_rows(att, ctx.accuracy)))
+        rays = [int(np.argmin(G))]
+        neg_deg = [j for j in range(len(rows))
+                   if int(rows[j]) in degenerate and G[j] < -LINEAR_ALGEBRA_TOLERANCE]
+        if neg_deg:
+            j_deg = min(neg_deg, key=lambda j: G[j])
+            if j_deg != rays[0]:
+                rays.append(j_deg)
+            branch += " (ray along a λ = 0 pair)"
+        for j in rays:
+            k, gamma_k = int(rows[j]), float(G[j])
+            tag = f"{nb.pairs[k]}"
+            values.update({f"ray_alignment {tag}": gamma_k})
+            for t in RAY_STEPS:
+                R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
+                plausible(R_t, f"{tag}, t = {t:g}")
+                drop = float(np.sum(psi * R_t)) - rho_hat
+                tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
+                slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k ({tag}, t = {t:g})"] = tol_t - abs(drop - t * gamma_k)
+                values[f"rho_pi_minus_rho_hat ({tag}, t = {t:g})"] = drop
     worst = min(slacks, key=lambda key: slacks[key])
     values["tightest"] = worst
     return holds(slacks[worst], 0.0, values, prefix + branch)
@@ -105,7 +119,7 @@ PROPERTY = register(
         "attained at R̂), else −∞ (plausible ray R̂ + tΦ_k)",
         kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(extra=policy_extras()),
-        check=lambda case, ctx: check(case, ctx),
+        check=lambda case, ctx: on_degenerate(check)(case, ctx),
         module=__name__,
     )
 )

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.optimize
@@ -46,7 +47,9 @@ from rdverify.envs.paper import chain
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import tight_rows
 from rdverify.suite.case import Case
+from rdverify.suite.context import Context
 from rdverify.suite.profiles import size_limits
+from rdverify.suite.property import Outcome
 
 Extra = Callable[..., dict]
 
@@ -66,8 +69,40 @@ def positive_alphas(k: int) -> st.SearchStrategy[list[float]]:
 
 
 def alpha_extra(draw, mdp: MDP, target: np.ndarray) -> dict:
-    """``extra["alpha"]``: one cone coefficient α > 0 per neighbour, aligned with Φ's rows."""
-    return {"alpha": draw(positive_alphas(n_neighbours(mdp)))}
+    """``extra["alpha"]``: one cone coefficient α > 0 per neighbour, aligned with Φ's rows, and
+    ``extra["degenerate"]``: whether the check runs on :func:`degenerate_case` instead."""
+    return {"alpha": draw(positive_alphas(n_neighbours(mdp))), "degenerate": draw(st.booleans())}
+
+
+def degenerate_case(case: Case, att: Attack, accuracy: Accuracy = DEFAULT) -> Case | None:
+    """The case with R̄' = R̂ + Σ_{k ∈ Θ[::2]} α_k φ_k, Θ = Θ^{ε†} of the attack of R̄ (None if |Θ| < 2).
+
+    By Lemma 1 A(R̄') = R̂, and the attack of R̄' has λ = α on every other pair of Θ and λ = 0 on
+    the rest: degenerate tight pairs (gap = ε†, λ = 0) by construction, the constraints the
+    defense must justify without a multiplier (issue 15, item 4)."""
+    rows = certified_tight_rows(att, None, accuracy)
+    if len(rows) < 2:
+        return None
+    alpha = np.asarray(case.extra["alpha"], dtype=float)
+    R = cone_rewards(att.poisoned, att.nb, rows[::2], alpha)
+    extra = {**case.extra, "degenerate": False}
+    return Case(case.mdp.with_rewards(R), case.epsilon, case.epsilon_defense, case.tolerance, extra,
+                case.family)
+
+
+def on_degenerate(check: Callable[..., Outcome]) -> Callable[..., Outcome]:
+    """``check(case, ctx, ...)`` run on :func:`degenerate_case` when ``case.extra["degenerate"]``
+    (a fresh Context on the same pipeline and accuracy); on the case itself otherwise."""
+
+    def run(case: Case, ctx: Context, *args: Any, **kwargs: Any) -> Outcome:
+        if case.extra.get("degenerate"):
+            new = degenerate_case(case, ctx.attack(), ctx.accuracy)
+            if new is not None:
+                out = check(new, Context(new, ctx.pipeline, ctx.accuracy), *args, **kwargs)
+                return replace(out, branch=f"λ = 0 pairs by construction: {out.branch}")
+        return check(case, ctx, *args, **kwargs)
+
+    return run
 
 
 def certified_tight_rows(att: Attack, epsilon: float | None = None,
@@ -86,8 +121,26 @@ def certified_tight_rows(att: Attack, epsilon: float | None = None,
     eps = att.epsilon if epsilon is None else epsilon
     tight = np.abs(gaps - eps) <= tol
     if abs(eps - att.epsilon) <= tol:
-        tight &= att.duals > tol
+        tight &= (att.duals > tol) | exact_ties(att, eps, accuracy)
     return np.flatnonzero(tight).astype(np.int64)
+
+
+def exact_ties(att: Attack, epsilon: float, accuracy: Accuracy = DEFAULT) -> np.ndarray:
+    """Pairs whose poisoned gap is ε to roundoff (``10·eps·scale``), as a boolean mask.
+
+    Degenerate tight pairs — gap = ε† with λ = 0, common with half-grid rewards (R̄ already meets
+    the constraint with equality) — belong to Θ^{ε†} (Lemma 1's cone is over every pair of Θ^{ε†},
+    not only the active ones): they are the constraints the defense must justify.  The attack's
+    answer is polished, so its active constraints hold to roundoff; a pair that is only within
+    the verification tolerance of ε (1e3·eps) and has no multiplier is not counted."""
+    gaps = score_gaps(att.nb, att.poisoned)
+    return np.abs(gaps - epsilon) <= 10.0 * accuracy.eps * (att.mdp.scale + att.epsilon)
+
+
+def degenerate_rows(att: Attack, accuracy: Accuracy = DEFAULT) -> np.ndarray:
+    """The degenerate pairs of Θ^{ε†}: gap = ε† to roundoff and λ ≤ solver accuracy."""
+    tol = accuracy.verify(att.mdp.scale + att.epsilon)
+    return np.flatnonzero(exact_ties(att, att.epsilon, accuracy) & (att.duals <= tol)).astype(np.int64)
 
 
 def tolerance_tight_rows(att: Attack, epsilon: float, tolerance: float = TIGHT_SET_TOLERANCE) -> np.ndarray:
@@ -270,6 +323,7 @@ def decode_policy(spec: dict, mdp: MDP, target: np.ndarray,
 
 __all__ = [
     "ConeFit", "MAX_POLICIES", "POLICY_KINDS", "alpha_extra", "positive_alphas", "certified_tight_rows",
+    "degenerate_case", "degenerate_rows", "exact_ties", "on_degenerate",
     "cone_coefficients", "cone_rewards", "decode_policy", "near_degenerate", "n_neighbours",
     "optimal_target_cases", "plausible_cases", "policy_extra", "policy_extras", "small_cases",
     "small_mdps", "tolerance_tight_rows",
