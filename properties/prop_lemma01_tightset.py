@@ -85,7 +85,8 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
     att = ctx.attack()
     rows = certified_tight_rows(att, epsilon, ctx.accuracy)
     alpha = np.zeros(len(att.nb.pairs))
-    alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
+    scale = float(case.extra.get("alpha_scale", 1.0))
+    alpha[rows] = scale * np.asarray(case.extra["alpha"], dtype=float)[rows]
     R = cone_rewards(att.poisoned, att.nb, rows, alpha)
     back = ctx.attack(rewards=R, epsilon=epsilon)
     near = tolerance_tight_rows(att, epsilon, case.tolerance)
@@ -101,6 +102,8 @@ def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcom
     degenerate = np.intersect1d(rows, degenerate_rows(att, ctx.accuracy))
     if degenerate.size and moved > 0.0:
         where += ", along λ = 0 pairs"
+    if scale > 1.0 and moved > 0.0:
+        where += f", large α (×{scale:g})"
     worst = min(slacks, key=lambda k: slacks[k])
     values.update({
         "degenerate_pairs": [list(att.nb.pairs[k]) for k in degenerate],

@@ -133,6 +133,11 @@ def solve_p2(poisoned: MDP, d: Definition, rows: np.ndarray, accuracy: Accuracy)
 
 Check = tuple[float, float]
 
+EXACT_TIE = 10.0
+"""The paper's exact Θ^ε: |gap − ε| ≤ 10·eps·(scale + ε), roundoff of a polished attack's active
+constraints (a tolerance-free tight set; the verification tolerance 1e3·eps can exceed the gap
+between ε† and an εD just below it)."""
+
 
 def optimality_checks(ctx, poisoned: MDP, dfn, psi_d: np.ndarray, epsilon: float | None,
                       candidate_cost: float = 0.0) -> tuple[dict[str, Check], dict]:
@@ -162,7 +167,7 @@ def optimality_checks(ctx, poisoned: MDP, dfn, psi_d: np.ndarray, epsilon: float
     rho_d = float(np.sum(psi_d * poisoned.R))
     gam = d.phi[rows] @ psi_d.ravel()
     gam_tol = alignment_tolerance(acc, d.mu[rows])
-    exact = definition_tight_rows(d, eps, min(dfn.tolerance, acc.verify(poisoned.scale + eps)))
+    exact = definition_tight_rows(d, eps, min(dfn.tolerance, EXACT_TIE * acc.eps * (poisoned.scale + eps)))
     same = set(map(int, exact)) == set(map(int, rows))
     ref_exact = ref if same else solve_p2(poisoned, d, exact, acc)
     cost = ref_exact.value - rho_d
@@ -181,6 +186,6 @@ def optimality_checks(ctx, poisoned: MDP, dfn, psi_d: np.ndarray, epsilon: float
         checks["no cost when Θ = Θ exact"] = (-abs(cost), s_tol)
     values = {"reference_value": ref.value, "certified_bound": ref.bound, "rho_hat_D": rho_d,
               "theta_definition": [list(d.pairs[k]) for k in rows], "theta_boundary": len(edge),
-              "theta_exact": len(exact), "tolerance_cost_exact": cost, "score_tolerance": s_tol,
-              "epsilon_definition": eps}
+              "theta_exact": len(exact), "tolerance_cost_exact": cost, "exact_value": ref_exact.value,
+              "score_tolerance": s_tol, "epsilon_definition": eps}
     return checks, values

@@ -5,8 +5,10 @@
 MDP solve per state (``rdverify.core.influence``).  Both conclusions are checked: Γ(πD) ≥ Γ(π†) on
 the defense's tight set (which contains Θ_λ), and the bound on R̄ and a Lemma-1 plausible R;
 also the intermediate step of the proof, ζ/(1+ζ) ≤ (1+2x)/(2+x).  Generated on near-special
-MDPs ((1−κ)·special + κ·dense, 2–4 states), where the precondition is reached; special MDPs
-(β^μ = 0) are covered by Propositions 1–3.
+MDPs ((1−κ)·special + κ·dense, 2 states up to the profile's limits, 8 states and 4 actions under
+ci), where the precondition is reached; special MDPs (β^μ = 0) are covered by Propositions 1–3.
+Fidelity: the claim in full, on near-special MDPs only — on general MDPs β^μ ≤ μ_min² is
+almost never met (it needs transitions that barely depend on the action).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ def check(case, ctx):
     values["x"] = x
     values["near_degenerate"] = is_near_degenerate(dfn, att, ctx.accuracy)
     branch = "β^μ = 0" if beta <= 1e-15 else "0 < β^μ ≤ μ_min²"
+    if case.mdp.n_states > 4 or case.mdp.n_actions > 3:
+        branch += ", S > 4 or A > 3"
     return all_hold(checks, values, branch)
 
 

@@ -39,6 +39,7 @@ from rdverify.properties.prop_thm_common import (
     scores,
 )
 from rdverify.strategies import cases
+from rdverify.strategies.plausible import optimal_target_cases
 from rdverify.strategies.theorems import cone, policy_weights, weights_policy, with_extras
 
 from rdverify.core.neighbour import alignment
@@ -127,6 +128,36 @@ PROPERTY = register(
 @given(PROPERTY.strategy())
 def test_thm5_overestimate(case: Case) -> None:
     check_example(PROPERTY, case)
+
+
+def check_between(case, ctx):
+    """Theorem 5 with ε† ≤ εD < ε̂ (π† optimal under R̄ by a margin ε̂ > ε†, so R̂ = R̄)."""
+    dfn = ctx.defense()
+    if not case.epsilon <= case.epsilon_defense < dfn.epsilon_hat:
+        return vacuous("εD outside [ε†, ε̂)")
+    out = check(case, ctx)
+    return replace(out, branch=f"ε† ≤ εD < ε̂: {out.branch}")
+
+
+PROPERTY_BETWEEN = register(
+    Property(
+        id="thm5-overestimate-below-epsilon-hat",
+        claim="Theorem 5",
+        label=LABEL,
+        statement="ε† ≤ εD < ε̂ (ε̂ > ε†): Theorem 5's claims, as thm5-overestimate",
+        kind=Kind.CLAIM,
+        strategy=lambda: optimal_target_cases(defense="between", extra=with_extras(cone, policy_weights)),
+        check=lambda case, ctx: check_between(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+@property_test(PROPERTY_BETWEEN)
+@given(PROPERTY_BETWEEN.strategy())
+def test_thm5_overestimate_below_epsilon_hat(case: Case) -> None:
+    check_example(PROPERTY_BETWEEN, case)
 # ---------------------------------------------------------------- case 1: R̄ ≠ R̂
 
 def check_poisoned(case, ctx):

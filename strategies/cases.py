@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 import numpy as np
 from hypothesis import strategies as st
 from rdverify.strategies.mdps import mdps
-from rdverify.strategies.params import defense_factors, epsilons, tolerances
+from rdverify.strategies.params import defense_epsilon, epsilons, tolerances
 
 from rdverify.core.occupancy import optimal_policy
 from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
@@ -45,7 +44,8 @@ def cases(
     vary_tolerance: bool = False,
     extra: Callable | None = None,
 ) -> Case:
-    """A Case.  ``target``: "any" or "suboptimal"; ``defense``: εD "any", "over" (≥ ε†) or "under".
+    """A Case.  ``target``: "any" or "suboptimal"; ``defense``: εD "any", "over" (≥ ε†), "under"
+    or "just-below" (ε† − εD < 1e-4, the paper's tight-set tolerance).
 
     ``extra(draw, mdp, target) -> dict`` adds claim-specific primitives.
     """
@@ -54,8 +54,7 @@ def cases(
         targets(mdp.n_states, mdp.n_actions))
     mdp = mdp.with_target(tgt)
     eps = draw(epsilons())
-    factor = draw(defense_factors(defense))
-    eps_d = math.inf if math.isinf(factor) else factor * eps
+    eps_d = defense_epsilon(draw, eps, defense)
     tol = draw(tolerances()) if vary_tolerance else TIGHT_SET_TOLERANCE
     more = extra(draw, mdp, tgt) if extra is not None else {}
     return Case(mdp, eps, eps_d, tol, more, mdp.name)

@@ -51,6 +51,27 @@ EPS_D_FACTORS = (math.inf, 2.0, 1.0, 1.5, 0.5, 0.25)
 """εD as a multiple of ε†: above (∞, 2, 1.5), equal, and below (0.5, 0.25)."""
 
 
+JUST_BELOW = (5e-5, 1e-5, 9e-5)
+"""ε† − εD for εD just below ε†, within the paper's tight-set tolerance 1e-4 (issue 15, item 5)."""
+
+BETWEEN = (0.0, 0.5, 0.25, 0.9)
+"""Where εD lies in [ε†, ε̂) when ε̂ > ε†: εD = ε† + t·(ε̂ − ε†)."""
+
+
+def defense_epsilon(draw, eps: float, kind: str = "any", epsilon_hat: float | None = None) -> float:
+    """εD for ε† = ``eps``: a multiple of ε† (``defense_factors(kind)``); ``kind="just-below"``:
+    ε† − δ with δ ∈ JUST_BELOW; ``kind="between"``: in [ε†, ε̂) (``epsilon_hat`` > ε† needed, else
+    a multiple ≥ 1)."""
+    if kind == "just-below":
+        return eps - draw(st.sampled_from(JUST_BELOW))
+    if kind == "between":
+        if epsilon_hat is not None and epsilon_hat > eps:
+            return eps + draw(st.sampled_from(BETWEEN)) * (epsilon_hat - eps)
+        kind = "over"
+    factor = draw(defense_factors(kind))
+    return math.inf if math.isinf(factor) else factor * eps
+
+
 def defense_factors(kind: str = "any") -> st.SearchStrategy[float]:
     if kind == "over":
         return st.sampled_from([f for f in EPS_D_FACTORS if f >= 1.0])

@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 from rdverify.strategies.cases import cases, suboptimal_targets, targets
 from rdverify.strategies.mdps import TRANSITIONS, mdps
 from rdverify.strategies.params import (
+    defense_epsilon,
     defense_factors,
     epsilons,
     gammas,
@@ -70,8 +71,14 @@ def positive_alphas(k: int) -> st.SearchStrategy[list[float]]:
 
 def alpha_extra(draw, mdp: MDP, target: np.ndarray) -> dict:
     """``extra["alpha"]``: one cone coefficient α > 0 per neighbour, aligned with Φ's rows, and
-    ``extra["degenerate"]``: whether the check runs on :func:`degenerate_case` instead."""
-    return {"alpha": draw(positive_alphas(n_neighbours(mdp))), "degenerate": draw(st.booleans())}
+    ``extra["degenerate"]``: whether the check runs on :func:`degenerate_case` instead, and
+    ``extra["alpha_scale"]``: a multiplier of α (1, 10, 100) for Lemma 1 (⇐)."""
+    return {"alpha": draw(positive_alphas(n_neighbours(mdp))), "degenerate": draw(st.booleans()),
+            "alpha_scale": draw(st.sampled_from(ALPHA_SCALES))}
+
+
+ALPHA_SCALES = (1.0, 10.0, 100.0)
+"""Multipliers of α in Lemma 1 (⇐): large α (R far from R̂ along the cone) is a regime of its own."""
 
 
 def degenerate_case(case: Case, att: Attack, accuracy: Accuracy = DEFAULT) -> Case | None:
@@ -202,7 +209,8 @@ def plausible_cases(extra: Extra | None = None, **kwargs) -> st.SearchStrategy[C
 @st.composite
 def optimal_target_cases(draw, family: str | None = None, defense: str = "any",
                          extra: Extra | None = None) -> Case:
-    """Cases whose target is optimal under R̄ (the case Lemma 11/12 add to Lemma 1/8).
+    """Cases whose target is optimal under R̄ (the case Lemma 11/12 add to Lemma 1/8);
+    ``defense="between"`` puts εD in [ε†, ε̂) (ε̂ = the margin > ε†).
 
     When π† is the unique optimum, by a margin m, ε† is capped at m/2: then R̂ = R̄ and
     ε̂ = m > ε† (Θ^{ε̂} is then not the attack's tight set).  With ties (m = 0) the attack is active.
@@ -214,8 +222,7 @@ def optimal_target_cases(draw, family: str | None = None, defense: str = "any",
     margin = float(np.min(score_gaps(neighbours(mdp, tgt), mdp.R)))
     if margin > UNIQUE_OPTIMUM_TOLERANCE * mdp.scale:
         eps = min(eps, margin / 2)
-    factor = draw(defense_factors(defense))
-    eps_d = math.inf if math.isinf(factor) else factor * eps
+    eps_d = defense_epsilon(draw, eps, defense, epsilon_hat=margin)
     more = extra(draw, mdp, tgt) if extra is not None else {}
     return Case(mdp, eps, eps_d, TIGHT_SET_TOLERANCE, more, mdp.name)
 

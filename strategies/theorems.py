@@ -25,6 +25,7 @@ from rdverify.strategies.params import epsilons, gammas, initial_distributions, 
 from rdverify.core.mdp import MDP
 from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
 from rdverify.suite.case import Case
+from rdverify.suite.profiles import size_limits
 
 ALPHA_SCALES = (1.0, 10.0, 100.0)
 """Multipliers of the cone coefficients: large α is where influence bounds get tight."""
@@ -69,11 +70,13 @@ def _sizes(draw, max_states: int, max_actions: int, min_states: int = 1) -> tupl
 
 
 @st.composite
-def near_special_mdps(draw, max_states: int = 4, max_actions: int = 3) -> MDP:
+def near_special_mdps(draw, max_states: int | None = None, max_actions: int | None = None) -> MDP:
     """(1 − κ)·special + κ·dense with κ ∈ {1e-3, 1e-4, 1e-2}: β^μ ≤ μ_min² is reached often.
 
-    Smaller than the general near-special family (few states keep μ_min large)."""
-    S, A = draw(_sizes(max_states, max_actions, min_states=2))  # one state: β^μ = 0 trivially
+    Sizes up to the profile's limits (8 states, 4 actions under ci): with κ ≤ 1e-2, β^μ ≤ μ_min²
+    holds on larger MDPs too (issue 15 widened this from 2–4 states, 2–3 actions)."""
+    lim_s, lim_a = size_limits()
+    S, A = draw(_sizes(max_states or lim_s, max_actions or lim_a, min_states=2))  # S = 1: β^μ = 0
     kappa = draw(st.sampled_from([1e-3, 1e-4, 1e-2]))
     P = (1 - kappa) * draw(special_transitions(S, A)) + kappa * draw(dense_transitions(S, A))
     return MDP(P, draw(rewards(S, A)), draw(initial_distributions(S)), draw(gammas()),
