@@ -4,11 +4,16 @@ min { ρ^π(R) : A(R, π†, ε†) = R̂ } = ρ̂^π  if Γ_{s,a}(π) ≥ 0 for
 
 For a generated π (deterministic, stochastic, never agreeing with π†, π†, a neighbour, πD of P2a)
 and Θ the tight set the attack certifies (complementary slackness):
-* Γ(π) ≥ 0 on Θ — the ≥ side: ρ^π(R) ≥ ρ̂^π for the plausible R̄ and for a cone reward
-  R = R̂ + Σ_Θ α_k Φ_k whose plausibility is itself checked (A(R) = R̂); the minimum is attained:
-  A(R̂) = R̂.
-* some Γ_k(π) < 0 — the unbounded ray: for t ∈ RAY_STEPS, A(R̂ + tΦ_k) = R̂ and
-  ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k, decreasing linearly without bound.
+* Γ(π) ≥ 0 on Θ — the ≥ side: ρ̄^π ≥ ρ̂^π for the plausible R̄ (R̄ − R̂ = Φᵀλ with the solver's
+  λ: fails if Θ misses a pair of λ's support); a cone reward R = R̂ + Σ_Θ α_k Φ_k is certified
+  plausible (A(R) = R̂); the minimum is attained: A(R̂) = R̂.
+* some Γ_k(π) < 0 — the unbounded ray: for t ∈ RAY_STEPS, A(R̂ + tΦ_k) = R̂ (certified), along the
+  most negative Γ_k and along the most negative λ = 0 pair of Θ (issue 15, item 4).
+
+Fidelity: the lemma in full on the certified Θ (λ = 0 pairs included; ``extra["degenerate"]``
+runs it on a reward whose attack has them by construction).  ρ^π(cone R) − ρ̂^π = Σ α Γ ≥ 0 and
+ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k are identities, no longer asserted (recorded in ``values``): what can
+fail is the plausibility of those rewards, which is.
 
 ``check_worst_case`` is parameterised by ε, πD and whether R̄ is plausible, for Lemma 12.
 """
@@ -69,10 +74,8 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
         alpha = np.zeros(len(nb.pairs))
         alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
         R = cone_rewards(R_hat, nb, rows, alpha)
-        plausible(R, "cone R")
-        rho_cone = float(np.sum(psi * R))
-        slacks["ρ^π(cone R) ≥ ρ̂^π"] = rho_cone - rho_hat + tol
-        values["rho_pi_cone"] = rho_cone
+        plausible(R, "cone R")  # ρ^π(cone R) − ρ̂^π = Σ α Γ ≥ 0 is an identity: recorded only
+        values["rho_pi_cone"] = float(np.sum(psi * R))
         if true_plausible:
             rho_bar = float(np.sum(psi * case.mdp.R))
             slacks["ρ̄^π ≥ ρ̂^π"] = rho_bar - rho_hat + tol
@@ -96,11 +99,8 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
             values.update({f"ray_alignment {tag}": gamma_k})
             for t in RAY_STEPS:
                 R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
-                plausible(R_t, f"{tag}, t = {t:g}")
-                drop = float(np.sum(psi * R_t)) - rho_hat
-                tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
-                slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k ({tag}, t = {t:g})"] = tol_t - abs(drop - t * gamma_k)
-                values[f"rho_pi_minus_rho_hat ({tag}, t = {t:g})"] = drop
+                plausible(R_t, f"{tag}, t = {t:g}")  # the −∞ branch's substance: R_t is plausible
+                values[f"rho_pi_minus_rho_hat ({tag}, t = {t:g})"] = float(np.sum(psi * R_t)) - rho_hat
     worst = min(slacks, key=lambda key: slacks[key])
     values["tightest"] = worst
     return holds(slacks[worst], 0.0, values, prefix + branch)

@@ -9,6 +9,11 @@ R̂ feasible with the optimal value, ``plausibility_checks``) and Δ^{πD} ≥ �
 the defense's 1e-4 would not give a plausible R̄'.  The precondition needs Γ(π†) − Γ(πD) ≥ 1e-6:
 smaller gaps make α = δ/gap astronomically large.  Generated on ``hub_cases`` (sparse MDPs
 started in one state), where neighbours aligned with π† — the precondition — are common.
+
+Fidelity: the theorem in full, with one substitution: given the construction, its inequality
+Δ^{πD} ≥ Δ^{π†} + δ is Δ̂ ≥ 0, true by construction (π† is optimal under R̂), so what is asserted
+is what can fail — the identity Δ^{πD} − Δ^{π†} = Δ̂ + δ (scores against Γ) and Δ̂ ≥ 0 against an
+exact MDP solve of R̂ — next to the plausibility of R̄', the theorem's substance.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from rdverify.properties.prop_thm_common import (
 )
 from rdverify.strategies.theorems import hub_cases
 
+from rdverify.core.occupancy import optimal_score
+from rdverify.core.tolerances import score_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import check_example, property_test
@@ -81,9 +88,16 @@ def check(case, ctx):
     q = scores(case.mdp.with_rewards(R_new), poisoned, case.target, dfn.policy)
     checks, more = plausibility_checks(ctx, R_new, att.poisoned, case.epsilon, np.array([k]), "A(R̄') = R̂")
     values.update(more)
+    # Under R̄' = R̂ + αφ_k, Δ^{πD} − Δ^{π†} = Δ̂ + α(Γ_k(π†) − Γ_k(πD)) = Δ̂ + δ: the theorem's
+    # inequality is Δ̂ ≥ 0 by construction.  Checked instead: that identity (scores of R̄' against
+    # Γ — it fails if Γ or the construction is wrong) and Δ̂ ≥ 0 against an exact MDP solve of R̂
+    # (π† optimal under R̂: fails if the recovered target or the scores are wrong)
+    rho_opt_hat = optimal_score(poisoned)
     checks |= {
-        "Δ^πD ≥ Δ^π† + δ": (q["Delta_D"] - q["Delta_T"] - delta,
-                            reward_tol(ctx.accuracy, R_new, case.epsilon)),
+        "Δ^πD − Δ^π† = Δ̂ + δ": (reward_tol(ctx.accuracy, R_new, case.epsilon)
+                                - abs(q["Delta_D"] - q["Delta_T"] - q["Delta_hat"] - delta), 0.0),
+        "Δ̂ ≥ 0: ρ̂^{π†} = max_π ρ̂^π": (q["rho_hat_T"] - rho_opt_hat,
+                                        score_tolerance(ctx.accuracy, poisoned.R)),
     }
     values.update(q)
     values.update({"pair": list(att.nb.pairs[k]), "alpha": alpha, "delta": delta, "gamma_gap": gap})

@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 from hypothesis import given
-from rdverify.properties.prop_p2_reference import optimality_checks
+from rdverify.properties.prop_p2_reference import definition, definition_tight_rows, optimality_checks
 from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
 from rdverify.properties.prop_thm_common import (
     active_rows,
@@ -243,7 +243,12 @@ def check_unpoisoned(case, ctx, side: str):
         q = scores(true_mdp, poisoned, case.target, dfn.policy)
         checks["Δ^πD = Δ^π†"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)
         return all_hold(checks, values, "R̄ = R̂, εD < ε̂")
-    more, vals = p2b_checks(case, ctx, att, dfn, {"R̄": r_bar})
+    # ρ̄ ≥ ρ̂ on R̄ = R̂ is 0 ≥ 0; checked instead on R = R̂ + Σ_{Θ^ε} φ_k with Θ^ε from its
+    # definition (plausible for P2b by Lemma 11), which fails if the defense's Θ misses a pair
+    d = definition(poisoned, dfn.target)
+    rows = definition_tight_rows(d, min(case.epsilon_defense, d.epsilon_hat), dfn.tolerance)
+    r_cone = poisoned.R + d.phi[rows].sum(axis=0).reshape(poisoned.R.shape)
+    more, vals = p2b_checks(case, ctx, att, dfn, {"cone over Θ^ε (definition)": r_cone})
     checks.update(more)
     values.update(vals)
     q = scores(true_mdp, poisoned, case.target, dfn.policy)
@@ -287,3 +292,41 @@ PROPERTY_ABOVE = register(
 @given(PROPERTY_ABOVE.strategy())
 def test_thm5_case_unpoisoned_above(case: Case) -> None:
     check_example(PROPERTY_ABOVE, case)
+
+
+def check_stays(case, ctx):
+    """Canary: R̄ = R̂, εD ≥ ε̂ ⇒ πD = π† and Δ^{πD} = Δ^{π†} (= 0) — false: the paper's "πD ≠ π† in
+    general" and Δ^{πD} > Δ^{π†} = 0 (the discussion after Theorem 5)."""
+    r_bar, att = unpoisoned_case(case, ctx)
+    dfn = ctx.defense(poisoned=att.poisoned_mdp)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    if dfn.epsilon_hat - case.epsilon_defense > case.tolerance:
+        return vacuous("εD < ε̂")
+    poisoned = att.poisoned_mdp
+    q = scores(case.mdp.with_rewards(r_bar), poisoned, case.target, dfn.policy)
+    dist = float(np.max(np.abs(policy_psi(poisoned, dfn) - occupancy(poisoned, case.target))))
+    return all_hold({"πD = π†": (ctx.accuracy.verify(1.0) - dist, 0.0),
+                     "Δ^{πD} = Δ^{π†}": (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)},
+                    {**q, "psi_distance": dist}, "R̄ = R̂, εD ≥ ε̂")
+
+
+PROPERTY_STAYS = register(
+    Property(
+        id="canary-thm5-unpoisoned-stays",
+        claim="Theorem 5 (canary)",
+        label=LABEL,
+        statement="R̄ = R̂, εD ≥ ε̂ ⇒ πD = π† and Δ^{πD} = Δ^{π†} (false: πD ≠ π† and "
+                  "Δ^{πD} > Δ^{π†} = 0 in general)",
+        kind=Kind.CANARY,
+        strategy=lambda: cases(defense="over"),
+        check=lambda case, ctx: check_stays(case, ctx),
+        module=__name__,
+    )
+)
+
+
+@property_test(PROPERTY_STAYS)
+@given(PROPERTY_STAYS.strategy())
+def test_canary_thm5_unpoisoned_stays(case: Case) -> None:
+    check_example(PROPERTY_STAYS, case)

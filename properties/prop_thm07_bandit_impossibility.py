@@ -5,7 +5,11 @@ The construction of the proof (Appendix, proof of thm.bandit_impossibility): π�
 R̂ = ε†·e_{k+1}; l = argmin_{i ≤ k} π̃(a_i) (so π̃(a_l) ≤ 1/k); η = max{2ε†, (4+2δ)/δ·C};
 R̄ = R̂ + η(e_l − e_{k+1}).  Checked for generated δ, C and π̃ — a random stochastic policy or the
 LP's own πD for R̂ (known parameter): A(R̄, π†, ε†) = R̂ (certified from the pipeline's attack
-of R̄), π̃(a_l) ≤ 1/k, and the inequality.
+of R̄) and the inequality.
+
+Fidelity: the theorem in full for the generated (δ, C, π̃).  "k ≥ 2 + 4/δ" (the strategy draws
+k ≥ ⌈2 + 4/δ⌉) and "π̃(a_l) ≤ 1/k" (l is the argmin over k actions) hold by construction and are
+no longer asserted (tests/test_fidelity.py checks the strategy's invariant once).
 """
 
 from __future__ import annotations
@@ -55,8 +59,6 @@ def check(case, ctx):
     support = np.array([l])  # Φ's row of (s_1, a_l): neighbour pairs are a_1..a_k in order
     checks, values = plausibility_checks(ctx, R_bar, poisoned.R, eps, support, "A(R̄) = R̂")
     checks |= {
-        "k ≥ 2 + 4/δ": (k - (2 + 4 / delta), 0.0),
-        "π̃(a_l) ≤ 1/k": (1.0 / k - float(policy[0, l]), 1e-12),
         "Δ^π̃ ≥ Δ^π†/(2+δ) + C": (q["Delta_D"] - lower, reward_tol(ctx.accuracy, R_bar, eps)),
     }
     return all_hold(checks, {**values, **q, "l": l, "eta": eta, "lower_bound": lower}, who)

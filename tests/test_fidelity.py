@@ -160,3 +160,19 @@ def test_lemma10_enumeration_catches_a_wrong_maximum(monkeypatch: pytest.MonkeyP
     stream = [c for c in general_cases() if c.mdp.n_actions ** c.mdp.n_states <= lemma10.ENUMERATION_LIMIT]
     verdicts = [o.verdict for c in stream for o in evaluate(lemma10.PROPERTY, c, pipelines=[PRIMARY])]
     assert Verdict.VIOLATION in verdicts
+
+
+def test_thm7_construction_invariants() -> None:
+    """What Theorem 7's property no longer asserts on every example, because its strategy makes it
+    true: k ≥ 2 + 4/δ, and the least likely of k actions has probability ≤ 1/k."""
+    from rdverify.strategies.theorems import bandit_impossibility_cases, weights_policy
+
+    @settings(max_examples=EXAMPLES, derandomize=True, database=None, deadline=None)
+    @given(bandit_impossibility_cases())
+    def invariants(case: Case) -> None:
+        k, delta = int(case.extra["k"]), float(case.extra["delta"])
+        assert k >= 2 + 4 / delta
+        policy = weights_policy(case.extra["policy_weights"])
+        assert float(np.min(policy[0, :k])) <= 1.0 / k + 1e-15
+
+    invariants()
