@@ -20,9 +20,11 @@ from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
 from rdverify.strategies.theorems import cone, special_cases
 
+from rdverify.core.influence import beta_mu
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy, state_occupancy
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import check_example, property_test
@@ -63,6 +65,21 @@ PROPERTY = register(
 )
 
 
+def special_structure(nb, mdp: MDP) -> tuple[dict, dict]:
+    """Appendix A: in a special MDP μ^π = μ for every π, so β^μ = 0 and Φ's row (s,a) is
+    μ(s)(e_{s,a} − e_{s,π†(s)}) (what Proposition 1's closed form rests on)."""
+    A = mdp.n_actions
+    expected = np.zeros_like(np.asarray(nb.phi))
+    for k, (s, a) in enumerate(nb.pairs):
+        expected[k, s * A + a] = nb.mu_target[s]
+        expected[k, s * A + int(nb.target[s])] = -nb.mu_target[s]
+    err = float(np.max(np.abs(np.asarray(nb.phi) - expected), initial=0.0))
+    beta = beta_mu(nb)
+    return ({"β^μ = 0": (LINEAR_ALGEBRA_TOLERANCE - beta, 0.0),
+             "Φ_{s,a} = μ(s)(e_{s,a} − e_{s,π†(s)})": (LINEAR_ALGEBRA_TOLERANCE - err, 0.0)},
+            {"beta_mu": beta, "phi_structure_error": err})
+
+
 def check(case, ctx):
     if not is_special(case.mdp):
         return vacuous("transitions depend on the action")
@@ -70,7 +87,7 @@ def check(case, ctx):
     att = ctx.attack()
     poisoned = att.poisoned_mdp
     true_R = {name: R for name, (R, _) in plausible_rewards(case, att, acc).items()}
-    checks, values = {}, {}
+    checks, values = special_structure(att.nb, poisoned)
     for mode, dfn in (("P2a", ctx.defense(known=True)), ("P2b", ctx.defense())):
         if not same_target(att, dfn):
             return all_hold({"target recovered": (-1.0, 0.0)})

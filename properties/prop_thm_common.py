@@ -27,7 +27,7 @@ from rdverify.properties.prop_lemma01_tightset import attack_returns  # at impor
 from rdverify.core.influence import zeta_factor, zeta_terms
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, alignment, score_gaps
-from rdverify.core.occupancy import occupancy, optimal_score, score
+from rdverify.core.occupancy import occupancy, optimal_policy, optimal_score, score
 from rdverify.core.tolerances import Accuracy
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import Defense
@@ -194,6 +194,14 @@ def influence_bound_checks(case, ctx, att: Attack, dfn: Defense, epsilon: float,
             bound = max(dh, cap * (dt + epsilon) + (dh - epsilon))
             values[f"factor_cap[{name}]"] = cap
         checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, epsilon))
+        # the step Eq. eq.proof.attack_influence_a.1 of the proof, with π* optimal under R:
+        # (ρ^{π*} − ρ̂^{π*}) − (ρ^{πD} − ρ̂^{πD}) ≤ ζ/(1+ζ)·((ρ^{π*} − ρ̂^{π*}) − (ρ^{π†} − ρ̂^{π†}))
+        true_mdp = case.mdp.with_rewards(R)
+        star = optimal_policy(true_mdp)
+        d_star = q["rho_bar_opt"] - score(poisoned, star)
+        lhs = d_star - (q["rho_bar_D"] - q["rho_hat_D"])
+        rhs = factor * (d_star - (q["rho_bar_T"] - q["rho_hat_T"]))
+        checks[f"Eq. proof.attack_influence_a.1 ({name})"] = (rhs - lhs, reward_tol(ctx.accuracy, R, epsilon))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
         values[f"bound[{name}]"] = bound
         values[f"zeta_factor[{name}]"] = factor
