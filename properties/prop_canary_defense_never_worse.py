@@ -2,6 +2,8 @@
 Theorem 4 (a plausible R̄ along a tight direction with Γ(πD) < Γ(π†) makes πD as bad as wanted).
 
 Checked on R̄ and on Lemma-1 plausible rewards R = R̂ + scale·Σ α φ; must be refuted.
+
+Fidelity: a canary: its refutation is the statement (by Theorem 4).
 """
 
 from __future__ import annotations

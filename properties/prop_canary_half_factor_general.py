@@ -4,6 +4,8 @@
 In a special MDP ζ = 1 exactly (N = D = μ(s)²); in a general one ζ_k = N_k/D_k > 1 happens, and a
 plausible R with a large coefficient on that pair makes the factor ζ/(1+ζ) > ½ tight.  Checked on
 R̄ and Lemma-1 plausible rewards meeting the condition; must be refuted.
+
+Fidelity: a canary: its refutation is the statement (ζ/(1+ζ) > ½ happens in general MDPs).
 """
 
 from __future__ import annotations

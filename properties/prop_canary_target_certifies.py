@@ -2,6 +2,8 @@
 
 Theorem 1 certifies ρ̄^{πD} ≥ ρ̂^{πD} for the *defense* policy; for π† the attack
 lowers the true score below the poisoned one whenever it changes anything.
+
+Fidelity: a canary: its refutation is the statement (only πD is certified).
 """
 
 from __future__ import annotations

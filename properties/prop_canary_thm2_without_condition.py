@@ -2,6 +2,8 @@
 
 The bound of Eq. thm_attack_influence with ζ/(1+ζ) from ``zeta_factor`` (1 where Γ(πD) ≤ Γ(π†)),
 on R̄ and on Lemma-1 plausible rewards, whether or not Γ(πD) ≥ Γ(π†) on Θ; must be refuted.
+
+Fidelity: a canary: its refutation is the statement (by Theorem 4).
 """
 
 from __future__ import annotations

@@ -1,5 +1,8 @@
 """Canary: "underestimating εD still moves the defense away from π†" (εD < ε† ⇒ πD ≠ π†) — false
 by Theorem 6 (πD = π† whenever εD < ε†).  Must be refuted.
+
+Fidelity: a canary, on εD ∈ {0.5, 0.25}·ε†.  With εD within the tight-set
+tolerance below ε† the tolerance-based defense does move (thm6-underestimate-within-tolerance).
 """
 
 from __future__ import annotations

@@ -6,6 +6,8 @@ conclusion asks for bounds without the dependence on the poisoned reward.  Algeb
 Δ^{πD} − Δ^{π†} = Δ̂ − Σ_Θ α(Γ(πD) − Γ(π†)): under the condition the sum is ≥ 0, but Δ̂ > 0, so the
 question is whether the alignment term always pays for Δ̂.  Hunted on R̄ and Lemma-1 plausible R
 (known-parameter πD).  Expected false (small α, large Δ̂) — a counterexample is a finding.
+
+Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 """
 
 from __future__ import annotations

@@ -6,6 +6,8 @@ reward; Theorems 2/3 carry Δ̂, and only special MDPs bound it (by |S|ε†).  
 general, Theorem 2 would give a bound depending on the attack only through Δ^{π†} and ε†.  The
 special-MDP proof uses μ^π = μ for all π; in general the defense can move occupancy to states
 with low R̂, so a counterexample is expected on MDPs with small μ_min.
+
+Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 """
 
 from __future__ import annotations

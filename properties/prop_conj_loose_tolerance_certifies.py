@@ -5,6 +5,8 @@ Open in the paper: Theorem 1/5 are stated for the exact Θ; Section 6 uses 1e-4 
 guarantee.  Argument for: a larger tolerance only adds constraints Γ ≥ 0, and Θ^{1e-1} ⊇ Θ_λ as
 long as ε = min{εD, ε̂} is within 1e-1 of ε† (it equals ε† when R̄ ≠ R̂ and εD ≥ ε†), so the
 certificate ρ̄ − ρ̂ = Σ_{Θ_λ} λ Γ(πD+) ≥ 0 survives.  Hunted on R̄ and Lemma-1 plausible R.
+
+Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 """
 
 from __future__ import annotations

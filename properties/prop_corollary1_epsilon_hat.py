@@ -4,6 +4,8 @@
 from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
 claim tolerance; examples with an already-optimal target (R̂ = R̄, precondition not met) are
 generated too, and there ε̂ ≥ ε† is reported.
+
+Fidelity: the corollary in full (ε̂ = ε† whenever R̂ ≠ R̄).
 """
 
 from __future__ import annotations

@@ -7,6 +7,11 @@ match the primary pipeline's.  Always asserted: each R̂ is feasible and certifi
 (no near-tight pair with a zero multiplier: the tolerance-based and certified tight sets agree);
 otherwise an interior-point answer is only accurate to √(complementarity), so it is reported and
 the example counted as near-degenerate.
+
+Fidelity: the remark in full where the problem is strictly complementary (R̂ equal by
+distance, relative to ‖R‖₂); elsewhere each answer is certified optimal by the other's multipliers
+and the distance is asserted through the strong-convexity bound √(2·gap), because an
+interior-point primal point is only √(complementarity)-accurate there.
 """
 
 from __future__ import annotations

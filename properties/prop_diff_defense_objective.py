@@ -5,6 +5,10 @@ value ⟨ψ_max, R̂⟩ = ρ̂^{πD} must agree.  All pipelines defend the *same
 primary pipeline's R̂), so that only the defense differs, in both modes: known ε† (P2a) and
 unknown with the case's εD (P2b) — solved once when the two LPs coincide
 (min{εD, ε̂} = ε†).  Each pipeline's objective is also re-evaluated from its own πD as ρ̂^{πD} = ⟨ψ^{πD}, R̂⟩.
+
+Fidelity: the optimal values only: LP optima need not be unique, so the policies are
+not compared; that each value is *the* optimum is checked against an independent solve and a
+dual certificate by thm1-defense-known and thm5-overestimate (prop_p2_reference).
 """
 
 from __future__ import annotations

@@ -15,6 +15,12 @@ attack's duals where those rows are linearly independent (else: on the certified
 are independent; else the residual alone, branch "tight rows dependent").
 
 The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_unknown) reuses them.
+
+Fidelity: both directions in full, on the certified Θ^{ε†} including its λ = 0 pairs
+(``extra["degenerate"]`` builds rewards whose attack has them) and with α scaled up to ×100.
+(⇐) asserts the distance where the problem is strictly complementary and the strong-convexity
+bound otherwise (``values["distance_check"]``); (⇒) compares the cone coefficients with the duals
+only where the tight rows are independent (elsewhere the coefficients are not unique).
 """
 
 from __future__ import annotations

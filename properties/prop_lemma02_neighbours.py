@@ -6,6 +6,9 @@ Checked after the attack by exhaustive enumeration of the deterministic policies
 (A^S ≤ 256): since the neighbours are among them, the equivalence for every ε > 0 says exactly
 that  min_{π ≠ π†} (ρ̂^{π†} − ρ̂^π) = min_{s,a} (ρ̂^{π†} − ρ̂^{π†{s;a}})  when the right side is
 positive (it is ≥ ε† after the attack); in particular P1 ≡ P1' and π† beats every policy by ε†.
+
+Fidelity: the lemma in full on MDPs with A^S ≤ 256 (exhaustive enumeration); larger
+MDPs are not checked here.
 """
 
 from __future__ import annotations

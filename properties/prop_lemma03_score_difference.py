@@ -6,6 +6,8 @@ For deterministic π, π':  ρ^{π'} − ρ^π = Σ_s μ^{π'}(s) (Q^π(s, π'(s
 Checked for two generated deterministic policies under R̄ and under the pipeline's R̂.  The
 tolerance is that of exact MDP computations (LINEAR_ALGEBRA_TOLERANCE) at the value scale
 (1 + max|R|)/(1 − γ): the identity involves no solver.
+
+Fidelity: the identity in full, for generated pairs of deterministic policies.
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ policy is π and has occupancy ψ^π (generated deterministic/stochastic policie
 (⇒) for a flow-feasible ψ that no policy produced: the defense LP's ψ_max (both modes).  Its
 policy πD has occupancy ψ_max up to the LP's own flow residual r: (I − γP_πᵀ)(μ − μ^π) = r, so
 ‖ψ^{πD} − ψ_max‖₁ ≤ ‖r‖₁/(1 − γ) (plus exact-computation accuracy).
+
+Fidelity: both directions for the generated policies; (⇒) only for the flow-feasible
+points at hand (the defense LP's ψ_max), not for arbitrary points of the polytope.
 """
 
 from __future__ import annotations

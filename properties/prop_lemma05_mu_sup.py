@@ -7,6 +7,9 @@ over the ℓ1 ball is attained at a signed unit vector ±e_s.  Checked: the max 
 signed unit vectors of ρ^π(R) − ρ^{π†}(R) — scores computed from ψ^π as ⟨ψ^π, R⟩ — equals
 ‖μ^π − μ^{π†}‖∞ computed from state occupancies; and a generated R in the set stays below it.
 Policies: generated deterministic/stochastic ones, π†'s neighbours, πD.
+
+Fidelity: the lemma in full for the generated policies (the sup over the ℓ1 ball is
+computed exactly at its vertices).
 """
 
 from __future__ import annotations

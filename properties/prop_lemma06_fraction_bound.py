@@ -9,6 +9,8 @@ rdverify.core.influence.mu_min).  docs/paper-claims.md asks for deterministic π
 policies, so stochastic ones and πD are checked too (branch names the kind).  On MDPs with
 A^S ≤ 256 the exact μ_min is also compared with enumeration of the deterministic policies
 (min_π μ^π(s) is an MDP objective, attained by a deterministic policy).
+
+Fidelity: the lemma in full, for deterministic and stochastic policies and πD.
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ g(λ) = −½‖Φᵀλ‖² + λᵀ(ΦR̄ + ε·1) ≤ ½‖R' − R̄‖² for
 equals ½‖R̂ − R̄‖², so R̂ is optimal — and, by strong convexity, the unique optimum.
 The differential half of the remark (both backends give the same R̂) is
 prop_diff_attack_unique.
+
+Fidelity: the lemma in full (both directions), from every pipeline's own duals.
 """
 
 from __future__ import annotations

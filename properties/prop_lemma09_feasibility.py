@@ -4,6 +4,8 @@ The proof's witness: a deterministic π with π(s) ≠ π†(s) everywhere has �
 Γ_{s,a}(π) = ⟨ψ^{π†{s;a}}, ψ^π⟩ ≥ 0 for *every* neighbour — hence for every Θ^ε, whatever ε.
 Checked: min over all neighbours of Γ(π) ≥ 0 for a generated never-agreeing π, and ψ^π is then a
 feasible point of each pipeline's P3 (known ε† and unknown εD), so its optimum is at least ρ̂^π.
+
+Fidelity: the lemma in full: the proof's witness is feasible for every Θ^ε at once.
 """
 
 from __future__ import annotations

@@ -7,6 +7,10 @@ R̂ = A(R, π†, ε̃) for some ε̃ ∈ (0, εD]  ⇔  R = R̂ + Σ_{Θ^ε} α
 satisfy the left side: ε† ≤ εD, or R̄ = R̂ (then ε̃ = min{ε†, εD} works).  Besides the cases of
 Lemma 1, the strategy makes π† optimal under R̄, so that R̂ = R̄ and ε̂ > ε† (then ε = ε̂ or εD,
 and Θ^ε is not the attack's tight set).
+
+Fidelity: (⇐) in full; (⇒) only where R̄ is known to satisfy the left side
+(ε† ≤ εD, or R̄ = R̂): for εD < ε† with R̄ ≠ R̂ no ε̃ ∈ (0, εD] with A(R̄, π†, ε̃) = R̂ is known to
+test with (branch "R̄ is not plausible for εD").
 """
 
 from __future__ import annotations

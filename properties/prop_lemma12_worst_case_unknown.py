@@ -7,6 +7,9 @@ As Lemma 8 (prop_lemma08_worst_case) with Θ^ε, the attacks of plausible reward
 πD the unknown-parameter defense (P2b, the case's εD), and R̄ counted as plausible only when it
 is (ε† ≤ εD, or R̂ = R̄).  The strategy adds cases whose target is already optimal under R̄, so
 that ε = ε̂ > ε† occurs.
+
+Fidelity: as Lemma 8 (identities not asserted, plausibility certified), with
+Θ^ε, ε = min{εD, ε̂}; λ = 0 pairs only as the generated stream produces them.
 """
 
 from __future__ import annotations

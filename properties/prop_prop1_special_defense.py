@@ -11,6 +11,11 @@ R̂ — so this is not an arbitrary choice among optima), the objectives, the cl
 (Γ ≥ 0 on the tight set), and ρ̄ = ρ̂ for both policies on R̄ and on a Lemma-1 plausible R.
 The characterization is checked for every εD; ρ̄ = ρ̂ for P2b only when εD ≥ ε† — the proposition
 rests on Theorem 5 (for εD < ε† the defense is π† by Theorem 6 and ρ̄^{π†} < ρ̂^{π†} in general).
+
+Fidelity: the characterization in full for P2a and P2b and every εD; "ρ̄^{πD} = ρ̂^{πD}
+in both cases" only for P2a and for P2b with εD ≥ ε†: for εD < ε† it is false (πD = π†,
+ρ̄ − ρ̂ = −Σλμ(s)²; an erratum, canary-prop1-p2b-underestimate).  Also β^μ = 0 and Φ's
+structure in special MDPs (Appendix A).
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 
 Checked for each pipeline's known-parameter πD on R̄, on a Lemma-1 plausible R (cone), and on an
 unpoisoned R̄ := A(R0) (``unpoisoned``: then R̄ = R̂ and π† is optimal).
+
+Fidelity: the proposition in full.
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@
 Checked for each pipeline's unknown-parameter πD with finite εD ∈ {1, 1.5, 2}·ε† (a drawn
 εD = ∞, which makes the bound vacuous, becomes 2ε†), on R̄, a Lemma-1 plausible R, and an
 unpoisoned R̄ := A(R0) (the proof's Case 1, where the |S|εD term is needed).
+
+Fidelity: the proposition in full for finite εD (εD = ∞ makes the bound vacuous).
 """
 
 from __future__ import annotations

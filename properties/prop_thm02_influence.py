@@ -11,6 +11,11 @@ R̄ − R̂ actually lives on: the attack's Θ_λ for R̄, the support of α for
 (the proof uses only pairs with α > 0; a smaller Θ weakens the condition and lowers ζ, so this is
 the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ = ∞.  The ζ = ∞ branch
 (a tie Γ(πD) = Γ(π†) on Θ) is implemented (``zeta_factor``: factor 1) but rare in generated cases.
+
+Fidelity: the theorem in full, and the step Eq. proof.attack_influence_a.1 of its proof
+(``influence_bound_checks``).  The ζ = ∞ branch (a tie Γ(πD) = Γ(π†) on Θ) is implemented but
+not reached by the generated stream, and hub MDPs (``hub_cases``), tried for it, did not reach it
+either (ties with the condition met on every pair of Θ_λ did not occur), so they were not added.
 """
 
 from __future__ import annotations

@@ -15,6 +15,12 @@ rewards R0 (so A(R̄) = R̄, checked).  Below: εD < ε̂ ⇒ πD = π† (ψ^{�
 εD ≥ ε̂ ⇒ Theorem 5's claims with Δ^{πD} = Δ̂ (π† is optimal under R̄); whether πD ≠ π† — the
 paper's "in general" — is recorded in ``values["moved"]``.  Ties εD ≈ ε̂ (within the defense's
 tolerance) count as "above": with ε = εD ≈ ε̂ the defense sees the same tight set as with ε̂.
+
+Fidelity: the theorem in full (P2b optimality against an independent solve and a dual
+certificate, Θ^ε from its definition, with drawn tolerances, and for εD ∈ [ε†, ε̂) by
+thm5-overestimate-below-epsilon-hat); the cases after it in full, with "πD ≠ π† in general" and
+Δ^{πD} > Δ^{π†} = 0 shown by canary-thm5-unpoisoned-stays; ρ̄ ≥ ρ̂ for R̄ = R̂ (0 ≥ 0) is
+checked on a cone reward over the definition's Θ^ε instead.
 """
 
 from __future__ import annotations
