@@ -149,7 +149,9 @@ def check(case, ctx):
     for name, (R, coef) in plausible_coefficients(case, att, theta_ex).items():
         rho_bar = float(np.sum(psi_d * R))
         residual = float(np.max(np.abs(R - poisoned.R - (np.asarray(nb.phi).T @ coef).reshape(R.shape))))
-        c_tol = certificate_tolerance(acc, poisoned.R, coef, mu_k, residual)
+        # in the units of ρ_R − ρ̂ = Σ c_k Γ_k; never above the claim tolerance it replaced
+        c_tol = min(certificate_tolerance(acc, poisoned.R, coef, mu_k, residual),
+                    acc.claim(1.0 + float(np.max(np.abs(R))) + case.epsilon))
         checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rho_bar - rho_d, c_tol)
         values[f"rho_bar_D[{name}]"] = rho_bar
     values["rho_hat_D"] = rho_d
