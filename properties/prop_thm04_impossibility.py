@@ -12,8 +12,9 @@ started in one state), where neighbours aligned with π† — the precondition 
 
 Fidelity: the theorem in full, with one substitution: given the construction, its inequality
 Δ^{πD} ≥ Δ^{π†} + δ is Δ̂ ≥ 0, true by construction (π† is optimal under R̂), so what is asserted
-is what can fail — the identity Δ^{πD} − Δ^{π†} = Δ̂ + δ (scores against Γ) and Δ̂ ≥ 0 against an
-exact MDP solve of R̂ — next to the plausibility of R̄', the theorem's substance.
+is what can fail — the identity Δ^{πD} − Δ^{π†} = Δ̂ + δ (scores against Γ), ρ̂^{π†} = max_π ρ̂^π by
+an exact MDP solve of R̂, and Δ̂ ≥ 0 for the pipeline's πD — next to the plausibility of R̄', the
+theorem's substance.
 """
 
 from __future__ import annotations
@@ -93,11 +94,12 @@ def check(case, ctx):
     # Γ — it fails if Γ or the construction is wrong) and Δ̂ ≥ 0 against an exact MDP solve of R̂
     # (π† optimal under R̂: fails if the recovered target or the scores are wrong)
     rho_opt_hat = optimal_score(poisoned)
+    s_tol = score_tolerance(ctx.accuracy, poisoned.R)
     checks |= {
         "Δ^πD − Δ^π† = Δ̂ + δ": (reward_tol(ctx.accuracy, R_new, case.epsilon)
                                 - abs(q["Delta_D"] - q["Delta_T"] - q["Delta_hat"] - delta), 0.0),
-        "Δ̂ ≥ 0: ρ̂^{π†} = max_π ρ̂^π": (q["rho_hat_T"] - rho_opt_hat,
-                                        score_tolerance(ctx.accuracy, poisoned.R)),
+        "ρ̂^{π†} = max_π ρ̂^π": (s_tol - abs(q["rho_hat_T"] - rho_opt_hat), 0.0),
+        "Δ̂ = ρ̂^{π†} − ρ̂^{πD} ≥ 0": (q["Delta_hat"], s_tol),
     }
     values.update(q)
     values.update({"pair": list(att.nb.pairs[k]), "alpha": alpha, "delta": delta, "gamma_gap": gap})

@@ -325,7 +325,7 @@ PROPERTY_STAYS = register(
         statement="R̄ = R̂, εD ≥ ε̂ ⇒ πD = π† and Δ^{πD} = Δ^{π†} (false: πD ≠ π† and "
                   "Δ^{πD} > Δ^{π†} = 0 in general)",
         kind=Kind.CANARY,
-        strategy=lambda: cases(defense="over"),
+        strategy=lambda: cases(family="dense", defense="over"),
         check=lambda case, ctx: check_stays(case, ctx),
         module=__name__,
     )
