@@ -176,3 +176,33 @@ def test_thm7_construction_invariants() -> None:
         assert float(np.min(policy[0, :k])) <= 1.0 / k + 1e-15
 
     invariants()
+
+
+def test_theorem3_per_pair_bounds_can_fail(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Theorem 3's per-pair steps with β^μ understated (0 on near-special MDPs, where it is > 0)."""
+    from rdverify.properties import prop_thm03_beta_mu as thm3
+    from rdverify.strategies.theorems import near_special_cases
+
+    stream: list[Case] = []
+
+    @settings(max_examples=EXAMPLES, derandomize=True, database=None, deadline=None,
+              suppress_health_check=list(HealthCheck))
+    @given(near_special_cases(extra=cone))
+    def collect(case: Case) -> None:
+        stream.append(case)
+
+    collect()
+    original = thm3.per_pair_bounds
+    patch_check_global(monkeypatch, thm3.PROPERTY, "per_pair_bounds",
+                       lambda att, dfn, psi, beta, mmin, acc: original(att, dfn, psi, 0.0, mmin, acc))
+    assert "Γ(π†) ≤ β^μ − μ(s)² (every pair)" in failed_checks(thm3.PROPERTY, stream)
+
+
+def test_theorem2_proof_step_can_fail(monkeypatch: pytest.MonkeyPatch, stream_any: list[Case]) -> None:
+    """Eq. proof.attack_influence_a.1 with ζ/(1+ζ) replaced by 0 (the special-MDP-free case)."""
+    from rdverify.properties import prop_thm02_influence as thm2
+    from rdverify.properties import prop_thm_common as common
+
+    monkeypatch.setattr(common, "zeta_factor", lambda mdp, nb, rows, psi: 0.0)
+    failed = failed_checks(thm2.PROPERTY, stream_any)
+    assert any(name.startswith("Eq. proof.attack_influence_a.1") for name in failed), failed
