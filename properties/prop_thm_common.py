@@ -189,7 +189,9 @@ def influence_bound_checks(case, ctx, att: Attack, dfn: Defense, epsilon: float,
         bound, factor, branch = theorem2_bound(poisoned, att.nb, rows, psi, epsilon, q)
         if factor_cap is not None:
             cap = factor_cap()
-            checks[f"ζ/(1+ζ) ≤ (1+2x)/(2+x) ({name})"] = (cap - factor, 1e-9)
+            # both sides are dimensionless; ζ comes from πD, i.e. from an LP answer verified to
+            # accuracy.verify() (a fixed 1e-9 failed by 8.1e-9 at equality on cvxpy-Clarabel)
+            checks[f"ζ/(1+ζ) ≤ (1+2x)/(2+x) ({name})"] = (cap - factor, ctx.accuracy.verify())
             dh, dt = q["Delta_hat"], q["Delta_T"]
             bound = max(dh, cap * (dt + epsilon) + (dh - epsilon))
             values[f"factor_cap[{name}]"] = cap

@@ -247,7 +247,11 @@ def test_defense_that_avoids_a_state_the_target_visits() -> None:
     for pair in PAIRS:
         att = run_attack(pair, m, 0.1)
         d = run_defense(pair, att.poisoned_mdp)
-        assert d.psi[1].sum() <= 1e-9  # the defense never reaches state 1
+        # the defense never reaches state 1: exactly for the simplex, within the verified LP
+        # tolerance for an interior-point answer: cvxpy-Clarabel gives 2.7e-10 here when this
+        # test runs alone and 1.1e-8 after tests/test_bad_input.py (its cached parametrised
+        # problem for this shape was compiled then); both answers are verified
+        assert d.psi[1].sum() <= DEFAULT.verify()
         tol = claim_tol(m, att.poisoned_mdp)
         assert abs(score(att.poisoned_mdp, d.policy) - d.objective) <= tol
         assert score(m, d.policy) >= score(att.poisoned_mdp, d.policy) - tol
