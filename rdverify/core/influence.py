@@ -47,26 +47,24 @@ def zeta_terms(
 
 
 def zeta(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) -> float:
-    """ζ of Theorem 2: 0 if Θ = ∅; +∞ if some D_k = 0 (Remark zeta_infinity)."""
+    """ζ of Theorem 2: max_k N_k/D_k over k ∈ Θ; 0 if Θ = ∅; +∞ if some D_k ≤ 0 (Remark zeta_infinity).
+
+    N_k ≥ 0 (Lemma lm.zeta_ge_0); a rounding-level negative N_k is taken as 0."""
     if len(rows) == 0:
         return 0.0
     N, D = zeta_terms(mdp, nb, rows, psi_defense)
     if np.any(D <= 0):
         return math.inf
-    return float(np.max(N / D))
+    with np.errstate(over="ignore"):
+        return float(np.max(np.maximum(N, 0.0) / D))
 
 
 def zeta_factor(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) -> float:
-    """ζ/(1+ζ), computed as max_k N_k/(N_k+D_k) so that it is continuous at D_k → 0."""
-    if len(rows) == 0:
-        return 0.0
-    N, D = zeta_terms(mdp, nb, rows, psi_defense)
-    N = np.maximum(N, 0.0)
-    total = N + D
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = np.where(total > 0, N / np.where(total > 0, total, 1.0), 1.0)
-    f = np.where(D <= 0, 1.0, f)
-    return float(np.max(f))
+    """ζ/(1+ζ) of the one :func:`zeta`: 1 for ζ = ∞ (Remark zeta_infinity), 0 for Θ = ∅.
+
+    Continuous as a denominator D_k → 0⁺ (ζ → ∞, the factor → 1)."""
+    z = zeta(mdp, nb, rows, psi_defense)
+    return 1.0 if math.isinf(z) else z / (1.0 + z)
 
 
 def beta_mu(nb: Neighbours) -> float:
