@@ -55,8 +55,7 @@ def zeta(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) ->
     N, D = zeta_terms(mdp, nb, rows, psi_defense)
     if np.any(D <= 0):
         return math.inf
-    with np.errstate(over="ignore"):
-        return float(np.max(np.maximum(N, 0.0) / D))
+    return float(np.max(np.maximum(N, 0.0) / D))
 
 
 def zeta_factor(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) -> float:
