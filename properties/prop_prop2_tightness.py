@@ -34,6 +34,7 @@ PROPERTY = register(
         kind=Kind.CLAIM,
         strategy=lambda: bandit_construction_cases(),
         check=lambda case, ctx: check(case, ctx),
+        conditional=True,
         module=__name__,
     )
 )

@@ -19,7 +19,8 @@ from rdverify.suite.runner import make_test
 
 def check(case, ctx):
     allowed = predicted_slack(case.mdp.n_states, case.extra["k"], case.extra["gap"])
-    return attained(prop_prop3_special_unknown_bound.check(case, ctx), case, ctx, [BOUND], allowed)
+    claim = prop_prop3_special_unknown_bound.check(case, ctx)
+    return attained(claim, case, ctx, [BOUND], allowed, known=False)
 
 
 PROPERTY = register(
@@ -33,6 +34,7 @@ PROPERTY = register(
         strategy=lambda: bandit_construction_cases(defense_factors=(1.0, 1.5, 2.0),
                                                    eta_factors=(0, 20, 100, 1000)),
         check=lambda case, ctx: check(case, ctx),
+        conditional=True,
         module=__name__,
     )
 )

@@ -15,20 +15,26 @@ from rdverify.properties import prop_thm02_influence
 from rdverify.properties.prop_thm_common import all_hold, reward_tol
 from rdverify.strategies.tightness import bandit_construction_cases
 
-from rdverify.suite.property import Kind, Outcome, Property, Verdict, register
+from rdverify.suite.property import Kind, Outcome, Property, Verdict, register, vacuous
 from rdverify.suite.runner import make_test
 
 BOUND = "Δ^πD ≤ bound (R̄)"
 """The bound check of ``prop_thm_common.influence_bound_checks`` on R̄."""
 
 
-def attained(claim: Outcome, case, ctx, names: list[str], allowed: float) -> Outcome:
+def attained(claim: Outcome, case, ctx, names: list[str], allowed: float, known: bool = True) -> Outcome:
     """The claim property's own outcome on a tight instance, plus 'slack ≤ ``allowed``' for each
     of its checks in ``names`` (their slacks are the ``margin[...]`` values of ``all_hold``).
 
-    A violation or a vacuous outcome of the claim is returned as it is."""
+    A violation or a vacuous outcome of the claim is returned as it is.  The predicted slack
+    assumes the defense's Θ^ε is every neighbour (all gaps of R̂ are ε); when the attack's R̂ misses
+    that by more than the tight-set tolerance on a pair with zero dual (an attack solved less
+    accurately, e.g. an implementation under test), the example is vacuous."""
     if claim.verdict is not Verdict.PASS:
         return claim
+    dfn = ctx.defense(known=known)  # memoised: the defense the claim's check used
+    if len(dfn.tight_rows) != len(dfn.nb.pairs):
+        return vacuous("Θ^ε is not every neighbour (near-degenerate attack)", dict(claim.values))
     tol = reward_tol(ctx.accuracy, case.mdp.R, case.epsilon)
     values = dict(claim.values)
     checks = {"the claim holds": (claim.margin, tol)}  # it passed, within its own tolerances

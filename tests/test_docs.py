@@ -188,7 +188,8 @@ def test_readme_is_short():
 def test_readme_keeps_the_two_setup_commands():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     assert "pip install -e . && rdverify verify" in text
-    assert 'pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify && pytest' in text
+    assert ('pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify'
+            ' && coverage run -m pytest && coverage report') in text
 
 
 _FENCE = re.compile(r"^\s*(`{3,}|~{3,})")
@@ -288,5 +289,6 @@ def test_no_tracked_file_refers_to_the_folder_beside_the_repository():
 def test_ci_runs_exactly_the_readme_test_command():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
-    command = 'pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify && pytest'
+    command = ('pip install -e ".[test]" && ruff check . && lint-imports && mypy rdverify'
+               ' && coverage run -m pytest && coverage report')
     assert command in readme and command in ci.splitlines()
