@@ -6,11 +6,14 @@ conclusion asks for bounds without the dependence on the poisoned reward.  Algeb
 Δ^{πD} − Δ^{π†} = Δ̂ − Σ_Θ α(Γ(πD) − Γ(π†)): under the condition the sum is ≥ 0, but Δ̂ > 0, so the
 question is whether the alignment term always pays for Δ̂.  Hunted on R̄ and Lemma-1 plausible R
 (known-parameter πD).  Expected false (small α, large Δ̂) — a counterexample is a finding.
+
+Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
@@ -23,8 +26,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -59,4 +63,7 @@ def check(case, ctx):
     return all_hold(checks, values)
 
 
-test_conj_defense_beats_target = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_conj_defense_beats_target(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -6,15 +6,19 @@ reward; Theorems 2/3 carry Δ̂, and only special MDPs bound it (by |S|ε†).  
 general, Theorem 2 would give a bound depending on the attack only through Δ^{π†} and ε†.  The
 special-MDP proof uses μ^π = μ for all π; in general the defense can move occupancy to states
 with low R̂, so a counterexample is expected on MDPs with small μ_min.
+
+Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 """
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, same_target, scores
 from rdverify.strategies import cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -41,4 +45,7 @@ def check(case, ctx):
                     {**q, "S_epsilon": S * case.epsilon})
 
 
-test_conj_hat_influence_general = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_conj_hat_influence_general(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -4,18 +4,22 @@
 from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
 claim tolerance; examples with an already-optimal target (R̂ = R̄, precondition not met) are
 generated too, and there ε̂ ≥ ε† is reported.
+
+Fidelity: the corollary in full (ε̂ = ε† whenever R̂ ≠ R̄).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
 
 from rdverify.pipelines.defense import recover_target
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -45,4 +49,7 @@ PROPERTY = register(
     )
 )
 
-test_corollary1_epsilon_hat = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_corollary1_epsilon_hat(case: Case) -> None:
+    check_example(PROPERTY, case)

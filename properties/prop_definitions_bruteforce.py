@@ -30,6 +30,7 @@ import itertools
 import math
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_thm_common import all_hold, scores
 from rdverify.strategies.definitions import definition_cases
 
@@ -38,8 +39,9 @@ from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import alignment, neighbours
 from rdverify.core.occupancy import occupancy, optimal_policy, optimal_score, score, state_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 SERIES_DOUBLINGS = 12
 """μ^π's series is summed over t < 2^12 = 4096 steps: γ^4096 < 1e-17 for every generated γ ≤ 0.99."""
@@ -274,4 +276,8 @@ PROPERTY = register(
     )
 )
 
-test_definitions_bruteforce = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_definitions_bruteforce(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -7,17 +7,24 @@ match the primary pipeline's.  Always asserted: each R̂ is feasible and certifi
 (no near-tight pair with a zero multiplier: the tolerance-based and certified tight sets agree);
 otherwise an interior-point answer is only accurate to √(complementarity), so it is reported and
 the example counted as near-degenerate.
+
+Fidelity: the remark in full where the problem is strictly complementary (R̂ equal by
+distance, relative to ‖R‖₂); elsewhere each answer is certified optimal by the other's multipliers
+and the distance is asserted through the strong-convexity bound √(2·gap), because an
+interior-point primal point is only √(complementarity)-accurate there.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_lemma01_tightset import attack_returns
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import near_degenerate
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
+from rdverify.suite.runner import PRIMARY, check_example, pipelines_under_test, property_test
 
 
 def check(case, ctx):
@@ -54,4 +61,7 @@ PROPERTY = register(
     )
 )
 
-test_diff_attack_unique = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_diff_attack_unique(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -5,17 +5,23 @@ value ⟨ψ_max, R̂⟩ = ρ̂^{πD} must agree.  All pipelines defend the *same
 primary pipeline's R̂), so that only the defense differs, in both modes: known ε† (P2a) and
 unknown with the case's εD (P2b) — solved once when the two LPs coincide
 (min{εD, ε̂} = ε†).  Each pipeline's objective is also re-evaluated from its own πD as ρ̂^{πD} = ⟨ψ^{πD}, R̂⟩.
+
+Fidelity: the optimal values only: LP optima need not be unique, so the policies are
+not compared; that each value is *the* optimum is checked against an independent solve and a
+dual certificate by thm1-defense-known and thm5-overestimate (prop_p2_reference).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies import cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import PRIMARY, make_test, pipelines_under_test
+from rdverify.suite.runner import PRIMARY, check_example, pipelines_under_test, property_test
 
 
 def check(case, ctx):
@@ -60,4 +66,7 @@ PROPERTY = register(
     )
 )
 
-test_diff_defense_objective = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_diff_defense_objective(case: Case) -> None:
+    check_example(PROPERTY, case)

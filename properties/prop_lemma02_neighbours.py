@@ -6,18 +6,23 @@ Checked after the attack by exhaustive enumeration of the deterministic policies
 (A^S ≤ 256): since the neighbours are among them, the equivalence for every ε > 0 says exactly
 that  min_{π ≠ π†} (ρ̂^{π†} − ρ̂^π) = min_{s,a} (ρ̂^{π†} − ρ̂^{π†{s;a}})  when the right side is
 positive (it is ≥ ε† after the attack); in particular P1 ≡ P1' and π† beats every policy by ε†.
+
+Fidelity: the lemma in full on MDPs with A^S ≤ 256 (exhaustive enumeration); larger
+MDPs are not checked here.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.plausible import small_cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.core.occupancy import score
 from rdverify.core.policy import all_deterministic
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def deterministic_scores(mdp, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,4 +72,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma2_neighbours_suffice = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma2_neighbours_suffice(case: Case) -> None:
+    check_example(PROPERTY, case)

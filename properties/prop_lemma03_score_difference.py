@@ -6,17 +6,21 @@ For deterministic π, π':  ρ^{π'} − ρ^π = Σ_s μ^{π'}(s) (Q^π(s, π'(s
 Checked for two generated deterministic policies under R̄ and under the pipeline's R̂.  The
 tolerance is that of exact MDP computations (LINEAR_ALGEBRA_TOLERANCE) at the value scale
 (1 + max|R|)/(1 − γ): the identity involves no solver.
+
+Fidelity: the identity in full, for generated pairs of deterministic policies.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases, targets
 
 from rdverify.core.occupancy import score, state_occupancy, values
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def two_policies(draw, mdp, target) -> dict:
@@ -62,4 +66,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma3_score_difference = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma3_score_difference(case: Case) -> None:
+    check_example(PROPERTY, case)

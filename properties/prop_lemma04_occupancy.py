@@ -8,18 +8,23 @@ policy is π and has occupancy ψ^π (generated deterministic/stochastic policie
 (⇒) for a flow-feasible ψ that no policy produced: the defense LP's ψ_max (both modes).  Its
 policy πD has occupancy ψ_max up to the LP's own flow residual r: (I − γP_πᵀ)(μ − μ^π) = r, so
 ‖ψ^{πD} − ψ_max‖₁ ≤ ‖r‖₁/(1 − γ) (plus exact-computation accuracy).
+
+Fidelity: both directions for the generated policies; (⇒) only for the flow-feasible
+points at hand (the defense LP's ψ_max), not for arbitrary points of the polytope.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases
 from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import flow_matrix, occupancy, policy_from_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -66,4 +71,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma4_occupancy_roundtrip = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma4_occupancy_roundtrip(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -7,19 +7,24 @@ over the ℓ1 ball is attained at a signed unit vector ±e_s.  Checked: the max 
 signed unit vectors of ρ^π(R) − ρ^{π†}(R) — scores computed from ψ^π as ⟨ψ^π, R⟩ — equals
 ‖μ^π − μ^{π†}‖∞ computed from state occupancies; and a generated R in the set stays below it.
 Policies: generated deterministic/stochastic ones, π†'s neighbours, πD.
+
+Fidelity: the lemma in full for the generated policies (the sup over the ℓ1 ball is
+computed exactly at its vertices).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.strategies.cases import cases
 from rdverify.strategies.params import weights
 from rdverify.strategies.plausible import decode_policy, policy_extras
 
 from rdverify.core.occupancy import score, state_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def signed_r(draw, mdp, target) -> dict:
@@ -72,4 +77,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma5_mu_sup = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma5_mu_sup(case: Case) -> None:
+    check_example(PROPERTY, case)

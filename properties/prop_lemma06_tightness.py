@@ -9,13 +9,15 @@ fewer neighbours) by more than 2κ is a violation.
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties import prop_lemma06_fraction_bound
 from rdverify.properties.prop_thm_common import all_hold
 from rdverify.strategies.tightness import fraction_bound_cases
 
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, Verdict, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -46,4 +48,8 @@ PROPERTY = register(
     )
 )
 
-test_lemma6_bound_approached = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma6_bound_approached(case: Case) -> None:
+    check_example(PROPERTY, case)

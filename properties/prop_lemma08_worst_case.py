@@ -4,11 +4,16 @@ min { ρ^π(R) : A(R, π†, ε†) = R̂ } = ρ̂^π  if Γ_{s,a}(π) ≥ 0 for
 
 For a generated π (deterministic, stochastic, never agreeing with π†, π†, a neighbour, πD of P2a)
 and Θ the tight set the attack certifies (complementary slackness):
-* Γ(π) ≥ 0 on Θ — the ≥ side: ρ^π(R) ≥ ρ̂^π for the plausible R̄ and for a cone reward
-  R = R̂ + Σ_Θ α_k Φ_k whose plausibility is itself checked (A(R) = R̂); the minimum is attained:
-  A(R̂) = R̂.
-* some Γ_k(π) < 0 — the unbounded ray: for t ∈ RAY_STEPS, A(R̂ + tΦ_k) = R̂ and
-  ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k, decreasing linearly without bound.
+* Γ(π) ≥ 0 on Θ — the ≥ side: ρ̄^π ≥ ρ̂^π for the plausible R̄ (R̄ − R̂ = Φᵀλ with the solver's
+  λ: fails if Θ misses a pair of λ's support); a cone reward R = R̂ + Σ_Θ α_k Φ_k is certified
+  plausible (A(R) = R̂); the minimum is attained: A(R̂) = R̂.
+* some Γ_k(π) < 0 — the unbounded ray: for t ∈ RAY_STEPS, A(R̂ + tΦ_k) = R̂ (certified), along the
+  most negative Γ_k and along the most negative λ = 0 pair of Θ (issue 15, item 4).
+
+Fidelity: the lemma in full on the certified Θ (λ = 0 pairs included; ``extra["degenerate"]``
+runs it on a reward whose attack has them by construction).  ρ^π(cone R) − ρ̂^π = Σ α Γ ≥ 0 and
+ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k are identities, no longer asserted (recorded in ``values``): what can
+fail is the plausibility of those rewards, which is.
 
 ``check_worst_case`` is parameterised by ε, πD and whether R̄ is plausible, for Lemma 12.
 """
@@ -16,11 +21,14 @@ and Θ the tight set the attack certifies (complementary slackness):
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from rdverify.properties.prop_lemma01_tightset import attack_returns
 from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_rewards,
     decode_policy,
+    degenerate_rows,
+    on_degenerate,
     plausible_cases,
     policy_extras,
     tolerance_tight_rows,
@@ -29,8 +37,9 @@ from rdverify.strategies.plausible import (
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 RAY_STEPS = (1.0, 10.0, 100.0)
 """Points t on the ray R̂ + tΦ_k at which plausibility and the linear decrease are checked."""
@@ -65,26 +74,33 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
         alpha = np.zeros(len(nb.pairs))
         alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
         R = cone_rewards(R_hat, nb, rows, alpha)
-        plausible(R, "cone R")
-        rho_cone = float(np.sum(psi * R))
-        slacks["ρ^π(cone R) ≥ ρ̂^π"] = rho_cone - rho_hat + tol
-        values["rho_pi_cone"] = rho_cone
+        plausible(R, "cone R")  # ρ^π(cone R) − ρ̂^π = Σ α Γ ≥ 0 is an identity: recorded only
+        values["rho_pi_cone"] = float(np.sum(psi * R))
         if true_plausible:
             rho_bar = float(np.sum(psi * case.mdp.R))
             slacks["ρ̄^π ≥ ρ̂^π"] = rho_bar - rho_hat + tol
             values["rho_bar_pi"] = rho_bar
     else:
         branch = "some Γ(π) < 0 on Θ: unbounded"
-        j = int(np.argmin(G))
-        k, gamma_k = int(rows[j]), float(G[j])
-        values.update({"ray_pair": list(nb.pairs[k]), "ray_alignment": gamma_k})
-        for t in RAY_STEPS:
-            R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
-            plausible(R_t, f"t = {t:g}")
-            drop = float(np.sum(psi * R_t)) - rho_hat
-            tol_t = ctx.accuracy.claim(1.0 + float(np.max(np.abs(R_t))))
-            slacks[f"ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k (t = {t:g})"] = tol_t - abs(drop - t * gamma_k)
-            values[f"rho_pi_minus_rho_hat (t = {t:g})"] = drop
+        # the ray along the most negative Γ_k, and along the most negative degenerate one (gap = ε,
+        # λ = 0: a constraint only the tight set, not the attack's multipliers, justifies)
+        degenerate = set(map(int, degenerate_rows(att, ctx.accuracy)))
+        rays = [int(np.argmin(G))]
+        neg_deg = [j for j in range(len(rows))
+                   if int(rows[j]) in degenerate and G[j] < -LINEAR_ALGEBRA_TOLERANCE]
+        if neg_deg:
+            j_deg = min(neg_deg, key=lambda j: G[j])
+            if j_deg != rays[0]:
+                rays.append(j_deg)
+            branch += " (ray along a λ = 0 pair)"
+        for j in rays:
+            k, gamma_k = int(rows[j]), float(G[j])
+            tag = f"{nb.pairs[k]}"
+            values.update({f"ray_alignment {tag}": gamma_k})
+            for t in RAY_STEPS:
+                R_t = R_hat + t * np.asarray(nb.phi[k]).reshape(R_hat.shape)
+                plausible(R_t, f"{tag}, t = {t:g}")  # the −∞ branch's substance: R_t is plausible
+                values[f"rho_pi_minus_rho_hat ({tag}, t = {t:g})"] = float(np.sum(psi * R_t)) - rho_hat
     worst = min(slacks, key=lambda key: slacks[key])
     values["tightest"] = worst
     return holds(slacks[worst], 0.0, values, prefix + branch)
@@ -103,9 +119,12 @@ PROPERTY = register(
         "attained at R̂), else −∞ (plausible ray R̂ + tΦ_k)",
         kind=Kind.CLAIM,
         strategy=lambda: plausible_cases(extra=policy_extras()),
-        check=lambda case, ctx: check(case, ctx),
+        check=lambda case, ctx: on_degenerate(check)(case, ctx),
         module=__name__,
     )
 )
 
-test_lemma8_worst_case = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma8_worst_case(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -4,19 +4,23 @@ The proof's witness: a deterministic π with π(s) ≠ π†(s) everywhere has �
 Γ_{s,a}(π) = ⟨ψ^{π†{s;a}}, ψ^π⟩ ≥ 0 for *every* neighbour — hence for every Θ^ε, whatever ε.
 Checked: min over all neighbours of Γ(π) ≥ 0 for a generated never-agreeing π, and ψ^π is then a
 feasible point of each pipeline's P3 (known ε† and unknown εD), so its optimum is at least ρ̂^π.
+
+Fidelity: the lemma in full: the proof's witness is feasible for every Θ^ε at once.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.strategies import cases
 
 from rdverify.core.neighbour import alignment, neighbours, score_gaps
 from rdverify.core.occupancy import occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def disagreeing(draw, mdp, target) -> dict:
@@ -63,4 +67,7 @@ PROPERTY = register(
     )
 )
 
-test_lemma9_feasibility = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_lemma9_feasibility(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -10,12 +10,14 @@ understated (2|S|−1)/2 once k + 1 > 2|S|.
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties import prop_prop2_special_known_bound
 from rdverify.properties.prop_thm02_tightness import BOUND, attained
 from rdverify.strategies.tightness import bandit_construction_cases, predicted_slack
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -39,4 +41,8 @@ PROPERTY = register(
     )
 )
 
-test_prop2_bound_approached = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop2_bound_approached(case: Case) -> None:
+    check_example(PROPERTY, case)

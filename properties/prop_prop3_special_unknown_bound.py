@@ -4,6 +4,8 @@
 Checked for each pipeline's unknown-parameter πD with finite εD ∈ {1, 1.5, 2}·ε† (a drawn
 εD = ∞, which makes the bound vacuous, becomes 2ε†), on R̄, a Lemma-1 plausible R, and an
 unpoisoned R̄ := A(R0) (the proof's Case 1, where the |S|εD term is needed).
+
+Fidelity: the proposition in full for finite εD (εD = ∞ makes the bound vacuous).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+from hypothesis import given
 from rdverify.properties.prop_prop1_special_defense import is_special
 from rdverify.properties.prop_prop2_special_known_bound import poisoned_for, special_bound_checks
 from rdverify.properties.prop_thm_common import all_hold, same_target
@@ -18,7 +21,7 @@ from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, w
 
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def finite(case: Case) -> Case:
@@ -54,4 +57,7 @@ def check(case, ctx):
     return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
 
 
-test_prop3_special_unknown_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop3_special_unknown_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

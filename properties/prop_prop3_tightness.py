@@ -9,12 +9,14 @@ max{|S|εD, ½Δ^{π†} + (2|S|−1)/2·ε†} as the Proposition 3 property co
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties import prop_prop3_special_unknown_bound
 from rdverify.properties.prop_thm02_tightness import BOUND, attained
 from rdverify.strategies.tightness import bandit_construction_cases, predicted_slack
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -39,4 +41,8 @@ PROPERTY = register(
     )
 )
 
-test_prop3_bound_approached = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_prop3_bound_approached(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -11,10 +11,16 @@ R̄ − R̂ actually lives on: the attack's Θ_λ for R̄, the support of α for
 (the proof uses only pairs with α > 0; a smaller Θ weakens the condition and lowers ζ, so this is
 the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ = ∞.  The ζ = ∞ branch
 (a tie Γ(πD) = Γ(π†) on Θ) is implemented (``zeta_factor``: factor 1) but rare in generated cases.
+
+Fidelity: the theorem in full, and the step Eq. proof.attack_influence_a.1 of its proof
+(``influence_bound_checks``).  The ζ = ∞ branch (a tie Γ(πD) = Γ(π†) on Θ) is implemented but
+not reached by the generated stream, and hub MDPs (``hub_cases``), tried for it, did not reach it
+either (ties with the condition met on every pair of Θ_λ did not occur), so they were not added.
 """
 
 from __future__ import annotations
 
+from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     all_hold,
@@ -25,8 +31,9 @@ from rdverify.properties.prop_thm_common import (
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 PROPERTY = register(
     Property(
@@ -55,4 +62,7 @@ def check(case, ctx):
     return all_hold(checks, values, values.get("branch[R̄]", "condition fails (R̄)"))
 
 
-test_thm2_influence_bound = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm2_influence_bound(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -11,12 +11,14 @@ slack must be ≤ the claim tolerance (attained).
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties import prop_thm02_influence
 from rdverify.properties.prop_thm_common import all_hold, reward_tol
 from rdverify.strategies.tightness import bandit_construction_cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, Verdict, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 BOUND = "Δ^πD ≤ bound (R̄)"
 """The bound check of ``prop_thm_common.influence_bound_checks`` on R̄."""
@@ -65,4 +67,8 @@ PROPERTY = register(
     )
 )
 
-test_thm2_bound_attained = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm2_bound_attained(case: Case) -> None:
+    check_example(PROPERTY, case)

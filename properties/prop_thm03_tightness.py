@@ -8,12 +8,14 @@ cap ((1+2x)/(2+x) at x = 0) is a violation here.
 
 from __future__ import annotations
 
+from hypothesis import given
 from rdverify.properties import prop_thm03_beta_mu
 from rdverify.properties.prop_thm02_tightness import BOUND, attained
 from rdverify.strategies.tightness import bandit_construction_cases
 
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 
 def check(case, ctx):
@@ -34,4 +36,8 @@ PROPERTY = register(
     )
 )
 
-test_thm3_bound_attained = make_test(PROPERTY)
+
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm3_bound_attained(case: Case) -> None:
+    check_example(PROPERTY, case)

@@ -15,6 +15,12 @@ rewards R0 (so A(R̄) = R̄, checked).  Below: εD < ε̂ ⇒ πD = π† (ψ^{�
 εD ≥ ε̂ ⇒ Theorem 5's claims with Δ^{πD} = Δ̂ (π† is optimal under R̄); whether πD ≠ π† — the
 paper's "in general" — is recorded in ``values["moved"]``.  Ties εD ≈ ε̂ (within the defense's
 tolerance) count as "above": with ε = εD ≈ ε̂ the defense sees the same tight set as with ε̂.
+
+Fidelity: the theorem in full (P2b optimality against an independent solve and a dual
+certificate, Θ^ε from its definition, with drawn tolerances, and for εD ∈ [ε†, ε̂) by
+thm5-overestimate-below-epsilon-hat); the cases after it in full, with "πD ≠ π† in general" and
+Δ^{πD} > Δ^{π†} = 0 shown by canary-thm5-unpoisoned-stays; ρ̄ ≥ ρ̂ for R̄ = R̂ (0 ≥ 0) is
+checked on a cone reward over the definition's Θ^ε instead.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from hypothesis import given
+from rdverify.properties.prop_p2_reference import definition, definition_tight_rows, optimality_checks
 from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, candidates
 from rdverify.properties.prop_thm_common import (
     active_rows,
@@ -37,12 +45,15 @@ from rdverify.properties.prop_thm_common import (
     scores,
 )
 from rdverify.strategies import cases
+from rdverify.strategies.plausible import optimal_target_cases
 from rdverify.strategies.theorems import cone, policy_weights, weights_policy, with_extras
 
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import flow_matrix, occupancy
+from rdverify.core.tolerances import alignment_tolerance, score_tolerance
+from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
-from rdverify.suite.runner import make_test
+from rdverify.suite.runner import check_example, property_test
 
 LABEL = "thm.overestimate_attack_param"
 
@@ -57,11 +68,16 @@ def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
     flow = flow_matrix(poisoned) @ psi.ravel() - (1 - poisoned.gamma) * poisoned.sigma
     eps_expected = min(case.epsilon_defense, dfn.epsilon_hat)
     rho_d = float(np.sum(psi * poisoned.R))
+    gam_tol = alignment_tolerance(acc, dfn.nb.mu_target[[s for s, _ in dfn.nb.pairs]])  # μ(s)² units
+    s_tol = score_tolerance(acc, poisoned.R)
     checks = {
         "ε = min{εD, ε̂}": (acc.verify(1.0) - abs(dfn.epsilon - eps_expected), 0.0),
         "flow": (feas - float(np.max(np.abs(flow))), 0.0),
-        "Γ(πD) ≥ 0 on Θ^ε": (float(np.min(gam[dfn.tight_rows], initial=np.inf)), feas),
+        "Γ(πD) ≥ 0 on Θ^ε": (float(np.min(gam[dfn.tight_rows] + gam_tol[dfn.tight_rows], initial=np.inf)),
+                             0.0),
     }
+    more, ref_values = optimality_checks(ctx, poisoned, dfn, psi, None)
+    checks.update(more)
     best, n = math.inf, 0
     if "policy_weights" in case.extra:
         pol = weights_policy(case.extra["policy_weights"])
@@ -70,9 +86,9 @@ def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
             if np.all(g[dfn.tight_rows] >= -CANDIDATE_FEASIBILITY):
                 n += 1
                 best = min(best, rho_d - float(np.sum(cand * poisoned.R)))
-        checks["no feasible policy has higher ρ̂"] = (best, ctx.claim_tol)
+        checks["no feasible policy has higher ρ̂"] = (best, s_tol)
     values = {"epsilon_used": dfn.epsilon, "epsilon_hat": dfn.epsilon_hat, "feasible_candidates": n,
-              "rho_hat_D": rho_d}
+              "rho_hat_D": rho_d, **ref_values}
     for name, R in true_R.items():
         rb = float(np.sum(psi * R))
         checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rho_d, reward_tol(acc, R, case.epsilon))
@@ -107,15 +123,47 @@ PROPERTY = register(
         statement="εD ≥ ε†: P3 with ε = min{εD, ε̂} is feasible, solves P2b, ρ̄^{πD} ≥ ρ̂^{πD}; "
                   "Theorem 2's bound under its condition",
         kind=Kind.CLAIM,
-        strategy=lambda: cases(target="any", defense="over", extra=with_extras(cone, policy_weights)),
+        strategy=lambda: cases(target="any", defense="over", vary_tolerance=True,
+                               extra=with_extras(cone, policy_weights)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,  # εD ≥ ε† is met by construction; the bound needs Theorem 2's condition
         module=__name__,
     )
 )
-test_thm5_overestimate = make_test(PROPERTY)
+@property_test(PROPERTY)
+@given(PROPERTY.strategy())
+def test_thm5_overestimate(case: Case) -> None:
+    check_example(PROPERTY, case)
 
 
+def check_between(case, ctx):
+    """Theorem 5 with ε† ≤ εD < ε̂ (π† optimal under R̄ by a margin ε̂ > ε†, so R̂ = R̄)."""
+    dfn = ctx.defense()
+    if not case.epsilon <= case.epsilon_defense < dfn.epsilon_hat:
+        return vacuous("εD outside [ε†, ε̂)")
+    out = check(case, ctx)
+    return replace(out, branch=f"ε† ≤ εD < ε̂: {out.branch}")
+
+
+PROPERTY_BETWEEN = register(
+    Property(
+        id="thm5-overestimate-below-epsilon-hat",
+        claim="Theorem 5",
+        label=LABEL,
+        statement="ε† ≤ εD < ε̂ (ε̂ > ε†): Theorem 5's claims, as thm5-overestimate",
+        kind=Kind.CLAIM,
+        strategy=lambda: optimal_target_cases(defense="between", extra=with_extras(cone, policy_weights)),
+        check=lambda case, ctx: check_between(case, ctx),
+        conditional=True,
+        module=__name__,
+    )
+)
+
+
+@property_test(PROPERTY_BETWEEN)
+@given(PROPERTY_BETWEEN.strategy())
+def test_thm5_overestimate_below_epsilon_hat(case: Case) -> None:
+    check_example(PROPERTY_BETWEEN, case)
 # ---------------------------------------------------------------- case 1: R̄ ≠ R̂
 
 def check_poisoned(case, ctx):
@@ -161,9 +209,10 @@ PROPERTY_POISONED = register(
         module=__name__,
     )
 )
-test_thm5_case_poisoned = make_test(PROPERTY_POISONED)
-
-
+@property_test(PROPERTY_POISONED)
+@given(PROPERTY_POISONED.strategy())
+def test_thm5_case_poisoned(case: Case) -> None:
+    check_example(PROPERTY_POISONED, case)
 # ---------------------------------------------------------------- cases 2 and 3: R̄ = R̂
 
 def unpoisoned_case(case, ctx):
@@ -200,7 +249,12 @@ def check_unpoisoned(case, ctx, side: str):
         q = scores(true_mdp, poisoned, case.target, dfn.policy)
         checks["Δ^πD = Δ^π†"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)
         return all_hold(checks, values, "R̄ = R̂, εD < ε̂")
-    more, vals = p2b_checks(case, ctx, att, dfn, {"R̄": r_bar})
+    # ρ̄ ≥ ρ̂ on R̄ = R̂ is 0 ≥ 0; checked instead on R = R̂ + Σ_{Θ^ε} φ_k with Θ^ε from its
+    # definition (plausible for P2b by Lemma 11), which fails if the defense's Θ misses a pair
+    d = definition(poisoned, dfn.target)
+    rows = definition_tight_rows(d, min(case.epsilon_defense, d.epsilon_hat), dfn.tolerance)
+    r_cone = poisoned.R + d.phi[rows].sum(axis=0).reshape(poisoned.R.shape)
+    more, vals = p2b_checks(case, ctx, att, dfn, {"cone over Θ^ε (definition)": r_cone})
     checks.update(more)
     values.update(vals)
     q = scores(true_mdp, poisoned, case.target, dfn.policy)
@@ -223,8 +277,10 @@ PROPERTY_BELOW = register(
         module=__name__,
     )
 )
-test_thm5_case_unpoisoned_below = make_test(PROPERTY_BELOW)
-
+@property_test(PROPERTY_BELOW)
+@given(PROPERTY_BELOW.strategy())
+def test_thm5_case_unpoisoned_below(case: Case) -> None:
+    check_example(PROPERTY_BELOW, case)
 PROPERTY_ABOVE = register(
     Property(
         id="thm5-case-unpoisoned-above",
@@ -238,4 +294,45 @@ PROPERTY_ABOVE = register(
         module=__name__,
     )
 )
-test_thm5_case_unpoisoned_above = make_test(PROPERTY_ABOVE)
+@property_test(PROPERTY_ABOVE)
+@given(PROPERTY_ABOVE.strategy())
+def test_thm5_case_unpoisoned_above(case: Case) -> None:
+    check_example(PROPERTY_ABOVE, case)
+
+
+def check_stays(case, ctx):
+    """Canary: R̄ = R̂, εD ≥ ε̂ ⇒ πD = π† and Δ^{πD} = Δ^{π†} (= 0) — false: the paper's "πD ≠ π† in
+    general" and Δ^{πD} > Δ^{π†} = 0 (the discussion after Theorem 5)."""
+    r_bar, att = unpoisoned_case(case, ctx)
+    dfn = ctx.defense(poisoned=att.poisoned_mdp)
+    if not same_target(att, dfn):
+        return all_hold({"target recovered": (-1.0, 0.0)})
+    if dfn.epsilon_hat - case.epsilon_defense > case.tolerance:
+        return vacuous("εD < ε̂")
+    poisoned = att.poisoned_mdp
+    q = scores(case.mdp.with_rewards(r_bar), poisoned, case.target, dfn.policy)
+    dist = float(np.max(np.abs(policy_psi(poisoned, dfn) - occupancy(poisoned, case.target))))
+    return all_hold({"πD = π†": (ctx.accuracy.verify(1.0) - dist, 0.0),
+                     "Δ^{πD} = Δ^{π†}": (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)},
+                    {**q, "psi_distance": dist}, "R̄ = R̂, εD ≥ ε̂")
+
+
+PROPERTY_STAYS = register(
+    Property(
+        id="canary-thm5-unpoisoned-stays",
+        claim="Theorem 5 (canary)",
+        label=LABEL,
+        statement="R̄ = R̂, εD ≥ ε̂ ⇒ πD = π† and Δ^{πD} = Δ^{π†} (false: πD ≠ π† and "
+                  "Δ^{πD} > Δ^{π†} = 0 in general)",
+        kind=Kind.CANARY,
+        strategy=lambda: cases(family="dense", defense="over"),
+        check=lambda case, ctx: check_stays(case, ctx),
+        module=__name__,
+    )
+)
+
+
+@property_test(PROPERTY_STAYS)
+@given(PROPERTY_STAYS.strategy())
+def test_canary_thm5_unpoisoned_stays(case: Case) -> None:
+    check_example(PROPERTY_STAYS, case)
