@@ -1,0 +1,117 @@
+"""The exact attack R̂ = A(R, π†, ε) of P1'' from the float answer's active set (Lemma 7, KKT).
+
+P1'' is min ½‖R' − R‖² s.t. ΦR' ≤ −ε·1, a strictly convex QP: R̂ is its unique minimiser iff
+there is λ with R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε and λ_k(ΦR̂ + ε)_k = 0 (KKT = optimality by
+convexity).  Given a guessed active set W (the float duals' support), the KKT system
+Φ_W Φ_Wᵀ λ_W = Φ_W R + ε is solved exactly on a maximal independent subset of W's rows; when the
+guess fails (some λ < 0 or a violated row) the active set is changed one row at a time (drop the
+most negative λ, else add the most violated row), at most ``MAX_STEPS`` times.  λ is unique iff
+the rows of Φ tight at R̂ are linearly independent; otherwise the certificate says so.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+from flint import fmpq, fmpq_mat
+
+from rdverify.exact.mdp import ExactNeighbours, mat_vec
+from rdverify.exact.rational import ZERO
+
+MAX_STEPS = 200
+"""Bound on the exact active-set steps after the float guess."""
+
+
+@dataclass(frozen=True)
+class ExactAttack:
+    """R̂ and λ with the exact KKT verdict; ``reason`` is set when no certificate was found."""
+
+    rewards: tuple[fmpq, ...]  # the R attacked (R̄, or a plausible reward)
+    epsilon: fmpq
+    poisoned: tuple[fmpq, ...] | None  # R̂ (flattened)
+    duals: tuple[fmpq, ...] | None  # λ, aligned with nb.pairs
+    tight: tuple[int, ...] = ()  # rows with ΦR̂ = −ε exactly
+    unique_duals: bool = False  # Φ's tight rows are linearly independent
+    steps: int = 0  # active-set steps beyond the float guess
+    reason: str = ""
+
+    @property
+    def certified(self) -> bool:
+        return self.poisoned is not None
+
+
+def independent_rows(M: fmpq_mat, rows: Sequence[int]) -> list[int]:
+    """A maximal linearly independent subset of ``rows`` of M (greedy in the given order)."""
+    if not rows:
+        return []
+    sub = fmpq_mat(M.ncols(), len(rows))
+    for j, r in enumerate(rows):
+        for c in range(M.ncols()):
+            sub[c, j] = M[r, c]
+    red, rank = sub.rref()
+    pivots, col = [], 0
+    for i in range(rank):
+        while red[i, col] == 0:
+            col += 1
+        pivots.append(rows[col])
+        col += 1
+    return pivots
+
+
+def rank_of_rows(M: fmpq_mat, rows: Sequence[int]) -> int:
+    return len(independent_rows(M, rows))
+
+
+def kkt_point(phi: fmpq_mat, R: Sequence[fmpq], eps: fmpq, W: list[int]) -> tuple[list[fmpq], list[fmpq]]:
+    """(R', λ) solving the equality-constrained problem on the independent rows W (λ = 0 elsewhere)."""
+    n = phi.ncols()
+    lam = [ZERO] * phi.nrows()
+    if not W:
+        return list(R), lam
+    PW = fmpq_mat(len(W), n, [phi[k, j] for k in W for j in range(n)])
+    rhs = fmpq_mat(len(W), 1, [v + eps for v in mat_vec(PW, R)])
+    sol = (PW * PW.transpose()).solve(rhs)
+    for i, k in enumerate(W):
+        lam[k] = sol[i, 0]
+    corr = PW.transpose() * sol
+    return [R[j] - corr[j, 0] for j in range(n)], lam
+
+
+def solve(nb: ExactNeighbours, rewards: Sequence[fmpq], eps: fmpq, guess: Iterable[int]) -> ExactAttack:
+    """R̂ = A(R, π†, ε) exactly, starting from the active set ``guess``."""
+    phi = nb.phi
+    R = tuple(rewards)
+    W = independent_rows(phi, sorted(set(int(k) for k in guess)))
+    seen: set[tuple[int, ...]] = set()
+    for step in range(MAX_STEPS + 1):
+        key = tuple(sorted(W))
+        if key in seen:
+            return ExactAttack(R, eps, None, None, steps=step, reason="the active-set iteration cycled")
+        seen.add(key)
+        R_hat, lam = kkt_point(phi, R, eps, W)
+        negative = [k for k in W if lam[k] < 0]
+        if negative:
+            W.remove(min(negative, key=lambda k: lam[k]))
+            continue
+        slack = [v + eps for v in mat_vec(phi, R_hat)]  # (ΦR̂ + ε)_k ≤ 0 required
+        violated = [k for k in range(len(slack)) if slack[k] > 0]
+        if violated:
+            k_add = max(violated, key=lambda k: slack[k])
+            W = independent_rows(phi, W + [k_add])
+            if k_add not in W:
+                return ExactAttack(
+                    R,
+                    eps,
+                    None,
+                    None,
+                    steps=step,
+                    reason=f"violated row {k_add} is dependent on the active set",
+                )
+            continue
+        tight = tuple(k for k in range(len(slack)) if slack[k] == 0)
+        unique = rank_of_rows(phi, tight) == len(tight)
+        return ExactAttack(R, eps, tuple(R_hat), tuple(lam), tight, unique, step)
+    return ExactAttack(
+        R, eps, None, None, steps=MAX_STEPS, reason=f"no KKT point within {MAX_STEPS} exact active-set steps"
+    )

@@ -1,0 +1,183 @@
+"""``rdverify.certificate/1``: certify a failure report exactly (issue 11, items 1–4).
+
+:func:`certify` reads a report's instance and one pipeline's float answers (the hints), builds
+the exact instance, the exact attack and defenses and the property's exact statement, and returns
+the certificate: every datum the independent checker (:mod:`rdverify.exact.check`) needs, the
+checks with their exact margins, and the verdict — ``certified counterexample`` (exact margin < 0),
+``not a counterexample`` (exact margin ≥ 0: the float failure was numerical) or ``not certified``
+(with the reason).  Before it is returned the certificate is re-verified by the checker.
+Rationals are strings ``"p/q"``; the file is written atomically (``rdverify.core.io``).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from rdverify.core.errors import InvalidInput
+from rdverify.core.io import read_json, write_json_atomic
+from rdverify.exact.check import FORMAT, NOT_CERTIFIED, check_certificate, verdict_of
+from rdverify.exact.instance import ExactInstance, from_case
+from rdverify.exact.mdp import is_deterministic
+from rdverify.exact.quantities import Builder, NotCertified
+from rdverify.exact.rational import decimal, exact, parse, text, texts
+from rdverify.exact.statements import STATEMENTS
+
+LOOSE_TOLERANCES = {0.1: "@0.1"}
+"""Defense tolerances other than the case's that a statement uses, and their name suffix."""
+
+
+def _hints(
+    report: dict[str, Any], pipeline: str | None
+) -> tuple[str, list[int], dict[tuple[str, str], list[float]]]:
+    """(pipeline, attack active-set guess, ψ_max hints by (mode, suffix)) from one pipeline's solves."""
+    computed = report.get("computed", {})
+    if not isinstance(computed, dict) or not computed:
+        return "", [], {}
+    pipes = [p for p in report.get("violating_pipelines", []) if p in computed] or list(computed)
+    pipe = pipeline or pipes[0]
+    if pipe not in computed:
+        raise InvalidInput(f"the report has no computed solves for pipeline '{pipe}'")
+    entry = computed[pipe]
+    guess: list[int] = []
+    tol = float(report.get("accuracy", {}).get("verify_tolerance", 1e-6))
+    for att in entry.get("attacks", []):
+        if "input_rewards" not in att:
+            guess = [
+                k for k, lam in enumerate(att.get("duals", [])) if isinstance(lam, float | int) and lam > tol
+            ]
+            break
+    case_tol = report["instance"].get("tolerance")
+    psi: dict[tuple[str, str], list[float]] = {}
+    for d in entry.get("defenses", []):
+        suffix = "" if d.get("tolerance") == case_tol else LOOSE_TOLERANCES.get(d.get("tolerance"), None)
+        if suffix is None or not isinstance(d.get("psi_max"), list):
+            continue
+        psi.setdefault((str(d.get("mode")), suffix), [float(x) for row in d["psi_max"] for x in row])
+    return pipe, guess, psi
+
+
+def _policy_json(pi: Any) -> Any:
+    return list(pi) if is_deterministic(pi) else [texts(row) for row in pi]
+
+
+def _table(inst: ExactInstance, flat: Any) -> list[list[str]]:
+    A = inst.n_actions
+    return [texts(flat[s * A : (s + 1) * A]) for s in range(inst.n_states)]
+
+
+def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
+    """The certificate of a ``rdverify.report/1`` object (already parsed)."""
+    if not isinstance(report, dict) or report.get("format") != "rdverify.report/1":
+        raise InvalidInput("certify: expected a rdverify.report/1 failure report")
+    start = time.perf_counter()
+    prop = report.get("property", {})
+    prop_id = str(prop.get("id", ""))
+    inst = from_case(report.get("instance"))
+    pipe, guess, psi_hints = _hints(report, pipeline)
+    cert: dict[str, Any] = {
+        "format": FORMAT,
+        "property": {k: prop.get(k) for k in ("id", "kind", "claim", "statement")},
+        "report": {"id": report.get("id"), "hash": report.get("hash"), "pipeline": pipe},
+        "instance": inst.to_dict(),
+        "attacks": {},
+        "rewards": {},
+        "defenses": {},
+        "policies": {},
+        "quantities": {},
+        "checks": [],
+        "depends": [],
+        "unique": {},
+    }
+    statement = STATEMENTS.get(prop_id)
+    try:
+        if statement is None:
+            raise NotCertified(
+                f"property '{prop_id}' has no exact statement (float-only; docs/certificates.md)"
+            )
+        b = Builder(inst, guess, psi_hints)
+        statement(b)
+    except NotCertified as exc:
+        cert.update(
+            verdict=NOT_CERTIFIED,
+            reason=str(exc),
+            margin={"fraction": None, "decimal": None},
+            seconds=round(time.perf_counter() - start, 3),
+        )
+        return cert
+    cert["attacks"] = {
+        name: {
+            "rewards": name,
+            "epsilon": text(a.epsilon),
+            "poisoned": _table(inst, a.poisoned),
+            "duals": texts(a.duals or ()),
+            "active_set_steps": a.steps,
+            "tight": list(a.tight),
+            "unique_duals": a.unique_duals,
+        }
+        for name, a in b.attacks.items()
+    }
+    cert["rewards"] = {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
+    cert["defenses"] = {
+        name: {
+            "mode": d.mode,
+            "tolerance": text(d.tolerance),
+            "epsilon": text(d.epsilon),
+            "epsilon_hat": text(d.epsilon_hat),
+            "theta": list(d.theta),
+            "psi": _table(inst, d.psi),
+            "y": texts(d.y or ()),
+            "w": texts(d.w or ()),
+            "objective": text(d.objective) if d.objective is not None else None,
+            "unique": d.unique,
+            "pivots": d.pivots,
+            "phase1": d.phase1,
+        }
+        for name, d in b.defenses.items()
+    }
+    cert["policies"] = {name: _policy_json(pi) for name, pi in b.policies.items()}
+    cert["quantities"] = b.quantities
+    cert["checks"] = b.checks
+    cert["depends"] = sorted(b.depends)
+    unique = {
+        "lambda": b.main_attack.unique_duals,
+        **{f"defense:{n}": d.unique for n, d in b.defenses.items()},
+    }
+    cert["unique"] = {k: unique[k] for k in sorted(unique)}
+    if "lambda" in b.depends:
+        cert["theta_lambda"] = b.theta_lambda()
+    results = [(c["met"], c["strict"], None if c["value"] is None else parse(c["value"])) for c in b.checks]
+    verdict, margin, reason = verdict_of(results, cert["depends"], unique)
+    cert.update(
+        verdict=verdict,
+        reason=reason,
+        margin={
+            "fraction": None if margin is None else text(margin),
+            "decimal": None if margin is None else decimal(margin),
+        },
+    )
+    check_certificate(cert)  # the independent checker must agree before anyone sees the verdict
+    cert["seconds"] = round(time.perf_counter() - start, 3)
+    return cert
+
+
+def certify_file(path: str | Path, pipeline: str | None = None) -> dict[str, Any]:
+    return certify(read_json(path), pipeline)
+
+
+def write_certificate(path: str | Path, cert: dict[str, Any]) -> Path:
+    return write_json_atomic(path, cert)
+
+
+def summary_line(cert: dict[str, Any]) -> dict[str, Any]:
+    """The verdict and exact margin as they go into reports and summaries."""
+    return {
+        "verdict": cert["verdict"],
+        "margin": cert["margin"]["fraction"],
+        "margin_decimal": cert["margin"]["decimal"],
+        "reason": cert.get("reason", ""),
+    }
+
+
+__all__ = ["certify", "certify_file", "write_certificate", "summary_line", "exact"]

@@ -1,0 +1,377 @@
+"""The independent checker of a certificate (``rdverify check-cert CERT``; issue 11, item 5).
+
+Read this module to trust a verdict.  It uses the certificate's own data only, exact rational
+arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves — no QP/LP
+solver, no float), and re-derives everything it relies on:
+
+1. the instance: every row of P and σ sums to exactly 1, entries ≥ 0, 0 ≤ γ < 1;
+2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison);
+3. each attack: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0 — the KKT conditions of the
+   strictly convex P1'', hence R̂ = A(R, π†, ε) (Lemma 7); λ unique iff Φ's tight rows are independent;
+4. each defense: the gaps of R̂, ε̂, ε and Θ^ε recomputed by the stated rule; ψ feasible (flow,
+   ψ ≥ 0, Φ_Θψ ≥ 0), (y, w) dual feasible (A_eqᵀy − Φ_Θᵀw ≥ R̂, w ≥ 0), ⟨ψ, R̂⟩ = ⟨(1−γ)σ, y⟩
+   (so ψ is optimal for P3); πD = ψ/Σψ (Eq. 6); uniqueness as in ``rdverify.exact.defense``;
+5. each quantity from its definition: scores ⟨ψ^π, R⟩, optima (the witness policy satisfies
+   Bellman optimality Q ≤ V exactly), β^μ, ε̂, instance constants, occupancy distances;
+6. each check's conditions and margin, and the verdict by the rule of :func:`verdict_of`.
+
+Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from flint import fmpq, fmpq_mat
+
+from rdverify.core.errors import InvalidInput
+from rdverify.exact.instance import ExactInstance, from_dict
+from rdverify.exact.rational import ONE, ZERO, parse, parse_all
+
+FORMAT = "rdverify.certificate/1"
+CERTIFIED = "certified counterexample"
+NOT_COUNTEREXAMPLE = "not a counterexample"
+NOT_CERTIFIED = "not certified"
+VERDICTS = (CERTIFIED, NOT_COUNTEREXAMPLE, NOT_CERTIFIED)
+
+
+class Rejected(InvalidInput):
+    """The certificate's data does not prove what it states."""
+
+
+def evaluate(expr: Any, values: dict[str, fmpq]) -> fmpq:
+    """Evaluate an expression tree: a quantity name, {"q": "p/q"}, or [op, operands …]."""
+    if isinstance(expr, str):
+        if expr not in values:
+            raise Rejected(f"expression uses unknown quantity {expr!r}")
+        return values[expr]
+    if isinstance(expr, dict):
+        return parse(expr.get("q"), "constant")
+    if not isinstance(expr, list) or not expr:
+        raise Rejected("malformed expression")
+    op, args = expr[0], [evaluate(e, values) for e in expr[1:]]
+    if op == "+":
+        return sum(args, ZERO)
+    if op == "-" and len(args) == 2:
+        return args[0] - args[1]
+    if op == "*" and len(args) == 2:
+        return args[0] * args[1]
+    if op == "/" and len(args) == 2 and args[1] != 0:
+        return args[0] / args[1]
+    if op == "neg" and len(args) == 1:
+        return -args[0]
+    if op in ("max", "min") and args:
+        return max(args) if op == "max" else min(args)
+    raise Rejected(f"malformed expression operator {op!r}")
+
+
+def verdict_of(
+    checks: list[tuple[bool, bool, fmpq | None]], depends: list[str], unique: dict[str, bool]
+) -> tuple[str, fmpq | None, str]:
+    """(verdict, margin, reason) from the checks' (met, strict, margin) and the uniqueness flags.
+
+    A met check with margin < 0 (≤ 0 if strict) is a counterexample — for the exact optimum the
+    certificate exhibits (a claim about "the" optimal πD fails for this optimal πD), unless the
+    statement uses Θ_λ and λ is not unique.  No violation is "not a counterexample" only if every
+    optimum the statement depends on is unique."""
+    met = [(strict, v) for ok, strict, v in checks if ok and v is not None]
+    margin = min((v for _, v in met), default=None)
+    violated = any((v <= 0) if strict else (v < 0) for strict, v in met)
+    if violated:
+        if "lambda" in depends and not unique.get("lambda", False):
+            return NOT_CERTIFIED, margin, "the statement uses Θ_λ and λ is not unique (dependent tight rows)"
+        return CERTIFIED, margin, ""
+    loose = [d for d in depends if not unique.get(d, False)]
+    if loose:
+        return (
+            NOT_CERTIFIED,
+            margin,
+            "no violation at this optimum, but it may not be unique: " + ", ".join(loose),
+        )
+    if margin is None:
+        return NOT_COUNTEREXAMPLE, None, "no check's precondition holds exactly (vacuous)"
+    return NOT_COUNTEREXAMPLE, margin, ""
+
+
+# ---------------------------------------------------------------- exact MDP arithmetic
+
+
+def _eye(n: int) -> fmpq_mat:
+    m = fmpq_mat(n, n)
+    for i in range(n):
+        m[i, i] = 1
+    return m
+
+
+def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
+    S, A = inst.n_states, inst.n_actions
+    pi = fmpq_mat(S, S * A)
+    for s in range(S):
+        for a in range(A):
+            pi[s, s * A + a] = rows[s][a]
+    return pi * inst.P
+
+
+def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
+    S, A = inst.n_states, inst.n_actions
+    M = _eye(S) - _transitions(inst, rows).transpose() * inst.gamma
+    mu = M.solve(fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma]))
+    return [mu[s, 0] * rows[s][a] for s in range(S) for a in range(A)]
+
+
+def _dot(a: list[fmpq], b: list[fmpq]) -> fmpq:
+    return sum((x * y for x, y in zip(a, b, strict=True) if x != 0 and y != 0), ZERO)
+
+
+def _one_hot(inst: ExactInstance, actions: list[int]) -> list[list[fmpq]]:
+    return [[ONE if b == a else ZERO for b in range(inst.n_actions)] for a in actions]
+
+
+def _rank(vectors: list[list[fmpq]]) -> int:
+    if not vectors:
+        return 0
+    return fmpq_mat(len(vectors), len(vectors[0]), [x for v in vectors for x in v]).rref()[1]
+
+
+def _phi(inst: ExactInstance) -> tuple[list[tuple[int, int]], list[list[fmpq]], list[fmpq], list[list[fmpq]]]:
+    """(pairs, Φ rows, ψ^{π†}, μ^{π†{s;a}} − μ^{π†}), each neighbour by its own solve."""
+    S, A, tgt = inst.n_states, inst.n_actions, list(inst.target)
+    psi_t = _occupancy(inst, _one_hot(inst, tgt))
+    if any(psi_t[s * A + tgt[s]] <= 0 for s in range(S)):
+        raise Rejected("a state is never visited by π†")
+    pairs, rows, deltas = [], [], []
+    for s in range(S):
+        for a in range(A):
+            if a != tgt[s]:
+                nb = list(tgt)
+                nb[s] = a
+                psi = _occupancy(inst, _one_hot(inst, nb))
+                pairs.append((s, a))
+                rows.append([x - y for x, y in zip(psi, psi_t, strict=True)])
+                deltas.append([sum(psi[t * A : (t + 1) * A], ZERO) - psi_t[t * A + tgt[t]] for t in range(S)])
+    return pairs, rows, psi_t, deltas
+
+
+# ---------------------------------------------------------------- the checker
+
+
+def _table(data: object, S: int, A: int, what: str) -> list[fmpq]:
+    if not isinstance(data, list) or len(data) != S:
+        raise Rejected(f"{what}: expected {S} rows")
+    return [x for row in data for x in parse_all(row, A, what)]
+
+
+def check_certificate(cert: object) -> dict[str, Any]:
+    """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`."""
+    if not isinstance(cert, dict) or cert.get("format") != FORMAT:
+        raise Rejected(f"not a {FORMAT} certificate")
+    try:
+        return _check(cert)
+    except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError) as exc:
+        if isinstance(exc, Rejected):
+            raise
+        raise Rejected(f"malformed certificate ({type(exc).__name__}: {exc})") from exc
+
+
+def _check(cert: dict[str, Any]) -> dict[str, Any]:
+    inst = from_dict(cert["instance"])
+    S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
+    for i in range(n):
+        row = [inst.P[i, t] for t in range(S)]
+        if any(p < 0 for p in row) or sum(row, ZERO) != 1:
+            raise Rejected(f"P[{i // A}][{i % A}] is not a probability distribution (exactly)")
+    if any(p < 0 for p in inst.sigma) or sum(inst.sigma, ZERO) != 1:
+        raise Rejected("σ is not a probability distribution (exactly)")
+    if not 0 <= inst.gamma < 1 or inst.epsilon <= 0 or inst.tolerance < 0:
+        raise Rejected("need 0 ≤ γ < 1, ε† > 0, tolerance ≥ 0")
+    pairs, phi, psi_t, deltas = _phi(inst)
+    K = len(pairs)
+    unique: dict[str, bool] = {}
+
+    rewards: dict[str, list[fmpq]] = {"R_bar": list(inst.R)}
+
+    # attacks (KKT of P1'')
+    attacks = cert["attacks"]
+    for name, att in attacks.items():
+        R = rewards[att["rewards"]] if att["rewards"] in rewards else None
+        if R is None:
+            raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
+        eps = parse(att["epsilon"], "attack epsilon")
+        R_hat = _table(att["poisoned"], S, A, f"attack {name} poisoned")
+        lam = parse_all(att["duals"], K, f"attack {name} duals")
+        if any(v < 0 for v in lam):
+            raise Rejected(f"attack {name}: a dual λ is negative")
+        for j in range(n):
+            if R_hat[j] != R[j] - sum((lam[k] * phi[k][j] for k in range(K) if lam[k] != 0), ZERO):
+                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={j // A}, a={j % A})")
+        slack = [_dot(phi[k], R_hat) + eps for k in range(K)]
+        for k in range(K):
+            if slack[k] > 0:
+                raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
+            if lam[k] != 0 and slack[k] != 0:
+                raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
+        if name == "R_bar":
+            rewards["R_hat"] = R_hat
+            tight = [k for k in range(K) if slack[k] == 0]
+            unique["lambda"] = _rank([phi[k] for k in tight]) == len(tight)
+            lam_main = lam
+
+    if "R_hat" not in rewards:
+        raise Rejected("no attack on R̄")
+    for name, spec in cert["rewards"].items():
+        kind = spec["kind"]
+        if kind == "phi":
+            rewards[name] = list(phi[int(spec["row"])])
+        elif kind == "minus_indicator":
+            rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
+        elif kind == "combination":
+            vals = list(rewards[spec["base"]])
+            for k, c in spec["coefficients"].items():
+                c = parse(c, "coefficient")
+                vals = [v + c * p for v, p in zip(vals, phi[int(k)], strict=True)]
+            rewards[name] = vals
+        elif name not in rewards:
+            raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
+
+    # defenses (P3, primal and dual)
+    gaps = [-_dot(phi[k], rewards["R_hat"]) for k in range(K)]
+    eps_hat = min(gaps)
+    if eps_hat <= 0:
+        raise Rejected("π† is not the unique optimal policy of R̂")
+    policies: dict[str, list[list[fmpq]]] = {}
+    psis: dict[str, list[fmpq]] = {}
+    for name, d in cert["defenses"].items():
+        tol = parse(d["tolerance"], "tolerance")
+        if d["mode"] == "known":
+            eps = inst.epsilon
+        elif inst.epsilon_defense is None:
+            eps = eps_hat
+        else:
+            eps = min(inst.epsilon_defense, eps_hat)
+        theta = [k for k in range(K) if abs(gaps[k] - eps) <= tol]
+        if theta != [int(k) for k in d["theta"]]:
+            raise Rejected(f"defense {name}: Θ^ε is {theta}, not {d['theta']}")
+        psi = _table(d["psi"], S, A, f"defense {name} psi")
+        y = parse_all(d["y"], S, f"defense {name} y")
+        w = parse_all(d["w"], len(theta), f"defense {name} w")
+        if any(x < 0 for x in psi) or any(x < 0 for x in w):
+            raise Rejected(f"defense {name}: ψ or w has a negative entry")
+        for t in range(S):
+            inflow = sum((inst.gamma * inst.P[j, t] * psi[j] for j in range(n) if psi[j] != 0), ZERO)
+            if sum(psi[t * A : (t + 1) * A], ZERO) - inflow != (1 - inst.gamma) * inst.sigma[t]:
+                raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
+        if any(_dot(phi[k], psi) < 0 for k in theta):
+            raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
+        reduced = []
+        for j in range(n):
+            s = j // A
+            col = y[s] - sum((inst.gamma * inst.P[j, t] * y[t] for t in range(S)), ZERO)
+            col -= sum((w[i] * phi[k][j] for i, k in enumerate(theta)), ZERO)
+            if col < rewards["R_hat"][j]:
+                raise Rejected(f"defense {name}: the dual is infeasible at (s={s}, a={j % A})")
+            reduced.append(col - rewards["R_hat"][j])
+        if _dot(psi, rewards["R_hat"]) != sum(
+            ((1 - inst.gamma) * inst.sigma[t] * y[t] for t in range(S)), ZERO
+        ):
+            raise Rejected(f"defense {name}: ⟨ψ, R̂⟩ ≠ ⟨(1−γ)σ, y⟩ (ψ not proved optimal)")
+        # uniqueness: columns with zero reduced cost (ψ's and the Γ slacks') independent
+        cols = [[ONE if t == j // A else ZERO for t in range(S)] for j in range(n)]
+        cols = [
+            [cols[j][t] - inst.gamma * inst.P[j, t] for t in range(S)] + [phi[k][j] for k in theta]
+            for j in range(n)
+        ]
+        zero = [cols[j] for j in range(n) if reduced[j] == 0]
+        zero += [
+            [ZERO] * S + [fmpq(-1) if i2 == i else ZERO for i2 in range(len(theta))]
+            for i in range(len(theta))
+            if w[i] == 0
+        ]
+        unique[f"defense:{name}"] = _rank(zero) == len(zero)
+        rows = []
+        for s in range(S):
+            mass = sum(psi[s * A : (s + 1) * A], ZERO)
+            rows.append(
+                [
+                    psi[s * A + a] / mass if mass > 0 else (ONE if a == inst.target[s] else ZERO)
+                    for a in range(A)
+                ]
+            )
+        policies[f"defense:{name}"] = rows
+        psis[f"defense:{name}"] = psi
+
+    # stated policies (deterministic witnesses)
+    for name, pol in cert["policies"].items():
+        if name.startswith("defense:"):
+            if name not in policies or [x for r in policies[name] for x in r] != _table(pol, S, A, name):
+                raise Rejected(f"policy {name} is not ψ/Σψ of its defense")
+            continue
+        if (
+            not isinstance(pol, list)
+            or len(pol) != S
+            or not all(isinstance(a, int) and 0 <= a < A for a in pol)
+        ):
+            raise Rejected(f"policy {name}: expected {S} actions")
+        if name == "target" and tuple(pol) != inst.target:
+            raise Rejected("policy 'target' is not π†")
+        policies[name] = _one_hot(inst, pol)
+
+    def psi_of(p: str) -> list[fmpq]:
+        if p not in psis:
+            psis[p] = _occupancy(inst, policies[p])
+        return psis[p]
+
+    values: dict[str, fmpq] = {}
+    for name, q in cert["quantities"].items():
+        kind = q["kind"]
+        if kind == "score":
+            v = _dot(psi_of(q["policy"]), rewards[q["rewards"]])
+        elif kind == "optimum":
+            R, pol = rewards[q["rewards"]], cert["policies"][q["policy"]]
+            M = _eye(S) - _transitions(inst, policies[q["policy"]]) * inst.gamma
+            V = M.solve(fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
+            PV = inst.P * V
+            if any(R[j] + inst.gamma * PV[j, 0] > V[j // A, 0] for j in range(n)):
+                raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")
+            v = _dot(psi_of(q["policy"]), R)
+        elif kind == "beta_mu":
+            v = max((abs(x) for d in deltas for x in d), default=ZERO)
+        elif kind == "epsilon_hat":
+            v = eps_hat
+        elif kind == "instance":
+            v = {"epsilon": inst.epsilon, "states": fmpq(S), "epsilon_defense": inst.epsilon_defense}[
+                q["key"]
+            ]
+        elif kind == "psi_distance":
+            a, b = (psi_of(p) for p in q["policies"])
+            v = max(abs(x - z) for x, z in zip(a, b, strict=True))
+        else:
+            raise Rejected(f"quantity {name}: unknown kind {kind!r}")
+        if v is None or parse(q["value"], name) != v:
+            raise Rejected(f"quantity {name}: stated value differs from the recomputed one")
+        values[name] = v
+
+    results = []
+    for c in cert["checks"]:
+        met = all(
+            (evaluate(e, values) > 0) if op == ">" else (evaluate(e, values) >= 0) for e, op in c["when"]
+        )
+        v = evaluate(c["margin"], values) if met else None
+        if (
+            met != c["met"]
+            or (v is None) != (c["value"] is None)
+            or (v is not None and parse(c["value"]) != v)
+        ):
+            raise Rejected(f"check {c['name']!r}: stated outcome differs from the recomputed one")
+        results.append((met, bool(c["strict"]), v))
+    depends = list(cert["depends"])
+    if "lambda" in depends:
+        theta_l = [k for k in range(K) if lam_main[k] > 0]
+        if theta_l != cert["theta_lambda"]:
+            raise Rejected("Θ_λ differs from the support of λ")
+    verdict, margin, reason = verdict_of(results, depends, unique)
+    if verdict != cert["verdict"]:
+        raise Rejected(f"the verdict is {verdict!r}, not {cert['verdict']!r}")
+    stated = cert["margin"]["fraction"]
+    if (margin is None) != (stated is None) or (margin is not None and parse(stated) != margin):
+        raise Rejected("the stated margin differs from the recomputed one")
+    return {"verdict": verdict, "margin": margin, "reason": reason, "unique": unique}

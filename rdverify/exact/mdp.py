@@ -1,0 +1,176 @@
+"""Exact MDP computations: occupancies, scores, values, Φ and exact policy iteration.
+
+The same definitions as ``rdverify.core.occupancy`` / ``neighbour`` (Section 2, Appendix C), in
+rational arithmetic: μ^π solves μ = (1−γ)σ + γP_πᵀμ (Eq. bellman.occstate), ψ^π(s,a) = μ^π(s)π(a|s),
+ρ^π = ⟨ψ^π, R⟩; Φ's rows are ψ^{π†{s;a}} − ψ^{π†}.  Policies are deterministic action tuples or
+stochastic (S rows of A rationals).  Policy iteration switches only on a strict exact improvement,
+so it terminates with an exactly optimal deterministic policy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from flint import fmpq, fmpq_mat
+
+from rdverify.core.errors import InvalidInput
+from rdverify.exact.instance import ExactInstance
+from rdverify.exact.rational import ZERO, entries, identity
+
+Policy = tuple[int, ...] | tuple[tuple[fmpq, ...], ...]
+"""A deterministic policy (one action per state) or a stochastic one (S rows of A probabilities)."""
+
+
+def is_deterministic(pi: Policy) -> bool:
+    return all(isinstance(a, int) for a in pi)
+
+
+def rows_of(inst: ExactInstance, pi: Policy) -> list[list[fmpq]]:
+    """π as S rows of A probabilities."""
+    if is_deterministic(pi):
+        return [[fmpq(1) if b == a else ZERO for b in range(inst.n_actions)] for a in pi]
+    return [list(r) for r in pi]  # type: ignore[arg-type]
+
+
+def policy_transitions(inst: ExactInstance, pi: Policy) -> fmpq_mat:
+    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s')."""
+    S, A = inst.n_states, inst.n_actions
+    M = fmpq_mat(S, S)
+    for s, row in enumerate(rows_of(inst, pi)):
+        for a in range(A):
+            if row[a] != 0:
+                i = s * A + a
+                for t in range(S):
+                    p = inst.P[i, t]
+                    if p != 0:
+                        M[s, t] += row[a] * p
+    return M
+
+
+def state_occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
+    """μ^π by one exact solve of (I − γP_πᵀ)μ = (1−γ)σ."""
+    S = inst.n_states
+    M = identity(S) - policy_transitions(inst, pi).transpose() * inst.gamma
+    b = fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma])
+    return entries(M.solve(b))
+
+
+def occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
+    """ψ^π flattened (index s·A + a)."""
+    mu = state_occupancy(inst, pi)
+    return [mu[s] * p for s, row in enumerate(rows_of(inst, pi)) for p in row]
+
+
+def score(psi: Sequence[fmpq], rewards: Sequence[fmpq]) -> fmpq:
+    """ρ = ⟨ψ, R⟩."""
+    total = ZERO
+    for x, r in zip(psi, rewards, strict=True):
+        if x != 0 and r != 0:
+            total += x * r
+    return total
+
+
+def values(
+    inst: ExactInstance, pi: tuple[int, ...], rewards: Sequence[fmpq]
+) -> tuple[list[fmpq], list[fmpq]]:
+    """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV."""
+    S, A = inst.n_states, inst.n_actions
+    M = identity(S) - policy_transitions(inst, pi) * inst.gamma
+    r = fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])
+    V = M.solve(r)
+    PV = entries(inst.P * V)
+    return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
+
+
+def policy_iteration(
+    inst: ExactInstance, rewards: Sequence[fmpq], start: Sequence[int] | None = None, max_iter: int = 1000
+) -> tuple[tuple[int, ...], list[fmpq]]:
+    """An exactly optimal deterministic policy for ``rewards`` and its value V (Howard's policy
+    iteration: switch a state only on a strict exact improvement, to the lowest best action)."""
+    S, A = inst.n_states, inst.n_actions
+    if start is None:
+        pi = tuple(_best(rewards, s, A) for s in range(S))
+    else:
+        pi = tuple(int(a) for a in start)
+    for _ in range(max_iter):
+        V, Q = values(inst, pi, rewards)
+        new = list(pi)
+        for s in range(S):
+            best = _best(Q, s, A)
+            if Q[s * A + best] > Q[s * A + pi[s]]:
+                new[s] = best
+        if tuple(new) == pi:
+            return pi, V
+        pi = tuple(new)
+    raise InvalidInput("exact policy iteration did not converge")  # pragma: no cover - finite
+
+
+def _best(values: Sequence[fmpq], s: int, A: int) -> int:
+    """The lowest action with the largest value at state s."""
+    best = 0
+    for a in range(1, A):
+        if values[s * A + a] > values[s * A + best]:
+            best = a
+    return best
+
+
+@dataclass(frozen=True)
+class ExactNeighbours:
+    """π†'s occupancy and Φ exactly: rows ψ^{π†{s;a}} − ψ^{π†} in the order of ``pairs``."""
+
+    target: tuple[int, ...]
+    pairs: tuple[tuple[int, int], ...]
+    mu_target: tuple[fmpq, ...]
+    delta_mu: tuple[tuple[fmpq, ...], ...]  # μ^{π†{s;a}} − μ^{π†}, one per pair
+    phi: fmpq_mat  # K × S·A
+
+    def psi_target(self, n_actions: int) -> list[fmpq]:
+        out = [ZERO] * (len(self.target) * n_actions)
+        for s, a in enumerate(self.target):
+            out[s * n_actions + a] = self.mu_target[s]
+        return out
+
+    def phi_row(self, k: int) -> list[fmpq]:
+        return [self.phi[k, j] for j in range(self.phi.ncols())]
+
+
+def neighbours(inst: ExactInstance, target: Sequence[int]) -> ExactNeighbours:
+    """Φ by one exact solve with S·(A−1)+1 right-hand sides and Sherman–Morrison (exact identity):
+    μ^{π†{s;a}} = μ^{π†} + γμ^{π†}(s) w/(1 − γw_s), w = (I − γP_{π†}ᵀ)⁻¹(P(s,a,·) − P(s,π†(s),·))."""
+    S, A, g = inst.n_states, inst.n_actions, inst.gamma
+    tgt = tuple(int(a) for a in target)
+    pairs = tuple((s, a) for s in range(S) for a in range(A) if a != tgt[s])
+    K = len(pairs)
+    rhs = fmpq_mat(S, K + 1)
+    for t in range(S):
+        rhs[t, 0] = (1 - g) * inst.sigma[t]
+    for k, (s, a) in enumerate(pairs):
+        i, j = s * A + a, s * A + tgt[s]
+        for t in range(S):
+            rhs[t, k + 1] = inst.P[i, t] - inst.P[j, t]
+    M = identity(S) - policy_transitions(inst, tgt).transpose() * g
+    sol = M.solve(rhs)
+    mu = [sol[t, 0] for t in range(S)]
+    if any(m <= 0 for m in mu):
+        raise InvalidInput("a state is never visited by the target policy: the attack is infeasible")
+    phi = fmpq_mat(K, S * A)
+    deltas = []
+    for k, (s, a) in enumerate(pairs):
+        coef = g * mu[s] / (1 - g * sol[s, k + 1])
+        d = [sol[t, k + 1] * coef for t in range(S)]
+        deltas.append(tuple(d))
+        for t in range(S):
+            phi[k, t * A + tgt[t]] = d[t]
+        phi[k, s * A + tgt[s]] = -mu[s]
+        phi[k, s * A + a] = mu[s] + d[s]
+    return ExactNeighbours(tgt, pairs, tuple(mu), tuple(deltas), phi)
+
+
+def mat_vec(M: fmpq_mat, v: Sequence[fmpq]) -> list[fmpq]:
+    return entries(M * fmpq_mat(len(v), 1, list(v)))
+
+
+def score_gaps(nb: ExactNeighbours, rewards: Sequence[fmpq]) -> list[fmpq]:
+    """ρ^{π†} − ρ^{π†{s;a}} under ``rewards``, one per neighbour (= −Φ R)."""
+    return [-x for x in mat_vec(nb.phi, rewards)]

@@ -1,0 +1,269 @@
+"""The quantities the claims talk about, computed exactly and recorded with their witnesses.
+
+A :class:`Builder` holds the exact instance, Φ, the exact attack and the exact defenses, and
+registers every named quantity a statement uses together with how the checker recomputes it
+(``rdverify.exact.check``): scores ρ = ⟨ψ^π, R⟩, optima max_π ρ^π (with the attaining
+deterministic policy, found by exact policy iteration), alignments Γ_k(π) (a score under the
+reward table Φ_k), μ_min (optima of −1{state = s}), β^μ and ε̂.  A statement adds checks
+``(name, conditions, margin expression)``; expressions are small JSON trees over quantity
+names, evaluated by the checker's own evaluator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from flint import fmpq
+
+from rdverify.exact import attack as exact_attack
+from rdverify.exact import defense as exact_defense
+from rdverify.exact.check import evaluate
+from rdverify.exact.instance import ExactInstance
+from rdverify.exact.mdp import ExactNeighbours, Policy, neighbours, occupancy, policy_iteration, score
+from rdverify.exact.rational import ZERO, exact, text
+
+Expr = Any
+"""A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
+
+
+class NotCertified(Exception):
+    """An exact answer could not be found (the reason is the message)."""
+
+
+def const(q: fmpq | int) -> dict[str, str]:
+    return {"q": text(fmpq(q))}
+
+
+def sub(a: Expr, b: Expr) -> Expr:
+    return ["-", a, b]
+
+
+def add(*xs: Expr) -> Expr:
+    return ["+", *xs]
+
+
+def mul(a: Expr, b: Expr) -> Expr:
+    return ["*", a, b]
+
+
+def emax(*xs: Expr) -> Expr:
+    return ["max", *xs]
+
+
+class Builder:
+    """Exact attack, defenses and named quantities of one instance, with their witnesses."""
+
+    def __init__(
+        self,
+        inst: ExactInstance,
+        attack_guess: Sequence[int],
+        psi_hints: Mapping[tuple[str, str], Sequence[float]],
+    ) -> None:
+        self.inst = inst
+        self.nb: ExactNeighbours = neighbours(inst, inst.target)
+        self.psi_hints = psi_hints
+        self.attack_guess = list(attack_guess)
+        self.rewards: dict[str, dict[str, Any]] = {"R_bar": {"kind": "instance"}}
+        self.reward_values: dict[str, list[fmpq]] = {"R_bar": list(inst.R)}
+        self.attacks: dict[str, exact_attack.ExactAttack] = {}
+        self.defenses: dict[str, exact_defense.ExactDefense] = {}
+        self.policies: dict[str, Policy] = {"target": inst.target}
+        self.quantities: dict[str, dict[str, Any]] = {}
+        self.values: dict[str, fmpq] = {}
+        self.checks: list[dict[str, Any]] = []
+        self.depends: set[str] = set()
+        self._psi: dict[str, list[fmpq]] = {}
+        att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
+        assert att.poisoned is not None
+        self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
+        self.reward_values["R_hat"] = list(att.poisoned)
+
+    # ------------------------------------------------------------ solves
+
+    @property
+    def main_attack(self) -> exact_attack.ExactAttack:
+        return self.attacks["R_bar"]
+
+    def attack(self, name: str, rewards: str, eps: fmpq, guess: Sequence[int]) -> exact_attack.ExactAttack:
+        """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found."""
+        if name not in self.attacks:
+            att = exact_attack.solve(self.nb, self.reward_values[rewards], eps, guess)
+            if not att.certified:
+                raise NotCertified(f"attack on {rewards}: {att.reason}")
+            self.attacks[name] = att
+        return self.attacks[name]
+
+    def defense(self, mode: str, tolerance: fmpq | None = None, loose: str = "") -> str:
+        """The exact defense on R̂ (known: ε = ε†; unknown: min{εD, ε̂}); returns its policy's name."""
+        tol = self.inst.tolerance if tolerance is None else tolerance
+        name = mode + loose
+        if name not in self.defenses:
+            param = self.inst.epsilon if mode == "known" else self.inst.epsilon_defense
+            hint = self.psi_hints.get((mode, loose))
+            d = exact_defense.defend(self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint)
+            if not d.certified:
+                raise NotCertified(f"{mode} defense: {d.reason}")
+            self.defenses[name] = d
+            assert d.policy is not None and d.psi is not None
+            self.policies[f"defense:{name}"] = d.policy
+            self._psi[f"defense:{name}"] = list(d.psi)
+        self.depends.add(f"defense:{name}")
+        return f"defense:{name}"
+
+    # ------------------------------------------------------------ reward tables
+
+    def phi_reward(self, k: int) -> str:
+        name = f"phi[{k}]"
+        if name not in self.rewards:
+            self.rewards[name] = {"kind": "phi", "row": k}
+            self.reward_values[name] = self.nb.phi_row(k)
+        return name
+
+    def indicator_reward(self, s: int) -> str:
+        name = f"minus_indicator[{s}]"
+        if name not in self.rewards:
+            self.rewards[name] = {"kind": "minus_indicator", "state": s}
+            A = self.inst.n_actions
+            self.reward_values[name] = [
+                fmpq(-1) if j // A == s else ZERO for j in range(self.inst.n_states * A)
+            ]
+        return name
+
+    def combination(self, name: str, base: str, coefficients: dict[int, fmpq]) -> str:
+        """R = base + Σ_k c_k Φ_k (Lemma 1's cone when base = R̂ and c ≥ 0 on Θ^{ε†})."""
+        coef = {k: c for k, c in coefficients.items() if c != 0}
+        self.rewards[name] = {
+            "kind": "combination",
+            "base": base,
+            "coefficients": {str(k): text(c) for k, c in sorted(coef.items())},
+        }
+        vals = list(self.reward_values[base])
+        for k, c in coef.items():
+            for j, p in enumerate(self.nb.phi_row(k)):
+                if p != 0:
+                    vals[j] += c * p
+        self.reward_values[name] = vals
+        return name
+
+    # ------------------------------------------------------------ quantities
+
+    def psi(self, policy: str) -> list[fmpq]:
+        if policy not in self._psi:
+            self._psi[policy] = occupancy(self.inst, self.policies[policy])
+        return self._psi[policy]
+
+    def _quantity(self, name: str, spec: dict[str, Any], value: fmpq) -> str:
+        self.quantities[name] = {**spec, "value": text(value)}
+        self.values[name] = value
+        return name
+
+    def score(self, rewards: str, policy: str) -> str:
+        """ρ^π = ⟨ψ^π, R⟩ for a named reward table and policy."""
+        name = f"rho[{rewards},{policy}]"
+        if name not in self.values:
+            value = score(self.psi(policy), self.reward_values[rewards])
+            self._quantity(name, {"kind": "score", "rewards": rewards, "policy": policy}, value)
+        return name
+
+    def optimum(self, rewards: str) -> str:
+        """max_π ρ^π by exact policy iteration; the attaining policy is its witness."""
+        name = f"max_rho[{rewards}]"
+        if name not in self.values:
+            pi, _ = policy_iteration(self.inst, self.reward_values[rewards])
+            self.policies[f"opt[{rewards}]"] = pi
+            value = score(self.psi(f"opt[{rewards}]"), self.reward_values[rewards])
+            self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)
+        return name
+
+    def alignment(self, k: int, policy: str) -> str:
+        """Γ_k(π) = ⟨Φ_k, ψ^π⟩."""
+        return self.score(self.phi_reward(k), policy)
+
+    def max_alignment(self, k: int) -> str:
+        return self.optimum(self.phi_reward(k))
+
+    def mu_min(self) -> Expr:
+        """μ_min = min_{π,s} μ^π(s) = min_s −max_π ⟨ψ^π, −1{s}⟩."""
+        return ["min", *(["neg", self.optimum(self.indicator_reward(s))] for s in range(self.inst.n_states))]
+
+    def beta_mu(self) -> str:
+        value = max((abs(x) for d in self.nb.delta_mu for x in d), default=ZERO)
+        return self._quantity("beta_mu", {"kind": "beta_mu"}, value)
+
+    def epsilon_hat(self) -> str:
+        return self._quantity(
+            "epsilon_hat",
+            {"kind": "epsilon_hat"},
+            min(-x for x in exact_attack.mat_vec(self.nb.phi, self.reward_values["R_hat"])),
+        )
+
+    def instance_value(self, key: str) -> str:
+        """ε†, εD or |S| of the instance."""
+        inst = self.inst
+        value = {
+            "epsilon": inst.epsilon,
+            "states": fmpq(inst.n_states),
+            "epsilon_defense": inst.epsilon_defense,
+        }[key]
+        if value is None:
+            raise NotCertified(f"{key} is infinite")
+        return self._quantity(key, {"kind": "instance", "key": key}, value)
+
+    def psi_distance(self, a: str, b: str) -> str:
+        """max_{s,a} |ψ^a(s,a) − ψ^b(s,a)|."""
+        name = f"psi_distance[{a},{b}]"
+        value = max(abs(x - y) for x, y in zip(self.psi(a), self.psi(b), strict=True))
+        return self._quantity(name, {"kind": "psi_distance", "policies": [a, b]}, value)
+
+    # ------------------------------------------------------------ tight sets and plausible rewards
+
+    def theta_lambda(self) -> list[int]:
+        """Θ_λ = {k: λ_k > 0} of the exact attack (the statement then depends on λ's uniqueness)."""
+        self.depends.add("lambda")
+        duals = self.main_attack.duals
+        assert duals is not None
+        return [k for k, v in enumerate(duals) if v > 0]
+
+    def theta_exact(self) -> list[int]:
+        """Θ^{ε†} of R̂ exactly: the rows with gap = ε†."""
+        return list(self.main_attack.tight)
+
+    def plausible(self) -> dict[str, tuple[str, list[int]]]:
+        """R̄ (on Θ_λ) and, with cone coefficients α in the case, R = R̂ + scale·Σ_{Θ^{ε†}} α φ
+        (on α's support), as the float ``plausible_rewards`` — α and scale as exact binary values."""
+        out = {"R̄": ("R_bar", self.theta_lambda())}
+        extra = self.inst.extra
+        if "alpha" in extra:
+            alpha = [exact(float(a)) for a in extra["alpha"]]
+            scale = exact(float(extra.get("alpha_scale", 1.0)))
+            theta = self.theta_exact()
+            coef = {k: scale * alpha[k % len(alpha)] for k in theta}
+            out["cone"] = (
+                self.combination("cone", "R_hat", coef),
+                [k for k in theta if alpha[k % len(alpha)] > 0],
+            )
+        return out
+
+    # ------------------------------------------------------------ checks
+
+    def check(
+        self, name: str, margin: Expr, when: Sequence[tuple[Expr, str]] = (), strict: bool = False
+    ) -> None:
+        """Record one inequality ``margin ≥ 0`` (``> 0`` if strict) under conditions ``when``."""
+        met = all(_holds(evaluate(e, self.values), op) for e, op in when)
+        value = evaluate(margin, self.values) if met else None
+        self.checks.append(
+            {
+                "name": name,
+                "when": [[e, op] for e, op in when],
+                "margin": margin,
+                "strict": strict,
+                "met": met,
+                "value": None if value is None else text(value),
+            }
+        )
+
+
+def _holds(v: fmpq, op: str) -> bool:
+    return v > 0 if op == ">" else v >= 0

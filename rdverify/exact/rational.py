@@ -1,0 +1,107 @@
+"""Rationals: exact binary values of floats, ``"p/q"`` strings, small fmpq/fmpq_mat helpers.
+
+Every rational in a certificate is written as a string ``"p/q"`` (or ``"p"``), parsed back
+exactly; a float enters only through :func:`exact`, which returns its exact binary value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from fractions import Fraction
+
+from flint import fmpq, fmpq_mat
+
+from rdverify.core.errors import InvalidInput
+
+ZERO = fmpq(0)
+ONE = fmpq(1)
+
+
+def exact(x: float | int | str) -> fmpq:
+    """The exact value of a float (its binary value, via ``Fraction``), an int or a ``"p/q"`` string."""
+    if isinstance(x, str):
+        return parse(x)
+    if isinstance(x, bool):
+        raise InvalidInput("expected a number, got a boolean")
+    if isinstance(x, float) and not math.isfinite(x):
+        raise InvalidInput(f"expected a finite number, got {x}")
+    f = Fraction(x)
+    return fmpq(f.numerator, f.denominator)
+
+
+def parse(text: object, what: str = "rational") -> fmpq:
+    """``"p/q"`` or ``"p"`` (integers, q > 0) as an fmpq; anything else is InvalidInput."""
+    if not isinstance(text, str):
+        raise InvalidInput(f'{what}: expected a string "p/q", got {type(text).__name__}')
+    num, sep, den = text.partition("/")
+    try:
+        p = int(num)
+        q = int(den) if sep else 1
+    except ValueError as exc:
+        raise InvalidInput(f'{what}: not a rational "p/q": {text[:40]!r}') from exc
+    if q <= 0:
+        raise InvalidInput(f"{what}: denominator must be positive in {text[:40]!r}")
+    return fmpq(p, q)
+
+
+def text(q: fmpq) -> str:
+    """The ``"p/q"`` string of a rational (``"p"`` for an integer)."""
+    return str(q.p) if q.q == 1 else f"{q.p}/{q.q}"
+
+
+def decimal(q: fmpq, digits: int = 15) -> str:
+    """A decimal rendering with ``digits`` significant digits, correctly rounded (for reading only)."""
+    if q == 0:
+        return "0"
+    p, d = int(q.p), int(q.q)
+    sign = "-" if p < 0 else ""
+    p = abs(p)
+    exp = len(str(p)) - len(str(d))
+    if p * 10 ** max(0, -exp) < d * 10 ** max(0, exp):
+        exp -= 1
+    shift = digits - 1 - exp
+    scaled = Fraction(p * 10 ** max(0, shift), d * 10 ** max(0, -shift))
+    m = round(scaled)
+    if len(str(m)) > digits:  # rounding carried into a new digit
+        exp += 1
+        m = round(m / 10)
+    s = str(m)
+    return f"{sign}{s[0]}.{s[1:]}e{exp:+d}" if len(s) > 1 else f"{sign}{s}e{exp:+d}"
+
+
+def texts(values: Iterable[fmpq]) -> list[str]:
+    return [text(v) for v in values]
+
+
+def parse_all(values: object, n: int, what: str) -> list[fmpq]:
+    """A JSON list of exactly ``n`` rationals."""
+    if not isinstance(values, list) or len(values) != n:
+        raise InvalidInput(f"{what}: expected a list of {n} rationals")
+    return [parse(v, what) for v in values]
+
+
+def column(values: Sequence[fmpq]) -> fmpq_mat:
+    """A column vector."""
+    return fmpq_mat(len(values), 1, list(values))
+
+
+def entries(m: fmpq_mat) -> list[fmpq]:
+    """The entries of a matrix, row by row."""
+    return list(m.entries())
+
+
+def dot(a: Sequence[fmpq], b: Sequence[fmpq]) -> fmpq:
+    """Σ a_i b_i exactly."""
+    total = fmpq(0)
+    for x, y in zip(a, b, strict=True):
+        if x != 0 and y != 0:
+            total += x * y
+    return total
+
+
+def identity(n: int) -> fmpq_mat:
+    m = fmpq_mat(n, n)
+    for i in range(n):
+        m[i, i] = 1
+    return m

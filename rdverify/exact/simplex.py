@@ -1,0 +1,194 @@
+"""An exact revised simplex method (Bland's rule) for max cᵀx s.t. Ax = b, x ≥ 0, warm-started.
+
+Started from a guessed basis (the float LP answer's support): if it is primal feasible, primal
+pivots; if it is dual feasible, dual pivots; otherwise an exact phase 1 (artificial variables)
+from scratch.  Bland's rule cannot cycle, and every pivot is an exact rational solve, so the
+answer is an exactly optimal vertex with its exact dual y (Aᵀy ≥ c, bᵀy = cᵀx).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from flint import fmpq, fmpq_mat
+
+from rdverify.exact.rational import ZERO, entries
+
+MAX_PIVOTS = 5000
+
+
+@dataclass(frozen=True)
+class LPResult:
+    """An exactly optimal basic solution x with dual y, or ``reason`` why none was found."""
+
+    x: tuple[fmpq, ...] | None
+    y: tuple[fmpq, ...] | None
+    basis: tuple[int, ...] = ()
+    pivots: int = 0
+    phase1: bool = False
+    reason: str = ""
+
+
+def _columns(A: fmpq_mat, cols: Sequence[int]) -> fmpq_mat:
+    m = A.nrows()
+    return fmpq_mat(m, len(cols), [A[i, j] for i in range(m) for j in cols])
+
+
+def complete_basis(A: fmpq_mat, preferred: Sequence[int]) -> list[int] | None:
+    """m linearly independent columns of A, taken greedily in the order ``preferred`` then the rest."""
+    m, n = A.nrows(), A.ncols()
+    order = list(dict.fromkeys([*preferred, *range(n)]))
+    red, rank = _columns(A, order).rref()
+    if rank < m:
+        return None
+    pivots, col = [], 0
+    for i in range(rank):
+        while red[i, col] == 0:
+            col += 1
+        pivots.append(order[col])
+        col += 1
+    return pivots
+
+
+class _Tableau:
+    """The basis B of (A, b, c) with x_B = B⁻¹b, y = B⁻ᵀc_B and reduced costs d = c − Aᵀy."""
+
+    def __init__(self, A: fmpq_mat, b: fmpq_mat, c: Sequence[fmpq], basis: list[int]) -> None:
+        self.A, self.b, self.c, self.basis = A, b, list(c), list(basis)
+        self.refresh()
+
+    def refresh(self) -> None:
+        B = _columns(self.A, self.basis)
+        self.B = B
+        self.xB = entries(B.solve(self.b))
+        cB = fmpq_mat(len(self.basis), 1, [self.c[j] for j in self.basis])
+        self.y = entries(B.transpose().solve(cB))
+        yA = entries(fmpq_mat(1, len(self.y), self.y) * self.A)
+        self.d = [self.c[j] - yA[j] for j in range(self.A.ncols())]
+
+    def x(self) -> list[fmpq]:
+        out = [ZERO] * self.A.ncols()
+        for i, j in enumerate(self.basis):
+            out[j] = self.xB[i]
+        return out
+
+    def primal_feasible(self) -> bool:
+        return all(v >= 0 for v in self.xB)
+
+    def dual_feasible(self, allowed: set[int] | None = None) -> bool:
+        basic = set(self.basis)
+        return all(
+            self.d[j] <= 0
+            for j in range(self.A.ncols())
+            if j not in basic and (allowed is None or j in allowed)
+        )
+
+    def primal_pivot(self, allowed: set[int] | None = None) -> str:
+        """One primal Bland pivot; 'optimal', 'unbounded' or 'pivot'."""
+        basic = set(self.basis)
+        enter = next(
+            (
+                j
+                for j in range(self.A.ncols())
+                if j not in basic and self.d[j] > 0 and (allowed is None or j in allowed)
+            ),
+            None,
+        )
+        if enter is None:
+            return "optimal"
+        u = entries(self.B.solve(_columns(self.A, [enter])))
+        best: tuple[fmpq, int, int] | None = None
+        for i, ui in enumerate(u):
+            if ui > 0:
+                key = (self.xB[i] / ui, self.basis[i], i)
+                if best is None or key[:2] < best[:2]:
+                    best = key
+        if best is None:
+            return "unbounded"
+        self.basis[best[2]] = enter
+        self.refresh()
+        return "pivot"
+
+    def dual_pivot(self, allowed: set[int] | None = None) -> str:
+        """One dual Bland pivot; 'optimal', 'infeasible' or 'pivot'."""
+        rows = [i for i, v in enumerate(self.xB) if v < 0]
+        if not rows:
+            return "optimal"
+        r = min(rows, key=lambda i: self.basis[i])
+        e = fmpq_mat(len(self.basis), 1)
+        e[r, 0] = 1
+        rho = entries(self.B.transpose().solve(e))
+        alpha = entries(fmpq_mat(1, len(rho), rho) * self.A)
+        basic = set(self.basis)
+        best: tuple[fmpq, int] | None = None
+        for j in range(self.A.ncols()):
+            if j not in basic and alpha[j] < 0 and (allowed is None or j in allowed):
+                key = (self.d[j] / alpha[j], j)
+                if best is None or key < best:
+                    best = key
+        if best is None:
+            return "infeasible"
+        self.basis[r] = best[1]
+        self.refresh()
+        return "pivot"
+
+
+def solve(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq], guess: Sequence[int]) -> LPResult:
+    """max cᵀx s.t. Ax = b, x ≥ 0 (A of full row rank), warm-started from the columns ``guess``."""
+    m = A.nrows()
+    bm = fmpq_mat(m, 1, list(b))
+    basis = complete_basis(A, guess)
+    if basis is None:
+        return LPResult(None, None, reason="the constraint matrix does not have full row rank")
+    tab = _Tableau(A, bm, c, basis)
+    pivots, phase1 = 0, False
+    if not tab.primal_feasible() and tab.dual_feasible():
+        while pivots < MAX_PIVOTS:
+            status = tab.dual_pivot()
+            if status == "optimal":
+                break
+            if status == "infeasible":
+                return LPResult(None, None, reason="the LP is infeasible (dual simplex)")
+            pivots += 1
+    if not tab.primal_feasible():
+        phase1 = True
+        start = _phase1(A, b, c)
+        if start is None:
+            return LPResult(None, None, phase1=True, reason="the LP is infeasible (phase 1)")
+        tab = start
+    while pivots < MAX_PIVOTS:
+        status = tab.primal_pivot()
+        if status == "optimal":
+            return LPResult(tuple(tab.x()), tuple(tab.y), tuple(tab.basis), pivots, phase1)
+        if status == "unbounded":
+            return LPResult(None, None, reason="the LP is unbounded")
+        pivots += 1
+    return LPResult(None, None, reason=f"no optimum within {MAX_PIVOTS} exact pivots")
+
+
+def _phase1(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq]) -> _Tableau | None:
+    """A primal feasible basis of (A, b) by minimising the artificials' sum, then driving them out."""
+    m, n = A.nrows(), A.ncols()
+    signs = [fmpq(-1) if v < 0 else fmpq(1) for v in b]
+    ext = fmpq_mat(m, n + m)
+    for i in range(m):
+        for j in range(n):
+            ext[i, j] = A[i, j] * signs[i]
+        ext[i, n + i] = 1
+    bb = fmpq_mat(m, 1, [v * s for v, s in zip(b, signs, strict=True)])
+    tab = _Tableau(ext, bb, [ZERO] * n + [fmpq(-1)] * m, list(range(n, n + m)))
+    for _ in range(MAX_PIVOTS):
+        if tab.primal_pivot() != "pivot":
+            break
+    if any(tab.xB[i] != 0 for i, j in enumerate(tab.basis) if j >= n):
+        return None
+    for i, j in enumerate(list(tab.basis)):  # drive zero-level artificials out (A has full row rank)
+        if j >= n:
+            e = fmpq_mat(m, 1)
+            e[i, 0] = 1
+            row = entries(fmpq_mat(1, m, entries(tab.B.transpose().solve(e))) * ext)
+            k = next(k for k in range(n) if row[k] != 0 and k not in tab.basis)
+            tab.basis[i] = k
+            tab.refresh()
+    return _Tableau(A, fmpq_mat(m, 1, list(b)), c, tab.basis)
