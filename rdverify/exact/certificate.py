@@ -20,9 +20,9 @@ from rdverify.core.io import read_json, write_json_atomic
 from rdverify.exact.check import FORMAT, NOT_CERTIFIED, check_certificate, verdict_of
 from rdverify.exact.instance import ExactInstance, from_case
 from rdverify.exact.mdp import is_deterministic
-from rdverify.exact.quantities import Builder, NotCertified
+from rdverify.exact.quantities import Builder, NotCertified, unpoisoned_instance
 from rdverify.exact.rational import decimal, exact, parse, text, texts
-from rdverify.exact.statements import STATEMENTS
+from rdverify.exact.statements import STATEMENTS, derived_instance
 
 LOOSE_TOLERANCES = {0.1: "@0.1"}
 """Defense tolerances other than the case's that a statement uses, and their name suffix."""
@@ -96,6 +96,10 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             raise NotCertified(
                 f"property '{prop_id}' has no exact statement (float-only; docs/certificates.md)"
             )
+        if derived_instance(prop_id, inst.extra):
+            inst = unpoisoned_instance(inst, guess)
+            guess = []  # A(R̄) = R̄ for the derived R̄: λ = 0
+            cert["instance"] = inst.to_dict()
         b = Builder(inst, guess, psi_hints)
         statement(b)
     except NotCertified as exc:
@@ -108,7 +112,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         return cert
     cert["attacks"] = {
         name: {
-            "rewards": name,
+            "rewards": b.attack_rewards[name],
             "epsilon": text(a.epsilon),
             "poisoned": _table(inst, a.poisoned),
             "duals": texts(a.duals or ()),

@@ -72,16 +72,19 @@ def verdict_of(
 
     A met check with margin < 0 (≤ 0 if strict) is a counterexample — for the exact optimum the
     certificate exhibits (a claim about "the" optimal πD fails for this optimal πD), unless the
-    statement uses Θ_λ and λ is not unique.  No violation is "not a counterexample" only if every
-    optimum the statement depends on is unique."""
+    statement uses Θ_λ and λ is not unique, or the violation is of one witness only ("one-witness": a
+    cone representation by λ, where another representation might exist).  No violation is "not a
+    counterexample" only if every optimum the statement depends on is unique."""
     met = [(strict, v) for ok, strict, v in checks if ok and v is not None]
     margin = min((v for _, v in met), default=None)
     violated = any((v <= 0) if strict else (v < 0) for strict, v in met)
     if violated:
         if "lambda" in depends and not unique.get("lambda", False):
             return NOT_CERTIFIED, margin, "the statement uses Θ_λ and λ is not unique (dependent tight rows)"
+        if "one-witness" in depends:
+            return NOT_CERTIFIED, margin, "violated for the exhibited witness only (another may satisfy it)"
         return CERTIFIED, margin, ""
-    loose = [d for d in depends if not unique.get(d, False)]
+    loose = [d for d in depends if d != "one-witness" and not unique.get(d, False)]
     if loose:
         return (
             NOT_CERTIFIED,
@@ -190,12 +193,36 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
 
     rewards: dict[str, list[fmpq]] = {"R_bar": list(inst.R)}
 
-    # attacks (KKT of P1'')
+    def resolve(name: str, spec: dict[str, Any]) -> None:
+        kind = spec["kind"]
+        if kind == "phi":
+            rewards[name] = list(phi[int(spec["row"])])
+        elif kind == "minus_indicator":
+            rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
+        elif kind == "combination":
+            vals = list(rewards[spec["base"]])
+            for k, c in spec["coefficients"].items():
+                c = parse(c, "coefficient")
+                vals = [v + c * p for v, p in zip(vals, phi[int(k)], strict=True)]
+            rewards[name] = vals
+        else:
+            raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
+
+    # attacks (KKT of P1''): first the attack of R̄, whose R̂ other reward tables may build on
     attacks = cert["attacks"]
-    for name, att in attacks.items():
-        R = rewards[att["rewards"]] if att["rewards"] in rewards else None
-        if R is None:
+    if "R_bar" not in attacks or attacks["R_bar"]["rewards"] != "R_bar":
+        raise Rejected("no attack on R̄")
+    poisoned: dict[str, list[fmpq]] = {}
+    lam_main: list[fmpq] = []
+    for name in ["R_bar", *(a for a in attacks if a != "R_bar")]:
+        att = attacks[name]
+        if name != "R_bar" and "R_hat" not in rewards:
+            rewards["R_hat"] = poisoned["R_bar"]
+            for rname, spec in cert["rewards"].items():
+                resolve(rname, spec)
+        if att["rewards"] not in rewards:
             raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
+        R = rewards[att["rewards"]]
         eps = parse(att["epsilon"], "attack epsilon")
         R_hat = _table(att["poisoned"], S, A, f"attack {name} poisoned")
         lam = parse_all(att["duals"], K, f"attack {name} duals")
@@ -210,28 +237,15 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
             if lam[k] != 0 and slack[k] != 0:
                 raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
+        poisoned[name] = R_hat
         if name == "R_bar":
-            rewards["R_hat"] = R_hat
             tight = [k for k in range(K) if slack[k] == 0]
             unique["lambda"] = _rank([phi[k] for k in tight]) == len(tight)
             lam_main = lam
-
     if "R_hat" not in rewards:
-        raise Rejected("no attack on R̄")
-    for name, spec in cert["rewards"].items():
-        kind = spec["kind"]
-        if kind == "phi":
-            rewards[name] = list(phi[int(spec["row"])])
-        elif kind == "minus_indicator":
-            rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
-        elif kind == "combination":
-            vals = list(rewards[spec["base"]])
-            for k, c in spec["coefficients"].items():
-                c = parse(c, "coefficient")
-                vals = [v + c * p for v, p in zip(vals, phi[int(k)], strict=True)]
-            rewards[name] = vals
-        elif name not in rewards:
-            raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
+        rewards["R_hat"] = poisoned["R_bar"]
+        for rname, spec in cert["rewards"].items():
+            resolve(rname, spec)
 
     # defenses (P3, primal and dual)
     gaps = [-_dot(phi[k], rewards["R_hat"]) for k in range(K)]
@@ -338,9 +352,36 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         elif kind == "epsilon_hat":
             v = eps_hat
         elif kind == "instance":
-            v = {"epsilon": inst.epsilon, "states": fmpq(S), "epsilon_defense": inst.epsilon_defense}[
-                q["key"]
-            ]
+            constants = {
+                "epsilon": inst.epsilon,
+                "states": fmpq(S),
+                "epsilon_defense": inst.epsilon_defense,
+                "tolerance": inst.tolerance,
+            }
+            v = constants[q["key"]]
+        elif kind == "dual":
+            v = lam_main[int(q["row"])]
+        elif kind == "attack_distance":
+            a, b = (poisoned[x] for x in q["attacks"])
+            v = max(abs(x - z) for x, z in zip(a, b, strict=True))
+        elif kind == "reward_distance":
+            a, b = (rewards[x] for x in q["rewards"])
+            v = max(abs(x - z) for x, z in zip(a, b, strict=True))
+        elif kind == "attack_epsilon":
+            v = parse(attacks[q["attack"]]["epsilon"], "attack epsilon")
+        elif kind == "special_gap":
+            v = max(
+                (
+                    abs(inst.P[s * A + a, t] - inst.P[s * A, t])
+                    for s in range(S)
+                    for a in range(A)
+                    for t in range(S)
+                ),
+                default=ZERO,
+            )
+        elif kind == "theta_equal":
+            a, b = (cert["defenses"][x]["theta"] for x in q["defenses"])
+            v = ONE if a == b else ZERO
         elif kind == "psi_distance":
             a, b = (psi_of(p) for p in q["policies"])
             v = max(abs(x - z) for x, z in zip(a, b, strict=True))

@@ -45,6 +45,7 @@ class ExactInstance:
     extra: dict[str, Any] = field(default_factory=dict)
     family: str = ""
     renormalised: tuple[Renormalised, ...] = ()
+    derived: str = ""  # how the instance was derived from the report's, if it was
 
     def row(self, s: int, a: int) -> list[fmpq]:
         """P(s, a, ·)."""
@@ -68,6 +69,7 @@ class ExactInstance:
             "extra": self.extra,
             "family": self.family,
             "renormalised": [r.to_dict() for r in self.renormalised],
+            "derived": self.derived,
         }
 
 

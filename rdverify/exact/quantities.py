@@ -12,6 +12,7 @@ names, evaluated by the checker's own evaluator.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any
 
 from flint import fmpq
@@ -25,6 +26,16 @@ from rdverify.exact.rational import ZERO, exact, text
 
 Expr = Any
 """A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
+
+
+def unpoisoned_instance(inst: ExactInstance, guess: Sequence[int]) -> ExactInstance:
+    """The instance with R̄ := A(R0, π†, ε†) of its rewards R0 (the properties' unpoisoned case,
+    where the defense sees R̂ = R̄ itself)."""
+    att = exact_attack.solve(neighbours(inst, inst.target), inst.R, inst.epsilon, guess)
+    if att.poisoned is None:
+        raise NotCertified(f"attack on the report's rewards: {att.reason}")
+    note = "R̄ := A(R0, π†, ε†) of the report's rewards R0 (unpoisoned case: R̂ = R̄)"
+    return replace(inst, R=att.poisoned, derived=note)
 
 
 class NotCertified(Exception):
@@ -67,6 +78,7 @@ class Builder:
         self.rewards: dict[str, dict[str, Any]] = {"R_bar": {"kind": "instance"}}
         self.reward_values: dict[str, list[fmpq]] = {"R_bar": list(inst.R)}
         self.attacks: dict[str, exact_attack.ExactAttack] = {}
+        self.attack_rewards: dict[str, str] = {}
         self.defenses: dict[str, exact_defense.ExactDefense] = {}
         self.policies: dict[str, Policy] = {"target": inst.target}
         self.quantities: dict[str, dict[str, Any]] = {}
@@ -92,6 +104,7 @@ class Builder:
             if not att.certified:
                 raise NotCertified(f"attack on {rewards}: {att.reason}")
             self.attacks[name] = att
+            self.attack_rewards[name] = rewards
         return self.attacks[name]
 
     def defense(self, mode: str, tolerance: fmpq | None = None, loose: str = "") -> str:
@@ -205,10 +218,59 @@ class Builder:
             "epsilon": inst.epsilon,
             "states": fmpq(inst.n_states),
             "epsilon_defense": inst.epsilon_defense,
+            "tolerance": inst.tolerance,
         }[key]
         if value is None:
             raise NotCertified(f"{key} is infinite")
         return self._quantity(key, {"kind": "instance", "key": key}, value)
+
+    def dual(self, k: int) -> str:
+        """λ_k of the exact attack of R̄."""
+        duals = self.main_attack.duals
+        assert duals is not None
+        return self._quantity(f"lambda[{k}]", {"kind": "dual", "row": k}, duals[k])
+
+    def attack_distance(self, a: str, b: str) -> str:
+        """max |R̂_a − R̂_b| of two attacks (0 iff they return the same rewards)."""
+        pa, pb = self.attacks[a].poisoned, self.attacks[b].poisoned
+        assert pa is not None and pb is not None
+        value = max(abs(x - y) for x, y in zip(pa, pb, strict=True))
+        return self._quantity(
+            f"attack_distance[{a},{b}]", {"kind": "attack_distance", "attacks": [a, b]}, value
+        )
+
+    def reward_distance(self, a: str, b: str) -> str:
+        """max |R_a − R_b| of two reward tables."""
+        ra, rb = self.reward_values[a], self.reward_values[b]
+        value = max(abs(x - y) for x, y in zip(ra, rb, strict=True))
+        return self._quantity(
+            f"reward_distance[{a},{b}]", {"kind": "reward_distance", "rewards": [a, b]}, value
+        )
+
+    def attack_epsilon(self, name: str) -> str:
+        """The ε an attack was solved with."""
+        return self._quantity(
+            f"attack_epsilon[{name}]", {"kind": "attack_epsilon", "attack": name}, self.attacks[name].epsilon
+        )
+
+    def special_gap(self) -> str:
+        """max_{s,a,s'} |P(s,a,s') − P(s,0,s')|: 0 iff the MDP is special (transitions ignore the action)."""
+        inst, A = self.inst, self.inst.n_actions
+        value = max(
+            (
+                abs(inst.P[s * A + a, t] - inst.P[s * A, t])
+                for s in range(inst.n_states)
+                for a in range(A)
+                for t in range(inst.n_states)
+            ),
+            default=ZERO,
+        )
+        return self._quantity("special_gap", {"kind": "special_gap"}, value)
+
+    def theta_equal(self, a: str, b: str) -> str:
+        """1 if the two defenses' tight sets are equal, else 0."""
+        value = fmpq(1) if self.defenses[a].theta == self.defenses[b].theta else ZERO
+        return self._quantity(f"theta_equal[{a},{b}]", {"kind": "theta_equal", "defenses": [a, b]}, value)
 
     def psi_distance(self, a: str, b: str) -> str:
         """max_{s,a} |ψ^a(s,a) − ψ^b(s,a)|."""

@@ -7,13 +7,15 @@ exactly; a float enters only through :func:`exact`, which returns its exact bina
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Sequence
 from fractions import Fraction
 
-from flint import fmpq, fmpq_mat
+from flint import fmpq, fmpq_mat, fmpz
 
 from rdverify.core.errors import InvalidInput
 
+_INTEGER = re.compile(r"-?[0-9]+")
 ZERO = fmpq(0)
 ONE = fmpq(1)
 
@@ -35,11 +37,11 @@ def parse(text: object, what: str = "rational") -> fmpq:
     if not isinstance(text, str):
         raise InvalidInput(f'{what}: expected a string "p/q", got {type(text).__name__}')
     num, sep, den = text.partition("/")
-    try:
-        p = int(num)
-        q = int(den) if sep else 1
-    except ValueError as exc:
-        raise InvalidInput(f'{what}: not a rational "p/q": {text[:40]!r}') from exc
+    # fmpz parses decimal strings of any length (Python's int() refuses more than 4300 digits)
+    if not _INTEGER.fullmatch(num) or (sep and not _INTEGER.fullmatch(den)):
+        raise InvalidInput(f'{what}: not a rational "p/q": {text[:40]!r}')
+    p = fmpz(num)
+    q = fmpz(den) if sep else fmpz(1)
     if q <= 0:
         raise InvalidInput(f"{what}: denominator must be positive in {text[:40]!r}")
     return fmpq(p, q)
@@ -54,18 +56,17 @@ def decimal(q: fmpq, digits: int = 15) -> str:
     """A decimal rendering with ``digits`` significant digits, correctly rounded (for reading only)."""
     if q == 0:
         return "0"
-    p, d = int(q.p), int(q.q)
-    sign = "-" if p < 0 else ""
-    p = abs(p)
+    p, d = abs(q.p), q.q  # fmpz: str() of any size (Python's int str() stops at 4300 digits)
+    sign = "-" if q < 0 else ""
     exp = len(str(p)) - len(str(d))
-    if p * 10 ** max(0, -exp) < d * 10 ** max(0, exp):
-        exp -= 1
+    if p * fmpz(10) ** max(0, -exp) < d * fmpz(10) ** max(0, exp):
+        exp -= 1  # now 10^exp ≤ |q| < 10^(exp+1)
     shift = digits - 1 - exp
-    scaled = Fraction(p * 10 ** max(0, shift), d * 10 ** max(0, -shift))
-    m = round(scaled)
-    if len(str(m)) > digits:  # rounding carried into a new digit
+    num, den = p * fmpz(10) ** max(0, shift), d * fmpz(10) ** max(0, -shift)
+    m = (2 * num + den) // (2 * den)  # round half up
+    if m >= fmpz(10) ** digits:  # rounding carried into a new digit
         exp += 1
-        m = round(m / 10)
+        m = (m + 5) // 10
     s = str(m)
     return f"{sign}{s[0]}.{s[1:]}e{exp:+d}" if len(s) > 1 else f"{sign}{s}e{exp:+d}"
 

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from flint import fmpq
+
 from rdverify.exact.quantities import Builder, Expr, add, const, emax, mul, sub
-from rdverify.exact.rational import exact
+from rdverify.exact.rational import column, entries, exact
 
 
 def _scores(b: Builder, R: str, policy: str) -> dict[str, Expr]:
@@ -185,3 +187,229 @@ STATEMENTS: dict[str, Callable[[Builder], None]] = {
     "thm6-underestimate": thm6_underestimate,
 }
 """Property id → its exact statement."""
+
+
+# ---------------------------------------------------------------- more claims
+
+
+def _nonnegative_alignment(b: Builder, pol: str, rows: list[int], label: str) -> None:
+    for k in rows:
+        b.check(f"Γ_{k}(πD) ≥ 0 on {label}", b.alignment(k, pol))
+
+
+def _equal(b: Builder, name: str, x: Expr, y: Expr, when: list[tuple[Expr, str]] | None = None) -> None:
+    b.check(f"{name} (≤)", sub(y, x), when=when or [])
+    b.check(f"{name} (≥)", sub(x, y), when=when or [])
+
+
+def thm3_beta_mu_bound(b: Builder) -> None:
+    """Theorem 3: if β^μ ≤ μ_min², Γ(πD) ≥ Γ(π†) on Θ and the bound holds with (1+2x)/(2+x),
+    x = β^μ/μ_min² (and ζ/(1+ζ) ≤ it)."""
+    beta, mmin = b.beta_mu(), b.mu_min()
+    sq = mul(mmin, mmin)
+    pre: list[tuple[Expr, str]] = [(mmin, ">"), (sub(sq, beta), ">=")]
+    x = ["/", beta, sq]
+    cap = ["/", add(const(1), mul(const(2), x)), add(const(2), x)]
+    pol = b.defense("known")
+    eps = b.instance_value("epsilon")
+    for k in b.defenses["known"].theta:
+        b.check(f"Γ_{k}(πD) ≥ Γ_{k}(π†) on Θ", sub(b.alignment(k, pol), b.alignment(k, "target")), when=pre)
+    for name, (R, rows) in b.plausible().items():
+        q = _scores(b, R, pol)
+        factor, branch = _factor(b, rows, pol)
+        cond = pre + _condition(b, rows, pol)
+        b.check(f"ζ/(1+ζ) ≤ (1+2x)/(2+x) ({name})", sub(cap, factor), when=cond + branch)
+        b.check(f"Δ^πD ≤ bound ({name})", sub(_bound(q, cap, eps), q["Delta_D"]), when=cond)
+
+
+def thm4_influence_impossibility(b: Builder) -> None:
+    """Theorem 4: if Γ_k(πD) < Γ_k(π†) for some k ∈ Θ^{ε†}, R̄' = R̂ + (δ/gap)Φ_k is plausible
+    (A(R̄') = R̂) and Δ^{πD} ≥ Δ^{π†} + δ under R̄' (k: the most negative gap, as the float check)."""
+    pol = b.defense("known")
+    theta = b.theta_exact()
+    if not theta:
+        return
+    D = {k: sub(b.alignment(k, pol), b.alignment(k, "target")) for k in theta}
+    k = min(theta, key=lambda j: b.values[b.alignment(j, pol)] - b.values[b.alignment(j, "target")])
+    gap = b.values[b.alignment(k, "target")] - b.values[b.alignment(k, pol)]
+    if gap <= 0:
+        return  # vacuous: Γ(πD) ≥ Γ(π†) on Θ^{ε†}
+    delta = exact(float(b.inst.extra["delta"]))
+    R = b.combination("thm4", "R_hat", {k: delta / gap})
+    b.attack("thm4", "thm4", b.inst.epsilon, theta)
+    when = [(["neg", D[k]], ">")]
+    b.check("A(R̄') = R̂", ["neg", b.attack_distance("thm4", "R_bar")], when=when)
+    q = _scores(b, R, pol)
+    b.check("Δ^πD ≥ Δ^π† + δ", sub(sub(q["Delta_D"], q["Delta_T"]), const(delta)), when=when)
+
+
+def thm5_overestimate(b: Builder) -> None:
+    """Theorem 5 (εD ≥ ε†): P3 with ε = min{εD, ε̂} is feasible and optimal (exact LP dual),
+    ρ̄^{πD} ≥ ρ̂^{πD} on every plausible reward, and Theorem 2's bound under its condition."""
+    pol = b.defense("unknown")
+    _nonnegative_alignment(b, pol, list(b.defenses["unknown"].theta), "Θ^ε")
+    for name, (R, _) in b.plausible().items():
+        b.check(f"ρ̄^πD ≥ ρ̂^πD ({name})", sub(b.score(R, pol), b.score("R_hat", pol)))
+    _influence_bound(b, pol)
+
+
+def thm5_case_poisoned(b: Builder) -> None:
+    """Theorem 5, R̄ ≠ R̂: ε̂ = ε†, the P2a and P2b defenses have the same Θ and objective, and each
+    has Γ ≥ 0 on Θ_λ and ρ̄ ≥ ρ̂."""
+    if b.values.get(b.reward_distance("R_bar", "R_hat")) == 0:
+        return  # vacuous: R̄ = R̂
+    pa, pb = b.defense("known"), b.defense("unknown")
+    _equal(b, "ε̂ = ε†", b.epsilon_hat(), b.instance_value("epsilon"))
+    b.check("same tight set", sub(b.theta_equal("known", "unknown"), const(1)))
+    _equal(b, "same objective", b.score("R_hat", pa), b.score("R_hat", pb))
+    for label, pol in (("P2a", pa), ("P2b", pb)):
+        for k in b.theta_lambda():
+            b.check(f"Γ_{k}(πD) ≥ 0 on Θ_λ ({label})", b.alignment(k, pol))
+        b.check(f"ρ̄^πD ≥ ρ̂^πD ({label})", sub(b.score("R_bar", pol), b.score("R_hat", pol)))
+
+
+def _unpoisoned(b: Builder, side: str) -> None:
+    """Theorem 5, R̄ = R̂ (on the derived instance R̄ := A(R0)): εD < ε̂ ⇒ πD = π†; εD ≥ ε̂ ⇒ Theorem
+    5's claims with Δ^{π†} = 0 and Δ^{πD} = Δ̂.  'Below' is ε̂ − εD > tolerance, as the float check."""
+    pol = b.defense("unknown")
+    if b.inst.epsilon_defense is None:
+        if side == "below":
+            return  # vacuous: εD = ∞
+        when: list[tuple[Expr, str]] = []
+    else:
+        below = sub(sub(b.epsilon_hat(), b.instance_value("epsilon_defense")), b.instance_value("tolerance"))
+        when = [(below, ">")] if side == "below" else [(["neg", below], ">=")]
+    b.check("A(R̄) = R̄", ["neg", b.reward_distance("R_bar", "R_hat")], when=when)
+    q = _scores(b, "R_bar", pol)
+    if side == "below":
+        b.check("πD = π†", ["neg", b.psi_distance(pol, "target")], when=when)
+        _equal(b, "Δ^πD = Δ^π†", q["Delta_D"], q["Delta_T"], when)
+        return
+    for k in b.defenses["unknown"].theta:
+        b.check(f"Γ_{k}(πD) ≥ 0 on Θ^ε", b.alignment(k, pol), when=when)
+    b.check("ρ̄^πD ≥ ρ̂^πD", sub(b.score("R_bar", pol), b.score("R_hat", pol)), when=when)
+    b.check("Δ^π† = 0", ["neg", q["Delta_T"]], when=when)
+    _equal(b, "Δ^πD = Δ̂", q["Delta_D"], q["Delta_hat"], when)
+
+
+def thm5_case_unpoisoned_below(b: Builder) -> None:
+    _unpoisoned(b, "below")
+
+
+def thm5_case_unpoisoned_above(b: Builder) -> None:
+    _unpoisoned(b, "above")
+
+
+def _special_bound(b: Builder, pol: str, eps_first: Expr) -> dict[str, Expr]:
+    """Propositions 2/3: Δ^{πD} ≤ max{|S|·eps_first, ½Δ^{π†} + (2|S|−1)/2·ε†} on every plausible R,
+    for special MDPs (max |P(s,a,·) − P(s,0,·)| = 0 exactly)."""
+    when = [(["neg", b.special_gap()], ">=")]
+    S, eps = b.instance_value("states"), b.instance_value("epsilon")
+    half = const(exact(0.5))
+    first: dict[str, Expr] = {}
+    for name, (R, _) in b.plausible().items():
+        q = _scores(b, R, pol)
+        coef = mul(half, sub(mul(const(2), S), const(1)))
+        bound = emax(mul(S, eps_first), add(mul(half, q["Delta_T"]), mul(coef, eps)))
+        b.check(f"Δ^πD ≤ bound ({name})", sub(bound, q["Delta_D"]), when=when)
+        first[name] = q["Delta_hat"]
+    return first
+
+
+def prop2_special_known_bound(b: Builder) -> None:
+    pol = b.defense("known")
+    eps = b.instance_value("epsilon")
+    dh = _special_bound(b, pol, eps)["R̄"]
+    b.check(
+        "Δ̂ ≤ |S|ε†", sub(mul(b.instance_value("states"), eps), dh), when=[(["neg", b.special_gap()], ">=")]
+    )
+
+
+def prop3_special_unknown_bound(b: Builder) -> None:
+    if b.inst.epsilon_defense is None or b.inst.epsilon_defense < b.inst.epsilon:
+        return  # vacuous: εD = ∞ or εD < ε†
+    _special_bound(b, b.defense("unknown"), b.instance_value("epsilon_defense"))
+
+
+def _cone_sufficient(b: Builder, eps: fmpq, eps_expr: Expr | None) -> None:
+    """Lemma 1/11 (⇐): A(R̂ + Σ_{Θ^ε} α_k Φ_k, π†, ε) = R̂, Θ^ε = {gap = ε} exactly, α ≥ 0 from the case."""
+    gaps = [-x for x in entries(b.nb.phi * column(b.reward_values["R_hat"]))]
+    rows = [k for k, g in enumerate(gaps) if g == eps]
+    alpha = [exact(float(a)) for a in b.inst.extra.get("alpha", [])]
+    coef = {k: alpha[k] for k in rows if k < len(alpha)}
+    b.combination("cone_lemma", "R_hat", coef)
+    b.attack("cone_lemma", "cone_lemma", eps, rows)
+    if eps_expr is not None:
+        _equal(b, "ε = min{εD, ε̂}", b.attack_epsilon("cone_lemma"), eps_expr)
+    b.check("A(R, π†, ε) = R̂", ["neg", b.attack_distance("cone_lemma", "R_bar")])
+
+
+def _cone_necessary(b: Builder, eps: fmpq, when: list[tuple[Expr, str]]) -> None:
+    """Lemma 1/11 (⇒): R̄ − R̂ = Φᵀλ (λ ≥ 0, checked) lies in the cone of Θ^ε's rows (the defense's
+    tolerance rule): λ_k = 0 off Θ^ε.  For ε ≠ ε† a violation is of λ's representation only."""
+    gaps = [-x for x in entries(b.nb.phi * column(b.reward_values["R_hat"]))]
+    theta = {k for k, g in enumerate(gaps) if abs(g - eps) <= b.inst.tolerance}
+    off = [k for k in range(len(gaps)) if k not in theta]
+    b.check("R̄ − R̂ = Φᵀλ, λ ≥ 0", const(0), when=when)
+    for k in off:
+        b.check(f"λ_{k} = 0 off Θ^ε", ["neg", b.dual(k)], when=when)
+
+
+def _unknown_epsilon(b: Builder) -> tuple[fmpq, Expr]:
+    eh = b.epsilon_hat()
+    if b.inst.epsilon_defense is None:
+        return b.values[eh], eh
+    return min(b.inst.epsilon_defense, b.values[eh]), ["min", b.instance_value("epsilon_defense"), eh]
+
+
+def lemma1_cone_sufficient(b: Builder) -> None:
+    _cone_sufficient(b, b.inst.epsilon, None)
+
+
+def lemma1_cone_necessary(b: Builder) -> None:
+    _cone_necessary(b, b.inst.epsilon, [])
+
+
+def lemma11_cone_sufficient(b: Builder) -> None:
+    eps, expr = _unknown_epsilon(b)
+    _cone_sufficient(b, eps, expr)
+
+
+def lemma11_cone_necessary(b: Builder) -> None:
+    eps, _ = _unknown_epsilon(b)
+    b.depends.add("one-witness")
+    when: list[tuple[Expr, str]] = []
+    if b.inst.epsilon_defense is not None:  # R̄ plausible for εD: ε† ≤ εD or R̂ = R̄
+        dist = b.reward_distance("R_bar", "R_hat")
+        when = [
+            (emax(sub(b.instance_value("epsilon_defense"), b.instance_value("epsilon")), ["neg", dist]), ">=")
+        ]
+    _cone_necessary(b, eps, when)
+
+
+STATEMENTS.update(
+    {
+        "thm3-beta-mu-bound": thm3_beta_mu_bound,
+        "thm4-influence-impossibility": thm4_influence_impossibility,
+        "thm5-overestimate": thm5_overestimate,
+        "thm5-case-poisoned": thm5_case_poisoned,
+        "thm5-case-unpoisoned-below": thm5_case_unpoisoned_below,
+        "thm5-case-unpoisoned-above": thm5_case_unpoisoned_above,
+        "prop2-special-known-bound": prop2_special_known_bound,
+        "prop3-special-unknown-bound": prop3_special_unknown_bound,
+        "lemma1-cone-sufficient": lemma1_cone_sufficient,
+        "lemma1-cone-necessary": lemma1_cone_necessary,
+        "lemma11-cone-sufficient": lemma11_cone_sufficient,
+        "lemma11-cone-necessary": lemma11_cone_necessary,
+    }
+)
+
+
+def derived_instance(prop_id: str, extra: dict[str, object]) -> bool:
+    """Whether the property checks the unpoisoned case R̄ := A(R0) (Theorem 5's R̄ = R̂ cases, and
+    Propositions 2/3 with ``unpoisoned`` in the case)."""
+    if prop_id in ("thm5-case-unpoisoned-below", "thm5-case-unpoisoned-above"):
+        return True
+    return prop_id in ("prop2-special-known-bound", "prop3-special-unknown-bound") and bool(
+        extra.get("unpoisoned")
+    )
