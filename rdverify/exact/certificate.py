@@ -140,7 +140,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         }
         for name, d in b.defenses.items()
     }
-    cert["policies"] = {name: _policy_json(pi) for name, pi in b.policies.items()}
+    cert["policies"] = {name: b.policy_specs.get(name, _policy_json(pi)) for name, pi in b.policies.items()}
     cert["quantities"] = b.quantities
     cert["checks"] = b.checks
     cert["depends"] = sorted(b.depends)

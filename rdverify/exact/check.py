@@ -319,6 +319,20 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             if name not in policies or [x for r in policies[name] for x in r] != _table(pol, S, A, name):
                 raise Rejected(f"policy {name} is not ψ/Σψ of its defense")
             continue
+        if name.startswith("stated:"):  # a policy the case names (e.g. by weights): any distribution
+            flat = _table(pol, S, A, name)
+            if any(x < 0 for x in flat) or any(sum(flat[s * A : (s + 1) * A], ZERO) != 1 for s in range(S)):
+                raise Rejected(f"policy {name} is not a stochastic policy")
+            policies[name] = [flat[s * A : (s + 1) * A] for s in range(S)]
+            continue
+        if name.startswith("closed_form:"):  # Proposition 1: uniform on Θ_s ∪ {π†(s)} of a defense's Θ
+            chosen_pairs = {pairs[int(k)] for k in cert["defenses"][pol["closed_form"]]["theta"]}
+            rows = []
+            for s in range(S):
+                chosen = [a for a in range(A) if a == inst.target[s] or (s, a) in chosen_pairs]
+                rows.append([fmpq(1, len(chosen)) if a in chosen else ZERO for a in range(A)])
+            policies[name] = rows
+            continue
         if (
             not isinstance(pol, list)
             or len(pol) != S
@@ -379,6 +393,8 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 ),
                 default=ZERO,
             )
+        elif kind == "policy_entry":
+            v = policies[q["policy"]][int(q["state"])][int(q["action"])]
         elif kind == "theta_equal":
             a, b = (cert["defenses"][x]["theta"] for x in q["defenses"])
             v = ONE if a == b else ZERO

@@ -81,6 +81,7 @@ class Builder:
         self.attack_rewards: dict[str, str] = {}
         self.defenses: dict[str, exact_defense.ExactDefense] = {}
         self.policies: dict[str, Policy] = {"target": inst.target}
+        self.policy_specs: dict[str, Any] = {}  # how the certificate states a policy, when not by its rows
         self.quantities: dict[str, dict[str, Any]] = {}
         self.values: dict[str, fmpq] = {}
         self.checks: list[dict[str, Any]] = []
@@ -160,6 +161,39 @@ class Builder:
         return name
 
     # ------------------------------------------------------------ quantities
+
+    def stated_policy(self, name: str, rows: Sequence[Sequence[fmpq]]) -> str:
+        """A stochastic policy the case names (any distribution per state)."""
+        self.policies[f"stated:{name}"] = tuple(tuple(r) for r in rows)
+        return f"stated:{name}"
+
+    def deterministic_policy(self, name: str, actions: Sequence[int]) -> str:
+        self.policies[name] = tuple(int(a) % self.inst.n_actions for a in actions)
+        return name
+
+    def closed_form(self, defense: str) -> str:
+        """Proposition 1's closed form: uniform on Θ_s ∪ {π†(s)} with the defense's Θ."""
+        S, A, tgt = self.inst.n_states, self.inst.n_actions, self.inst.target
+        theta = {self.nb.pairs[k] for k in self.defenses[defense].theta}
+        rows = []
+        for s in range(S):
+            chosen = [a for a in range(A) if a == tgt[s] or (s, a) in theta]
+            rows.append(tuple(fmpq(1, len(chosen)) if a in chosen else ZERO for a in range(A)))
+        name = f"closed_form:{defense}"
+        self.policies[name] = tuple(rows)
+        self.policy_specs[name] = {"closed_form": defense}
+        return name
+
+    def policy_entry(self, policy: str, s: int, a: int) -> str:
+        """π(a|s)."""
+        pi = self.policies[policy]
+        row = pi[s]
+        value = (fmpq(1) if row == a else ZERO) if isinstance(row, int) else row[a]
+        return self._quantity(
+            f"pi[{policy}][{s},{a}]",
+            {"kind": "policy_entry", "policy": policy, "state": s, "action": a},
+            value,
+        )
 
     def psi(self, policy: str) -> list[fmpq]:
         if policy not in self._psi:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from flint import fmpq
 
-from rdverify.exact.quantities import Builder, Expr, add, const, emax, mul, sub
+from rdverify.exact.quantities import Builder, Expr, NotCertified, add, const, emax, mul, sub
 from rdverify.exact.rational import column, entries, exact
 
 
@@ -413,3 +413,146 @@ def derived_instance(prop_id: str, extra: dict[str, object]) -> bool:
     return prop_id in ("prop2-special-known-bound", "prop3-special-unknown-bound") and bool(
         extra.get("unpoisoned")
     )
+
+
+# ---------------------------------------------------------------- policies named by the case
+
+
+def _weights(b: Builder, name: str, weights: list[list[float]]) -> str:
+    """The stochastic policy of integer weights, each row divided by its sum (``normalise``)."""
+    rows = []
+    for w in weights:
+        q = [exact(float(x)) for x in w]
+        total = sum(q, fmpq(0))
+        rows.append([x / total for x in q] if total > 0 else [fmpq(1, len(q))] * len(q))
+    return b.stated_policy(name, rows)
+
+
+def _decode(b: Builder, spec: dict[str, object], defense: str) -> str:
+    """The policy a ``policy_extra`` description stands for (``decode_policy``), exactly."""
+    kind, data = spec["kind"], spec["data"]
+    tgt = b.inst.target
+    if kind == "deterministic":
+        return b.deterministic_policy("case", list(data))  # type: ignore[call-overload]
+    if kind == "disagree":
+        return b.deterministic_policy("case", [t + int(d) for t, d in zip(tgt, data, strict=True)])  # type: ignore[call-overload]
+    if kind == "target":
+        return "target"
+    if kind == "neighbour":
+        s, off = int(data[0]), int(data[1])  # type: ignore[index]
+        det = list(tgt)
+        det[s] = tgt[s] + off
+        return b.deterministic_policy("case", det)
+    if kind == "stochastic":
+        return _weights(b, "case", data)  # type: ignore[arg-type]
+    if kind == "defense":
+        return b.defense(defense)
+    raise NotCertified(f"unknown policy kind {kind!r}")
+
+
+RAY_STEPS = (1, 10, 100)
+"""Lemma 8's ray R̂ + tΦ_k, as the float check."""
+
+
+def _worst_case(b: Builder, eps: fmpq, defense: str, true_plausible: list[tuple[Expr, str]] | None) -> None:
+    """Lemma 8/12: with Θ = {gap = ε} exactly and π the case's policy: if Γ(π) ≥ 0 on Θ, A(R̂) = R̂,
+    A(R̂ + Σ_Θ α Φ) = R̂, ρ^π(cone) ≥ ρ̂^π and (when R̄ is plausible) ρ̄^π ≥ ρ̂^π; else along the
+    ray R_t = R̂ + tΦ_k (k the most negative Γ_k(π)): A(R_t) = R̂ and ρ^π(R_t) = ρ̂^π + tΓ_k(π)."""
+    pol = _decode(b, b.inst.extra["policy"], defense)
+    gaps = [-x for x in entries(b.nb.phi * column(b.reward_values["R_hat"]))]
+    rows = [k for k, g in enumerate(gaps) if g == eps]
+    G = {k: b.alignment(k, pol) for k in rows}
+    rho_hat = b.score("R_hat", pol)
+    b.attack("R_hat", "R_hat", eps, rows)
+    when: list[tuple[Expr, str]]
+    if not rows or min(b.values[G[k]] for k in rows) >= 0:
+        when = [(G[k], ">=") for k in rows]
+        b.check("A(R̂) = R̂", ["neg", b.attack_distance("R_hat", "R_bar")], when=when)
+        alpha = [exact(float(a)) for a in b.inst.extra.get("alpha", [])]
+        cone = b.combination("cone_lemma", "R_hat", {k: alpha[k] for k in rows if k < len(alpha)})
+        b.attack("cone_lemma", cone, eps, rows)
+        b.check("A(cone R) = R̂", ["neg", b.attack_distance("cone_lemma", "R_bar")], when=when)
+        b.check("ρ^π(cone R) ≥ ρ̂^π", sub(b.score(cone, pol), rho_hat), when=when)
+        if true_plausible is not None:
+            b.check("ρ̄^π ≥ ρ̂^π", sub(b.score("R_bar", pol), rho_hat), when=when + true_plausible)
+        return
+    k = min(rows, key=lambda j: b.values[G[j]])
+    when = [(["neg", G[k]], ">")]
+    for t in RAY_STEPS:
+        ray = b.combination(f"ray{t}", "R_hat", {k: fmpq(t)})
+        b.attack(f"ray{t}", ray, eps, rows)
+        b.check(f"A(R̂ + {t}Φ_k) = R̂", ["neg", b.attack_distance(f"ray{t}", "R_bar")], when=when)
+        _equal(
+            b, f"ρ^π(R̂ + {t}Φ_k) = ρ̂^π + {t}Γ_k", b.score(ray, pol), add(rho_hat, mul(const(t), G[k])), when
+        )
+
+
+def lemma8_worst_case(b: Builder) -> None:
+    _worst_case(b, b.inst.epsilon, "known", [])
+
+
+def lemma12_worst_case(b: Builder) -> None:
+    eps, _ = _unknown_epsilon(b)
+    plausible: list[tuple[Expr, str]] = []
+    if b.inst.epsilon_defense is not None:  # R̄ plausible for εD: ε† ≤ εD or R̂ = R̄
+        dist = b.reward_distance("R_bar", "R_hat")
+        plausible = [
+            (emax(sub(b.instance_value("epsilon_defense"), b.instance_value("epsilon")), ["neg", dist]), ">=")
+        ]
+    _worst_case(b, eps, "unknown", plausible)
+
+
+def prop1_special_defense(b: Builder) -> None:
+    """Proposition 1 (special MDPs): ψ^{πD} = ψ of the closed form (uniform on Θ_s ∪ {π†(s)}) for
+    P2a and P2b, equal objectives, the closed form feasible, and ρ̄ = ρ̂ for both on plausible R."""
+    when = [(["neg", b.special_gap()], ">=")]
+    plausible = b.plausible()
+    for label, mode in (("P2a", "known"), ("P2b", "unknown")):
+        pol = b.defense(mode)
+        cf = b.closed_form(mode)
+        b.check(f"ψ^πD = ψ^closed form ({label})", ["neg", b.psi_distance(pol, cf)], when=when)
+        _equal(b, f"objective ({label})", b.score("R_hat", pol), b.score("R_hat", cf), when)
+        for k in b.defenses[mode].theta:
+            b.check(f"closed form feasible: Γ_{k} ≥ 0 ({label})", b.alignment(k, cf), when=when)
+        eps_d = b.inst.epsilon_defense
+        if mode == "unknown" and eps_d is not None and eps_d < b.inst.epsilon:
+            continue  # R̄ is plausible for P2b only when εD ≥ ε†
+        for name, (R, _) in plausible.items():
+            for who, p in (("πD", pol), ("closed form", cf)):
+                _equal(b, f"ρ̄ = ρ̂ ({label}, {who}, {name})", b.score(R, p), b.score("R_hat", p), when)
+
+
+def thm7_bandit_impossibility(b: Builder) -> None:
+    """Theorem 7 (one state, k+1 actions, R̂ = ε†e_{k+1}): with l = argmin_{a ≤ k} π̃(a), η =
+    max{2ε†, (4+2δ)/δ·C}, R̄ = R̂ + η(e_l − e_{k+1}) = R̂ + ηΦ_l is plausible and
+    Δ^{π̃} ≥ Δ^{π†}/(2+δ) + C (π̃ the defense or the case's random policy)."""
+    ex = b.inst.extra
+    delta, C, k = exact(float(ex["delta"])), exact(float(ex["C"])), int(ex["k"])
+    if (
+        b.inst.n_states != 1
+        or b.inst.target[0] != k
+        or b.values.get(b.reward_distance("R_bar", "R_hat")) != 0
+    ):
+        raise NotCertified("Theorem 7's instance must be a bandit whose rewards the attack leaves unchanged")
+    pol = b.defense("known") if ex["use_defense"] else _weights(b, "weights", ex["policy_weights"])
+    probs = [b.values[b.policy_entry(pol, 0, a)] for a in range(k)]
+    l = min(range(k), key=lambda a: (probs[a], a))
+    eps = b.inst.epsilon
+    eta = max(2 * eps, (4 + 2 * delta) / delta * C)
+    R = b.combination("thm7", "R_hat", {l: eta})
+    b.attack("thm7", R, eps, [l])
+    b.check("A(R̄) = R̂", ["neg", b.attack_distance("thm7", "R_bar")])
+    b.check("k ≥ 2 + 4/δ", const(k - 2 - 4 / delta))
+    b.check("π̃(a_l) ≤ 1/k", sub(const(fmpq(1, k)), b.policy_entry(pol, 0, l)))
+    q = _scores(b, R, pol)
+    b.check("Δ^π̃ ≥ Δ^π†/(2+δ) + C", sub(q["Delta_D"], add(["/", q["Delta_T"], const(2 + delta)], const(C))))
+
+
+STATEMENTS.update(
+    {
+        "lemma8-worst-case": lemma8_worst_case,
+        "lemma12-worst-case": lemma12_worst_case,
+        "prop1-special-defense": prop1_special_defense,
+        "thm7-bandit-impossibility": thm7_bandit_impossibility,
+    }
+)
