@@ -6,7 +6,8 @@ convexity).  Given a guessed active set W (the float duals' support), the KKT sy
 Φ_W Φ_Wᵀ λ_W = Φ_W R + ε is solved exactly on a maximal independent subset of W's rows; when the
 guess fails (some λ < 0 or a violated row) the active set is changed one row at a time (drop the
 most negative λ, else add the most violated row), at most ``MAX_STEPS`` times.  λ is unique iff
-the rows of Φ tight at R̂ are linearly independent; otherwise the certificate says so.
+the rows of Φ tight at R̂ are linearly independent; otherwise the certificate says so (independence
+is decided modulo a prime, which can only under-report it: "unique" is then always right).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 from flint import fmpq, fmpq_mat
 
 from rdverify.exact.mdp import ExactNeighbours, mat_vec
-from rdverify.exact.rational import ZERO
+from rdverify.exact.rational import ZERO, pivots_mod_p, row_lcm, solve_integral
 
 MAX_STEPS = 200
 """Bound on the exact active-set steps after the float guess."""
@@ -42,9 +43,14 @@ class ExactAttack:
 
 
 def independent_rows(M: fmpq_mat, rows: Sequence[int]) -> list[int]:
-    """A maximal linearly independent subset of ``rows`` of M (greedy in the given order)."""
+    """A linearly independent subset of ``rows`` of M, maximal modulo a prime (greedy in the given
+    order; :func:`~rdverify.exact.rational.pivots_mod_p`), by exact elimination if that fails."""
     if not rows:
         return []
+    vectors = [[M[r, c] for c in range(M.ncols())] for r in rows]
+    chosen = pivots_mod_p(vectors)
+    if chosen is not None:
+        return [rows[i] for i in chosen]
     sub = fmpq_mat(M.ncols(), len(rows))
     for j, r in enumerate(rows):
         for c in range(M.ncols()):
@@ -69,12 +75,15 @@ def kkt_point(phi: fmpq_mat, R: Sequence[fmpq], eps: fmpq, W: list[int]) -> tupl
     lam = [ZERO] * phi.nrows()
     if not W:
         return list(R), lam
+    # rows scaled to integers (Φ_W = D⁻¹Z): ZZᵀν = D(Φ_W R + ε), λ = Dν, Φ_Wᵀλ = Zᵀν
     PW = fmpq_mat(len(W), n, [phi[k, j] for k in W for j in range(n)])
-    rhs = fmpq_mat(len(W), 1, [v + eps for v in mat_vec(PW, R)])
-    sol = (PW * PW.transpose()).solve(rhs)
+    D = [row_lcm(PW, i) for i in range(len(W))]
+    Z = fmpq_mat(len(W), n, [PW[i, j] * D[i] for i in range(len(W)) for j in range(n)])
+    rhs = fmpq_mat(len(W), 1, [(v + eps) * d for v, d in zip(mat_vec(PW, R), D, strict=True)])
+    nu = solve_integral(Z * Z.transpose(), rhs)
     for i, k in enumerate(W):
-        lam[k] = sol[i, 0]
-    corr = PW.transpose() * sol
+        lam[k] = nu[i, 0] * D[i]
+    corr = Z.transpose() * nu
     return [R[j] - corr[j, 0] for j in range(n)], lam
 
 

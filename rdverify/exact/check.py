@@ -1,8 +1,8 @@
 """The independent checker of a certificate (``rdverify check-cert CERT``; issue 11, item 5).
 
 Read this module to trust a verdict.  It uses the certificate's own data only, exact rational
-arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves — no QP/LP
-solver, no float), and re-derives everything it relies on:
+arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves,
+``rdverify.exact.rational.solve_exact`` — no QP/LP solver, no float), and re-derives everything it relies on:
 
 1. the instance: every row of P and σ sums to exactly 1, entries ≥ 0, 0 ≤ γ < 1;
 2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison);
@@ -26,7 +26,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance, from_dict
-from rdverify.exact.rational import ONE, ZERO, parse, parse_all
+from rdverify.exact.rational import ONE, ZERO, parse, parse_all, solve_exact
 
 FORMAT = "rdverify.certificate/1"
 CERTIFIED = "certified counterexample"
@@ -118,7 +118,7 @@ def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
 def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
     S, A = inst.n_states, inst.n_actions
     M = _eye(S) - _transitions(inst, rows).transpose() * inst.gamma
-    mu = M.solve(fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma]))
+    mu = solve_exact(M, fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma]))
     return [mu[s, 0] * rows[s][a] for s in range(S) for a in range(A)]
 
 
@@ -270,19 +270,28 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         w = parse_all(d["w"], len(theta), f"defense {name} w")
         if any(x < 0 for x in psi) or any(x < 0 for x in w):
             raise Rejected(f"defense {name}: ψ or w has a negative entry")
+        # flow: Σ_a ψ(t,a) − γ Σ_{s,a} P(s,a,t) ψ(s,a) = (1−γ)σ(t)
+        inflow = (fmpq_mat(1, n, psi) * inst.P).entries()
         for t in range(S):
-            inflow = sum((inst.gamma * inst.P[j, t] * psi[j] for j in range(n) if psi[j] != 0), ZERO)
-            if sum(psi[t * A : (t + 1) * A], ZERO) - inflow != (1 - inst.gamma) * inst.sigma[t]:
+            if (
+                sum(psi[t * A : (t + 1) * A], ZERO) - inst.gamma * inflow[t]
+                != (1 - inst.gamma) * inst.sigma[t]
+            ):
                 raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
         if any(_dot(phi[k], psi) < 0 for k in theta):
             raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
+        # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
+        Py = (inst.P * fmpq_mat(S, 1, y)).entries()
+        Pw = [ZERO] * n
+        if theta:
+            Pw = (
+                fmpq_mat(1, len(theta), w) * fmpq_mat(len(theta), n, [x for k in theta for x in phi[k]])
+            ).entries()
         reduced = []
         for j in range(n):
-            s = j // A
-            col = y[s] - sum((inst.gamma * inst.P[j, t] * y[t] for t in range(S)), ZERO)
-            col -= sum((w[i] * phi[k][j] for i, k in enumerate(theta)), ZERO)
+            col = y[j // A] - inst.gamma * Py[j] - Pw[j]
             if col < rewards["R_hat"][j]:
-                raise Rejected(f"defense {name}: the dual is infeasible at (s={s}, a={j % A})")
+                raise Rejected(f"defense {name}: the dual is infeasible at (s={j // A}, a={j % A})")
             reduced.append(col - rewards["R_hat"][j])
         if _dot(psi, rewards["R_hat"]) != sum(
             ((1 - inst.gamma) * inst.sigma[t] * y[t] for t in range(S)), ZERO
@@ -356,7 +365,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         elif kind == "optimum":
             R, pol = rewards[q["rewards"]], cert["policies"][q["policy"]]
             M = _eye(S) - _transitions(inst, policies[q["policy"]]) * inst.gamma
-            V = M.solve(fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
+            V = solve_exact(M, fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
             PV = inst.P * V
             if any(R[j] + inst.gamma * PV[j, 0] > V[j // A, 0] for j in range(n)):
                 raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")

@@ -16,7 +16,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.rational import ZERO, entries, identity
+from rdverify.exact.rational import ZERO, entries, identity, solve_exact
 
 Policy = tuple[int, ...] | tuple[tuple[fmpq, ...], ...]
 """A deterministic policy (one action per state) or a stochastic one (S rows of A probabilities)."""
@@ -34,18 +34,14 @@ def rows_of(inst: ExactInstance, pi: Policy) -> list[list[fmpq]]:
 
 
 def policy_transitions(inst: ExactInstance, pi: Policy) -> fmpq_mat:
-    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s')."""
+    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s') (one product Π·P, Π the S × S·A matrix of π)."""
     S, A = inst.n_states, inst.n_actions
-    M = fmpq_mat(S, S)
+    Pi = fmpq_mat(S, S * A)
     for s, row in enumerate(rows_of(inst, pi)):
         for a in range(A):
             if row[a] != 0:
-                i = s * A + a
-                for t in range(S):
-                    p = inst.P[i, t]
-                    if p != 0:
-                        M[s, t] += row[a] * p
-    return M
+                Pi[s, s * A + a] = row[a]
+    return Pi * inst.P
 
 
 def state_occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
@@ -53,7 +49,7 @@ def state_occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
     S = inst.n_states
     M = identity(S) - policy_transitions(inst, pi).transpose() * inst.gamma
     b = fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma])
-    return entries(M.solve(b))
+    return entries(solve_exact(M, b))
 
 
 def occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
@@ -78,7 +74,7 @@ def values(
     S, A = inst.n_states, inst.n_actions
     M = identity(S) - policy_transitions(inst, pi) * inst.gamma
     r = fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])
-    V = M.solve(r)
+    V = solve_exact(M, r)
     PV = entries(inst.P * V)
     return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
 
@@ -150,7 +146,7 @@ def neighbours(inst: ExactInstance, target: Sequence[int]) -> ExactNeighbours:
         for t in range(S):
             rhs[t, k + 1] = inst.P[i, t] - inst.P[j, t]
     M = identity(S) - policy_transitions(inst, tgt).transpose() * g
-    sol = M.solve(rhs)
+    sol = solve_exact(M, rhs)
     mu = [sol[t, 0] for t in range(S)]
     if any(m <= 0 for m in mu):
         raise InvalidInput("a state is never visited by the target policy: the attack is infeasible")

@@ -11,7 +11,7 @@ import re
 from collections.abc import Iterable, Sequence
 from fractions import Fraction
 
-from flint import fmpq, fmpq_mat, fmpz
+from flint import fmpq, fmpq_mat, fmpz, fmpz_mat, nmod_mat
 
 from rdverify.core.errors import InvalidInput
 
@@ -106,3 +106,77 @@ def identity(n: int) -> fmpq_mat:
     for i in range(n):
         m[i, i] = 1
     return m
+
+
+PRIME = (1 << 61) - 1
+"""The prime of :func:`pivots_mod_p` (a Mersenne prime)."""
+
+
+def pivots_mod_p(vectors: Sequence[Sequence[fmpq]]) -> list[int] | None:
+    """Indices of a maximal set of ``vectors`` that is linearly independent modulo PRIME, greedily in
+    order (None if a denominator vanishes modulo PRIME).
+
+    Sound over Q in one direction: vectors independent modulo a prime are independent over Q (a
+    non-zero minor mod p is non-zero), so the returned set is always independent over Q; rarely it
+    may be smaller than a maximal set over Q.  Exact Gaussian elimination on rationals with
+    thousands of digits costs seconds; this costs milliseconds.
+    """
+    if not vectors:
+        return []
+    n = len(vectors[0])
+    values: list[int] = []
+    for v in vectors:
+        for x in v:
+            q = int(x.q % PRIME)
+            if q == 0:
+                return None
+            values.append(int(x.p % PRIME) * pow(q, -1, PRIME) % PRIME)
+    # columns of the transposed matrix are the vectors: rref's pivot columns are the chosen ones
+    m = nmod_mat(len(vectors), n, values, PRIME).transpose()
+    red, rank = m.rref()
+    out, col = [], 0
+    for i in range(rank):
+        while int(red[i, col]) == 0:
+            col += 1
+        out.append(col)
+        col += 1
+    return out
+
+
+def row_lcm(M: fmpq_mat, i: int) -> fmpz:
+    """The least common multiple of the denominators in row i of M (row i times it is integral)."""
+    d = fmpz(1)
+    for j in range(M.ncols()):
+        q = M[i, j].q
+        if q != 1:
+            d = d * q // d.gcd(q)
+    return d
+
+
+def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
+    """X with MX = rhs for a square M with integer entries: the right-hand side is scaled to
+    integers and solved over Z (fmpz_mat.solve), several times faster than fmpq_mat.solve when the
+    right-hand side has rationals with thousands of digits."""
+    L = fmpz(1)
+    for i in range(rhs.nrows()):
+        for j in range(rhs.ncols()):
+            q = rhs[i, j].q
+            if q != 1:
+                L = L * q // L.gcd(q)
+    Mz = fmpz_mat(M.nrows(), M.ncols(), [M[i, j].p for i in range(M.nrows()) for j in range(M.ncols())])
+    rz = fmpz_mat(
+        rhs.nrows(), rhs.ncols(), [(rhs[i, j] * L).p for i in range(rhs.nrows()) for j in range(rhs.ncols())]
+    )
+    X: fmpq_mat = Mz.solve(rz)  # python-flint returns the rational solution
+    return X / L
+
+
+def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
+    """X with MX = rhs (M square, invertible), exactly: each row of the system is scaled to integer
+    coefficients (the lcm of its denominators), then :func:`solve_integral`."""
+    D = [row_lcm(M, i) for i in range(M.nrows())]
+    Ms = fmpq_mat(M.nrows(), M.ncols(), [M[i, j] * D[i] for i in range(M.nrows()) for j in range(M.ncols())])
+    rs = fmpq_mat(
+        rhs.nrows(), rhs.ncols(), [rhs[i, j] * D[i] for i in range(rhs.nrows()) for j in range(rhs.ncols())]
+    )
+    return solve_integral(Ms, rs)

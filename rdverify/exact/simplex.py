@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from flint import fmpq, fmpq_mat
 
-from rdverify.exact.rational import ZERO, entries
+from rdverify.exact.rational import ZERO, entries, pivots_mod_p, row_lcm, solve_integral
 
 MAX_PIVOTS = 5000
 
@@ -36,36 +36,49 @@ def _columns(A: fmpq_mat, cols: Sequence[int]) -> fmpq_mat:
 
 
 def complete_basis(A: fmpq_mat, preferred: Sequence[int]) -> list[int] | None:
-    """m linearly independent columns of A, taken greedily in the order ``preferred`` then the rest."""
+    """m columns of A independent modulo a prime (hence over Q), greedily in the order ``preferred``
+    then the rest; None if there are fewer than m."""
     m, n = A.nrows(), A.ncols()
     order = list(dict.fromkeys([*preferred, *range(n)]))
-    red, rank = _columns(A, order).rref()
-    if rank < m:
-        return None
-    pivots, col = [], 0
-    for i in range(rank):
-        while red[i, col] == 0:
+    chosen = pivots_mod_p([[A[i, j] for i in range(m)] for j in order])
+    if chosen is None:
+        red, rank = _columns(A, order).rref()
+        chosen, col = [], 0
+        for i in range(rank):
+            while red[i, col] == 0:
+                col += 1
+            chosen.append(col)
             col += 1
-        pivots.append(order[col])
-        col += 1
-    return pivots
+    if len(chosen) < m:
+        return None
+    return [order[i] for i in chosen]
 
 
 class _Tableau:
-    """The basis B of (A, b, c) with x_B = B⁻¹b, y = B⁻ᵀc_B and reduced costs d = c − Aᵀy."""
+    """The basis B of (A, b, c) with x_B = B⁻¹b, y = B⁻ᵀc_B and reduced costs d = c − Aᵀy.
+
+    Computed on the row-scaled system (DA)x = Db, D = diag(lcm of each row's denominators), whose
+    matrix is integral: exact solves with integer matrices are much faster than with rationals of
+    thousands of digits.  B_s = DB gives x_B = B_s⁻¹(Db), z = B_s⁻ᵀc_B, y = Dz, d = c − (DA)ᵀz.
+    """
 
     def __init__(self, A: fmpq_mat, b: fmpq_mat, c: Sequence[fmpq], basis: list[int]) -> None:
         self.A, self.b, self.c, self.basis = A, b, list(c), list(basis)
+        self.D = [row_lcm(A, i) for i in range(A.nrows())]
+        self.As = fmpq_mat(
+            A.nrows(), A.ncols(), [A[i, j] * self.D[i] for i in range(A.nrows()) for j in range(A.ncols())]
+        )
+        self.bs = fmpq_mat(A.nrows(), 1, [b[i, 0] * self.D[i] for i in range(A.nrows())])
         self.refresh()
 
     def refresh(self) -> None:
-        B = _columns(self.A, self.basis)
-        self.B = B
-        self.xB = entries(B.solve(self.b))
+        self.B = _columns(self.As, self.basis)  # integral
+        self.xB = entries(solve_integral(self.B, self.bs))
         cB = fmpq_mat(len(self.basis), 1, [self.c[j] for j in self.basis])
-        self.y = entries(B.transpose().solve(cB))
-        yA = entries(fmpq_mat(1, len(self.y), self.y) * self.A)
-        self.d = [self.c[j] - yA[j] for j in range(self.A.ncols())]
+        z = entries(solve_integral(self.B.transpose(), cB))
+        self.y = [zi * di for zi, di in zip(z, self.D, strict=True)]
+        zA = entries(fmpq_mat(1, len(z), z) * self.As)
+        self.d = [self.c[j] - zA[j] for j in range(self.A.ncols())]
 
     def x(self) -> list[fmpq]:
         out = [ZERO] * self.A.ncols()
@@ -97,7 +110,7 @@ class _Tableau:
         )
         if enter is None:
             return "optimal"
-        u = entries(self.B.solve(_columns(self.A, [enter])))
+        u = entries(solve_integral(self.B, _columns(self.As, [enter])))
         best: tuple[fmpq, int, int] | None = None
         for i, ui in enumerate(u):
             if ui > 0:
@@ -118,8 +131,8 @@ class _Tableau:
         r = min(rows, key=lambda i: self.basis[i])
         e = fmpq_mat(len(self.basis), 1)
         e[r, 0] = 1
-        rho = entries(self.B.transpose().solve(e))
-        alpha = entries(fmpq_mat(1, len(rho), rho) * self.A)
+        rho = entries(solve_integral(self.B.transpose(), e))
+        alpha = entries(fmpq_mat(1, len(rho), rho) * self.As)  # ρ_s = D⁻¹ρ
         basic = set(self.basis)
         best: tuple[fmpq, int] | None = None
         for j in range(self.A.ncols()):
@@ -187,7 +200,7 @@ def _phase1(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq]) -> _Tableau | Non
         if j >= n:
             e = fmpq_mat(m, 1)
             e[i, 0] = 1
-            row = entries(fmpq_mat(1, m, entries(tab.B.transpose().solve(e))) * ext)
+            row = entries(fmpq_mat(1, m, entries(solve_integral(tab.B.transpose(), e))) * tab.As)
             k = next(k for k in range(n) if row[k] != 0 and k not in tab.basis)
             tab.basis[i] = k
             tab.refresh()
