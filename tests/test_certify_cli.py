@@ -68,3 +68,25 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys) -> None:
     except SystemExit as exc:
         status = int(exc.code or 0)
     assert status == 2 and "rdverify: error: " in capsys.readouterr().err
+
+
+def test_reports_replay_and_summaries_carry_the_exact_verdict(tmp_path) -> None:
+    from rdverify.campaign.replay import replay
+    from rdverify.campaign.reports import read_report
+    from rdverify.campaign.summary import certifications
+    from tests.test_docs import assert_valid
+    from tests.test_exact_certify import FOUND
+
+    report = report_for("canary-target-certifies", tmp_path)
+    assert report["certification"]["verdict"] == "certified counterexample"
+    assert report["certification"]["margin"].startswith("-")
+    assert_valid("report", report)
+    path = tmp_path / "failures" / f"{report['id']}.json"
+    assert "**Exact certification**: certified counterexample" in path.with_suffix(".md").read_text()
+    result = replay(read_report(path))
+    assert result.certification["verdict"] == "certified counterexample"
+    assert "exact: certified counterexample" in result.message
+    assert result.to_dict()["certification"] == result.certification
+    (row,) = certifications([str(path)])
+    assert row["verdict"] == "certified counterexample" and row["margin"] == report["certification"]["margin"]
+    assert "canary-target-certifies" in FOUND

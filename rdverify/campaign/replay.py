@@ -18,10 +18,10 @@ because a tighter solve was impossible.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
-from rdverify.campaign.reports import Report, outcome_record
+from rdverify.campaign.reports import Report, certification_of, outcome_record
 from rdverify.core.tolerances import TIGHT, Accuracy
 from rdverify.suite.property import Outcome, Property, Verdict, get_property
 from rdverify.suite.runner import evaluate, pipelines_for
@@ -54,6 +54,7 @@ class ReplayResult:
     tight: tuple[Outcome, ...]  # at TIGHT accuracy
     tight_accuracy: Accuracy
     message: str
+    certification: dict[str, Any] = field(default_factory=dict)  # the exact verdict (docs/certificates.md)
 
     @property
     def exit_status(self) -> int:
@@ -74,6 +75,7 @@ class ReplayResult:
             "outcomes": [outcome_record(o) for o in self.original],
             "tight_outcomes": [outcome_record(o) for o in self.tight],
             "exit_status": self.exit_status,
+            "certification": self.certification,
         }
 
 
@@ -112,5 +114,8 @@ def replay(report: Report, prop: Property | None = None, tight: Accuracy = TIGHT
     original = evaluate(prop, case, report.accuracy, pipes)
     tight_outs = original if tight.eps == report.accuracy.eps else evaluate(prop, case, tight, pipes)
     verdict, violating, message = triage(original, tight_outs)
+    exact = certification_of(report.data)
+    message += f"; exact: {exact['verdict']}" + (f" (margin ≈ {exact['margin_decimal']})"
+                                                 if exact.get("margin_decimal") is not None else "")
     return ReplayResult(report, prop, verdict, violating, tuple(original), tuple(tight_outs), tight,
-                        message)
+                        message, exact)

@@ -265,7 +265,20 @@ def build_report(failure: Failure, path: Path, mode: str = "", profile: str = ""
         "written": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     report: dict[str, Any] = jsonable(data)
+    report["certification"] = certification_of(report)
     return report
+
+
+def certification_of(report: dict[str, Any]) -> dict[str, Any]:
+    """The exact certificate's verdict and margin (docs/certificates.md); a report is written whatever
+    happens, so an unexpected error is recorded as ``not certified`` with the error."""
+    from rdverify.exact.certificate import certification
+
+    try:
+        return certification(report)
+    except Exception as exc:  # noqa: BLE001 — a report must be written whatever happens
+        return {"verdict": "not certified", "margin": None, "margin_decimal": None, "seconds": 0.0,
+                "reason": f"{type(exc).__name__}: {exc}"}
 
 
 def write_report(failure: Failure, reports_dir: str | os.PathLike[str] = DEFAULT_DIR, mode: str = "",
@@ -313,6 +326,17 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
+def _certification_lines(cert: dict[str, Any] | None) -> list[str]:
+    if not cert:
+        return []
+    line = f"**Exact certification**: {cert['verdict']}"
+    if cert.get("margin_decimal") is not None:
+        line += f", exact margin ≈ {cert['margin_decimal']}"
+    if cert.get("reason"):
+        line += f" ({cert['reason']})"
+    return [line + " — `rdverify certify` writes the certificate.", ""]
+
+
 def render_markdown(data: dict[str, Any]) -> str:
     """A readable summary of a report (the JSON is the authoritative copy)."""
     prop, par, acc = data["property"], data["parameters"], data["accuracy"]
@@ -331,6 +355,7 @@ def render_markdown(data: dict[str, Any]) -> str:
         data["replay"],
         "```",
         "",
+        *_certification_lines(data.get("certification")),
         "## Instance",
         "",
         f"- family `{par['family']}`, S = {par['states']}, A = {par['actions']}, γ = {par['gamma']}",

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rdverify.campaign.reports import FAILURES, write_text_atomic
-from rdverify.core.io import format_table, jsonable
+from rdverify.core.errors import InvalidInput
+from rdverify.core.io import format_table, jsonable, read_json
 from rdverify.suite.property import Kind, Property
 from rdverify.suite.runner import NOT_APPLICABLE, XFAIL, XPASS
 from rdverify.suite.subject import subject
@@ -127,6 +128,7 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
             **{k: (rec or {}).get(k, 0) for k in ("examples", "precondition_met", "violations",
                                                    "inconclusive", "near_degenerate", "time_s")},
             "best_margin": (rec or {}).get("best_margin", math.inf),
+            "certification": certifications(reports),
             "capped": bool((rec or {}).get("capped", False)),
             "message": (rec or {}).get("message", ""),
         })
@@ -155,6 +157,21 @@ def build_summary(mode: str, props: list[Property], state: PoolState, budget: fl
         summary["implementation"] = s.record()
     result: dict[str, Any] = jsonable(summary)
     return result
+
+
+def certifications(reports: list[str]) -> list[dict[str, Any]]:
+    """The exact certification each report carries (its ``certification``), by report path."""
+    out = []
+    for path in reports:
+        try:
+            data = read_json(path)
+        except InvalidInput:  # a report removed or being rewritten: listed without a verdict
+            continue
+        cert = data.get("certification") if isinstance(data, dict) else None
+        if isinstance(cert, dict):
+            keys = ("verdict", "margin", "margin_decimal", "reason")
+            out.append({"report": path, **{k: cert.get(k) for k in keys}})
+    return out
 
 
 TABLE_HEADERS = ["property", "claim", "kind", "examples", "precondition met", "violations", "inconclusive",
@@ -195,6 +212,13 @@ def summary_text(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _exact_note(cert: dict[str, Any] | None) -> str:
+    if not cert:
+        return ""
+    margin = f", exact margin ≈ {cert['margin_decimal']}" if cert.get("margin_decimal") else ""
+    return f" — {cert['verdict']}{margin}"
+
+
 def summary_markdown(summary: dict[str, Any]) -> str:
     """``summary.md``: the run's header line, the table, its reports and its problems."""
     head = "| " + " | ".join(TABLE_HEADERS) + " |"
@@ -212,7 +236,9 @@ def summary_markdown(summary: dict[str, Any]) -> str:
         head, sep, *body, "",
     ]
     if summary["reports"]:
-        lines += ["## Reports", ""] + [f"- `{p}` (`rdverify replay {p}`)" for p in summary["reports"]] + [""]
+        exact = {c["report"]: c for r in summary["properties"] for c in r.get("certification", [])}
+        lines += ["## Reports", ""] + [f"- `{p}` (`rdverify replay {p}`){_exact_note(exact.get(p))}"
+                                       for p in summary["reports"]] + [""]
     problems = [r for r in summary["properties"] if not r["ok"]]
     if problems or summary["errors"]:
         lines += ["## Problems", ""]

@@ -185,3 +185,25 @@ def summary_line(cert: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = ["certify", "certify_file", "write_certificate", "summary_line", "exact"]
+
+
+AUTO_MAX_PAIRS = 250
+"""Automatic certification (reports of verify / hunt / replay) runs on instances with S·A at most
+this; a larger one is recorded as ``not certified`` with the command that certifies it."""
+
+
+def certification(report: dict[str, Any]) -> dict[str, Any]:
+    """The verdict and exact margin of a report, for the report itself and the run summary; never
+    raises (a failure to certify is the verdict ``not certified`` with its reason)."""
+    par = report.get("parameters", {})
+    pairs = int(par.get("states", 0)) * int(par.get("actions", 0))
+    if pairs > AUTO_MAX_PAIRS:
+        return {"verdict": NOT_CERTIFIED, "margin": None, "margin_decimal": None, "seconds": 0.0,
+                "reason": f"S·A = {pairs} > {AUTO_MAX_PAIRS}: not certified automatically; "
+                          "run `rdverify certify REPORT`"}
+    try:
+        cert = certify(report)
+    except InvalidInput as exc:
+        return {"verdict": NOT_CERTIFIED, "margin": None, "margin_decimal": None, "seconds": 0.0,
+                "reason": str(exc)}
+    return {**summary_line(cert), "seconds": cert.get("seconds", 0.0)}
