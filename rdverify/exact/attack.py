@@ -5,7 +5,8 @@ there is λ with R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε and λ_k(ΦR̂ +
 convexity).  Given a guessed active set W (the float duals' support), the KKT system
 Φ_W Φ_Wᵀ λ_W = Φ_W R + ε is solved exactly on a maximal independent subset of W's rows; when the
 guess fails (some λ < 0 or a violated row) the active set is changed one row at a time (drop the
-most negative λ, else add the most violated row), at most ``MAX_STEPS`` times.  λ is unique iff
+most negative λ, else add the most violated row, dropping a row it depends on), at most
+``MAX_STEPS`` times; a repeated active set stops it.  λ is unique iff
 the rows of Φ tight at R̂ are linearly independent; otherwise the certificate says so (independence
 is decided modulo a prime, which can only under-report it: "unique" is then always right).
 """
@@ -107,16 +108,8 @@ def solve(nb: ExactNeighbours, rewards: Sequence[fmpq], eps: fmpq, guess: Iterab
         violated = [k for k in range(len(slack)) if slack[k] > 0]
         if violated:
             k_add = max(violated, key=lambda k: slack[k])
-            W = independent_rows(phi, W + [k_add])
-            if k_add not in W:
-                return ExactAttack(
-                    R,
-                    eps,
-                    None,
-                    None,
-                    steps=step,
-                    reason=f"violated row {k_add} is dependent on the active set",
-                )
+            # the new row first: if it depends on the active set, a row of the set leaves instead
+            W = independent_rows(phi, [k_add, *W])
             continue
         tight = tuple(k for k in range(len(slack)) if slack[k] == 0)
         unique = rank_of_rows(phi, tight) == len(tight)
