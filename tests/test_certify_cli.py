@@ -25,6 +25,10 @@ def test_certify_prints_the_verdict_and_writes_a_checkable_certificate(tmp_path,
     assert capsys.readouterr().out.startswith("certificate verified: certified counterexample")
     data = read_json(cert)
     assert isinstance(data, dict) and data["format"] == "rdverify.certificate/1"
+    from tests.test_docs import assert_invalid, assert_valid
+
+    assert_valid("certificate", data)
+    assert_invalid("certificate", {**data, "verdict": "probably"})
     assert all(isinstance(x, str) for row in data["instance"]["transitions"][0] for x in row)
 
 

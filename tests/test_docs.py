@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 SCHEMAS = DOCS / "schemas"
 README_MAX_LINES = 200
-FORMATS = ("mdp", "case", "report", "summary", "regression")
+FORMATS = ("mdp", "case", "report", "summary", "regression", "certificate")
 PROTOCOL = ("impl-request", "impl-answer")
 """The JSON-lines protocol of external implementations (docs/implementations.md)."""
 
