@@ -187,7 +187,7 @@ def summary_line(cert: dict[str, Any]) -> dict[str, Any]:
 __all__ = ["certify", "certify_file", "write_certificate", "summary_line", "exact"]
 
 
-AUTO_MAX_PAIRS = 250
+AUTO_MAX_PAIRS = 60
 """Automatic certification (reports of verify / hunt / replay) runs on instances with S·A at most
 this; a larger one is recorded as ``not certified`` with the command that certifies it."""
 
