@@ -50,7 +50,8 @@ def rdverify(*args: str, prelude: str = "", timeout: float = 300, ok: tuple[int,
     return data, r
 
 
-COVERED = {"list", "attack", "defend", "verify", "hunt", "replay", "promote", "bench", "reproduce"}
+COVERED = {"list", "attack", "defend", "verify", "hunt", "replay", "promote", "bench", "reproduce", "certify",
+           "check-cert"}
 
 
 def test_every_command_is_covered() -> None:
@@ -123,6 +124,15 @@ def test_replay(campaign: tuple[Path, dict[str, Any]]) -> None:
     _, summary = campaign
     data, _ = rdverify("replay", summary["reports"][0], ok=(0, 1))
     assert data["property"] == "canary-target-certifies" and data["verdict"]
+
+
+def test_certify_and_check_cert(campaign: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
+    _, summary = campaign
+    cert = tmp_path / "cert.json"
+    data, _ = rdverify("certify", summary["reports"][0], "--out", str(cert))
+    assert data["format"] == "rdverify.certificate/1" and data["verdict"] == "certified counterexample"
+    data, _ = rdverify("check-cert", str(cert))
+    assert data["valid"] is True and data["verdict"] == "certified counterexample"
 
 
 def test_promote(campaign: tuple[Path, dict[str, Any]], tmp_path: Path) -> None:
