@@ -171,12 +171,32 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     return X / L
 
 
+def col_lcm(M: fmpq_mat, j: int) -> fmpz:
+    """The least common multiple of the denominators in column j of M."""
+    d = fmpz(1)
+    for i in range(M.nrows()):
+        q = M[i, j].q
+        if q != 1:
+            d = d * q // d.gcd(q)
+    return d
+
+
 def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
-    """X with MX = rhs (M square, invertible), exactly: each row of the system is scaled to integer
-    coefficients (the lcm of its denominators), then :func:`solve_integral`."""
-    D = [row_lcm(M, i) for i in range(M.nrows())]
-    Ms = fmpq_mat(M.nrows(), M.ncols(), [M[i, j] * D[i] for i in range(M.nrows()) for j in range(M.ncols())])
+    """X with MX = rhs (M square, invertible), exactly, by :func:`solve_integral` on an integer
+    matrix: M's rows or its columns are scaled by the lcm of their denominators, whichever gives
+    smaller integers (rows of P share a denominator, so I − γP_π scales by rows and I − γP_πᵀ by
+    columns; then X = diag(c)·X')."""
+    n = M.nrows()
+    rows = [row_lcm(M, i) for i in range(n)]
+    cols = [col_lcm(M, j) for j in range(n)]
+    if max(c.bit_length() for c in cols) < max(r.bit_length() for r in rows):
+        Mc = fmpq_mat(n, n, [M[i, j] * cols[j] for i in range(n) for j in range(n)])
+        X = solve_integral(Mc, rhs)
+        return fmpq_mat(n, X.ncols(), [X[i, k] * cols[i] for i in range(n) for k in range(X.ncols())])
+    Ms = fmpq_mat(n, n, [M[i, j] * rows[i] for i in range(n) for j in range(n)])
     rs = fmpq_mat(
-        rhs.nrows(), rhs.ncols(), [rhs[i, j] * D[i] for i in range(rhs.nrows()) for j in range(rhs.ncols())]
+        rhs.nrows(),
+        rhs.ncols(),
+        [rhs[i, j] * rows[i] for i in range(rhs.nrows()) for j in range(rhs.ncols())],
     )
     return solve_integral(Ms, rs)
