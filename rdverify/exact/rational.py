@@ -181,12 +181,20 @@ def col_lcm(M: fmpq_mat, j: int) -> fmpz:
     return d
 
 
+MANY_RIGHT_HAND_SIDES = 8
+"""From this many right-hand sides on, :func:`solve_exact` inverts M once (25 states, 101
+right-hand sides: 0.3 s against 4.6 s for the integer solve)."""
+
+
 def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     """X with MX = rhs (M square, invertible), exactly, by :func:`solve_integral` on an integer
     matrix: M's rows or its columns are scaled by the lcm of their denominators, whichever gives
     smaller integers (rows of P share a denominator, so I − γP_π scales by rows and I − γP_πᵀ by
     columns; then X = diag(c)·X')."""
     n = M.nrows()
+    if rhs.ncols() >= MANY_RIGHT_HAND_SIDES:  # one exact inverse, then a product (measured faster)
+        inverse: fmpq_mat = M.inv()
+        return inverse * rhs
     rows = [row_lcm(M, i) for i in range(n)]
     cols = [col_lcm(M, j) for j in range(n)]
     if max(c.bit_length() for c in cols) < max(r.bit_length() for r in rows):
