@@ -830,6 +830,7 @@ def _bump(q: str) -> str:
         ("verdict", "the verdict is"),
         ("psi", "Bellman flow"),
         ("margin", "margin differs"),
+        ("depends", "'depends' omits defense:known"),
     ],
 )
 def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
@@ -845,6 +846,8 @@ def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
         bad["verdict"] = NOT_COUNTEREXAMPLE
     elif field == "psi":
         bad["defenses"]["known"]["psi"][0][0] = _bump(bad["defenses"]["known"]["psi"][0][0])
+    elif field == "depends":  # would hide a non-unique optimum
+        bad["depends"] = [d for d in bad["depends"] if d != "defense:known"]
     else:
         bad["margin"]["fraction"] = "-1/3"
     with pytest.raises(Rejected, match=reason) as err:

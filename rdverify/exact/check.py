@@ -430,6 +430,12 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             raise Rejected(f"check {c['name']!r}: stated outcome differs from the recomputed one")
         results.append((met, bool(c["strict"]), v))
     depends = list(cert["depends"])
+    # every defense policy a quantity uses is an optimum the verdict depends on
+    used = {q.get("policy") for q in cert["quantities"].values()}
+    used |= {p for q in cert["quantities"].values() for p in q.get("policies", [])}
+    missing = sorted(p for p in used if isinstance(p, str) and p.startswith("defense:") and p not in depends)
+    if missing or ("theta_lambda" in cert and "lambda" not in depends):
+        raise Rejected(f"'depends' omits {', '.join(missing) or 'lambda'}")
     if "lambda" in depends:
         theta_l = [k for k in range(K) if lam_main[k] > 0]
         if theta_l != cert["theta_lambda"]:
