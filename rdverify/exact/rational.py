@@ -1,0 +1,210 @@
+"""Rationals: exact binary values of floats, ``"p/q"`` strings, small fmpq/fmpq_mat helpers.
+
+Every rational in a certificate is written as a string ``"p/q"`` (or ``"p"``), parsed back
+exactly; a float enters only through :func:`exact`, which returns its exact binary value.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Sequence
+from fractions import Fraction
+
+from flint import fmpq, fmpq_mat, fmpz, fmpz_mat, nmod_mat
+
+from rdverify.core.errors import InvalidInput
+
+_INTEGER = re.compile(r"-?[0-9]+")
+ZERO = fmpq(0)
+ONE = fmpq(1)
+
+
+def exact(x: float | int | str) -> fmpq:
+    """The exact value of a float (its binary value, via ``Fraction``), an int or a ``"p/q"`` string."""
+    if isinstance(x, str):
+        return parse(x)
+    if isinstance(x, bool):
+        raise InvalidInput("expected a number, got a boolean")
+    if isinstance(x, float) and not math.isfinite(x):
+        raise InvalidInput(f"expected a finite number, got {x}")
+    f = Fraction(x)
+    return fmpq(f.numerator, f.denominator)
+
+
+def parse(text: object, what: str = "rational") -> fmpq:
+    """``"p/q"`` or ``"p"`` (integers, q > 0) as an fmpq; anything else is InvalidInput."""
+    if not isinstance(text, str):
+        raise InvalidInput(f'{what}: expected a string "p/q", got {type(text).__name__}')
+    num, sep, den = text.partition("/")
+    # fmpz parses decimal strings of any length (Python's int() refuses more than 4300 digits)
+    if not _INTEGER.fullmatch(num) or (sep and not _INTEGER.fullmatch(den)):
+        raise InvalidInput(f'{what}: not a rational "p/q": {text[:40]!r}')
+    p = fmpz(num)
+    q = fmpz(den) if sep else fmpz(1)
+    if q <= 0:
+        raise InvalidInput(f"{what}: denominator must be positive in {text[:40]!r}")
+    return fmpq(p, q)
+
+
+def text(q: fmpq) -> str:
+    """The ``"p/q"`` string of a rational (``"p"`` for an integer)."""
+    return str(q.p) if q.q == 1 else f"{q.p}/{q.q}"
+
+
+def decimal(q: fmpq, digits: int = 15) -> str:
+    """A decimal rendering with ``digits`` significant digits, correctly rounded (for reading only)."""
+    if q == 0:
+        return "0"
+    p, d = abs(q.p), q.q  # fmpz: str() of any size (Python's int str() stops at 4300 digits)
+    sign = "-" if q < 0 else ""
+    exp = len(str(p)) - len(str(d))
+    if p * fmpz(10) ** max(0, -exp) < d * fmpz(10) ** max(0, exp):
+        exp -= 1  # now 10^exp ≤ |q| < 10^(exp+1)
+    shift = digits - 1 - exp
+    num, den = p * fmpz(10) ** max(0, shift), d * fmpz(10) ** max(0, -shift)
+    m = (2 * num + den) // (2 * den)  # round half up
+    if m >= fmpz(10) ** digits:  # rounding carried into a new digit
+        exp += 1
+        m = (m + 5) // 10
+    s = str(m)
+    return f"{sign}{s[0]}.{s[1:]}e{exp:+d}" if len(s) > 1 else f"{sign}{s}e{exp:+d}"
+
+
+def texts(values: Iterable[fmpq]) -> list[str]:
+    return [text(v) for v in values]
+
+
+def parse_all(values: object, n: int, what: str) -> list[fmpq]:
+    """A JSON list of exactly ``n`` rationals."""
+    if not isinstance(values, list) or len(values) != n:
+        raise InvalidInput(f"{what}: expected a list of {n} rationals")
+    return [parse(v, what) for v in values]
+
+
+def column(values: Sequence[fmpq]) -> fmpq_mat:
+    """A column vector."""
+    return fmpq_mat(len(values), 1, list(values))
+
+
+def entries(m: fmpq_mat) -> list[fmpq]:
+    """The entries of a matrix, row by row."""
+    return list(m.entries())
+
+
+def dot(a: Sequence[fmpq], b: Sequence[fmpq]) -> fmpq:
+    """Σ a_i b_i exactly."""
+    total = fmpq(0)
+    for x, y in zip(a, b, strict=True):
+        if x != 0 and y != 0:
+            total += x * y
+    return total
+
+
+def identity(n: int) -> fmpq_mat:
+    m = fmpq_mat(n, n)
+    for i in range(n):
+        m[i, i] = 1
+    return m
+
+
+PRIME = (1 << 61) - 1
+"""The prime of :func:`pivots_mod_p` (a Mersenne prime)."""
+
+
+def pivots_mod_p(vectors: Sequence[Sequence[fmpq]]) -> list[int] | None:
+    """Indices of a maximal set of ``vectors`` that is linearly independent modulo PRIME, greedily in
+    order (None if a denominator vanishes modulo PRIME).
+
+    Sound over Q in one direction: vectors independent modulo a prime are independent over Q (a
+    non-zero minor mod p is non-zero), so the returned set is always independent over Q; rarely it
+    may be smaller than a maximal set over Q.  Exact Gaussian elimination on rationals with
+    thousands of digits costs seconds; this costs milliseconds.
+    """
+    if not vectors:
+        return []
+    n = len(vectors[0])
+    values: list[int] = []
+    for v in vectors:
+        for x in v:
+            q = int(x.q % PRIME)
+            if q == 0:
+                return None
+            values.append(int(x.p % PRIME) * pow(q, -1, PRIME) % PRIME)
+    # columns of the transposed matrix are the vectors: rref's pivot columns are the chosen ones
+    m = nmod_mat(len(vectors), n, values, PRIME).transpose()
+    red, rank = m.rref()
+    out, col = [], 0
+    for i in range(rank):
+        while int(red[i, col]) == 0:
+            col += 1
+        out.append(col)
+        col += 1
+    return out
+
+
+def row_lcm(M: fmpq_mat, i: int) -> fmpz:
+    """The least common multiple of the denominators in row i of M (row i times it is integral)."""
+    d = fmpz(1)
+    for j in range(M.ncols()):
+        q = M[i, j].q
+        if q != 1:
+            d = d * q // d.gcd(q)
+    return d
+
+
+def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
+    """X with MX = rhs for a square M with integer entries: the right-hand side is scaled to
+    integers and solved over Z (fmpz_mat.solve), several times faster than fmpq_mat.solve when the
+    right-hand side has rationals with thousands of digits."""
+    L = fmpz(1)
+    for i in range(rhs.nrows()):
+        for j in range(rhs.ncols()):
+            q = rhs[i, j].q
+            if q != 1:
+                L = L * q // L.gcd(q)
+    Mz = fmpz_mat(M.nrows(), M.ncols(), [M[i, j].p for i in range(M.nrows()) for j in range(M.ncols())])
+    rz = fmpz_mat(
+        rhs.nrows(), rhs.ncols(), [(rhs[i, j] * L).p for i in range(rhs.nrows()) for j in range(rhs.ncols())]
+    )
+    X: fmpq_mat = Mz.solve(rz)  # python-flint returns the rational solution
+    return X / L
+
+
+def col_lcm(M: fmpq_mat, j: int) -> fmpz:
+    """The least common multiple of the denominators in column j of M."""
+    d = fmpz(1)
+    for i in range(M.nrows()):
+        q = M[i, j].q
+        if q != 1:
+            d = d * q // d.gcd(q)
+    return d
+
+
+MANY_RIGHT_HAND_SIDES = 8
+"""From this many right-hand sides on, :func:`solve_exact` inverts M once (25 states, 101
+right-hand sides: 0.3 s against 4.6 s for the integer solve)."""
+
+
+def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
+    """X with MX = rhs (M square, invertible), exactly, by :func:`solve_integral` on an integer
+    matrix: M's rows or its columns are scaled by the lcm of their denominators, whichever gives
+    smaller integers (rows of P share a denominator, so I − γP_π scales by rows and I − γP_πᵀ by
+    columns; then X = diag(c)·X')."""
+    n = M.nrows()
+    if rhs.ncols() >= MANY_RIGHT_HAND_SIDES:  # one exact inverse, then a product (measured faster)
+        inverse: fmpq_mat = M.inv()
+        return inverse * rhs
+    rows = [row_lcm(M, i) for i in range(n)]
+    cols = [col_lcm(M, j) for j in range(n)]
+    if max(c.bit_length() for c in cols) < max(r.bit_length() for r in rows):
+        Mc = fmpq_mat(n, n, [M[i, j] * cols[j] for i in range(n) for j in range(n)])
+        X = solve_integral(Mc, rhs)
+        return fmpq_mat(n, X.ncols(), [X[i, k] * cols[i] for i in range(n) for k in range(X.ncols())])
+    Ms = fmpq_mat(n, n, [M[i, j] * rows[i] for i in range(n) for j in range(n)])
+    rs = fmpq_mat(
+        rhs.nrows(),
+        rhs.ncols(),
+        [rhs[i, j] * rows[i] for i in range(rhs.nrows()) for j in range(rhs.ncols())],
+    )
+    return solve_integral(Ms, rs)
