@@ -381,7 +381,10 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 "epsilon_defense": inst.epsilon_defense,
                 "tolerance": inst.tolerance,
             }
-            v = constants[q["key"]]
+            constant = constants[q["key"]]
+            if constant is None:
+                raise Rejected(f"quantity {name}: the instance has no {q['key']}")
+            v = constant
         elif kind == "dual":
             v = lam_main[int(q["row"])]
         elif kind == "attack_distance":
@@ -416,19 +419,19 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             raise Rejected(f"quantity {name}: stated value differs from the recomputed one")
         values[name] = v
 
-    results = []
+    results: list[tuple[bool, bool, fmpq | None]] = []
     for c in cert["checks"]:
         met = all(
             (evaluate(e, values) > 0) if op == ">" else (evaluate(e, values) >= 0) for e, op in c["when"]
         )
-        v = evaluate(c["margin"], values) if met else None
+        margin_value = evaluate(c["margin"], values) if met else None
         if (
             met != c["met"]
-            or (v is None) != (c["value"] is None)
-            or (v is not None and parse(c["value"]) != v)
+            or (margin_value is None) != (c["value"] is None)
+            or (margin_value is not None and parse(c["value"]) != margin_value)
         ):
             raise Rejected(f"check {c['name']!r}: stated outcome differs from the recomputed one")
-        results.append((met, bool(c["strict"]), v))
+        results.append((met, bool(c["strict"]), margin_value))
     depends = list(cert["depends"])
     # every defense policy a quantity uses is an optimum the verdict depends on
     used = {q.get("policy") for q in cert["quantities"].values()}

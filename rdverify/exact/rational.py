@@ -10,6 +10,7 @@ import math
 import re
 from collections.abc import Iterable, Sequence
 from fractions import Fraction
+from typing import cast
 
 from flint import fmpq, fmpq_mat, fmpz, fmpz_mat, nmod_mat
 
@@ -167,7 +168,7 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     rz = fmpz_mat(
         rhs.nrows(), rhs.ncols(), [(rhs[i, j] * L).p for i in range(rhs.nrows()) for j in range(rhs.ncols())]
     )
-    X: fmpq_mat = Mz.solve(rz)  # python-flint returns the rational solution
+    X = cast(fmpq_mat, Mz.solve(rz))  # python-flint returns the rational solution (an fmpq_mat)
     return X / L
 
 

@@ -292,6 +292,28 @@ def _unpoisoned(b: Builder, side: str) -> None:
     _equal(b, "Δ^πD = Δ̂", q["Delta_D"], q["Delta_hat"], when)
 
 
+def canary_thm5_unpoisoned_stays(b: Builder) -> None:
+    """Canary after Theorem 5 (R̄ = R̂ on the derived instance, εD ≥ ε̂ − tolerance): πD = π† and
+    Δ^{πD} = Δ^{π†} — refuted exactly by ψ^{πD} ≠ ψ^{π†} (margin −max|ψ^{πD} − ψ^{π†}|)."""
+    pol = b.defense("unknown")
+    when: list[tuple[Expr, str]] = []
+    if b.inst.epsilon_defense is not None:
+        below = sub(sub(b.epsilon_hat(), b.instance_value("epsilon_defense")), b.instance_value("tolerance"))
+        when = [(["neg", below], ">=")]
+    q = _scores(b, "R_bar", pol)
+    b.check("πD = π†", ["neg", b.psi_distance(pol, "target")], when=when)
+    _equal(b, "Δ^πD = Δ^π†", q["Delta_D"], q["Delta_T"], when)
+
+
+def canary_prop1_p2b_underestimate(b: Builder) -> None:
+    """Canary (erratum of Proposition 1): in a special MDP, P2b with εD < ε† has ρ̄^{πD} = ρ̂^{πD} —
+    refuted exactly where R̄ ≠ R̂ (then ρ̄ − ρ̂ = −Σλμ(s)² < 0)."""
+    if b.values.get(b.reward_distance("R_bar", "R_hat")) == 0:
+        return  # vacuous: R̄ = R̂
+    pol = b.defense("unknown")
+    _equal(b, "ρ̄^πD = ρ̂^πD", b.score("R_bar", pol), b.score("R_hat", pol))
+
+
 def thm5_case_unpoisoned_below(b: Builder) -> None:
     _unpoisoned(b, "below")
 
@@ -395,6 +417,8 @@ STATEMENTS.update(
         "thm5-case-poisoned": thm5_case_poisoned,
         "thm5-case-unpoisoned-below": thm5_case_unpoisoned_below,
         "thm5-case-unpoisoned-above": thm5_case_unpoisoned_above,
+        "canary-thm5-unpoisoned-stays": canary_thm5_unpoisoned_stays,
+        "canary-prop1-p2b-underestimate": canary_prop1_p2b_underestimate,
         "prop2-special-known-bound": prop2_special_known_bound,
         "prop3-special-unknown-bound": prop3_special_unknown_bound,
         "lemma1-cone-sufficient": lemma1_cone_sufficient,
@@ -408,7 +432,8 @@ STATEMENTS.update(
 def derived_instance(prop_id: str, extra: dict[str, object]) -> bool:
     """Whether the property checks the unpoisoned case R̄ := A(R0) (Theorem 5's R̄ = R̂ cases, and
     Propositions 2/3 with ``unpoisoned`` in the case)."""
-    if prop_id in ("thm5-case-unpoisoned-below", "thm5-case-unpoisoned-above"):
+    if prop_id in ("thm5-case-unpoisoned-below", "thm5-case-unpoisoned-above",
+                   "canary-thm5-unpoisoned-stays"):
         return True
     return prop_id in ("prop2-special-known-bound", "prop3-special-unknown-bound") and bool(
         extra.get("unpoisoned")
