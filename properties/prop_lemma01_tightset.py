@@ -60,7 +60,8 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     on the accuracy of the backend's primal point, which is only √(complementarity) where strict
     complementarity fails (e.g. attacking R̂ itself) and can be loose on badly scaled instances.
     With ``distance`` (strictly complementary problems, where the backend's answer is accurate)
-    the distance itself is asserted: ‖got − expected‖₂ ≤ distance_tolerance(R), relative to ‖R‖₂.
+    the distance itself is asserted: ‖got − expected‖₂ ≤ 2·distance_tolerance(R), relative to
+    ‖R‖₂ (both are answers, each within distance_tolerance of the optimum).
     Otherwise the distance asserted is the strong-convexity bound: ‖expected − A(R)‖₂ ≤ √(2·gap)
     ≤ √(2·gap tolerance) (``values["distance_check"]`` says which applied).
     """
@@ -72,7 +73,9 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     gap_tol = accuracy.claim(1.0 + value)
     dist = float(np.max(np.abs(got.poisoned - expected)))
     dist2 = float(np.linalg.norm(got.poisoned - expected))
-    d_tol = distance_tolerance(accuracy, R)
+    # ``got`` and ``expected`` are two solver answers, each within distance_tolerance of the
+    # optimum: their distance is within twice that (triangle inequality)
+    d_tol = 2.0 * distance_tolerance(accuracy, R)
     bound = float(np.sqrt(2.0 * max(gap, 0.0)))
     slacks = {"feasibility": accuracy.verify(scale) - infeasible, "duality gap": gap_tol - gap}
     if distance:
