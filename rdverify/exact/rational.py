@@ -144,26 +144,26 @@ def pivots_mod_p(vectors: Sequence[Sequence[fmpq]]) -> list[int] | None:
     return out
 
 
-def row_lcm(M: fmpq_mat, i: int) -> fmpz:
-    """The least common multiple of the denominators in row i of M (row i times it is integral)."""
+def denominator_lcm(entries: Iterable[fmpq]) -> fmpz:
+    """The least common multiple of the entries' denominators (the entries times it are integers)."""
     d = fmpz(1)
-    for j in range(M.ncols()):
-        q = M[i, j].q
+    for x in entries:
+        q = x.q
         if q != 1:
             d = d * q // d.gcd(q)
     return d
+
+
+def row_lcm(M: fmpq_mat, i: int) -> fmpz:
+    """The least common multiple of the denominators in row i of M (row i times it is integral)."""
+    return denominator_lcm(M[i, j] for j in range(M.ncols()))
 
 
 def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     """X with MX = rhs for a square M with integer entries: the right-hand side is scaled to
     integers and solved over Z (fmpz_mat.solve), several times faster than fmpq_mat.solve when the
     right-hand side has rationals with thousands of digits."""
-    L = fmpz(1)
-    for i in range(rhs.nrows()):
-        for j in range(rhs.ncols()):
-            q = rhs[i, j].q
-            if q != 1:
-                L = L * q // L.gcd(q)
+    L = denominator_lcm(rhs[i, j] for i in range(rhs.nrows()) for j in range(rhs.ncols()))
     Mz = fmpz_mat(M.nrows(), M.ncols(), [M[i, j].p for i in range(M.nrows()) for j in range(M.ncols())])
     rz = fmpz_mat(
         rhs.nrows(), rhs.ncols(), [(rhs[i, j] * L).p for i in range(rhs.nrows()) for j in range(rhs.ncols())]
@@ -174,12 +174,7 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
 
 def col_lcm(M: fmpq_mat, j: int) -> fmpz:
     """The least common multiple of the denominators in column j of M."""
-    d = fmpz(1)
-    for i in range(M.nrows()):
-        q = M[i, j].q
-        if q != 1:
-            d = d * q // d.gcd(q)
-    return d
+    return denominator_lcm(M[i, j] for i in range(M.nrows()))
 
 
 MANY_RIGHT_HAND_SIDES = 8
