@@ -414,6 +414,13 @@ def _split(value: Any) -> tuple[Any, Any]:
 # ---------------------------------------------------------------- the checks
 
 
+def _answer(impl: Implementation, x: np.ndarray, z: np.ndarray | None, elapsed: float,
+            **extra: Any) -> Solution:
+    """The implementation's answer as a ``Solution``, for the same certification as a backend's."""
+    return Solution(backend=impl.pipeline_name, status=SolverStatus.OPTIMAL, success=True,
+                    x=x.ravel(), z=z, solve_time=elapsed, **extra)
+
+
 def derived_duals(mdp: MDP, nb: Any, poisoned: np.ndarray, epsilon: float, accuracy: Accuracy) -> np.ndarray:
     """Multipliers λ ≥ 0 for R̂ from its own active constraints: min ‖R̂ − R̄ + Φ_Aᵀλ_A‖ (Lemma 7)."""
     from scipy.optimize import nnls
@@ -449,15 +456,8 @@ def external_attack(impl: Implementation) -> Callable[[MDP, float, np.ndarray | 
             else np.maximum(_array(duals, (K,), "attack's duals"), 0.0)
         )
         problem = attack_problem(mdp, nb, eps)
-        answer = Solution(
-            backend=impl.pipeline_name,
-            status=SolverStatus.OPTIMAL,
-            success=True,
-            x=poisoned.ravel(),
-            z=lam,
-            solve_time=elapsed,
-            info={"interior_point": False, "duals": "given" if duals is not None else "derived"},
-        )
+        answer = _answer(impl, poisoned, lam, elapsed,
+                         info={"interior_point": False, "duals": "given" if duals is not None else "derived"})
         try:
             checked = verify_qp(problem, answer, accuracy)
         except SolverError as exc:
@@ -550,15 +550,7 @@ def external_defense(impl: Implementation) -> Callable[..., Defense]:
                 f"optimum {best.objective:.9g} (rdverify's {best.backend})",
                 residuals["optimality_gap"],
             )
-        answer = Solution(
-            backend=impl.pipeline_name,
-            status=SolverStatus.OPTIMAL,
-            success=True,
-            x=psi.ravel(),
-            z=None,
-            solve_time=elapsed,
-            residuals=residuals,
-        )
+        answer = _answer(impl, psi, None, elapsed, residuals=residuals)
         return build_defense(poisoned, rec, setup, psi, answer, policy=policy)
 
     return run
