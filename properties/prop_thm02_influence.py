@@ -9,13 +9,12 @@ if some denominator is 0 (Remark zeta_infinity).
 (``rdverify.core.influence.zeta_factor``, continuous at the denominator → 0).  Θ is the tight set
 R̄ − R̂ actually lives on: the attack's Θ_λ for R̄, the support of α for a Lemma-1 plausible R
 (the proof uses only pairs with α > 0; a smaller Θ weakens the condition and lowers ζ, so this is
-the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ = ∞.  The ζ = ∞ branch
-(a tie Γ(πD) = Γ(π†) on Θ) is implemented (``zeta_factor``: factor 1) but rare in generated cases.
+the strongest form).  The Outcome's branch is R̄'s: Θ empty / ζ finite / ζ = ∞.
 
 Fidelity: the theorem in full, and the step Eq. proof.attack_influence_a.1 of its proof
-(``influence_bound_checks``).  The ζ = ∞ branch (a tie Γ(πD) = Γ(π†) on Θ) is implemented but
-not reached by the generated stream, and hub MDPs (``hub_cases``), tried for it, did not reach it
-either (ties with the condition met on every pair of Θ_λ did not occur), so they were not added.
+(``influence_bound_checks``), in all three branches.  The ζ = ∞ branch (a tie Γ(πD) = Γ(π†) on
+Θ, factor 1) does not occur in random MDPs; ``zeta_infinity_cases`` builds hub MDPs where π† is
+feasible for the defense's LP, so πD = π† and the tie holds on all of Θ.
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ from rdverify.properties.prop_thm_common import (
     same_target,
 )
 from rdverify.strategies import cases
-from rdverify.strategies.theorems import cone
+from rdverify.strategies.theorems import cone, zeta_infinity_cases
 
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
@@ -42,9 +41,11 @@ PROPERTY = register(
         label="thm.attack_influence_a",
         statement="if Γ(πD) ≥ Γ(π†) on Θ^{ε†}: Δ^{πD} ≤ max{Δ̂, ζ/(1+ζ)(Δ^{π†}+ε†) + Δ̂ − ε†}",
         kind=Kind.CLAIM,
-        strategy=lambda: st.one_of(cases(extra=cone), cases(target="any", extra=cone)),
+        strategy=lambda: st.one_of(cases(extra=cone), cases(target="any", extra=cone),
+                                   zeta_infinity_cases(extra=cone)),
         check=lambda case, ctx: check(case, ctx),
         conditional=True,
+        max_examples=150,  # a third from zeta_infinity_cases: ζ = ∞ in ≥ 20 outcomes (measured)
         module=__name__,
     )
 )

@@ -157,3 +157,44 @@ def hub_cases(draw, defense: str = "any", extra: Callable | None = None) -> Case
     eps_d = math.inf if math.isinf(factor) else factor * eps
     more = extra(draw, mdp, tgt) if extra is not None else {}
     return Case(mdp, eps, eps_d, TIGHT_SET_TOLERANCE, more, mdp.name)
+
+
+HUB_PENALTY = -10.0
+"""R̄ of leaving the hub in ``zeta_infinity_mdps``: far below the hub's reward, so its pairs stay
+off the tight set."""
+
+
+@st.composite
+def zeta_infinity_mdps(draw) -> MDP:
+    """A hub MDP where π† (action 0 everywhere) stays feasible for the defense's LP (Theorem 2's
+    ζ = ∞ branch, Remark zeta_infinity).
+
+    Under π† state 0 (the hub, where σ starts) and every other state s loop on themselves; at s the
+    other actions lead to the hub, at the hub they lead away, each with noise η/|S| to every state.
+    R̄ pays 1 for π†'s loops, r ∈ {0, ½} for leaving an s and −10 for leaving the hub. The pairs at
+    an s get tight (their gaps start below a small ε†), those at the hub do not, and the neighbours
+    at an s move mass onto the heavily visited hub: Γ_{s,a}(π†) = ⟨ψ^{π†{s;a}} − ψ^{π†}, ψ^{π†}⟩ > 0
+    on Θ, so π† is feasible, πD = π† and Γ(πD) = Γ(π†) on Θ — the tie of ζ = ∞."""
+    S, A = draw(_sizes(4, 3, min_states=2))
+    eta = draw(st.sampled_from([0.1, 0.05]))
+    gamma = draw(st.sampled_from([0.9, 0.8, 0.99]))
+    leave = draw(st.sampled_from([0.0, 0.5]))
+    det = np.zeros((S, A, S))
+    det[:, 0, :] = np.eye(S)
+    det[0, 1:, :] = np.eye(S)[1 + (np.arange(A - 1) % (S - 1))]
+    det[1:, 1:, 0] = 1.0
+    P = (1 - eta) * det + eta / S
+    R = np.full((S, A), leave)
+    R[:, 0] = 1.0
+    R[0, 1:] = HUB_PENALTY
+    return MDP(P, R, np.eye(S)[0], gamma, target=np.zeros(S, dtype=np.int64), name="zeta-infinity")
+
+
+@st.composite
+def zeta_infinity_cases(draw, extra: Callable | None = None) -> Case:
+    """Known-parameter cases on ``zeta_infinity_mdps`` with ε† ∈ {0.05, 0.1} (larger ε† pulls
+    the hub's pairs into the tight set; measured: the ζ = ∞ branch in 90 % of them)."""
+    mdp = draw(zeta_infinity_mdps())
+    eps = draw(st.sampled_from([0.05, 0.1]))
+    more = extra(draw, mdp, mdp.target) if extra is not None else {}
+    return Case(mdp, eps, math.inf, TIGHT_SET_TOLERANCE, more, mdp.name)
