@@ -10,7 +10,8 @@ and Θ^ε is not the attack's tight set).
 
 Fidelity: (⇐) in full; (⇒) only where R̄ is known to satisfy the left side
 (ε† ≤ εD, or R̄ = R̂): for εD < ε† with R̄ ≠ R̂ no ε̃ ∈ (0, εD] with A(R̄, π†, ε̃) = R̂ is known to
-test with (branch "R̄ is not plausible for εD").
+test with (branch "R̄ is not plausible for εD").  Degenerate tight pairs (gap = ε†, λ = 0) are
+built as for Lemma 1 (``on_degenerate``: R̄' = R̂ + Σ α φ over every other pair of Θ^{ε†}).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_lemma01_tightset import check_cone_necessary, check_cone_sufficient
-from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
+from rdverify.strategies.plausible import alpha_extra, on_degenerate, optimal_target_cases, plausible_cases
 
 from rdverify.core.neighbour import score_gaps
 from rdverify.suite.case import Case
@@ -65,7 +66,7 @@ SUFFICIENT = register(
         statement="(⇐) R = R̂ + Σ_{Θ^ε} α_k(ψ^{π†{s;a}} − ψ^{π†}), α ≥ 0, ε = min{εD, ε̂} ⇒ A(R, π†, ε) = R̂",
         kind=Kind.CLAIM,
         strategy=cases_unknown,
-        check=lambda case, ctx: check_sufficient(case, ctx),
+        check=lambda case, ctx: on_degenerate(check_sufficient)(case, ctx),
         module=__name__,
     )
 )
@@ -78,7 +79,7 @@ NECESSARY = register(
         statement="(⇒) R̂ = A(R̄, π†, ε̃), ε̃ ≤ εD ⇒ R̄ − R̂ lies in the cone of Θ^{min{εD, ε̂}}'s rows of Φ",
         kind=Kind.CLAIM,
         strategy=cases_unknown,
-        check=lambda case, ctx: check_necessary(case, ctx),
+        check=lambda case, ctx: on_degenerate(check_necessary)(case, ctx),
         conditional=True,
         module=__name__,
     )

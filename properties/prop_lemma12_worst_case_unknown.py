@@ -9,7 +9,7 @@ is (ε† ≤ εD, or R̂ = R̄).  The strategy adds cases whose target is alrea
 that ε = ε̂ > ε† occurs.
 
 Fidelity: as Lemma 8 (identities not asserted, plausibility certified), with
-Θ^ε, ε = min{εD, ε̂}; λ = 0 pairs only as the generated stream produces them.
+Θ^ε, ε = min{εD, ε̂}; degenerate tight pairs (λ = 0) built as for Lemma 8 (``on_degenerate``).
 """
 
 from __future__ import annotations
@@ -19,7 +19,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_lemma08_worst_case import check_worst_case
 from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
-from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
+from rdverify.strategies.plausible import (
+    alpha_extra,
+    on_degenerate,
+    optimal_target_cases,
+    plausible_cases,
+    policy_extras,
+)
 
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
@@ -45,7 +51,7 @@ PROPERTY = register(
         strategy=lambda: st.one_of(plausible_cases(extra=policy_extras()),
                                    optimal_target_cases(defense="over",
                                                         extra=policy_extras(also=alpha_extra))),
-        check=lambda case, ctx: check(case, ctx),
+        check=lambda case, ctx: on_degenerate(check)(case, ctx),
         module=__name__,
     )
 )
