@@ -36,6 +36,7 @@ def lp(rng: np.random.Generator, n: int, p: int, m: int) -> LinearProgram:
 
 def plain(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cvxpy_backend, "CACHE_MAX_PARAMETERS", 0)
+    monkeypatch.setattr(cvxpy_backend, "CACHE_MAX_LP_PARAMETERS", 0)
 
 
 def test_qp_cached_agrees_with_plain(monkeypatch):
@@ -111,3 +112,12 @@ def test_iteration_limit_surfaces_through_a_cached_problem(monkeypatch):
 def test_installed_solvers_are_asked_once():
     assert cvxpy_backend.installed_solvers() is cvxpy_backend.installed_solvers()
     assert "CLARABEL" in cvxpy_backend.installed_solvers()
+
+
+def test_an_lp_above_its_limit_is_built_plain():
+    """LPs have their own, lower size limit (CACHE_MAX_LP_PARAMETERS, measured crossover)."""
+    rng = np.random.default_rng(3)
+    n, p, m = 100, 50, 42  # 100 + 5000 + 50 + 4200 + 42 = 9,392 entries: the chain at 50 states
+    assert n + p * n + p + m * n + m > cvxpy_backend.CACHE_MAX_LP_PARAMETERS
+    answers = [solve_lp(lp(rng, n, p, m), "cvxpy") for _ in range(3)]
+    assert [s.info["parametrised"] for s in answers] == [False, False, False]

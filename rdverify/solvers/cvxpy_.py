@@ -39,8 +39,12 @@ CACHE_SIZE = 128
 """Parametrised problems kept per thread, least recently used evicted first (one per shape and solver)."""
 
 CACHE_MAX_PARAMETERS = 20_000
-"""Largest total size of a problem's data (entries of q, G, h, A, b) solved through a cached
+"""Largest total size of a QP's data (entries of q, G, h, A, b) solved through a cached
 parametrised problem; larger problems are built for each call (DPP compilation grows with it)."""
+
+CACHE_MAX_LP_PARAMETERS = 9_000
+"""The same for an LP (entries of c, A_eq, b_eq, G, h).  Lower than the QP's: above it a cached
+LP hit is slower than a plain build (the measured crossover is in docs/benchmarks.md)."""
 
 COMPILE_AFTER = 1
 """A shape is compiled as a parametrised problem once it has been solved this many times before:
@@ -196,9 +200,9 @@ def _dense(*arrays: Any) -> bool:
     return all(a is None or (isinstance(a, np.ndarray) and not sp.issparse(a)) for a in arrays)
 
 
-def _fits(*arrays: Any) -> bool:
+def _fits(limit: int, *arrays: Any) -> bool:
     sizes = [int(np.size(a)) for a in arrays if a is not None]
-    return min(sizes, default=1) > 0 and sum(sizes) <= CACHE_MAX_PARAMETERS
+    return min(sizes, default=1) > 0 and sum(sizes) <= limit
 
 
 def _set(entry: _Compiled, **values: Any) -> _Compiled:
@@ -247,7 +251,7 @@ def _build_lp(n: int, p: int, m: int) -> _Compiled:
 
 def _qp_compiled(problem: QuadraticProgram, solver: str) -> _Compiled | None:
     P, G, A = problem.P, problem.G, problem.A
-    if not _dense(P, G, A) or not _fits(problem.q, G, problem.h, A, problem.b):
+    if not _dense(P, G, A) or not _fits(CACHE_MAX_PARAMETERS, problem.q, G, problem.h, A, problem.b):
         return None
     P = np.asarray(P, dtype=float)
     n, m, p = problem.q.shape[0], G.shape[0], (0 if A is None else A.shape[0])
@@ -258,7 +262,8 @@ def _qp_compiled(problem: QuadraticProgram, solver: str) -> _Compiled | None:
 def _lp_compiled(problem: LinearProgram, solver: str) -> _Compiled | None:
     G = problem.G if problem.G is not None and problem.G.shape[0] > 0 else None
     h = problem.h if G is not None else None
-    if not _dense(problem.A_eq, G) or not _fits(problem.c, problem.A_eq, problem.b_eq, G, h):
+    data = (problem.c, problem.A_eq, problem.b_eq, G, h)
+    if not _dense(problem.A_eq, G) or not _fits(CACHE_MAX_LP_PARAMETERS, *data):
         return None
     n, p, m = problem.c.shape[0], problem.A_eq.shape[0], (0 if G is None else G.shape[0])
     entry = _compiled(("lp", solver, n, p, m), lambda: _build_lp(n, p, m))
