@@ -22,6 +22,9 @@ rdverify computes (``rdverify.core`` and the pipelines' defenses):
 The branch counts the tight pairs (|Θ^{ε†}| = 0, 1, ≥ 2), whether μ_min = 0 and whether R̄ has
 several optimal deterministic policies, so the run's statistics show how many examples had ≥ 2
 tight pairs.
+
+Fidelity: not a claim of the paper but its definitions, each in full, recomputed independently;
+limited to S ≤ 4, A ≤ 3, where enumerating the A^S deterministic policies is cheap.
 """
 
 from __future__ import annotations

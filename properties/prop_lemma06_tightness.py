@@ -5,6 +5,9 @@ mass to state 0, π† = 0 and π = 1 everywhere) the Lemma 6 property's own che
 hold) and the relative slack (β^μ − μ_min·‖μ^π − μ^{π†}‖∞)/β^μ must be ≤ 2κ: the bound is within
 a factor 1 − 2κ of attained, so an overstated μ_min or an understated β^μ (e.g. a maximum over
 fewer neighbours) by more than 2κ is a violation.
+
+Fidelity: a tightness check, not a claim: the Lemma 6 property's check in full on these instances,
+plus the slack bound 2κ, which holds for this family only.
 """
 
 from __future__ import annotations

@@ -6,6 +6,9 @@ max{|S|ε†, ½Δ^{π†} + (2|S|−1)/2·ε†}, as the Proposition 2 property
 η > 0 (the ½Δ^{π†} term) and η = 0 (Case 1, the |S|ε† term); so do |S|ε† and Δ̂.  Checked:
 0 ≤ slack ≤ S·ε†/(k+1) up to tolerance.  An understated ½ is a violation once η is large, an
 understated (2|S|−1)/2 once k + 1 > 2|S|.
+
+Fidelity: a tightness check, not a claim: the Proposition 2 property's check in full on Theorem 7's
+construction, plus the exact slack S·ε†/(k+1), which holds for this family only.
 """
 
 from __future__ import annotations

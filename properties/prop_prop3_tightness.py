@@ -5,6 +5,9 @@ On ``bandit_construction_cases`` with εD ∈ {1, 1.5, 2}·ε† the unknown-par
 max{|S|εD, ½Δ^{π†} + (2|S|−1)/2·ε†} as the Proposition 3 property computes it
 (its ``check``, run here) exceeds Δ^{πD} by exactly S·gap/(k+1).  η is at least
 20ε/μ₀² (then the ½Δ^{π†} term is the larger one) or 0.
+
+Fidelity: a tightness check, not a claim: the Proposition 3 property's check in full on Theorem 7's
+construction, plus the exact slack S·gap/(k+1), which holds for this family only.
 """
 
 from __future__ import annotations

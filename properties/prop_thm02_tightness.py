@@ -7,6 +7,9 @@ Theorem 2 property checks (its ``check``, run here), so an understated constant
 there (ζ/(1+ζ) smaller, a term dropped) is a violation here, where generated cases leave slack.
 The Theorem 2 property's own check is run on each instance: it must hold, and its bound's
 slack must be ≤ the claim tolerance (attained).
+
+Fidelity: a tightness check, not a claim: the Theorem 2 property's check in full, plus its
+attainment on this family (slack ≤ the claim tolerance), which holds for this family only.
 """
 
 from __future__ import annotations

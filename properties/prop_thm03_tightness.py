@@ -4,6 +4,9 @@ The instances of ``prop_thm02_tightness`` are special MDPs, so β^μ = 0 ≤ μ_
 factor (1+2x)/(2+x) is ½ = ζ/(1+ζ): the bound of Theorem 3, as the Theorem 3 property computes it
 (its ``check``, run here), equals Δ^{πD}.  An understated constant of the
 cap ((1+2x)/(2+x) at x = 0) is a violation here.
+
+Fidelity: a tightness check, not a claim: the Theorem 3 property's check in full, plus its
+attainment on this family (β^μ = 0, x = 0), which holds for this family only.
 """
 
 from __future__ import annotations

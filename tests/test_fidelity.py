@@ -206,3 +206,14 @@ def test_theorem2_proof_step_can_fail(monkeypatch: pytest.MonkeyPatch, stream_an
     monkeypatch.setattr(common, "zeta_factor", lambda mdp, nb, rows, psi: 0.0)
     failed = failed_checks(thm2.PROPERTY, stream_any)
     assert any(name.startswith("Eq. proof.attack_influence_a.1") for name in failed), failed
+
+
+def test_every_property_module_says_how_faithful_it_is() -> None:
+    """Issue 15: every property's docstring says whether it checks its claim in full ("Fidelity:")."""
+    import importlib
+
+    from rdverify.suite.property import all_properties
+
+    modules = {p.module for p in all_properties().values()}
+    missing = sorted(m for m in modules if "Fidelity" not in (importlib.import_module(m).__doc__ or ""))
+    assert not missing, missing
