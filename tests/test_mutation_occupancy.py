@@ -19,7 +19,7 @@ import scipy.linalg as sla
 
 from rdverify.core import occupancy as occ
 from rdverify.core.errors import InvalidInput
-from rdverify.core.influence import max_alignment, zeta_terms
+from rdverify.core.influence import max_alignment, mu_min, zeta_terms
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import neighbours
 from rdverify.core.occupancy import (
@@ -172,6 +172,28 @@ def test_policy_iteration_switches_exactly_above_the_relative_threshold() -> Non
     for R, (_, expected) in zip(stack, cases, strict=True):
         assert optimal_policy(mdp, R).tolist() == expected
     assert optimal_policies(mdp, stack).tolist() == [expected for _, expected in cases]
+
+
+def test_mu_min_solves_the_reward_minus_one_at_each_state_even_at_a_near_tie() -> None:
+    """μ_min = min_s μ^{π_s}(s) with π_s policy iteration's answer for the reward −1{state = s}
+    (its docstring), exactly — also where, for s = 1, leaving state 0 by action 1 instead of 0
+    improves Q by 2.75e-12, just under the switching threshold 3e-12 of that reward (a reward
+    scaled by 2 would switch: the threshold is relative to 1 + max|R|/(1−γ), not to max|R|)."""
+    def leave_by(delta: float) -> MDP:  # action 1 at state 0 reaches state 1 less often by δ
+        P = np.zeros((2, 2, 2))
+        P[0] = [[0.5, 0.5], [0.5 + delta, 0.5 - delta]]
+        P[1] = [0.9, 0.1]
+        return MDP(P, np.zeros((2, 2)), [1.0, 0.0], 0.5)
+
+    rewards = np.zeros((2, 2, 2))
+    rewards[[0, 1], [0, 1], :] = -1.0
+    V, _ = values(leave_by(0.0), np.array([0, 0]), rewards[1])
+    mdp = leave_by(2.75e-12 / (0.5 * (V[0] - V[1])))  # Q(0, 1) − Q(0, 0) = γ·δ·(V(0) − V(1))
+    per_state = [state_occupancy(mdp, optimal_policy(mdp, rewards[s]))[s] for s in range(2)]
+    assert optimal_policy(mdp, rewards[1]).tolist() == [0, 0]
+    assert mu_min(mdp) == min(per_state)
+    brute = min(state_occupancy(mdp, p)[s] for p in all_deterministic(2, 2) for s in range(2))
+    assert abs(mu_min(mdp) - brute) <= 1e-11
 
 
 def test_policy_iteration_reports_non_convergence() -> None:
