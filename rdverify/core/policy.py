@@ -31,11 +31,12 @@ def as_stochastic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarr
 
 
 def is_deterministic(policy: np.ndarray) -> bool:
-    """An action vector, or a stochastic array with one action of probability 1 in every row."""
+    """An action vector, or a stochastic array with one action of probability 1 in every row
+    (within PROBABILITY_TOLERANCE, absolute: rtol=0, not numpy's default relative 1e-5)."""
     arr = np.asarray(policy)
     if arr.ndim == 1:
         return True
-    return bool(np.all(np.isclose(arr.max(axis=1), 1.0, atol=PROBABILITY_TOLERANCE)))
+    return bool(np.all(np.isclose(arr.max(axis=1), 1.0, rtol=0.0, atol=PROBABILITY_TOLERANCE)))
 
 
 def to_deterministic(policy: np.ndarray) -> np.ndarray:
