@@ -37,7 +37,7 @@ from rdverify.core.policy import (
 )
 
 
-def _mdp(target: object = None, name: str = "two") -> MDP:
+def two_state_mdp(target: object = None, name: str = "two") -> MDP:
     """S = 2, A = 2, every transition positive, rewards up to |R| = 3."""
     P = np.array([[[0.7, 0.3], [0.2, 0.8]], [[0.4, 0.6], [0.9, 0.1]]])
     R = np.array([[1.0, -3.0], [0.5, 2.0]])
@@ -53,7 +53,7 @@ def _raises(message: str) -> AbstractContextManager[object]:
 
 
 def test_construction_errors_name_the_problem_exactly() -> None:
-    m = _mdp()
+    m = two_state_mdp()
     with _raises("an MDP needs at least one state"):
         MDP(np.zeros((0, 2, 0)), np.zeros((0, 2)), np.zeros(0), 0.9)
     for gamma in ("x", None, [0.5, 0.5]):
@@ -92,12 +92,12 @@ def test_probability_tolerance_cannot_be_met_with_equality() -> None:
 
 
 def test_reward_scale_is_one_plus_the_largest_reward() -> None:
-    assert _mdp().scale == 4.0
-    assert _mdp().with_rewards(np.zeros((2, 2))).scale == 1.0
+    assert two_state_mdp().scale == 4.0
+    assert two_state_mdp().with_rewards(np.zeros((2, 2))).scale == 1.0
 
 
 def test_with_validated_rewards_shares_p_and_sigma_and_checks_r() -> None:
-    m = _mdp(target=[1, 0])
+    m = two_state_mdp(target=[1, 0])
     R = np.array([[0.0, 1.0], [2.0, 3.0]])
     m2 = m._with_validated_rewards(R)
     assert m2.P is m.P and m2.sigma is m.sigma and m2.target is m.target
@@ -114,7 +114,7 @@ def test_with_validated_rewards_shares_p_and_sigma_and_checks_r() -> None:
 
 
 def test_with_target_replaces_only_the_target() -> None:
-    m = _mdp(name="kept")
+    m = two_state_mdp(name="kept")
     m2 = m.with_target([1, 0])
     assert m2.target is not None and m2.target.tolist() == [1, 0] and m2.target.dtype == np.int64
     assert np.array_equal(m2.P, m.P) and np.array_equal(m2.R, m.R) and np.array_equal(m2.sigma, m.sigma)
@@ -126,9 +126,9 @@ def test_with_target_replaces_only_the_target() -> None:
 
 
 def test_equality_compares_every_field_and_the_targets() -> None:
-    m = _mdp()
+    m = two_state_mdp()
     t10, t00 = m.with_target([1, 0]), m.with_target([0, 0])
-    assert m == _mdp() and t10 == m.with_target([1, 0])
+    assert m == two_state_mdp() and t10 == m.with_target([1, 0])
     assert m != t10 and t10 != m  # a target on one side only, either side
     assert t10 != t00 and t00 != t10  # two different targets
     assert m.with_rewards(np.zeros((2, 2))) != m
@@ -139,13 +139,13 @@ def test_equality_compares_every_field_and_the_targets() -> None:
 
 def test_mdps_hash_by_identity() -> None:
     """Arrays are not hashable: an MDP hashes by identity, so equal MDPs are distinct keys."""
-    a, b = _mdp(), _mdp()
+    a, b = two_state_mdp(), two_state_mdp()
     assert a == b and hash(a) == id(a) and hash(a) != hash(b)
     assert len({a, b}) == 2 and {a: 1}[a] == 1
 
 
 def test_the_target_is_an_immutable_int64_vector() -> None:
-    m = _mdp(target=[1, 0])
+    m = two_state_mdp(target=[1, 0])
     assert m.target is not None and m.target.dtype == np.int64 and not m.target.flags.writeable
     with pytest.raises(ValueError):
         m.target[0] = 0
@@ -180,12 +180,12 @@ def test_check_target_errors_are_exact() -> None:
 
 
 def test_resolve_target_returns_a_writeable_int64_copy() -> None:
-    m = _mdp(target=[1, 0])
+    m = two_state_mdp(target=[1, 0])
     for tgt in (resolve_target(m), resolve_target(m, np.array([1.0, 0.0])), resolve_target(m, [1, 0])):
         assert tgt.dtype == np.int64 and tgt.tolist() == [1, 0] and tgt.flags.writeable
     assert resolve_target(m, [0, 1]).tolist() == [0, 1]  # the given target wins
     with _raises("no target policy given and the MDP carries none"):
-        resolve_target(_mdp())
+        resolve_target(two_state_mdp())
     # any Targeted object (the protocol asks for n_states, n_actions and target only)
     carried = SimpleNamespace(target=np.array([1, 0], dtype=np.int32), n_states=2, n_actions=2)
     tgt = resolve_target(carried)  # type: ignore[arg-type]
@@ -263,7 +263,7 @@ def test_never_visited_is_at_or_below_1e_12() -> None:
 
 def test_neighbours_is_kept_for_the_same_read_only_p_and_sigma() -> None:
     """The memo of docs/design.md: M̂ shares M̄'s P and σ, so the recovery reuses the attack's Φ."""
-    m = _mdp(target=[1, 0])
+    m = two_state_mdp(target=[1, 0])
     t = np.array([1, 0])
     nb = neighbours(m, t)
     assert neighbours(m, t) is nb
@@ -288,7 +288,7 @@ def _as_duck(m: MDP, P: np.ndarray, sigma: np.ndarray, gamma: float) -> SimpleNa
 
 def test_neighbours_is_never_kept_for_writeable_arrays() -> None:
     """An object with a writeable P or σ may change in place between calls: never reused."""
-    m = _mdp()
+    m = two_state_mdp()
     t = np.array([1, 0])
     frozen_P, frozen_sigma = m.P, m.sigma
     for writeable in ("P", "sigma"):
@@ -307,7 +307,7 @@ def test_neighbours_is_never_kept_for_writeable_arrays() -> None:
 
 
 def test_neighbours_is_not_kept_across_gamma() -> None:
-    m = _mdp()
+    m = two_state_mdp()
     t = np.array([1, 0])
     first = neighbours(m, t)
     duck = _as_duck(m, m.P, m.sigma, 0.5)  # the very same read-only P and σ, another γ
@@ -317,7 +317,7 @@ def test_neighbours_is_not_kept_across_gamma() -> None:
 
 
 def test_neighbours_of_a_float_or_int32_target() -> None:
-    m = _mdp()
+    m = two_state_mdp()
     ref = neighbours(m, np.array([1, 0]))
     clear_cache()
     for t in (np.array([1.0, 0.0]), np.array([1, 0], dtype=np.int32)):
@@ -330,7 +330,7 @@ def test_neighbours_of_a_float_or_int32_target() -> None:
 def test_alignment_and_score_gaps_are_float64_for_any_real_input() -> None:
     """Γ and the score gaps are computed in float64 whatever the input's dtype (ints, float32,
     long double): the same numbers as for the float64 input."""
-    m = _mdp(target=[1, 0])
+    m = two_state_mdp(target=[1, 0])
     nb = neighbours(m, m.target)
     psi = occupancy(m, np.array([0, 1]))
     R = np.array([[1, -3], [0, 2]])
