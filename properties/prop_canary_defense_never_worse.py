@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from hypothesis import given
 from hypothesis import strategies as st
-from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, scores
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, score_tol, scores
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone, hub_cases
 
@@ -38,7 +38,7 @@ def check(case, ctx):
     checks, values = {}, {}
     for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
-        tol = reward_tol(ctx.accuracy, R, case.epsilon)
+        tol = score_tol(ctx.accuracy, R, case.epsilon)  # Δ^π† − Δ^πD = ρ^πD − ρ^π† under R
         checks[f"Δ^πD ≤ Δ^π† ({name})"] = (q["Delta_T"] - q["Delta_D"], tol)
         values.update({f"{k}[{name}]": v for k, v in q.items()})
     return all_hold(checks, values)

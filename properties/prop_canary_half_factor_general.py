@@ -16,10 +16,10 @@ from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     CONDITION_TOLERANCE,
     all_hold,
+    bound_tol,
     condition_gaps,
     plausible_rewards,
     policy_psi,
-    reward_tol,
     scores,
 )
 from rdverify.strategies import cases
@@ -59,7 +59,8 @@ def check(case, ctx):
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
         dh = q["Delta_hat"]
         bound = max(dh, 0.5 * (q["Delta_T"] + case.epsilon) + dh - case.epsilon)
-        checks[f"Δ^πD ≤ ½-bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, case.epsilon))
+        checks[f"Δ^πD ≤ ½-bound ({name})"] = (bound - q["Delta_D"],
+                                                   bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
     if not checks:
         return vacuous("condition fails")

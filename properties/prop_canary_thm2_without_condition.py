@@ -11,9 +11,9 @@ from __future__ import annotations
 from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     all_hold,
+    bound_tol,
     plausible_rewards,
     policy_psi,
-    reward_tol,
     scores,
     theorem2_bound,
 )
@@ -46,7 +46,8 @@ def check(case, ctx):
     for name, (R, rows) in plausible_rewards(case, att, ctx.accuracy).items():
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
         bound, factor, branch = theorem2_bound(att.poisoned_mdp, att.nb, rows, psi, case.epsilon, q)
-        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, case.epsilon))
+        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"],
+                                                bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
         values[f"zeta_factor[{name}]"] = factor
     return all_hold(checks, values)

@@ -20,7 +20,7 @@ from rdverify.properties.prop_thm_common import (
     condition_gaps,
     plausible_rewards,
     policy_psi,
-    reward_tol,
+    score_tol,
     scores,
 )
 from rdverify.strategies import cases
@@ -56,7 +56,7 @@ def check(case, ctx):
             continue
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
         checks[f"ρ̄^πD ≥ ρ̄^π† ({name})"] = (q["rho_bar_D"] - q["rho_bar_T"],
-                                            reward_tol(ctx.accuracy, R, case.epsilon))
+                                            score_tol(ctx.accuracy, R, case.epsilon))  # under R
         values.update({f"{k}[{name}]": v for k, v in q.items()})
     if not checks:
         return vacuous("condition fails")

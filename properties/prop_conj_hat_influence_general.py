@@ -8,6 +8,9 @@ special-MDP proof uses μ^π = μ for all π; in general the defense can move oc
 with low R̂, so a counterexample is expected on MDPs with small μ_min.
 
 Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
+
+Tolerance: Δ̂ is a score difference under R̂, relative to R̂'s range (``ctx.score_tol``, never above
+the claim tolerance it replaced).
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ def check(case, ctx):
         return all_hold({"target recovered": (-1.0, 0.0)})
     q = scores(case.mdp, att.poisoned_mdp, case.target, dfn.policy)
     S = case.mdp.n_states
-    return all_hold({"Δ̂ ≤ |S|ε†": (S * case.epsilon - q["Delta_hat"], ctx.claim_tol)},
+    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one LP answer (R̂'s range units)
+    return all_hold({"Δ̂ ≤ |S|ε†": (S * case.epsilon - q["Delta_hat"], ctx.score_tol(att.poisoned))},
                     {**q, "S_epsilon": S * case.epsilon})
 
 

@@ -13,7 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import given
-from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, policy_psi, reward_tol
+from rdverify.properties.prop_thm_common import (
+    all_hold,
+    certificate_tol,
+    plausible_coefficients,
+    plausible_rewards,
+    policy_psi,
+)
 from rdverify.strategies import cases
 from rdverify.strategies.theorems import cone
 
@@ -46,9 +52,11 @@ def check(case, ctx):
         psi = policy_psi(poisoned, dfn)
         rho_hat = float(np.sum(psi * poisoned.R))
         values[f"theta[{mode}]"] = len(dfn.tight_rows)
+        coefs = plausible_coefficients(case, att, ctx.accuracy)
         for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
-            checks[f"ρ̄ ≥ ρ̂ ({mode}, {name})"] = (float(np.sum(psi * R)) - rho_hat,
-                                                 reward_tol(ctx.accuracy, R, case.epsilon))
+            # ρ_R − ρ̂ = Σ c_k Γ_k + ⟨ψ, r⟩: in those units (certificate_tol)
+            c_tol = certificate_tol(ctx.accuracy, att, R, coefs[name], case.epsilon)
+            checks[f"ρ̄ ≥ ρ̂ ({mode}, {name})"] = (float(np.sum(psi * R)) - rho_hat, c_tol)
     return all_hold(checks, values)
 
 

@@ -1,9 +1,11 @@
 """Corollary 1 (lm.epsilon.hat): if R̂ = A(R̄, π†, ε†) and R̂ ≠ R̄, then ε̂ = ε†.
 
 ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}}, computed by the defense's own recovery of π†
-from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided at the
-claim tolerance; examples with an already-optimal target (R̂ = R̄, precondition not met) are
-generated too, and there ε̂ ≥ ε† is reported.
+from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided as
+a distance, ‖R̂ − R̄‖₂ > ``distance_tolerance(R̄)``, and ε̂ = ε† as a score gap under R̂, within
+R̂'s ``score_tolerance`` (never above the claim tolerance both replaced); examples with an
+already-optimal target (R̂ = R̄, precondition not met) are generated too, and there ε̂ ≥ ε† is
+reported.
 
 Fidelity: the corollary in full (ε̂ = ε† whenever R̂ ≠ R̄).
 """
@@ -13,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
+from rdverify.properties.prop_lemma01_tightset import unchanged_rewards
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
 
@@ -24,13 +27,14 @@ from rdverify.suite.runner import check_example, property_test
 
 def check(case, ctx):
     att = ctx.attack()
-    tol = ctx.claim_tol
     rec = recover_target(att.poisoned_mdp)
     moved = float(np.max(np.abs(att.poisoned - case.mdp.R)))
     values = {"epsilon_hat": rec.epsilon_hat, "epsilon": case.epsilon, "max_abs_R_hat_minus_R_bar": moved,
               "recovered_target": rec.target.tolist()}
-    if moved <= tol:
+    if unchanged_rewards(att, ctx):  # a distance, relative to ‖R̄‖₂
         return vacuous("R̂ = R̄", values)
+    tol = ctx.score_tol(att.poisoned)  # ε̂ is a score gap under R̂, of the attack's one answer
+    values["score_tolerance"] = tol
     recovered = 0.0 if np.array_equal(rec.target, case.target) else -np.inf
     return holds(min(tol - abs(rec.epsilon_hat - case.epsilon), recovered), 0.0, values, "R̂ ≠ R̄")
 

@@ -9,6 +9,9 @@ unknown with the case's εD (P2b) — solved once when the two LPs coincide
 Fidelity: the optimal values only: LP optima need not be unique, so the policies are
 not compared; that each value is *the* optimum is checked against an independent solve and a
 dual certificate by thm1-defense-known and thm5-overestimate (prop_p2_reference).
+
+Tolerances: relative to R̂'s range (``ctx.score_tol``); twice it between two pipelines' answers;
+never above the claim tolerance it replaced.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from rdverify.suite.runner import PRIMARY, check_example, pipelines_under_test, 
 def check(case, ctx):
     att = ctx.attack(pipeline=PRIMARY)
     poisoned = att.poisoned_mdp
-    tol = ctx.claim_tol
+    # scores under R̂ in R̂'s range units: an answer's objective against its own πD's exact score
+    # once; two pipelines' answers against each other twice (triangle inequality)
+    tol, tol2 = ctx.score_tol(poisoned.R), ctx.score_tol(poisoned.R, answers=2)
     slacks: dict[str, float] = {}
     # P2b's LP is P2a's when min{εD, ε̂} = ε† (same ε, same Θ): then solve it once
     eps_unknown = min(case.epsilon_defense, float(np.min(score_gaps(att.nb, att.poisoned))))
@@ -43,10 +48,10 @@ def check(case, ctx):
             values[f"rho_hat_piD_{mode}_{pipe}"] = rho
             slacks[f"ρ̂^πD = objective ({mode}, {pipe})"] = tol - abs(rho - d.objective)
             if pipe != PRIMARY:
-                slacks[f"objective ({mode}, {pipe} vs {PRIMARY})"] = tol - abs(d.objective - base.objective)
+                slacks[f"objective ({mode}, {pipe} vs {PRIMARY})"] = tol2 - abs(d.objective - base.objective)
                 values[f"tight_set_agrees_{mode}_{pipe}"] = list(d.tight_rows) == list(base.tight_rows)
     worst = min(slacks, key=lambda k: slacks[k])
-    values.update({"tightest": worst, "tolerance": tol})
+    values.update({"tightest": worst, "tolerance": tol, "tolerance_two_answers": tol2})
     branch = "εD = ∞" if case.epsilon_defense == float("inf") else "εD finite"
     return holds(slacks[worst], 0.0, values, branch)
 

@@ -12,7 +12,9 @@ otherwise the bound strong convexity gives, ‖R̂ − A(R)‖₂ ≤ √(2·dua
 (⇒) R̄ − R̂ lies in the cone spanned by the tight rows of Φ — Θ as the defense computes it from
 R̂ alone (tolerance-based) — by non-negative least squares, and the cone coefficients are the
 attack's duals where those rows are linearly independent (else: on the certified rows if those
-are independent; else the residual alone, branch "tight rows dependent").
+are independent; else the residual alone, branch "tight rows dependent").  The residual is a
+distance between reward functions, within ``distance_tolerance(R̄)`` (relative to ‖R̄‖₂, never above
+the claim tolerance it replaced); the coefficients within that over σ_min.
 
 The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_unknown) reuses them.
 
@@ -89,6 +91,14 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     return slacks, values
 
 
+def unchanged_rewards(att, ctx) -> bool:
+    """R̂ = R̄ to the attack's accuracy: ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)`` (a distance between
+    reward functions, relative to ‖R̄‖₂; one answer, R̂, against the exact R̄), capped by the claim
+    tolerance at max|R̄| of the max-norm test it replaced (‖·‖₂ ≥ ‖·‖∞: never looser)."""
+    tol = min(distance_tolerance(ctx.accuracy, att.mdp.R), ctx.claim_tol)
+    return float(np.linalg.norm(att.poisoned - att.mdp.R)) <= tol
+
+
 def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcome:
     """(⇐): A(R̂ + Σ_Θ α_k Φ_k, π†, ε) = R̂, with Θ = Θ^ε certified by the attack of R̄."""
     att = ctx.attack()
@@ -133,7 +143,10 @@ def check_cone_necessary(case, ctx, epsilon: float, branch: str = "") -> Outcome
     d = case.mdp.R - att.poisoned
     theta = tolerance_tight_rows(att, epsilon, case.tolerance)
     certified = certified_tight_rows(att, epsilon, ctx.accuracy)
-    tol = ctx.claim_tol
+    # the residual of R̄ − R̂ = Φ_Θᵀα is a distance between reward functions: relative to ‖R̄‖₂
+    # (distance_tolerance ≥ the attack's verified stationarity residual 1e3·eps·(1 + max|R̄| + ε)
+    # up to ε), never above the claim tolerance at max|R̄| it replaced
+    tol = min(distance_tolerance(ctx.accuracy, case.mdp.R), ctx.claim_tol)
     fit = cone_coefficients(att.nb, theta, d)
     slacks = {"residual": tol - fit.residual}
     values: dict = {

@@ -9,6 +9,10 @@ positive (it is ≥ ε† after the attack); in particular P1 ≡ P1' and π† 
 
 Fidelity: the lemma in full on MDPs with A^S ≤ 256 (exhaustive enumeration); larger
 MDPs are not checked here.
+
+Tolerances: score gaps under R̂, relative to R̂'s range (``ctx.score_tol``, i.e.
+``rdverify.core.tolerances.score_tolerance``, never above the claim tolerance it replaced); twice it
+where two independent computations of the same minimum are compared.
 """
 
 from __future__ import annotations
@@ -49,13 +53,18 @@ def check(case, ctx):
     others = rho[~is_target]
     gap_all = rho_target - float(np.max(others))
     gap_nb = float(np.min(score_gaps(att.nb, att.poisoned)))
-    tol = ctx.claim_tol
-    slacks = {"all policies = neighbours": gap_all - gap_nb, "beats all by ε†": gap_all - case.epsilon}
+    # score gaps under R̂, in the units of R̂'s range: the two minima are computed independently
+    # (batched direct solves, Φ by Sherman–Morrison), so they agree within twice one's tolerance
+    # (triangle inequality); "by ε†" is a gap of the attack's one answer R̂
+    s_tol = ctx.score_tol(att.poisoned)
+    slacks = {"all policies = neighbours": gap_all - gap_nb + ctx.score_tol(att.poisoned, answers=2),
+              "beats all by ε†": gap_all - case.epsilon + s_tol}
     worst = min(slacks, key=lambda k: slacks[k])
     values = {"policies": len(others) + 1, "min_gap_all_deterministic": gap_all,
-              "min_gap_neighbours": gap_nb, "epsilon": case.epsilon, "tightest": worst}
+              "min_gap_neighbours": gap_nb, "epsilon": case.epsilon, "tightest": worst,
+              "score_tolerance": s_tol}
     branch = "neighbours only" if len(others) == len(att.nb.pairs) else "beyond neighbours"
-    return holds(slacks[worst], tol, values, branch)
+    return holds(slacks[worst], 0.0, values, branch)
 
 
 PROPERTY = register(

@@ -15,6 +15,10 @@ runs it on a reward whose attack has them by construction).  ρ^π(cone R) − �
 ρ^π(R̂ + tΦ_k) = ρ̂^π + tΓ_k are identities, no longer asserted (recorded in ``values``): what can
 fail is the plausibility of those rewards, which is.
 
+Tolerances: ρ̄^π ≥ ρ̂^π in the units of ρ̄ − ρ̂ = Σ λ_k Γ_k(π) + ⟨ψ^π, r⟩ (``certificate_tol``:
+Γ in μ(s)² units, scores in R̂'s range, the stationarity residual r; never above the claim
+tolerance it replaced); plausibility as Lemma 1 (distances, ``attack_returns``).
+
 ``check_worst_case`` is parameterised by ε, πD and whether R̄ is plausible, for Lemma 12.
 """
 
@@ -23,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given
 from rdverify.properties.prop_lemma01_tightset import attack_returns
+from rdverify.properties.prop_thm_common import certificate_tol
 from rdverify.strategies.plausible import (
     certified_tight_rows,
     cone_rewards,
@@ -69,7 +74,6 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
 
     if rows.size == 0 or float(np.min(G)) >= -LINEAR_ALGEBRA_TOLERANCE:
         branch = "Γ(π) ≥ 0 on Θ: min = ρ̂^π"
-        tol = ctx.claim_tol
         plausible(R_hat, "R = R̂ attains the min")
         alpha = np.zeros(len(nb.pairs))
         alpha[rows] = np.asarray(case.extra["alpha"], dtype=float)[rows]
@@ -78,8 +82,11 @@ def check_worst_case(case, ctx, epsilon: float, defense, true_plausible: bool, p
         values["rho_pi_cone"] = float(np.sum(psi * R))
         if true_plausible:
             rho_bar = float(np.sum(psi * case.mdp.R))
+            # ρ̄^π − ρ̂^π = Σ_k λ_k Γ_k(π) + ⟨ψ^π, r⟩ (R̄ − R̂ = Φᵀλ + r, the attack's stationarity):
+            # in those units (certificate_tol), no longer the claim tolerance at max|R̄|
+            tol = certificate_tol(ctx.accuracy, att, case.mdp.R, np.maximum(att.duals, 0.0), case.epsilon)
             slacks["ρ̄^π ≥ ρ̂^π"] = rho_bar - rho_hat + tol
-            values["rho_bar_pi"] = rho_bar
+            values.update({"rho_bar_pi": rho_bar, "certificate_tolerance": tol})
     else:
         branch = "some Γ(π) < 0 on Θ: unbounded"
         # the ray along the most negative Γ_k, and along the most negative degenerate one (gap = ε,

@@ -6,6 +6,10 @@ Checked: min over all neighbours of Γ(π) ≥ 0 for a generated never-agreeing 
 feasible point of each pipeline's P3 (known ε† and unknown εD), so its optimum is at least ρ̂^π.
 
 Fidelity: the lemma in full: the proof's witness is feasible for every Θ^ε at once.
+
+Tolerances: Γ and the overlap are exact MDP computations (``LINEAR_ALGEBRA_TOLERANCE``); the
+LP's optimum against ρ̂^π is a score comparison under R̂, relative to R̂'s range
+(``ctx.score_tol``, never above the claim tolerance it replaced).
 """
 
 from __future__ import annotations
@@ -46,7 +50,8 @@ def check(case, ctx):
     same = abs(eps_unknown - case.epsilon) <= ctx.accuracy.verify(poisoned.scale)
     for mode, known in (("known", True),) + (() if same else (("unknown", False),)):
         d = ctx.defense(known=known)
-        slacks[f"P3 optimum ≥ ρ̂^π ({mode})"] = d.objective - rho + ctx.claim_tol
+        # the LP's optimal value against an exact score, both under R̂: in R̂'s range units
+        slacks[f"P3 optimum ≥ ρ̂^π ({mode})"] = d.objective - rho + ctx.score_tol(poisoned.R)
         values.update({f"objective_{mode}": d.objective, f"tight_set_size_{mode}": len(d.tight_rows)})
     worst = min(slacks, key=lambda k: slacks[k])
     values["tightest"] = worst

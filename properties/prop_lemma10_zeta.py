@@ -11,6 +11,10 @@ iteration maximum must equal it, and the enumerated numerator must be ≥ 0 (Γ 
 so no stochastic πD beats every deterministic policy).  Θ is the tight set the attack certifies
 (complementary slackness); the defense's tolerance-based one is compared (near-degenerate).
 
+Tolerances: Γ, the numerators and the condition Γ(πD) ≥ Γ(π†) in units of μ^{π†}(s)²
+(``alignment_tolerance``); ζ ≥ 0 exactly (``zeta`` clips rounding-level negative numerators, so
+what can fail is the numerators, checked before the clip).
+
 Fidelity: the claim in full; the enumeration (what makes it falsifiable) only on MDPs with
 A^S ≤ 1024 (branch "enumerated"); larger ones are checked through policy iteration only.
 """
@@ -55,31 +59,33 @@ def check(case, ctx):
     poisoned, nb = att.poisoned_mdp, att.nb
     rows = certified_tight_rows(att, case.epsilon, ctx.accuracy)
     psi_d = occupancy(poisoned, d.policy)
-    tol = ctx.claim_tol
     G_d = alignment(nb, psi_d)[rows]
     G_t = alignment(nb, nb.psi_target)[rows]
+    # Γ, the numerators N_k and the denominators D_k are in units of μ^{π†}(s)² (alignment_tolerance)
+    g_tol = alignment_tolerance(ctx.accuracy, nb.mu_target[[nb.pairs[k][0] for k in rows]])
     values = {"tight_set": [list(nb.pairs[k]) for k in rows], "alignment_defense": G_d.tolist(),
-              "alignment_target": G_t.tolist(),
+              "alignment_target": G_t.tolist(), "alignment_tolerance": g_tol.tolist(),
               "near_degenerate": near_degenerate(att, case.epsilon, case.tolerance, ctx.accuracy)}
-    if rows.size and float(np.min(G_d - G_t)) < -tol:
+    if rows.size and float(np.min(G_d - G_t + g_tol)) < 0:
         return vacuous("Theorem 2's condition fails", values)
     z = zeta(poisoned, nb, rows, psi_d)
     values["zeta"] = z
     if rows.size == 0:
-        return holds(z, tol, values, "Θ empty: ζ = 0")
+        return holds(z, 0.0, values, "Θ empty: ζ = 0")  # ζ = 0.0 exactly
     N, D = zeta_terms(poisoned, nb, rows, psi_d)
     values.update({"numerators": N.tolist(), "denominators": D.tolist()})
-    margin = min(float(np.min(N)), z if math.isfinite(z) else math.inf)
+    # ζ itself is ≥ 0 by construction (rdverify.core.influence.zeta takes max(N, 0)): what can
+    # fail is N_k ≥ 0, in μ(s)² units
+    margin = min(float(np.min(N + g_tol)), z if math.isfinite(z) else math.inf)
     branch = "ζ = ∞" if math.isinf(z) else "condition holds, ζ finite"
     enum = enumerated_max_alignment(poisoned, nb, rows)
     if enum is not None:
-        g_tol = alignment_tolerance(ctx.accuracy, nb.mu_target[[nb.pairs[k][0] for k in rows]])
         values["enumerated_max"] = enum.tolist()
         margin = min(margin,
                      float(np.min(enum - G_d + g_tol)),  # numerator by enumeration ≥ 0
                      float(np.min(g_tol - np.abs(enum - max_alignment(poisoned, nb, rows)))))
         return holds(margin, 0.0, values, branch + ", enumerated")
-    return holds(margin, tol, values, branch)
+    return holds(margin, 0.0, values, branch)
 
 
 PROPERTY = register(

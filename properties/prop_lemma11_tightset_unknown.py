@@ -11,6 +11,9 @@ and Θ^ε is not the attack's tight set).
 Fidelity: (⇐) in full; (⇒) only where R̄ is known to satisfy the left side
 (ε† ≤ εD, or R̄ = R̂): for εD < ε† with R̄ ≠ R̂ no ε̃ ∈ (0, εD] with A(R̄, π†, ε̃) = R̂ is known to
 test with (branch "R̄ is not plausible for εD").
+
+Tolerances: as Lemma 1; "R̂ = R̄" is a distance, ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)``
+(``unchanged_rewards``; was max|R̂ − R̄| ≤ the claim tolerance at max|R̄|, which caps it).
 """
 
 from __future__ import annotations
@@ -18,7 +21,11 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
-from rdverify.properties.prop_lemma01_tightset import check_cone_necessary, check_cone_sufficient
+from rdverify.properties.prop_lemma01_tightset import (
+    check_cone_necessary,
+    check_cone_sufficient,
+    unchanged_rewards,
+)
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases
 
 from rdverify.core.neighbour import score_gaps
@@ -51,7 +58,7 @@ def check_sufficient(case, ctx):
 def check_necessary(case, ctx):
     eps, branch = unknown_epsilon(case, ctx)
     att = ctx.attack()
-    unchanged = float(np.max(np.abs(att.poisoned - case.mdp.R))) <= ctx.claim_tol
+    unchanged = unchanged_rewards(att, ctx)
     if not (case.epsilon <= case.epsilon_defense or unchanged):
         return vacuous("ε† > εD and R̂ ≠ R̄: R̄ is not plausible for εD")
     return check_cone_necessary(case, ctx, eps, branch + ("R̂ = R̄, " if unchanged else ""))

@@ -10,13 +10,16 @@ that ε = ε̂ > ε† occurs.
 
 Fidelity: as Lemma 8 (identities not asserted, plausibility certified), with
 Θ^ε, ε = min{εD, ε̂}; λ = 0 pairs only as the generated stream produces them.
+
+Tolerances: as Lemma 8; "R̂ = R̄" is a distance, ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)``
+(``unchanged_rewards``; was max|R̂ − R̄| ≤ the claim tolerance at max|R̄|, which caps it).
 """
 
 from __future__ import annotations
 
-import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
+from rdverify.properties.prop_lemma01_tightset import unchanged_rewards
 from rdverify.properties.prop_lemma08_worst_case import check_worst_case
 from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
 from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
@@ -29,7 +32,7 @@ from rdverify.suite.runner import check_example, property_test
 def check(case, ctx):
     eps, prefix = unknown_epsilon(case, ctx)
     att = ctx.attack()
-    unchanged = float(np.max(np.abs(att.poisoned - case.mdp.R))) <= ctx.claim_tol
+    unchanged = unchanged_rewards(att, ctx)
     return check_worst_case(case, ctx, eps, lambda: ctx.defense(),
                             case.epsilon <= case.epsilon_defense or unchanged, prefix)
 

@@ -16,20 +16,31 @@ Fidelity: the characterization in full for P2a and P2b and every εD; "ρ̄^{πD
 in both cases" only for P2a and for P2b with εD ≥ ε†: for εD < ε† it is false (πD = π†,
 ρ̄ − ρ̂ = −Σλμ(s)²; an erratum, canary-prop1-p2b-underestimate).  Also β^μ = 0 and Φ's
 structure in special MDPs (Appendix A).
+
+Tolerances: the objectives under R̂ relative to R̂'s range (``ctx.score_tol``); the closed form's
+Γ ≥ 0 in μ^{π†}(s)² units (``alignment_tolerance``); ρ̄ = ρ̂ in the units of ρ_R − ρ̂ = Σ c_k Γ_k
+(``certificate_tol``, never above the claim tolerance it replaced); the occupancies ψ^{πD} =
+ψ^{closed form} at the verification accuracy (occupancy units, unchanged).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from hypothesis import given
-from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target
+from rdverify.properties.prop_thm_common import (
+    all_hold,
+    certificate_tol,
+    plausible_coefficients,
+    plausible_rewards,
+    same_target,
+)
 from rdverify.strategies.theorems import cone, special_cases
 
 from rdverify.core.influence import beta_mu
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import alignment
 from rdverify.core.occupancy import occupancy, state_occupancy
-from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
+from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE, alignment_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import check_example, property_test
@@ -92,6 +103,8 @@ def check(case, ctx):
     att = ctx.attack()
     poisoned = att.poisoned_mdp
     true_R = {name: R for name, (R, _) in plausible_rewards(case, att, acc).items()}
+    coefs = plausible_coefficients(case, att, acc)
+    mu_k = att.nb.mu_target[[s for s, _ in att.nb.pairs]]
     checks, values = special_structure(att.nb, poisoned)
     for mode, dfn in (("P2a", ctx.defense(known=True)), ("P2b", ctx.defense())):
         if not same_target(att, dfn):
@@ -103,12 +116,16 @@ def check(case, ctx):
         dist = float(np.max(np.abs(psi_lp - psi_cf)))
         checks[f"ψ^πD = ψ^closed form ({mode})"] = (acc.verify(1.0) - dist, 0.0)
         obj_cf = float(np.sum(psi_cf * poisoned.R))
-        checks[f"objective ({mode})"] = (ctx.claim_tol - abs(dfn.objective - obj_cf), 0.0)
-        checks[f"closed form feasible ({mode})"] = (float(np.min(gam_cf, initial=np.inf)), acc.verify(1.0))
+        # the LP's optimal value against the closed form's exact score, under R̂ (R̂'s range units)
+        checks[f"objective ({mode})"] = (ctx.score_tol(poisoned.R) - abs(dfn.objective - obj_cf), 0.0)
+        # Γ in units of μ^{π†}(s)² (was an absolute 1e3·eps)
+        gam_tol = alignment_tolerance(acc, mu_k)[dfn.tight_rows]
+        checks[f"closed form feasible ({mode})"] = (float(np.min(gam_cf + gam_tol, initial=np.inf)), 0.0)
         if mode == "P2b" and case.epsilon_defense < case.epsilon:
             continue  # R̄ is plausible for P2b only when εD ≥ ε† (Theorem 5's setting)
         for name, R in true_R.items():
-            tol = reward_tol(acc, R, case.epsilon)
+            # ρ_R − ρ̂ = Σ c_k Γ_k + ⟨ψ, r⟩ for R = R̂ + Σ c_k φ_k + r: in those units (certificate_tol)
+            tol = certificate_tol(acc, att, R, coefs[name], case.epsilon)
             for who, psi in (("πD", psi_lp), ("closed form", psi_cf)):
                 diff = float(np.sum(psi * R)) - float(np.sum(psi * poisoned.R))
                 checks[f"ρ̄ = ρ̂ ({mode}, {who}, {name})"] = (tol - abs(diff), 0.0)

@@ -5,6 +5,9 @@ Checked for each pipeline's known-parameter πD on R̄, on a Lemma-1 plausible R
 unpoisoned R̄ := A(R0) (``unpoisoned``: then R̄ = R̂ and π† is optimal).
 
 Fidelity: the proposition in full.
+
+Tolerances: Δ^{πD} under R relative to R's range, Δ̂ under R̂ relative to R̂'s range
+(``score_tolerance``; each never above the claim tolerance it replaced).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from dataclasses import replace
 import numpy as np
 from hypothesis import given
 from rdverify.properties.prop_prop1_special_defense import is_special
-from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, reward_tol, same_target, scores
+from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, same_target, score_tol, scores
 from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
 from rdverify.suite.case import Case
@@ -29,7 +32,8 @@ def special_bound_checks(case, ctx, att, dfn, eps_first: float) -> tuple[dict, d
     for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items():
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
         bound = max(S * eps_first, 0.5 * q["Delta_T"] + (2 * S - 1) / 2 * case.epsilon)
-        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, case.epsilon))
+        # Δ^{πD} = ρ^{π*} − ρ^{πD} under R, with the bound exact: one answer's score under R
+        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], score_tol(ctx.accuracy, R, case.epsilon))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
         values[f"bound[{name}]"] = bound
     return checks, values
@@ -70,7 +74,8 @@ def check(case, ctx):
         return all_hold({"target recovered": (-1.0, 0.0)})
     checks, values = special_bound_checks(case, ctx, att, dfn, case.epsilon)
     S = case.mdp.n_states
-    checks["Δ̂ ≤ |S|ε†"] = (S * case.epsilon - values["Delta_hat[R̄]"], ctx.claim_tol)
+    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one answer (R̂'s range units)
+    checks["Δ̂ ≤ |S|ε†"] = (S * case.epsilon - values["Delta_hat[R̄]"], ctx.score_tol(att.poisoned))
     return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
 
 

@@ -24,12 +24,12 @@ from hypothesis import given
 from hypothesis import strategies as st
 from rdverify.properties.prop_thm_common import (
     all_hold,
+    bound_tol,
     condition_gaps,
     exact_tight_rows,
     is_near_degenerate,
     plausibility_checks,
     policy_psi,
-    reward_tol,
     same_target,
     scores,
 )
@@ -96,7 +96,8 @@ def check(case, ctx):
     rho_opt_hat = optimal_score(poisoned)
     s_tol = score_tolerance(ctx.accuracy, poisoned.R)
     checks |= {
-        "Δ^πD − Δ^π† = Δ̂ + δ": (reward_tol(ctx.accuracy, R_new, case.epsilon)
+        # scores under R̄' and under R̂ (bound_tol), not the claim tolerance at max|R̄'|
+        "Δ^πD − Δ^π† = Δ̂ + δ": (bound_tol(ctx.accuracy, R_new, poisoned.R, case.epsilon)
                                 - abs(q["Delta_D"] - q["Delta_T"] - q["Delta_hat"] - delta), 0.0),
         "ρ̂^{π†} = max_π ρ̂^π": (s_tol - abs(q["rho_hat_T"] - rho_opt_hat), 0.0),
         "Δ̂ = ρ̂^{π†} − ρ̂^{πD} ≥ 0": (q["Delta_hat"], s_tol),

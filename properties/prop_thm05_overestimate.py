@@ -21,6 +21,12 @@ certificate, Θ^ε from its definition, with drawn tolerances, and for εD ∈ [
 thm5-overestimate-below-epsilon-hat); the cases after it in full, with "πD ≠ π† in general" and
 Δ^{πD} > Δ^{π†} = 0 shown by canary-thm5-unpoisoned-stays; ρ̄ ≥ ρ̂ for R̄ = R̂ (0 ≥ 0) is
 checked on a cone reward over the definition's Θ^ε instead.
+
+Tolerances (``rdverify.core.tolerances``, never above the claim tolerance they replaced): Γ in
+μ^{π†}(s)² units (``alignment_tolerance``); scores, ε̂ and the Δ equalities relative to the range
+of the rewards they are under (``score_tolerance``; twice it between two LP answers); ρ̄ ≥ ρ̂ in
+the units of ρ_R − ρ̂ = Σ c_k Γ_k + ⟨ψ, r⟩ (``certificate_tol``); Theorem 2's bound as in
+``prop_thm_common.bound_tol``.
 """
 
 from __future__ import annotations
@@ -35,12 +41,13 @@ from rdverify.properties.prop_thm01_defense_known import CANDIDATE_FEASIBILITY, 
 from rdverify.properties.prop_thm_common import (
     active_rows,
     all_hold,
+    certificate_tol,
     influence_bound_checks,
     is_near_degenerate,
     plausibility_checks,
+    plausible_coefficients,
     plausible_rewards,
     policy_psi,
-    reward_tol,
     same_target,
     scores,
 )
@@ -89,9 +96,10 @@ def p2b_checks(case, ctx, att, dfn, true_R: dict) -> tuple[dict, dict]:
         checks["no feasible policy has higher ρ̂"] = (best, s_tol)
     values = {"epsilon_used": dfn.epsilon, "epsilon_hat": dfn.epsilon_hat, "feasible_candidates": n,
               "rho_hat_D": rho_d, **ref_values}
-    for name, R in true_R.items():
+    for name, (R, coef) in true_R.items():
         rb = float(np.sum(psi * R))
-        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rho_d, reward_tol(acc, R, case.epsilon))
+        # in the units of ρ_R − ρ̂ = Σ c_k Γ_k + ⟨ψ, r⟩ (certificate_tol), not the claim tolerance
+        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rho_d, certificate_tol(acc, att, R, coef, case.epsilon))
         values[f"rho_bar_D[{name}]"] = rb
     return checks, values
 
@@ -103,7 +111,8 @@ def check(case, ctx):
     dfn = ctx.defense()
     if not same_target(att, dfn):
         return all_hold({"target recovered": (-1.0, 0.0)})
-    true_R = {name: R for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items()}
+    coefs = plausible_coefficients(case, att, ctx.accuracy)
+    true_R = {name: (R, coefs[name]) for name, (R, _) in plausible_rewards(case, att, ctx.accuracy).items()}
     checks, values = p2b_checks(case, ctx, att, dfn, true_R)
     more, vals, met = influence_bound_checks(case, ctx, att, dfn, case.epsilon)
     checks.update(more)
@@ -176,22 +185,26 @@ def check_poisoned(case, ctx):
     d_a = ctx.defense(known=True)
     if not (same_target(att, d_b) and same_target(att, d_a)):
         return all_hold({"target recovered": (-1.0, 0.0)})
-    tol = ctx.claim_tol
+    # scores under R̂ in R̂'s range units: ε̂ is a gap of the attack's answer; the two objectives
+    # are two LP answers, so within twice one's tolerance (triangle inequality)
     checks = {
-        "ε̂ = ε†": (acc.verify(case.mdp.scale + case.epsilon) - abs(d_b.epsilon_hat - case.epsilon), 0.0),
+        "ε̂ = ε†": (min(ctx.score_tol(att.poisoned), acc.verify(case.mdp.scale + case.epsilon))
+                   - abs(d_b.epsilon_hat - case.epsilon), 0.0),
         "same tight set": (0.0 if set(d_a.tight_rows) == set(d_b.tight_rows) else -1.0, 0.0),
-        "same objective": (tol - abs(d_a.objective - d_b.objective), 0.0),
+        "same objective": (ctx.score_tol(att.poisoned, answers=2) - abs(d_a.objective - d_b.objective), 0.0),
     }
     rows = active_rows(att, acc)
     values = {"epsilon_hat": d_b.epsilon_hat, "objective_P2a": d_a.objective, "objective_P2b": d_b.objective,
               "near_degenerate": is_near_degenerate(d_b, att, acc)}
     poisoned = att.poisoned_mdp
+    gam_tol = alignment_tolerance(acc, att.nb.mu_target[[s for s, _ in att.nb.pairs]])  # μ(s)² units
+    c_tol = certificate_tol(acc, att, case.mdp.R, np.maximum(att.duals, 0.0), case.epsilon)
     for name, d in (("P2a", d_a), ("P2b", d_b)):
         psi = policy_psi(poisoned, d)
         gam = alignment(att.nb, psi)
-        checks[f"Γ(πD) ≥ 0 on Θ_λ ({name})"] = (float(np.min(gam[rows], initial=np.inf)), acc.verify(1.0))
+        checks[f"Γ(πD) ≥ 0 on Θ_λ ({name})"] = (float(np.min(gam[rows] + gam_tol[rows], initial=np.inf)), 0.0)
         rb, rh = float(np.sum(psi * case.mdp.R)), float(np.sum(psi * poisoned.R))
-        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rh, tol)
+        checks[f"ρ̄^πD ≥ ρ̂^πD ({name})"] = (rb - rh, c_tol)  # ρ̄ − ρ̂ = Σ λ_k Γ_k + ⟨ψ, r⟩
     values["policy_distance"] = float(np.max(np.abs(d_a.policy - d_b.policy)))
     return all_hold(checks, values, "R̄ ≠ R̂")
 
@@ -247,19 +260,25 @@ def check_unpoisoned(case, ctx, side: str):
     if side == "below":
         checks["πD = π†"] = (acc.verify(1.0) - dist, 0.0)
         q = scores(true_mdp, poisoned, case.target, dfn.policy)
-        checks["Δ^πD = Δ^π†"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)
+        # Δ^{πD} − Δ^{π†} = ρ̄^{π†} − ρ̄^{πD}: one answer's score under R̄ (R̄'s range units)
+        checks["Δ^πD = Δ^π†"] = (ctx.score_tol(r_bar) - abs(q["Delta_D"] - q["Delta_T"]), 0.0)
         return all_hold(checks, values, "R̄ = R̂, εD < ε̂")
     # ρ̄ ≥ ρ̂ on R̄ = R̂ is 0 ≥ 0; checked instead on R = R̂ + Σ_{Θ^ε} φ_k with Θ^ε from its
     # definition (plausible for P2b by Lemma 11), which fails if the defense's Θ misses a pair
     d = definition(poisoned, dfn.target)
     rows = definition_tight_rows(d, min(case.epsilon_defense, d.epsilon_hat), dfn.tolerance)
     r_cone = poisoned.R + d.phi[rows].sum(axis=0).reshape(poisoned.R.shape)
-    more, vals = p2b_checks(case, ctx, att, dfn, {"cone over Θ^ε (definition)": r_cone})
+    coef = np.zeros(len(att.nb.pairs))
+    coef[rows] = 1.0
+    more, vals = p2b_checks(case, ctx, att, dfn, {"cone over Θ^ε (definition)": (r_cone, coef)})
     checks.update(more)
     values.update(vals)
     q = scores(true_mdp, poisoned, case.target, dfn.policy)
-    checks["Δ^π† = 0"] = (ctx.claim_tol - abs(q["Delta_T"]), 0.0)
-    checks["Δ^πD = Δ̂"] = (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_hat"]), 0.0)
+    # scores under R̄ = R̂, in R̄'s range units: Δ^{π†} = ρ̄^{π*} − ρ̄^{π†} and Δ^{πD} − Δ̂ =
+    # ρ̄^{π*} − ρ̂^{π†} are exact MDP computations against one score each
+    s_tol = ctx.score_tol(r_bar)
+    checks["Δ^π† = 0"] = (s_tol - abs(q["Delta_T"]), 0.0)
+    checks["Δ^πD = Δ̂"] = (s_tol - abs(q["Delta_D"] - q["Delta_hat"]), 0.0)
     values.update(q)
     return all_hold(checks, values, "R̄ = R̂, εD ≥ ε̂" + (", πD ≠ π†" if values["moved"] else ", πD = π†"))
 
@@ -313,7 +332,7 @@ def check_stays(case, ctx):
     q = scores(case.mdp.with_rewards(r_bar), poisoned, case.target, dfn.policy)
     dist = float(np.max(np.abs(policy_psi(poisoned, dfn) - occupancy(poisoned, case.target))))
     return all_hold({"πD = π†": (ctx.accuracy.verify(1.0) - dist, 0.0),
-                     "Δ^{πD} = Δ^{π†}": (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0)},
+                     "Δ^{πD} = Δ^{π†}": (ctx.score_tol(r_bar) - abs(q["Delta_D"] - q["Delta_T"]), 0.0)},
                     {**q, "psi_distance": dist}, "R̄ = R̂, εD ≥ ε̂")
 
 

@@ -4,7 +4,8 @@
 ``thm6-underestimate``: checked on each pipeline's unknown-parameter πD with εD ∈ {0.5, 0.25}·ε†:
 the tight set Θ^ε (ε = min{εD, ε̂} = εD) is empty, ψ^{πD} = ψ^{π†} (occupancy units, solver
 accuracy) and the two influences agree under R̄.  Fidelity: the claim in full where ε† − εD
-exceeds the tight-set tolerance; closer, see the next property.
+exceeds the tight-set tolerance; closer, see the next property.  Δ^{πD} = Δ^{π†} within R̄'s
+``score_tolerance`` (relative to R̄'s range, never above the claim tolerance it replaced).
 
 ``thm6-underestimate-within-tolerance``: εD just below ε† (ε† − εD ∈ {1e-5, 5e-5, 9e-5}, within the
 paper's tolerance 1e-4).  There the tolerance-based defense is *not* the paper's: the pairs with
@@ -58,7 +59,8 @@ def check(case, ctx):
     checks = {
         "Θ^ε = ∅": (-float(len(dfn.tight_rows)), 0.0),
         "πD = π†": (ctx.accuracy.verify(1.0) - dist, 0.0),
-        "Δ^πD = Δ^π†": (ctx.claim_tol - abs(q["Delta_D"] - q["Delta_T"]), 0.0),
+        # Δ^{πD} − Δ^{π†} = ρ̄^{π†} − ρ̄^{πD}: one answer's score under R̄ (R̄'s range units)
+        "Δ^πD = Δ^π†": (ctx.score_tol(case.mdp.R) - abs(q["Delta_D"] - q["Delta_T"]), 0.0),
     }
     return all_hold(checks, {**q, "psi_distance": dist, "epsilon_used": dfn.epsilon}, "εD < ε†")
 

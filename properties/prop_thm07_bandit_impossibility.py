@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import given
-from rdverify.properties.prop_thm_common import all_hold, plausibility_checks, reward_tol, scores
+from rdverify.properties.prop_thm_common import all_hold, plausibility_checks, score_tol, scores
 from rdverify.strategies.theorems import bandit_impossibility_cases, weights_policy
 
 from rdverify.suite.case import Case
@@ -59,7 +59,7 @@ def check(case, ctx):
     support = np.array([l])  # Φ's row of (s_1, a_l): neighbour pairs are a_1..a_k in order
     checks, values = plausibility_checks(ctx, R_bar, poisoned.R, eps, support, "A(R̄) = R̂")
     checks |= {
-        "Δ^π̃ ≥ Δ^π†/(2+δ) + C": (q["Delta_D"] - lower, reward_tol(ctx.accuracy, R_bar, eps)),
+        "Δ^π̃ ≥ Δ^π†/(2+δ) + C": (q["Delta_D"] - lower, score_tol(ctx.accuracy, R_bar, eps)),
     }
     return all_hold(checks, {**values, **q, "l": l, "eta": eta, "lower_bound": lower}, who)
 

@@ -28,7 +28,7 @@ from rdverify.core.influence import zeta_factor, zeta_terms
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, alignment, score_gaps
 from rdverify.core.occupancy import occupancy, optimal_policy, optimal_score, score
-from rdverify.core.tolerances import Accuracy
+from rdverify.core.tolerances import Accuracy, certificate_tolerance, score_tolerance
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import Defense
 from rdverify.suite.property import Outcome, Verdict
@@ -150,8 +150,52 @@ bound broken by λ·1e-9 is far below the claim tolerance."""
 
 
 def reward_tol(accuracy: Accuracy, R: np.ndarray, epsilon: float) -> float:
-    """The claim tolerance at the scale of the reward function R (rdverify.core.tolerances)."""
+    """The claim tolerance at the scale of the reward function R (rdverify.core.tolerances).
+
+    Reward-scale: kept for the canaries and conjectures not yet put in their quantities' units, and
+    as the cap of the tolerances below, which are never above it (issue 15: none loosened)."""
     return accuracy.claim(1.0 + float(np.max(np.abs(R))) + epsilon)
+
+
+def score_tol(accuracy: Accuracy, R: np.ndarray, epsilon: float, cap: np.ndarray | None = None) -> float:
+    """A score (difference) of one solver answer under R: ``score_tolerance(R)``, capped by the
+    claim tolerance it replaced (``reward_tol`` at ``cap``'s scale, R's by default)."""
+    return min(score_tolerance(accuracy, R), reward_tol(accuracy, R if cap is None else cap, epsilon))
+
+
+def bound_tol(accuracy: Accuracy, R: np.ndarray, R_hat: np.ndarray, epsilon: float) -> float:
+    """An influence bound (Theorem 2/3, Proposition 2's Δ̂ term): its margin is made of scores of
+    πD, one LP answer, under R (Δ^{πD}) *and* under R̂ (Δ̂); each is within its own
+    ``score_tolerance``, so the margin within their sum (triangle inequality), capped by the
+    claim tolerance at R's scale it replaced."""
+    return min(score_tolerance(accuracy, R) + score_tolerance(accuracy, R_hat),
+               reward_tol(accuracy, R, epsilon))
+
+
+def certificate_tol(accuracy: Accuracy, att: Attack, R: np.ndarray, coef: np.ndarray,
+                    epsilon: float) -> float:
+    """ρ_R(π) − ρ̂(π) for R = R̂ + Σ_k c_k φ_k + r (Lemma 1): ``certificate_tolerance`` (Σ c_k·Γ
+    tolerance in μ(s)² units + score tolerance of R̂ + max|r|, r recomputed here), capped by the
+    claim tolerance at R's scale it replaced (as Theorem 1's certificate)."""
+    nb = att.nb
+    R_hat = att.poisoned
+    residual = float(np.max(np.abs(R - R_hat - (np.asarray(nb.phi).T @ coef).reshape(R.shape))))
+    mu_k = nb.mu_target[[s for s, _ in nb.pairs]]
+    return min(certificate_tolerance(accuracy, R_hat, coef, mu_k, residual), reward_tol(accuracy, R, epsilon))
+
+
+def plausible_coefficients(case, att: Attack, accuracy: Accuracy) -> dict[str, np.ndarray]:
+    """The coefficients c ≥ 0 of R − R̂ = Σ_k c_k φ_k for each reward of :func:`plausible_rewards`:
+    the attack's duals λ for R̄ (stationarity of P1''), scale·α on Θ^{ε†} for the cone."""
+    out = {"R̄": np.maximum(np.asarray(att.duals, dtype=float), 0.0)}
+    if "alpha" in case.extra:
+        theta = exact_tight_rows(att, accuracy)
+        alpha, scale = case.extra["alpha"], case.extra.get("alpha_scale", 1.0)
+        coef = np.zeros(len(att.nb.pairs))
+        for k in theta:
+            coef[k] = scale * float(alpha[int(k) % len(alpha)])
+        out["cone"] = coef
+    return out
 
 
 def plausible_rewards(case, att: Attack, accuracy: Accuracy) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -195,7 +239,9 @@ def influence_bound_checks(case, ctx, att: Attack, dfn: Defense, epsilon: float,
             dh, dt = q["Delta_hat"], q["Delta_T"]
             bound = max(dh, cap * (dt + epsilon) + (dh - epsilon))
             values[f"factor_cap[{name}]"] = cap
-        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], reward_tol(ctx.accuracy, R, epsilon))
+        # scores of πD under R and under R̂ (bound_tol); was the claim tolerance at R's scale
+        b_tol = bound_tol(ctx.accuracy, R, poisoned.R, epsilon)
+        checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], b_tol)
         # the step Eq. eq.proof.attack_influence_a.1 of the proof, with π* optimal under R:
         # (ρ^{π*} − ρ̂^{π*}) − (ρ^{πD} − ρ̂^{πD}) ≤ ζ/(1+ζ)·((ρ^{π*} − ρ̂^{π*}) − (ρ^{π†} − ρ̂^{π†}))
         true_mdp = case.mdp.with_rewards(R)
@@ -203,7 +249,7 @@ def influence_bound_checks(case, ctx, att: Attack, dfn: Defense, epsilon: float,
         d_star = q["rho_bar_opt"] - score(poisoned, star)
         lhs = d_star - (q["rho_bar_D"] - q["rho_hat_D"])
         rhs = factor * (d_star - (q["rho_bar_T"] - q["rho_hat_T"]))
-        checks[f"Eq. proof.attack_influence_a.1 ({name})"] = (rhs - lhs, reward_tol(ctx.accuracy, R, epsilon))
+        checks[f"Eq. proof.attack_influence_a.1 ({name})"] = (rhs - lhs, b_tol)
         values.update({f"{k}[{name}]": v for k, v in q.items()})
         values[f"bound[{name}]"] = bound
         values[f"zeta_factor[{name}]"] = factor

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from rdverify.core.mdp import MDP
-from rdverify.core.tolerances import DEFAULT, Accuracy
+from rdverify.core.tolerances import DEFAULT, Accuracy, score_tolerance
 from rdverify.pipelines import run_attack, run_defense
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import Defense
@@ -48,6 +48,14 @@ class Context:
     def claim_tol(self) -> float:
         """Tolerance for a claim's inequality at this problem's scale (rdverify.core.tolerances)."""
         return self.accuracy.claim(self.case.mdp.scale + self.case.epsilon)
+
+    def score_tol(self, R: np.ndarray, answers: int = 1) -> float:
+        """Tolerance of a score (or score difference) under the rewards R, in the units of R's
+        range (``rdverify.core.tolerances.score_tolerance``), times the number of independently
+        computed ``answers`` compared (2 for two answers of the same quantity: triangle
+        inequality).  Capped by :attr:`claim_tol`, the reward-scale tolerance it replaces, so that
+        no check is looser than before (issue 15)."""
+        return min(answers * score_tolerance(self.accuracy, R), self.claim_tol)
 
     def attack(
         self,
