@@ -18,6 +18,7 @@ from rdverify.properties.prop_thm_common import (
     all_hold,
     bound_tol,
     condition_gaps,
+    hat_error,
     plausible_rewards,
     policy_psi,
     scores,
@@ -60,7 +61,8 @@ def check(case, ctx):
         dh = q["Delta_hat"]
         bound = max(dh, 0.5 * (q["Delta_T"] + case.epsilon) + dh - case.epsilon)
         checks[f"Δ^πD ≤ ½-bound ({name})"] = (bound - q["Delta_D"],
-                                                   bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon))
+                                                   bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon,
+                                                             hat_error(att, att.nb.psi_target - psi)))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
     if not checks:
         return vacuous("condition fails")

@@ -12,6 +12,7 @@ from hypothesis import given
 from rdverify.properties.prop_thm_common import (
     all_hold,
     bound_tol,
+    hat_error,
     plausible_rewards,
     policy_psi,
     scores,
@@ -47,7 +48,8 @@ def check(case, ctx):
         q = scores(case.mdp.with_rewards(R), att.poisoned_mdp, case.target, dfn.policy)
         bound, factor, branch = theorem2_bound(att.poisoned_mdp, att.nb, rows, psi, case.epsilon, q)
         checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"],
-                                                bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon))
+                                                bound_tol(ctx.accuracy, R, att.poisoned, case.epsilon,
+                                                          hat_error(att, att.nb.psi_target - psi)))
         values.update({f"{k}[{name}]": v for k, v in q.items()})
         values[f"zeta_factor[{name}]"] = factor
     return all_hold(checks, values)

@@ -9,16 +9,17 @@ with low R̂, so a counterexample is expected on MDPs with small μ_min.
 
 Fidelity: a conjecture (open in the paper): hunted, reported, never a CI failure.
 
-Tolerance: Δ̂ is a score difference under R̂, relative to R̂'s range (``ctx.score_tol``, never above
-the claim tolerance it replaced).
+Tolerance: Δ̂ is a score difference under R̂, relative to R̂'s range (``score_tolerance``), plus its
+error from the attack's answer R̂ (``hat_error``); never above the claim tolerance it replaced.
 """
 
 from __future__ import annotations
 
 from hypothesis import given
-from rdverify.properties.prop_thm_common import all_hold, same_target, scores
+from rdverify.properties.prop_thm_common import all_hold, hat_error, policy_psi, same_target, scores
 from rdverify.strategies import cases
 
+from rdverify.core.tolerances import score_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
 from rdverify.suite.runner import check_example, property_test
@@ -44,8 +45,11 @@ def check(case, ctx):
         return all_hold({"target recovered": (-1.0, 0.0)})
     q = scores(case.mdp, att.poisoned_mdp, case.target, dfn.policy)
     S = case.mdp.n_states
-    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one LP answer (R̂'s range units)
-    return all_hold({"Δ̂ ≤ |S|ε†": (S * case.epsilon - q["Delta_hat"], ctx.score_tol(att.poisoned))},
+    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one LP answer (R̂'s range units), plus
+    # its error from the attack's answer R̂ itself (hat_error); capped by the claim tolerance
+    psi_delta = att.nb.psi_target - policy_psi(att.poisoned_mdp, dfn)
+    tol = min(score_tolerance(ctx.accuracy, att.poisoned) + hat_error(att, psi_delta), ctx.claim_tol)
+    return all_hold({"Δ̂ ≤ |S|ε†": (S * case.epsilon - q["Delta_hat"], tol)},
                     {**q, "S_epsilon": S * case.epsilon})
 
 

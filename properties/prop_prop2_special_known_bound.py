@@ -7,7 +7,8 @@ unpoisoned R̄ := A(R0) (``unpoisoned``: then R̄ = R̂ and π† is optimal).
 Fidelity: the proposition in full.
 
 Tolerances: Δ^{πD} under R relative to R's range, Δ̂ under R̂ relative to R̂'s range
-(``score_tolerance``; each never above the claim tolerance it replaced).
+(``score_tolerance``) plus its error from the attack's answer R̂ (``hat_error``: ‖ψ^{π†} − ψ^{πD}‖₂
+times the certified ‖R̂ − A(R̄)‖₂); each never above the claim tolerance it replaced.
 """
 
 from __future__ import annotations
@@ -17,9 +18,18 @@ from dataclasses import replace
 import numpy as np
 from hypothesis import given
 from rdverify.properties.prop_prop1_special_defense import is_special
-from rdverify.properties.prop_thm_common import all_hold, plausible_rewards, same_target, score_tol, scores
+from rdverify.properties.prop_thm_common import (
+    all_hold,
+    hat_error,
+    plausible_rewards,
+    policy_psi,
+    same_target,
+    score_tol,
+    scores,
+)
 from rdverify.strategies.theorems import cone, special_cases, unpoisoned_flag, with_extras
 
+from rdverify.core.tolerances import score_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register, vacuous
 from rdverify.suite.runner import check_example, property_test
@@ -74,8 +84,11 @@ def check(case, ctx):
         return all_hold({"target recovered": (-1.0, 0.0)})
     checks, values = special_bound_checks(case, ctx, att, dfn, case.epsilon)
     S = case.mdp.n_states
-    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one answer (R̂'s range units)
-    checks["Δ̂ ≤ |S|ε†"] = (S * case.epsilon - values["Delta_hat[R̄]"], ctx.score_tol(att.poisoned))
+    # Δ̂ = ρ̂^{π†} − ρ̂^{πD}: a score difference under R̂ of one LP answer (R̂'s range units), plus
+    # its error from the attack's answer R̂ itself (hat_error); capped by the claim tolerance
+    psi_delta = att.nb.psi_target - policy_psi(att.poisoned_mdp, dfn)
+    hat_tol = min(score_tolerance(ctx.accuracy, att.poisoned) + hat_error(att, psi_delta), ctx.claim_tol)
+    checks["Δ̂ ≤ |S|ε†"] = (S * case.epsilon - values["Delta_hat[R̄]"], hat_tol)
     return all_hold(checks, values, "R̄ = R̂" if case.extra.get("unpoisoned") else "R̄ as drawn")
 
 

@@ -6,14 +6,14 @@ equals Δ^{πD} (ζ = 1 on Θ_λ = {(s₀, l)}, or Θ_λ = ∅ when η = 0).  Th
 Theorem 2 property checks (its ``check``, run here), so an understated constant
 there (ζ/(1+ζ) smaller, a term dropped) is a violation here, where generated cases leave slack.
 The Theorem 2 property's own check is run on each instance: it must hold, and its bound's
-slack must be ≤ its tolerance (attained; ``bound_tol``: scores of πD under R̄ and R̂).
+slack must be ≤ its tolerance (attained; ``bound_tol``: scores of πD under R̄ and R̂, Δ̂'s error from R̂).
 """
 
 from __future__ import annotations
 
 from hypothesis import given
 from rdverify.properties import prop_thm02_influence
-from rdverify.properties.prop_thm_common import all_hold, bound_tol, reward_tol
+from rdverify.properties.prop_thm_common import all_hold, bound_tol, hat_error, policy_psi, reward_tol
 from rdverify.strategies.tightness import bandit_construction_cases
 
 from rdverify.suite.case import Case
@@ -38,8 +38,11 @@ def attained(claim: Outcome, case, ctx, names: list[str], allowed: float, known:
     if len(dfn.tight_rows) != len(dfn.nb.pairs):
         return vacuous("Θ^ε is not every neighbour (near-degenerate attack)", dict(claim.values))
     tol = reward_tol(ctx.accuracy, case.mdp.R, case.epsilon)
-    # a bound's slack is made of scores of πD under R̄ and under R̂: bound_tol, as the bound's check
-    b_tol = bound_tol(ctx.accuracy, case.mdp.R, ctx.attack().poisoned, case.epsilon)
+    # a bound's slack is made of scores of πD under R̄ and under R̂ and of Δ̂: bound_tol, as the
+    # bound's check
+    att = ctx.attack()
+    psi_delta = att.nb.psi_target - policy_psi(att.poisoned_mdp, dfn)
+    b_tol = bound_tol(ctx.accuracy, case.mdp.R, att.poisoned, case.epsilon, hat_error(att, psi_delta))
     values = dict(claim.values)
     checks = {"the claim holds": (claim.margin, tol)}  # it passed, within its own tolerances
     for name in names:

@@ -22,7 +22,10 @@ import math
 from typing import Any
 
 import numpy as np
-from rdverify.properties.prop_lemma01_tightset import attack_returns  # at import: it has a @given test
+from rdverify.properties.prop_lemma01_tightset import (  # at import: it has a @given test
+    attack_returns,
+    dual_value,
+)
 
 from rdverify.core.influence import zeta_factor, zeta_terms
 from rdverify.core.mdp import MDP
@@ -163,12 +166,33 @@ def score_tol(accuracy: Accuracy, R: np.ndarray, epsilon: float, cap: np.ndarray
     return min(score_tolerance(accuracy, R), reward_tol(accuracy, R if cap is None else cap, epsilon))
 
 
-def bound_tol(accuracy: Accuracy, R: np.ndarray, R_hat: np.ndarray, epsilon: float) -> float:
-    """An influence bound (Theorem 2/3, Proposition 2's Δ̂ term): its margin is made of scores of
-    πD, one LP answer, under R (Δ^{πD}) *and* under R̂ (Δ̂); each is within its own
-    ``score_tolerance``, so the margin within their sum (triangle inequality), capped by the
-    claim tolerance at R's scale it replaced."""
-    return min(score_tolerance(accuracy, R) + score_tolerance(accuracy, R_hat),
+def attack_distance(att: Attack) -> float:
+    """A certified bound on ‖R̂ − A(R̄)‖₂, the attack answer's distance to the exact optimum:
+    √(2·gap), gap = ½‖R̂ − R̄‖² − g(λ) with the answer's own λ (weak duality; P1'' is 1-strongly
+    convex, so for a feasible R̂ the bound holds whatever the solver did).  About eps·scale for a
+    polished answer; √(complementarity) for an interior-point answer where strict complementarity
+    fails (R̄ feasible with a gap exactly ε†, λ = 0)."""
+    phi = np.asarray(att.nb.phi)
+    value = 0.5 * float(np.sum((att.poisoned - att.mdp.R) ** 2))
+    gap = value - dual_value(att.mdp.R, phi, att.duals, att.epsilon)
+    return math.sqrt(2.0 * max(gap, 0.0))
+
+
+def hat_error(att: Attack, psi_delta: np.ndarray) -> float:
+    """What a score difference ⟨ψ_Δ, R̂⟩ under the attack's answer (Δ̂ = ρ̂^{π†} − ρ̂^{πD}, ψ_Δ =
+    ψ^{π†} − ψ^{πD}) can be off from its value under the exact A(R̄): ‖ψ_Δ‖₂·:func:`attack_distance`
+    (Cauchy–Schwarz)."""
+    return float(np.linalg.norm(np.asarray(psi_delta))) * attack_distance(att)
+
+
+def bound_tol(accuracy: Accuracy, R: np.ndarray, R_hat: np.ndarray, epsilon: float,
+              hat_err: float = 0.0) -> float:
+    """An influence bound (Theorem 2/3's Eq. thm_attack_influence and its proof's step): its margin
+    is made of scores of πD, one LP answer, under R (Δ^{πD}) *and* under R̂ (Δ̂); each is within its
+    own ``score_tolerance``, so the margin within their sum (triangle inequality), plus ``hat_err``
+    (:func:`hat_error`: Δ̂'s error from the attack answer R̂ itself), capped by the claim tolerance
+    at R's scale it replaced."""
+    return min(score_tolerance(accuracy, R) + score_tolerance(accuracy, R_hat) + hat_err,
                reward_tol(accuracy, R, epsilon))
 
 
@@ -239,8 +263,9 @@ def influence_bound_checks(case, ctx, att: Attack, dfn: Defense, epsilon: float,
             dh, dt = q["Delta_hat"], q["Delta_T"]
             bound = max(dh, cap * (dt + epsilon) + (dh - epsilon))
             values[f"factor_cap[{name}]"] = cap
-        # scores of πD under R and under R̂ (bound_tol); was the claim tolerance at R's scale
-        b_tol = bound_tol(ctx.accuracy, R, poisoned.R, epsilon)
+        # scores of πD under R and under R̂, and Δ̂'s error from R̂ (bound_tol); was the claim
+        # tolerance at R's scale
+        b_tol = bound_tol(ctx.accuracy, R, poisoned.R, epsilon, hat_error(att, att.nb.psi_target - psi))
         checks[f"Δ^πD ≤ bound ({name})"] = (bound - q["Delta_D"], b_tol)
         # the step Eq. eq.proof.attack_influence_a.1 of the proof, with π* optimal under R:
         # (ρ^{π*} − ρ̂^{π*}) − (ρ^{πD} − ρ̂^{πD}) ≤ ζ/(1+ζ)·((ρ^{π*} − ρ̂^{π*}) − (ρ^{π†} − ρ̂^{π†}))

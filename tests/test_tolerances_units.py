@@ -149,3 +149,24 @@ def test_corollary1_catches_an_attack_that_moves_a_feasible_reward(monkeypatch: 
 
     monkeypatch.setattr(context_module, "run_attack", off)
     assert Verdict.VIOLATION in verdicts(cor1.PROPERTY, stream_)
+
+
+# ---------------------------------------------------------------- Δ̂'s error from the attack answer
+
+def test_attack_distance_certifies_the_attack_answer_s_error() -> None:
+    """``attack_distance`` = √(2·duality gap) bounds ‖R̂ − A(R̄)‖₂: tiny for the pipeline's own
+    (polished) answer, and exactly ‖δ‖₂ for an answer moved by δ off a feasible R̄ (λ = 0, so the
+    gap is ½‖δ‖²) — the degenerate interior-point error the independent implementation showed on
+    Theorem 7's bandit construction (R̂ 3.5e-6 off R̄ = (0.05, 0), ε† = 0.05)."""
+    from rdverify.properties.prop_thm_common import attack_distance, hat_error
+
+    for case in stream(optimal_target_cases(), 5):
+        att = run_attack(PRIMARY, case.mdp, case.epsilon)
+        assert attack_distance(att) < 1e-6
+        delta = np.zeros_like(att.poisoned)
+        delta[0, :2] = [3.5e-6, -3.5e-6]
+        moved = dataclasses.replace(att, poisoned=att.mdp.R + delta, duals=np.zeros_like(att.duals))
+        assert abs(attack_distance(moved) - float(np.linalg.norm(delta))) < 1e-9
+        psi_delta = att.nb.psi_target - att.nb.psi_target[::-1]
+        assert hat_error(moved, psi_delta) == pytest.approx(
+            float(np.linalg.norm(psi_delta)) * float(np.linalg.norm(delta)))
