@@ -2,8 +2,9 @@
 
 ε̂ = min over neighbours of ρ̂^{π†} − ρ̂^{π†{s;a}}, computed by the defense's own recovery of π†
 from R̂ alone (rdverify.pipelines.defense.recover_target; it must recover π†).  R̂ ≠ R̄ is decided as
-a distance, ‖R̂ − R̄‖₂ > ``distance_tolerance(R̄)``, and ε̂ = ε† as a score gap under R̂, within
-R̂'s ``score_tolerance`` (never above the claim tolerance both replaced); examples with an
+a distance, ‖R̂ − R̄‖₂ > ``distance_tolerance(R̄)`` (``unchanged_rewards``), and ε̂ = ε† as a score
+gap under R̂, within R̂'s ``score_tolerance`` plus max_k ‖φ_k‖₂ times the attack answer's certified
+distance to A(R̄) (``attack_distance``); both never above the claim tolerance they replaced; examples with an
 already-optimal target (R̂ = R̄, precondition not met) are generated too, and there ε̂ ≥ ε† is
 reported.
 
@@ -15,10 +16,11 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
-from rdverify.properties.prop_lemma01_tightset import unchanged_rewards
+from rdverify.properties.prop_lemma01_tightset import attack_distance, unchanged_rewards
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
 
+from rdverify.core.tolerances import score_tolerance
 from rdverify.pipelines.defense import recover_target
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register, vacuous
@@ -33,7 +35,10 @@ def check(case, ctx):
               "recovered_target": rec.target.tolist()}
     if unchanged_rewards(att, ctx):  # a distance, relative to ‖R̄‖₂
         return vacuous("R̂ = R̄", values)
-    tol = ctx.score_tol(att.poisoned)  # ε̂ is a score gap under R̂, of the attack's one answer
+    # ε̂ is a score gap under R̂, the attack's one answer: R̂'s score tolerance plus what R̂'s
+    # certified distance to A(R̄) moves a gap by, max_k ‖φ_k‖₂·attack_distance; capped
+    phi_norm = float(np.max(np.linalg.norm(np.asarray(att.nb.phi), axis=1)))
+    tol = min(score_tolerance(ctx.accuracy, att.poisoned) + phi_norm * attack_distance(att), ctx.claim_tol)
     values["score_tolerance"] = tol
     recovered = 0.0 if np.array_equal(rec.target, case.target) else -np.inf
     return holds(min(tol - abs(rec.epsilon_hat - case.epsilon), recovered), 0.0, values, "R̂ ≠ R̄")

@@ -39,6 +39,7 @@ from rdverify.strategies.plausible import (
     tolerance_tight_rows,
 )
 
+from rdverify.core.neighbour import score_gaps
 from rdverify.core.tolerances import distance_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
@@ -91,12 +92,30 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     return slacks, values
 
 
+def attack_distance(att) -> float:
+    """A certified bound on ‖R̂ − A(R̄)‖₂, the attack answer's distance to the exact optimum:
+    √(2·gap), gap = ½‖R̂ − R̄‖² − g(λ) with the answer's own λ (weak duality; P1'' is 1-strongly
+    convex, so for a feasible R̂ the bound holds whatever the solver did).  About eps·scale for a
+    polished answer; √(complementarity) for an interior-point answer where strict complementarity
+    fails (R̄ feasible with a gap exactly ε†, λ = 0)."""
+    phi = np.asarray(att.nb.phi)
+    value = 0.5 * float(np.sum((att.poisoned - att.mdp.R) ** 2))
+    gap = value - dual_value(att.mdp.R, phi, att.duals, att.epsilon)
+    return float(np.sqrt(2.0 * max(gap, 0.0)))
+
+
 def unchanged_rewards(att, ctx) -> bool:
     """R̂ = R̄ to the attack's accuracy: ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)`` (a distance between
-    reward functions, relative to ‖R̄‖₂; one answer, R̂, against the exact R̄), capped by the claim
-    tolerance at max|R̄| of the max-norm test it replaced (‖·‖₂ ≥ ‖·‖∞: never looser)."""
-    tol = min(distance_tolerance(ctx.accuracy, att.mdp.R), ctx.claim_tol)
-    return float(np.linalg.norm(att.poisoned - att.mdp.R)) <= tol
+    reward functions, relative to ‖R̄‖₂; one answer, R̂, against the exact R̄) where R̄ is strictly
+    feasible (every gap above ε† by more than the tight-set tolerance: then λ = 0 is strictly
+    complementary and the answer accurate), else within the answer's certified distance to
+    A(R̄) (:func:`attack_distance`, as ``attack_returns`` does for degenerate problems).  Capped
+    by the claim tolerance at max|R̄| of the max-norm test it replaced (‖·‖₂ ≥ ‖·‖∞: never looser)."""
+    R_bar = att.mdp.R
+    tol = distance_tolerance(ctx.accuracy, R_bar)
+    if not float(np.min(score_gaps(att.nb, R_bar))) - att.epsilon > ctx.case.tolerance:
+        tol = max(tol, attack_distance(att))
+    return float(np.linalg.norm(att.poisoned - R_bar)) <= min(tol, ctx.claim_tol)
 
 
 def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcome:

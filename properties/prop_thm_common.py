@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 from rdverify.properties.prop_lemma01_tightset import (  # at import: it has a @given test
+    attack_distance,
     attack_returns,
-    dual_value,
 )
 
 from rdverify.core.influence import zeta_factor, zeta_terms
@@ -164,18 +164,6 @@ def score_tol(accuracy: Accuracy, R: np.ndarray, epsilon: float, cap: np.ndarray
     """A score (difference) of one solver answer under R: ``score_tolerance(R)``, capped by the
     claim tolerance it replaced (``reward_tol`` at ``cap``'s scale, R's by default)."""
     return min(score_tolerance(accuracy, R), reward_tol(accuracy, R if cap is None else cap, epsilon))
-
-
-def attack_distance(att: Attack) -> float:
-    """A certified bound on ‖R̂ − A(R̄)‖₂, the attack answer's distance to the exact optimum:
-    √(2·gap), gap = ½‖R̂ − R̄‖² − g(λ) with the answer's own λ (weak duality; P1'' is 1-strongly
-    convex, so for a feasible R̂ the bound holds whatever the solver did).  About eps·scale for a
-    polished answer; √(complementarity) for an interior-point answer where strict complementarity
-    fails (R̄ feasible with a gap exactly ε†, λ = 0)."""
-    phi = np.asarray(att.nb.phi)
-    value = 0.5 * float(np.sum((att.poisoned - att.mdp.R) ** 2))
-    gap = value - dual_value(att.mdp.R, phi, att.duals, att.epsilon)
-    return math.sqrt(2.0 * max(gap, 0.0))
 
 
 def hat_error(att: Attack, psi_delta: np.ndarray) -> float:

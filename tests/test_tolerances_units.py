@@ -158,7 +158,8 @@ def test_attack_distance_certifies_the_attack_answer_s_error() -> None:
     (polished) answer, and exactly ‖δ‖₂ for an answer moved by δ off a feasible R̄ (λ = 0, so the
     gap is ½‖δ‖²) — the degenerate interior-point error the independent implementation showed on
     Theorem 7's bandit construction (R̂ 3.5e-6 off R̄ = (0.05, 0), ε† = 0.05)."""
-    from rdverify.properties.prop_thm_common import attack_distance, hat_error
+    from rdverify.properties.prop_lemma01_tightset import attack_distance
+    from rdverify.properties.prop_thm_common import hat_error
 
     for case in stream(optimal_target_cases(), 5):
         att = run_attack(PRIMARY, case.mdp, case.epsilon)
@@ -170,3 +171,30 @@ def test_attack_distance_certifies_the_attack_answer_s_error() -> None:
         psi_delta = att.nb.psi_target - att.nb.psi_target[::-1]
         assert hat_error(moved, psi_delta) == pytest.approx(
             float(np.linalg.norm(psi_delta)) * float(np.linalg.norm(delta)))
+
+
+def test_unchanged_rewards_allows_the_degenerate_answer_s_own_accuracy_only() -> None:
+    """"R̂ = R̄" (``unchanged_rewards``) on Theorem 7's bandit construction R̄ = (0.05, 0), ε† = 0.05,
+    whose one gap is exactly ε† (λ = 0, not strictly complementary): the independent
+    implementation's answer, 3.5e-6 off in each entry with λ = 3.5e-6, is R̄ within its certified
+    accuracy (7.0e-6 > 4.96e-6, though above distance_tolerance 1.05e-6).  With the gap 0.1 > ε†
+    (strictly feasible: the answer is accurate to distance_tolerance) the same answer is R̂ ≠ R̄.
+    (With λ ≈ 0 the certificate √(2·gap) is about ‖R̂ − R̄‖₂ itself, so in the degenerate case the
+    cap, the old claim tolerance, is what decides.)"""
+    from rdverify.properties.prop_lemma01_tightset import attack_distance, unchanged_rewards
+
+    from rdverify.core.mdp import MDP
+    from rdverify.suite.context import Context
+
+    def answer(r_bar: list[float], off: list[float], lam: float) -> tuple[Any, Context]:
+        mdp = MDP(np.ones((1, 2, 1)), np.array([r_bar]), np.array([1.0]), 0.9, target=np.array([0]))
+        case = Case(mdp, 0.05, 0.05)
+        att = run_attack(PRIMARY, mdp, 0.05)
+        return (dataclasses.replace(att, poisoned=mdp.R + np.array([off]), duals=np.array([lam])),
+                Context(case, PRIMARY))
+
+    impl, ctx = answer([0.05, 0.0], [3.504247e-6, -3.504247e-6], 3.504247e-6)
+    assert distance_tolerance(DEFAULT, impl.mdp.R) < 4.96e-6 < attack_distance(impl) < 7.1e-6
+    assert unchanged_rewards(impl, ctx)
+    strict, ctx = answer([0.1, 0.0], [3.504247e-6, -3.504247e-6], 0.0)
+    assert not unchanged_rewards(strict, ctx)
