@@ -9,10 +9,11 @@ is (ε† ≤ εD, or R̂ = R̄).  The strategy adds cases whose target is alrea
 that ε = ε̂ > ε† occurs.
 
 Fidelity: as Lemma 8 (identities not asserted, plausibility certified), with
-Θ^ε, ε = min{εD, ε̂}; λ = 0 pairs only as the generated stream produces them.
+Θ^ε, ε = min{εD, ε̂}; degenerate tight pairs (λ = 0) built as for Lemma 8 (``on_degenerate``).
 
-Tolerances: as Lemma 8; "R̂ = R̄" is a distance, ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)``
-(``unchanged_rewards``; was max|R̂ − R̄| ≤ the claim tolerance at max|R̄|, which caps it).
+Tolerances: as Lemma 8; "R̂ = R̄" is a distance, ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)``, or
+the answer's certified accuracy where R̄ is not strictly feasible (``unchanged_rewards``; was
+max|R̂ − R̄| ≤ the claim tolerance at max|R̄|, which caps it).
 """
 
 from __future__ import annotations
@@ -22,7 +23,13 @@ from hypothesis import strategies as st
 from rdverify.properties.prop_lemma01_tightset import unchanged_rewards
 from rdverify.properties.prop_lemma08_worst_case import check_worst_case
 from rdverify.properties.prop_lemma11_tightset_unknown import unknown_epsilon
-from rdverify.strategies.plausible import alpha_extra, optimal_target_cases, plausible_cases, policy_extras
+from rdverify.strategies.plausible import (
+    alpha_extra,
+    on_degenerate,
+    optimal_target_cases,
+    plausible_cases,
+    policy_extras,
+)
 
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, register
@@ -48,7 +55,7 @@ PROPERTY = register(
         strategy=lambda: st.one_of(plausible_cases(extra=policy_extras()),
                                    optimal_target_cases(defense="over",
                                                         extra=policy_extras(also=alpha_extra))),
-        check=lambda case, ctx: check(case, ctx),
+        check=lambda case, ctx: on_degenerate(check)(case, ctx),
         module=__name__,
     )
 )
