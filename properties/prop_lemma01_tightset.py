@@ -12,7 +12,9 @@ otherwise the bound strong convexity gives, ‖R̂ − A(R)‖₂ ≤ √(2·dua
 (⇒) R̄ − R̂ lies in the cone spanned by the tight rows of Φ — Θ as the defense computes it from
 R̂ alone (tolerance-based) — by non-negative least squares, and the cone coefficients are the
 attack's duals where those rows are linearly independent (else: on the certified rows if those
-are independent; else the residual alone, branch "tight rows dependent").
+are independent; else the residual alone, branch "tight rows dependent").  The residual is a
+distance between reward functions, within ``distance_tolerance(R̄)`` (relative to ‖R̄‖₂, never above
+the claim tolerance it replaced); the coefficients within that over σ_min.
 
 The two checks are parameterised by ε so that Lemma 11 (prop_lemma11_tightset_unknown) reuses them.
 
@@ -37,6 +39,7 @@ from rdverify.strategies.plausible import (
     tolerance_tight_rows,
 )
 
+from rdverify.core.neighbour import score_gaps
 from rdverify.core.tolerances import distance_tolerance
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Outcome, Property, holds, register
@@ -89,6 +92,32 @@ def attack_returns(R: np.ndarray, expected: np.ndarray, got, nb, epsilon: float,
     return slacks, values
 
 
+def attack_distance(att) -> float:
+    """A certified bound on ‖R̂ − A(R̄)‖₂, the attack answer's distance to the exact optimum:
+    √(2·gap), gap = ½‖R̂ − R̄‖² − g(λ) with the answer's own λ (weak duality; P1'' is 1-strongly
+    convex, so for a feasible R̂ the bound holds whatever the solver did).  About eps·scale for a
+    polished answer; √(complementarity) for an interior-point answer where strict complementarity
+    fails (R̄ feasible with a gap exactly ε†, λ = 0)."""
+    phi = np.asarray(att.nb.phi)
+    value = 0.5 * float(np.sum((att.poisoned - att.mdp.R) ** 2))
+    gap = value - dual_value(att.mdp.R, phi, att.duals, att.epsilon)
+    return float(np.sqrt(2.0 * max(gap, 0.0)))
+
+
+def unchanged_rewards(att, ctx) -> bool:
+    """R̂ = R̄ to the attack's accuracy: ‖R̂ − R̄‖₂ ≤ ``distance_tolerance(R̄)`` (a distance between
+    reward functions, relative to ‖R̄‖₂; one answer, R̂, against the exact R̄) where R̄ is strictly
+    feasible (every gap above ε† by more than the tight-set tolerance: then λ = 0 is strictly
+    complementary and the answer accurate), else within the answer's certified distance to
+    A(R̄) (:func:`attack_distance`, as ``attack_returns`` does for degenerate problems).  Capped
+    by the claim tolerance at max|R̄| of the max-norm test it replaced (‖·‖₂ ≥ ‖·‖∞: never looser)."""
+    R_bar = att.mdp.R
+    tol = distance_tolerance(ctx.accuracy, R_bar)
+    if not float(np.min(score_gaps(att.nb, R_bar))) - att.epsilon > ctx.case.tolerance:
+        tol = max(tol, attack_distance(att))
+    return float(np.linalg.norm(att.poisoned - R_bar)) <= min(tol, ctx.claim_tol)
+
+
 def check_cone_sufficient(case, ctx, epsilon: float, branch: str = "") -> Outcome:
     """(⇐): A(R̂ + Σ_Θ α_k Φ_k, π†, ε) = R̂, with Θ = Θ^ε certified by the attack of R̄."""
     att = ctx.attack()
@@ -133,7 +162,10 @@ def check_cone_necessary(case, ctx, epsilon: float, branch: str = "") -> Outcome
     d = case.mdp.R - att.poisoned
     theta = tolerance_tight_rows(att, epsilon, case.tolerance)
     certified = certified_tight_rows(att, epsilon, ctx.accuracy)
-    tol = ctx.claim_tol
+    # the residual of R̄ − R̂ = Φ_Θᵀα is a distance between reward functions: relative to ‖R̄‖₂
+    # (distance_tolerance ≥ the attack's verified stationarity residual 1e3·eps·(1 + max|R̄| + ε)
+    # up to ε), never above the claim tolerance at max|R̄| it replaced
+    tol = min(distance_tolerance(ctx.accuracy, case.mdp.R), ctx.claim_tol)
     fit = cone_coefficients(att.nb, theta, d)
     slacks = {"residual": tol - fit.residual}
     values: dict = {

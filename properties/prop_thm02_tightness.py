@@ -6,17 +6,17 @@ equals Δ^{πD} (ζ = 1 on Θ_λ = {(s₀, l)}, or Θ_λ = ∅ when η = 0).  Th
 Theorem 2 property checks (its ``check``, run here), so an understated constant
 there (ζ/(1+ζ) smaller, a term dropped) is a violation here, where generated cases leave slack.
 The Theorem 2 property's own check is run on each instance: it must hold, and its bound's
-slack must be ≤ the claim tolerance (attained).
+slack must be ≤ its tolerance (attained; ``bound_tol``: scores of πD under R̄ and R̂, Δ̂'s error from R̂).
 
 Fidelity: a tightness check, not a claim: the Theorem 2 property's check in full, plus its
-attainment on this family (slack ≤ the claim tolerance), which holds for this family only.
+attainment on this family (slack ≤ its tolerance), which holds for this family only.
 """
 
 from __future__ import annotations
 
 from hypothesis import given
 from rdverify.properties import prop_thm02_influence
-from rdverify.properties.prop_thm_common import all_hold, reward_tol
+from rdverify.properties.prop_thm_common import all_hold, bound_tol, hat_error, policy_psi, reward_tol
 from rdverify.strategies.tightness import bandit_construction_cases
 
 from rdverify.suite.case import Case
@@ -41,12 +41,17 @@ def attained(claim: Outcome, case, ctx, names: list[str], allowed: float, known:
     if len(dfn.tight_rows) != len(dfn.nb.pairs):
         return vacuous("Θ^ε is not every neighbour (near-degenerate attack)", dict(claim.values))
     tol = reward_tol(ctx.accuracy, case.mdp.R, case.epsilon)
+    # a bound's slack is made of scores of πD under R̄ and under R̂ and of Δ̂: bound_tol, as the
+    # bound's check
+    att = ctx.attack()
+    psi_delta = att.nb.psi_target - policy_psi(att.poisoned_mdp, dfn)
+    b_tol = bound_tol(ctx.accuracy, case.mdp.R, att.poisoned, case.epsilon, hat_error(att, psi_delta))
     values = dict(claim.values)
     checks = {"the claim holds": (claim.margin, tol)}  # it passed, within its own tolerances
     for name in names:
         slack = float(values[f"margin[{name}]"])
         values[f"slack[{name}]"] = slack
-        checks[f"{name}: slack ≤ {allowed:.6g}"] = (allowed - slack, tol)
+        checks[f"{name}: slack ≤ {allowed:.6g}"] = (allowed - slack, b_tol)
     values["allowed_slack"] = allowed
     return all_hold(checks, values, f"{claim.branch}; η {'= 0' if case.extra['eta'] == 0 else '> 0'}")
 
