@@ -62,7 +62,7 @@ def test_report_schema(written) -> None:
     assert data["pipelines"] == data["violating_pipelines"] == ["piqp+scipy", "cvxpy+cvxpy"]
     out = data["outcomes"][0]
     assert out["verdict"] == "violation" and out["margin"] < 0
-    assert set(out["values"]) == {"rho_bar_target", "rho_hat_target"}  # both sides of the inequality
+    assert set(out["values"]) == {"rho_bar_target", "rho_hat_target", "tolerance"}  # both sides, tolerance
     comp = data["computed"]["piqp+scipy"]
     att, dfn = comp["attacks"][0], comp["defenses"][0]
     assert len(att["poisoned_rewards"]) == 4 and att["status"] and att["residuals"]
