@@ -831,6 +831,7 @@ def _bump(q: str) -> str:
         ("psi", "Bellman flow"),
         ("margin", "margin differs"),
         ("depends", "'depends' omits defense:known"),
+        ("unique", "uniqueness flags differ"),
     ],
 )
 def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
@@ -846,6 +847,8 @@ def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
         bad["verdict"] = NOT_COUNTEREXAMPLE
     elif field == "psi":
         bad["defenses"]["known"]["psi"][0][0] = _bump(bad["defenses"]["known"]["psi"][0][0])
+    elif field == "unique":  # would claim a unique λ where the tight rows are dependent
+        bad["unique"]["lambda"] = not bad["unique"]["lambda"]
     elif field == "depends":  # would hide a non-unique optimum
         bad["depends"] = [d for d in bad["depends"] if d != "defense:known"]
     else:
@@ -870,6 +873,10 @@ def test_several_optimal_defenses(tmp_path) -> None:
     cert = certify(report_for(key, tmp_path))
     assert cert["unique"]["defense:known"] is False
     assert cert["verdict"] == CERTIFIED and check_certificate(cert)["verdict"] == CERTIFIED
+    not_claimed = copy.deepcopy(cert)  # the checker decides uniqueness itself
+    not_claimed["unique"]["defense:known"] = True
+    with pytest.raises(Rejected, match="uniqueness flags differ"):
+        check_certificate(not_claimed)
 
 
 def test_verdict_rule_on_non_unique_optima() -> None:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from flint import fmpq, fmpq_mat
 
 from rdverify.exact.mdp import ExactNeighbours, mat_vec
-from rdverify.exact.rational import ZERO, pivots_mod_p, row_lcm, solve_integral
+from rdverify.exact.rational import ZERO, independent, row_lcm, solve_integral
 
 MAX_STEPS = 200
 """Bound on the exact active-set steps after the float guess."""
@@ -45,25 +45,8 @@ class ExactAttack:
 
 def independent_rows(M: fmpq_mat, rows: Sequence[int]) -> list[int]:
     """A linearly independent subset of ``rows`` of M, maximal modulo a prime (greedy in the given
-    order; :func:`~rdverify.exact.rational.pivots_mod_p`), by exact elimination if that fails."""
-    if not rows:
-        return []
-    vectors = [[M[r, c] for c in range(M.ncols())] for r in rows]
-    chosen = pivots_mod_p(vectors)
-    if chosen is not None:
-        return [rows[i] for i in chosen]
-    sub = fmpq_mat(M.ncols(), len(rows))
-    for j, r in enumerate(rows):
-        for c in range(M.ncols()):
-            sub[c, j] = M[r, c]
-    red, rank = sub.rref()
-    pivots, col = [], 0
-    for i in range(rank):
-        while red[i, col] == 0:
-            col += 1
-        pivots.append(rows[col])
-        col += 1
-    return pivots
+    order; :func:`~rdverify.exact.rational.independent`)."""
+    return [rows[i] for i in independent([[M[r, c] for c in range(M.ncols())] for r in rows])]
 
 
 def rank_of_rows(M: fmpq_mat, rows: Sequence[int]) -> int:

@@ -26,7 +26,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance, from_dict
-from rdverify.exact.rational import ONE, ZERO, parse, parse_all, solve_exact
+from rdverify.exact.rational import ONE, ZERO, independent, parse, parse_all, solve_exact
 
 FORMAT = "rdverify.certificate/1"
 CERTIFIED = "certified counterexample"
@@ -123,17 +123,27 @@ def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
 
 
 def _dot(a: list[fmpq], b: list[fmpq]) -> fmpq:
-    return sum((x * y for x, y in zip(a, b, strict=True) if x != 0 and y != 0), ZERO)
+    """Σ a_i b_i (one matrix product: flint clears denominators instead of adding fractions)."""
+    if len(a) != len(b):
+        raise Rejected("vectors of different lengths")
+    return (fmpq_mat(1, len(a), a) * fmpq_mat(len(b), 1, b))[0, 0] if a else ZERO
+
+
+def _products(rows: list[list[fmpq]], v: list[fmpq]) -> list[fmpq]:
+    """[⟨row, v⟩ for each row], by one matrix product."""
+    if not rows:
+        return []
+    return (fmpq_mat(len(rows), len(v), [x for r in rows for x in r]) * fmpq_mat(len(v), 1, v)).entries()
 
 
 def _one_hot(inst: ExactInstance, actions: list[int]) -> list[list[fmpq]]:
     return [[ONE if b == a else ZERO for b in range(inst.n_actions)] for a in actions]
 
 
-def _rank(vectors: list[list[fmpq]]) -> int:
-    if not vectors:
-        return 0
-    return fmpq_mat(len(vectors), len(vectors[0]), [x for v in vectors for x in v]).rref()[1]
+def _independent(vectors: list[list[fmpq]]) -> bool:
+    """The vectors are linearly independent: decided modulo a prime (independent mod p ⇒
+    independent over Q; an unlucky prime can only answer False), exactly if a denominator vanishes."""
+    return len(independent(vectors)) == len(vectors)
 
 
 def _phi(inst: ExactInstance) -> tuple[list[tuple[int, int]], list[list[fmpq]], list[fmpq], list[list[fmpq]]]:
@@ -228,10 +238,11 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         lam = parse_all(att["duals"], K, f"attack {name} duals")
         if any(v < 0 for v in lam):
             raise Rejected(f"attack {name}: a dual λ is negative")
+        correction = _products([[phi[k][j] for k in range(K)] for j in range(n)], lam)  # Φᵀλ
         for j in range(n):
-            if R_hat[j] != R[j] - sum((lam[k] * phi[k][j] for k in range(K) if lam[k] != 0), ZERO):
+            if R_hat[j] != R[j] - correction[j]:
                 raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={j // A}, a={j % A})")
-        slack = [_dot(phi[k], R_hat) + eps for k in range(K)]
+        slack = [v + eps for v in _products(phi, R_hat)]
         for k in range(K):
             if slack[k] > 0:
                 raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
@@ -240,7 +251,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         poisoned[name] = R_hat
         if name == "R_bar":
             tight = [k for k in range(K) if slack[k] == 0]
-            unique["lambda"] = _rank([phi[k] for k in tight]) == len(tight)
+            unique["lambda"] = _independent([phi[k] for k in tight])
             lam_main = lam
     if "R_hat" not in rewards:
         rewards["R_hat"] = poisoned["R_bar"]
@@ -248,7 +259,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             resolve(rname, spec)
 
     # defenses (P3, primal and dual)
-    gaps = [-_dot(phi[k], rewards["R_hat"]) for k in range(K)]
+    gaps = [-v for v in _products(phi, rewards["R_hat"])]
     eps_hat = min(gaps)
     if eps_hat <= 0:
         raise Rejected("π† is not the unique optimal policy of R̂")
@@ -278,7 +289,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 != (1 - inst.gamma) * inst.sigma[t]
             ):
                 raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
-        if any(_dot(phi[k], psi) < 0 for k in theta):
+        if any(v < 0 for v in _products([phi[k] for k in theta], psi)):
             raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
         # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
         Py = (inst.P * fmpq_mat(S, 1, y)).entries()
@@ -309,7 +320,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             for i in range(len(theta))
             if w[i] == 0
         ]
-        unique[f"defense:{name}"] = _rank(zero) == len(zero)
+        unique[f"defense:{name}"] = _independent(zero)
         rows = []
         for s in range(S):
             mass = sum(psi[s * A : (s + 1) * A], ZERO)
@@ -443,6 +454,8 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         theta_l = [k for k in range(K) if lam_main[k] > 0]
         if theta_l != cert["theta_lambda"]:
             raise Rejected("Θ_λ differs from the support of λ")
+    if {k: bool(v) for k, v in cert["unique"].items()} != unique:
+        raise Rejected(f"the stated uniqueness flags differ from the recomputed ones {unique}")
     verdict, margin, reason = verdict_of(results, depends, unique)
     if verdict != cert["verdict"]:
         raise Rejected(f"the verdict is {verdict!r}, not {cert['verdict']!r}")

@@ -144,6 +144,26 @@ def pivots_mod_p(vectors: Sequence[Sequence[fmpq]]) -> list[int] | None:
     return out
 
 
+def independent(vectors: Sequence[Sequence[fmpq]]) -> list[int]:
+    """Indices of a linearly independent subset of ``vectors``, maximal modulo PRIME (greedy in
+    order; :func:`pivots_mod_p`), by exact elimination over Q if a denominator vanishes modulo PRIME.
+    Independence is never over-reported: the returned vectors are independent over Q."""
+    if not vectors:
+        return []
+    chosen = pivots_mod_p(vectors)
+    if chosen is not None:
+        return chosen
+    n = len(vectors[0])
+    red, rank = fmpq_mat(n, len(vectors), [v[i] for i in range(n) for v in vectors]).rref()
+    pivots, col = [], 0
+    for i in range(rank):
+        while red[i, col] == 0:
+            col += 1
+        pivots.append(col)
+        col += 1
+    return pivots
+
+
 def denominator_lcm(entries: Iterable[fmpq]) -> fmpz:
     """The least common multiple of the entries' denominators (the entries times it are integers)."""
     d = fmpz(1)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from flint import fmpq, fmpq_mat
 
-from rdverify.exact.rational import ZERO, entries, pivots_mod_p, row_lcm, solve_integral
+from rdverify.exact.rational import ZERO, entries, independent, row_lcm, solve_integral
 
 MAX_PIVOTS = 5000
 
@@ -40,15 +40,7 @@ def complete_basis(A: fmpq_mat, preferred: Sequence[int]) -> list[int] | None:
     then the rest; None if there are fewer than m."""
     m, n = A.nrows(), A.ncols()
     order = list(dict.fromkeys([*preferred, *range(n)]))
-    chosen = pivots_mod_p([[A[i, j] for i in range(m)] for j in order])
-    if chosen is None:
-        red, rank = _columns(A, order).rref()
-        chosen, col = [], 0
-        for i in range(rank):
-            while red[i, col] == 0:
-                col += 1
-            chosen.append(col)
-            col += 1
+    chosen = independent([[A[i, j] for i in range(m)] for j in order])
     if len(chosen) < m:
         return None
     return [order[i] for i in chosen]
