@@ -39,3 +39,36 @@ def test_independence_modulo_a_prime_is_independence_over_q() -> None:
     assert pivots_mod_p(vectors) == [0, 2]
     M = fmpq_mat(3, 2, [x for v in vectors for x in v])
     assert independent_rows(M, [1, 0, 2]) == [1, 2]
+
+
+def test_bellman_form_gives_the_same_attack_as_phi_rows() -> None:
+    """On an MDP, the Bellman-form KKT solve (P's entries only) and the solve with Φ's rows agree
+    exactly, from a wrong guess too (the active-set steps then differ in nothing but speed)."""
+    import numpy as np
+
+    from rdverify.exact.instance import from_case
+    from rdverify.exact.mdp import neighbours
+
+    rng = np.random.default_rng(7)
+    S, A = 4, 3
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    case = {
+        "mdp": {
+            "transitions": P.tolist(),
+            "rewards": rng.uniform(-1, 1, size=(S, A)).tolist(),
+            "initial": [0.25] * 4,
+            "gamma": 0.9,
+            "target": [0, 1, 2, 0],
+        },
+        "epsilon": 0.1,
+        "epsilon_defense": "inf",
+        "tolerance": 1e-4,
+    }
+    inst = from_case(case)
+    nb = neighbours(inst, inst.target)
+    for guess in ([], [0, 3, 5], list(range(len(nb.pairs)))):
+        rows = solve(nb, inst.R, inst.epsilon, guess)
+        bellman = solve(nb, inst.R, inst.epsilon, guess, inst)
+        assert bellman.certified and bellman.poisoned == rows.poisoned and bellman.duals == rows.duals
+        assert bellman.tight == rows.tight and bellman.unique_duals and rows.unique_duals
+        assert any(v > 0 for v in bellman.duals or ())

@@ -18,8 +18,18 @@ from dataclasses import dataclass
 
 from flint import fmpq, fmpq_mat
 
+from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import ExactNeighbours, mat_vec
-from rdverify.exact.rational import ZERO, independent, row_lcm, solve_integral
+from rdverify.exact.rational import (
+    ONE,
+    ZERO,
+    column,
+    entries,
+    independent,
+    row_lcm,
+    solve_exact,
+    solve_integral,
+)
 
 MAX_STEPS = 200
 """Bound on the exact active-set steps after the float guess."""
@@ -71,31 +81,97 @@ def kkt_point(phi: fmpq_mat, R: Sequence[fmpq], eps: fmpq, W: list[int]) -> tupl
     return [R[j] - corr[j, 0] for j in range(n)], lam
 
 
-def solve(nb: ExactNeighbours, rewards: Sequence[fmpq], eps: fmpq, guess: Iterable[int]) -> ExactAttack:
-    """R̂ = A(R, π†, ε) exactly, starting from the active set ``guess``."""
+def bellman_point(
+    inst: ExactInstance, nb: ExactNeighbours, R: Sequence[fmpq], eps: fmpq, W: list[int]
+) -> tuple[list[fmpq], list[fmpq], list[fmpq]]:
+    """(R', λ, slack) of the equality-constrained problem on W, in Bellman form (P's entries only,
+    no row of Φ).  By the performance-difference lemma Φ_k = −μ_k c_k with μ_k = μ^{π†{s;a}}(s) and
+    c_k·R = V(s) − R(s, a) − γP(s, a, ·)V, V = M⁻¹ER, M = I − γP_{π†}.  With ν_k = μ_kλ_k the KKT
+    system is Mᵀu = D_Wᵀν, MV = R_π + u, D_WV + ν = R_W + ε/μ_W (rows d_k = e_s − γP(s, a, ·));
+    eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with small
+    entries, solved for each of the 1 + |W| right-hand sides (the ε/μ_k have large, different
+    denominators; they enter only by one product).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
+    slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)) for every k."""
+    S, A, g = inst.n_states, inst.n_actions, inst.gamma
+    tgt = nb.target
+    K = len(nb.pairs)
+    lam = [ZERO] * K
+
+    def d_row(s: int, a: int) -> list[fmpq]:
+        row = inst.row(s, a)
+        return [(ONE if t == s else ZERO) - g * row[t] for t in range(S)]
+
+    M = fmpq_mat(S, S, [x for s in range(S) for x in d_row(s, tgt[s])])
+    R_pi = column([R[s * A + tgt[s]] for s in range(S)])
+    occ = [nb.own_occupancy(k) for k in range(K)]
+    if W:
+        D = fmpq_mat(len(W), S, [x for k in W for x in d_row(*nb.pairs[k])])
+        R_W = column([R[s * A + a] for s, a in (nb.pairs[k] for k in W)])
+        eps_W = column([eps / occ[k] for k in W])
+        Dt = D.transpose()
+        G = M.transpose() * M + Dt * D
+        base = M.transpose() * R_pi + Dt * R_W
+        rhs = fmpq_mat(S, 1 + len(W), [x for t in range(S) for x in [base[t, 0], *Dt.table()[t]]])
+        X = solve_exact(G, rhs)
+        Xb = fmpq_mat(S, 1, [X[t, 0] for t in range(S)])
+        Xe = fmpq_mat(S, len(W), [X[t, 1 + i] for t in range(S) for i in range(len(W))])
+        V = Xb + Xe * eps_W
+        nu = R_W + eps_W - D * V
+        u = M * V - R_pi
+    else:
+        V = solve_exact(M, R_pi)
+        u = fmpq_mat(S, 1)
+    R_new = list(R)
+    for s in range(S):
+        R_new[s * A + tgt[s]] += u[s, 0]
+    for i, k in enumerate(W):
+        s, a = nb.pairs[k]
+        R_new[s * A + a] -= nu[i, 0]
+        lam[k] = nu[i, 0] / occ[k]
+    D_all = fmpq_mat(K, S, [x for s, a in nb.pairs for x in d_row(s, a)])
+    adv = entries(D_all * V)
+    slack = [eps - occ[k] * (adv[k] - R_new[s * A + a]) for k, (s, a) in enumerate(nb.pairs)]
+    return R_new, lam, slack
+
+
+def solve(
+    nb: ExactNeighbours,
+    rewards: Sequence[fmpq],
+    eps: fmpq,
+    guess: Iterable[int],
+    inst: ExactInstance | None = None,
+) -> ExactAttack:
+    """R̂ = A(R, π†, ε) exactly, starting from the active set ``guess``: in Bellman form
+    (:func:`bellman_point`) when the MDP ``inst`` of ``nb`` is given, else with Φ's rows
+    (:func:`kkt_point`; any Φ, e.g. with dependent rows)."""
     phi = nb.phi
     R = tuple(rewards)
-    W = independent_rows(phi, sorted(set(int(k) for k in guess)))
+    W = independent_rows(phi, sorted(set(int(k) for k in guess))) if inst is None else sorted(set(guess))
     seen: set[tuple[int, ...]] = set()
     for step in range(MAX_STEPS + 1):
         key = tuple(sorted(W))
         if key in seen:
             return ExactAttack(R, eps, None, None, steps=step, reason="the active-set iteration cycled")
         seen.add(key)
-        R_hat, lam = kkt_point(phi, R, eps, W)
+        if inst is None:
+            R_hat, lam = kkt_point(phi, R, eps, W)
+        else:
+            R_hat, lam, slack = bellman_point(inst, nb, R, eps, W)
         negative = [k for k in W if lam[k] < 0]
         if negative:
             W.remove(min(negative, key=lambda k: lam[k]))
             continue
-        slack = [v + eps for v in mat_vec(phi, R_hat)]  # (ΦR̂ + ε)_k ≤ 0 required
+        if inst is None:
+            slack = [v + eps for v in mat_vec(phi, R_hat)]  # (ΦR̂ + ε)_k ≤ 0 required
         violated = [k for k in range(len(slack)) if slack[k] > 0]
         if violated:
             k_add = max(violated, key=lambda k: slack[k])
             # the new row first: if it depends on the active set, a row of the set leaves instead
-            W = independent_rows(phi, [k_add, *W])
+            W = independent_rows(phi, [k_add, *W]) if inst is None else [k_add, *W]
             continue
         tight = tuple(k for k in range(len(slack)) if slack[k] == 0)
-        unique = rank_of_rows(phi, tight) == len(tight)
+        # an MDP's rows are independent: row k alone is non-zero at (s, a) (ψ^{π†{s;a}}(s, a) > 0)
+        unique = rank_of_rows(phi, tight) == len(tight) if inst is None else True
         return ExactAttack(R, eps, tuple(R_hat), tuple(lam), tight, unique, step)
     return ExactAttack(
         R, eps, None, None, steps=MAX_STEPS, reason=f"no KKT point within {MAX_STEPS} exact active-set steps"

@@ -24,13 +24,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from flint import fmpq, fmpq_mat
 
 from rdverify.exact import simplex
-from rdverify.exact.attack import rank_of_rows
 from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import ExactNeighbours, score_gaps
-from rdverify.exact.rational import ZERO, exact
+from rdverify.exact.rational import ZERO, independent
 
 
 @dataclass(frozen=True)
@@ -77,6 +77,45 @@ def lp_matrix(inst: ExactInstance, nb: ExactNeighbours, theta: Sequence[int]) ->
     return M
 
 
+def bellman_lp_matrix(inst: ExactInstance, nb: ExactNeighbours, theta: Sequence[int]) -> fmpq_mat:
+    """P3 in Bellman form, with P's own entries only (no row of Φ): columns ψ (S·A), v⁺, v⁻ (S
+    each) and one slack per row of Θ; rows
+
+    - the flow rows of :func:`lp_matrix`;
+    - (I − γP_{π†})v − ψ(·, π†(·)) = 0 with v = v⁺ − v⁻ free, so v = (I − γP_{π†})⁻¹Eψ;
+    - d_k·v − ψ(s, a) + slack_k = 0 for k = (s, a) ∈ Θ, d_k = e_s − γP(s, a, ·).
+
+    d_k·v − ψ(s, a) = c_k·ψ with c_k = EᵀM⁻ᵀd_k − e_k, and Φ_k = −μ^{π†{s;a}}(s)·c_k by the
+    performance-difference lemma (ρ^{π†} − ρ^{π†{s;a}} = μ^{π†{s;a}}(s)(V^{π†}(s) − Q^{π†}(s, a))),
+    so slack_k ≥ 0 ⟺ Γ_k(ψ) ≥ 0: the same feasible ψ as P3."""
+    S, A, g = inst.n_states, inst.n_actions, inst.gamma
+    n, T = S * A, len(theta)
+    flow = lp_matrix(inst, nb, ())
+    M = fmpq_mat(2 * S + T, n + 2 * S + T)
+    for t in range(S):
+        for j in range(n):
+            M[t, j] = flow[t, j]
+    for s in range(S):
+        row = inst.row(s, inst.target[s])
+        for t in range(S):
+            m = (1 if s == t else 0) - g * row[t]
+            if m != 0:
+                M[S + s, n + t] = m
+                M[S + s, n + S + t] = -m
+        M[S + s, s * A + inst.target[s]] = -1
+    for i, k in enumerate(theta):
+        s, a = nb.pairs[k]
+        row = inst.row(s, a)
+        for t in range(S):
+            d = (1 if s == t else 0) - g * row[t]
+            if d != 0:
+                M[2 * S + i, n + t] = d
+                M[2 * S + i, n + S + t] = -d
+        M[2 * S + i, s * A + a] = -1
+        M[2 * S + i, n + 2 * S + i] = 1
+    return M
+
+
 def tight_set(gaps: Sequence[fmpq], epsilon: fmpq, tolerance: fmpq) -> tuple[int, ...]:
     """Θ^ε = {k: |gap_k − ε| ≤ τ}, exactly."""
     return tuple(k for k, g in enumerate(gaps) if abs(g - epsilon) <= tolerance)
@@ -109,24 +148,17 @@ def defend(
     base = ExactDefense(mode, eps, eps_hat, tolerance, theta)
     if eps_hat <= 0:
         return _replace(base, reason="π† is not the unique optimal policy of R̂ (a gap ≤ 0)")
-    M = lp_matrix(inst, nb, theta)
-    b = [(1 - inst.gamma) * x for x in inst.sigma] + [ZERO] * len(theta)
-    c = list(poisoned) + [ZERO] * len(theta)
-    guess: list[int] = []
-    if psi_hint is not None and len(psi_hint) == n:
-        guess = sorted((j for j in range(n) if psi_hint[j] > 1e-10), key=lambda j: -psi_hint[j])
-        psi_q = [exact(float(v)) if v > 1e-10 else ZERO for v in psi_hint]
-        for i, k in enumerate(theta):  # Γ_k slack basic where the float ψ leaves Γ_k clearly positive
-            if sum((nb.phi[k, j] * psi_q[j] for j in range(n) if psi_q[j] != 0), ZERO) > fmpq(1, 10**9):
-                guess.append(n + i)
-    else:
-        guess = [s * A + a for s, a in enumerate(inst.target)]
-    res = simplex.solve(M, b, c, guess)
+    T = len(theta)
+    M = bellman_lp_matrix(inst, nb, theta)
+    b = [(1 - inst.gamma) * x for x in inst.sigma] + [ZERO] * (S + T)
+    c = list(poisoned) + [ZERO] * (2 * S + T)
+    res = simplex.solve(M, b, c, _guess(inst, nb, theta, psi_hint))
     if res.x is None or res.y is None:
         return _replace(base, reason=f"exact LP: {res.reason}")
     psi = res.x[:n]
     y = res.y[:S]
-    w = tuple(-v for v in res.y[S:])
+    # P3's dual from the Bellman form's: w_k = w'_k / μ^{π†{s;a}}(s) (Φ_k = −μ^{π†{s;a}}(s)·c_k)
+    w = tuple(res.y[2 * S + i] / nb.own_occupancy(k) for i, k in enumerate(theta))
     policy = []
     for s in range(S):
         mass = sum(psi[s * A : (s + 1) * A], ZERO)
@@ -135,7 +167,7 @@ def defend(
         else:
             policy.append(tuple(fmpq(1) if a == inst.target[s] else ZERO for a in range(A)))
     objective = sum((psi[j] * poisoned[j] for j in range(n)), ZERO)
-    unique = unique_optimum(M, c, res.y)
+    unique = unique_optimum(M, res.reduced, n, S)
     return ExactDefense(
         mode,
         eps,
@@ -153,12 +185,38 @@ def defend(
     )
 
 
-def unique_optimum(M: fmpq_mat, c: Sequence[fmpq], y: Sequence[fmpq]) -> bool:
-    """Every optimal x has x_j = 0 where the reduced cost c_j − (Mᵀy)_j ≠ 0; the optimum is unique
-    if the columns with zero reduced cost are linearly independent (sufficient, not necessary)."""
-    yM = fmpq_mat(1, len(y), list(y)) * M
-    zero = [j for j in range(M.ncols()) if c[j] - yM[0, j] == 0]
-    return rank_of_rows(M.transpose(), zero) == len(zero)
+def _guess(
+    inst: ExactInstance, nb: ExactNeighbours, theta: Sequence[int], psi_hint: Sequence[float] | None
+) -> list[int]:
+    """A starting basis of the Bellman-form LP from the float ψ_max (floats only pick the basis):
+    its support, v⁺, and the slacks of the rows of Θ where the float Γ_k(ψ) is clearly positive."""
+    S, A = inst.n_states, inst.n_actions
+    n = S * A
+    values = [n + t for t in range(S)]
+    if psi_hint is None or len(psi_hint) != n:
+        return [s * A + a for s, a in enumerate(inst.target)] + values
+    psi = np.array([float(v) for v in psi_hint])
+    guess = sorted((j for j in range(n) if psi[j] > 1e-10), key=lambda j: -psi[j])
+    g = float(inst.gamma)
+    P = np.array([[float(inst.P[j, t]) for t in range(S)] for j in range(n)])
+    tgt = list(inst.target)
+    M = np.eye(S) - g * P[[s * A + tgt[s] for s in range(S)]]
+    v = np.linalg.solve(M, psi[[s * A + tgt[s] for s in range(S)]])
+    for i, k in enumerate(theta):
+        s, a = nb.pairs[k]
+        c_psi = v[s] - g * (P[s * A + a] @ v) - psi[s * A + a]  # c_k·ψ = −Γ_k(ψ)/μ'(s)
+        if c_psi < -1e-9:
+            guess.append(n + 2 * S + i)
+    return guess + values
+
+
+def unique_optimum(M: fmpq_mat, reduced: Sequence[fmpq], n: int, S: int) -> bool:
+    """Every optimal point has x_j = 0 where the reduced cost c_j − (Mᵀy)_j ≠ 0, so the optimum is
+    unique if the columns with zero reduced cost — v counted once (it is free: v⁺ − v⁻) — are
+    linearly independent (sufficient, not necessary).  ψ ↦ (ψ, v, slack) is a bijection between
+    P3's feasible points and the Bellman form's, so this is P3's criterion (the checker's)."""
+    zero = [j for j in range(M.ncols()) if reduced[j] == 0 and not n + S <= j < n + 2 * S]
+    return len(independent([[M[i, j] for i in range(M.nrows())] for j in zero])) == len(zero)
 
 
 def _replace(d: ExactDefense, reason: str) -> ExactDefense:

@@ -127,6 +127,11 @@ class ExactNeighbours:
             out[s * n_actions + a] = self.mu_target[s]
         return out
 
+    def own_occupancy(self, k: int) -> fmpq:
+        """μ^{π†{s;a}}(s) of neighbour k = (s, a): the occupancy of the state where it deviates."""
+        s = self.pairs[k][0]
+        return self.mu_target[s] + self.delta_mu[k][s]
+
     def phi_row(self, k: int) -> list[fmpq]:
         return [self.phi[k, j] for j in range(self.phi.ncols())]
 

@@ -31,7 +31,7 @@ Expr = Any
 def unpoisoned_instance(inst: ExactInstance, guess: Sequence[int]) -> ExactInstance:
     """The instance with R̄ := A(R0, π†, ε†) of its rewards R0 (the properties' unpoisoned case,
     where the defense sees R̂ = R̄ itself)."""
-    att = exact_attack.solve(neighbours(inst, inst.target), inst.R, inst.epsilon, guess)
+    att = exact_attack.solve(neighbours(inst, inst.target), inst.R, inst.epsilon, guess, inst)
     if att.poisoned is None:
         raise NotCertified(f"attack on the report's rewards: {att.reason}")
     note = "R̄ := A(R0, π†, ε†) of the report's rewards R0 (unpoisoned case: R̂ = R̄)"
@@ -101,7 +101,7 @@ class Builder:
     def attack(self, name: str, rewards: str, eps: fmpq, guess: Sequence[int]) -> exact_attack.ExactAttack:
         """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found."""
         if name not in self.attacks:
-            att = exact_attack.solve(self.nb, self.reward_values[rewards], eps, guess)
+            att = exact_attack.solve(self.nb, self.reward_values[rewards], eps, guess, self.inst)
             if not att.certified:
                 raise NotCertified(f"attack on {rewards}: {att.reason}")
             self.attacks[name] = att

@@ -25,6 +25,7 @@ class LPResult:
     x: tuple[fmpq, ...] | None
     y: tuple[fmpq, ...] | None
     basis: tuple[int, ...] = ()
+    reduced: tuple[fmpq, ...] = ()  # c − Aᵀy, ≤ 0 at the optimum
     pivots: int = 0
     phase1: bool = False
     reason: str = ""
@@ -165,7 +166,7 @@ def solve(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq], guess: Sequence[int
     while pivots < MAX_PIVOTS:
         status = tab.primal_pivot()
         if status == "optimal":
-            return LPResult(tuple(tab.x()), tuple(tab.y), tuple(tab.basis), pivots, phase1)
+            return LPResult(tuple(tab.x()), tuple(tab.y), tuple(tab.basis), tuple(tab.d), pivots, phase1)
         if status == "unbounded":
             return LPResult(None, None, reason="the LP is unbounded")
         pivots += 1
