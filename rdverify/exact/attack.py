@@ -47,6 +47,7 @@ class ExactAttack:
     unique_duals: bool = False  # Φ's tight rows are linearly independent
     steps: int = 0  # active-set steps beyond the float guess
     reason: str = ""
+    gaps: tuple[fmpq, ...] = ()  # ρ̂^{π†} − ρ̂^{π†{s;a}} = −(ΦR̂)_k, aligned with nb.pairs
 
     @property
     def certified(self) -> bool:
@@ -172,7 +173,8 @@ def solve(
         tight = tuple(k for k in range(len(slack)) if slack[k] == 0)
         # an MDP's rows are independent: row k alone is non-zero at (s, a) (ψ^{π†{s;a}}(s, a) > 0)
         unique = rank_of_rows(phi, tight) == len(tight) if inst is None else True
-        return ExactAttack(R, eps, tuple(R_hat), tuple(lam), tight, unique, step)
+        gaps = tuple(eps - v for v in slack)
+        return ExactAttack(R, eps, tuple(R_hat), tuple(lam), tight, unique, step, gaps=gaps)
     return ExactAttack(
         R, eps, None, None, steps=MAX_STEPS, reason=f"no KKT point within {MAX_STEPS} exact active-set steps"
     )

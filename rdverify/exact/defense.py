@@ -137,11 +137,13 @@ def defend(
     parameter: fmpq | None,
     tolerance: fmpq,
     psi_hint: Sequence[float] | None,
+    gaps: Sequence[fmpq] | None = None,
 ) -> ExactDefense:
-    """The exact defense on R̂ = ``poisoned`` (``parameter``: ε† when known, εD when unknown)."""
+    """The exact defense on R̂ = ``poisoned`` (``parameter``: ε† when known, εD when unknown);
+    ``gaps``: R̂'s neighbour gaps if known (the exact attack's), else −ΦR̂."""
     S, A = inst.n_states, inst.n_actions
     n = S * A
-    gaps = score_gaps(nb, poisoned)
+    gaps = list(gaps) if gaps is not None else score_gaps(nb, poisoned)
     eps_hat = min(gaps)
     eps = choose_epsilon(mode, eps_hat, parameter)
     theta = tight_set(gaps, eps, tolerance)

@@ -34,8 +34,11 @@ def rows_of(inst: ExactInstance, pi: Policy) -> list[list[fmpq]]:
 
 
 def policy_transitions(inst: ExactInstance, pi: Policy) -> fmpq_mat:
-    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s') (one product Π·P, Π the S × S·A matrix of π)."""
+    """P_π[s, s'] = Σ_a π(a|s) P(s, a, s'): the rows P(s, π(s), ·) of a deterministic π, else one
+    product Π·P (Π the S × S·A matrix of π)."""
     S, A = inst.n_states, inst.n_actions
+    if is_deterministic(pi):
+        return fmpq_mat(S, S, [x for s, a in enumerate(pi) for x in inst.row(s, a)])  # type: ignore[arg-type]
     Pi = fmpq_mat(S, S * A)
     for s, row in enumerate(rows_of(inst, pi)):
         for a in range(A):

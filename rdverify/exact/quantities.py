@@ -115,7 +115,9 @@ class Builder:
         if name not in self.defenses:
             param = self.inst.epsilon if mode == "known" else self.inst.epsilon_defense
             hint = self.psi_hints.get((mode, loose))
-            d = exact_defense.defend(self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint)
+            d = exact_defense.defend(
+                self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, self.main_attack.gaps
+            )
             if not d.certified:
                 raise NotCertified(f"{mode} defense: {d.reason}")
             self.defenses[name] = d
@@ -242,7 +244,7 @@ class Builder:
         return self._quantity(
             "epsilon_hat",
             {"kind": "epsilon_hat"},
-            min(-x for x in exact_attack.mat_vec(self.nb.phi, self.reward_values["R_hat"])),
+            min(self.main_attack.gaps),
         )
 
     def instance_value(self, key: str) -> str:
