@@ -107,12 +107,19 @@ def _eye(n: int) -> fmpq_mat:
 
 
 def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
+    """P_π[s, ·] = Σ_a π(a|s) P(s, a, ·), row by row (a product Π·P would clear the denominators
+    of every row of P at once)."""
     S, A = inst.n_states, inst.n_actions
-    pi = fmpq_mat(S, S * A)
+    out: list[fmpq] = []
     for s in range(S):
+        acc = [ZERO] * S
         for a in range(A):
-            pi[s, s * A + a] = rows[s][a]
-    return pi * inst.P
+            p = rows[s][a]
+            if p != 0:
+                row = [inst.P[s * A + a, t] for t in range(S)]
+                acc = [x + (y if p == 1 else p * y) for x, y in zip(acc, row, strict=True)]
+        out.extend(acc)
+    return fmpq_mat(S, S, out)
 
 
 def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
