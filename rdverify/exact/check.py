@@ -5,8 +5,10 @@ arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves,
 ``rdverify.exact.rational.solve_exact`` — no QP/LP solver, no float), and re-derives everything it relies on:
 
 1. the instance: every row of P and σ sums to exactly 1, entries ≥ 0, 0 ≤ γ < 1;
-2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison);
-3. each attack: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0 — the KKT conditions of the
+2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison), and
+   Φ_k = −μ_k c_k for every row (the performance-difference lemma, :func:`_performance_difference`);
+3. each attack: R̂ = R − Φᵀλ (checked as R̂ − R = Σ_k μ_kλ_k c_k, with P's entries), λ ≥ 0,
+   ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0 — the KKT conditions of the
    strictly convex P1'', hence R̂ = A(R, π†, ε) (Lemma 7); λ unique iff Φ's tight rows are independent;
 4. each defense: the gaps of R̂, ε̂, ε and Θ^ε recomputed by the stated rule; ψ feasible (flow,
    ψ ≥ 0, Φ_Θψ ≥ 0), (y, w) dual feasible (A_eqᵀy − Φ_Θᵀw ≥ R̂, w ≥ 0), ⟨ψ, R̂⟩ = ⟨(1−γ)σ, y⟩
@@ -172,6 +174,43 @@ def _phi(inst: ExactInstance) -> tuple[list[tuple[int, int]], list[list[fmpq]], 
     return pairs, rows, psi_t, deltas
 
 
+def _value_rows(inst: ExactInstance, pairs: list[tuple[int, int]]) -> list[list[fmpq]]:
+    """The rows d = e_s − γP(s, a, ·) of (V(s) − Q(s, a)) = d·V − R(s, a), one per pair."""
+    S = inst.n_states
+    return [
+        [(ONE if t == s else ZERO) - inst.gamma * inst.P[s * inst.n_actions + a, t] for t in range(S)]
+        for s, a in pairs
+    ]
+
+
+def _columns_of(rows: list[list[fmpq]]) -> list[list[fmpq]]:
+    return [list(col) for col in zip(*rows, strict=True)]
+
+
+def _performance_difference(
+    inst: ExactInstance, pairs: list[tuple[int, int]], phi: list[list[fmpq]]
+) -> tuple[list[fmpq], list[list[fmpq]]]:
+    """(μ_k, d_k) with Φ_k = −μ_k c_k proved for every row of Φ (the performance-difference lemma,
+    ρ^{π†} − ρ^{π†{s;a}} = μ^{π†{s;a}}(s)(V^{π†}(s) − Q^{π†}(s, a))): c_k = EᵀM⁻ᵀd_k − e_k with
+    M = I − γP_{π†}, so Φ_k is μ_k = ψ^{π†{s;a}}(s, a) at (s, a), 0 at every other action off π†,
+    and Mᵀ Φ_k(·, π†(·)) = −μ_k d_k.  The attack's stationarity is then checked with P's entries."""
+    S, A, tgt = inst.n_states, inst.n_actions, list(inst.target)
+    occ = [phi[k][s * A + a] for k, (s, a) in enumerate(pairs)]
+    d_rows = _value_rows(inst, pairs)
+    on_target = [[phi[k][t * A + tgt[t]] for t in range(S)] for k in range(len(pairs))]
+    Mt = fmpq_mat(S, S, [x for row in _columns_of(_value_rows(inst, list(enumerate(tgt)))) for x in row])
+    for k, (s, a) in enumerate(pairs):
+        off = [phi[k][t * A + b] for t in range(S) for b in range(A) if b != tgt[t] and (t, b) != (s, a)]
+        if any(x != 0 for x in off):
+            raise Rejected(f"Φ's row of neighbour {(s, a)} is not −μ_k c_k")
+    if pairs:
+        lhs = Mt * fmpq_mat(S, len(pairs), [x for row in _columns_of(on_target) for x in row])
+        for k in range(len(pairs)):
+            if any(lhs[t, k] != -occ[k] * d_rows[k][t] for t in range(S)):
+                raise Rejected(f"Φ's row of neighbour {pairs[k]} is not −μ_k c_k")
+    return occ, d_rows
+
+
 # ---------------------------------------------------------------- the checker
 
 
@@ -205,6 +244,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
     if not 0 <= inst.gamma < 1 or inst.epsilon <= 0 or inst.tolerance < 0:
         raise Rejected("need 0 ≤ γ < 1, ε† > 0, tolerance ≥ 0")
     pairs, phi, psi_t, deltas = _phi(inst)
+    occ, d_rows = _performance_difference(inst, pairs, phi)
     K = len(pairs)
     unique: dict[str, bool] = {}
 
@@ -245,10 +285,18 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         lam = parse_all(att["duals"], K, f"attack {name} duals")
         if any(v < 0 for v in lam):
             raise Rejected(f"attack {name}: a dual λ is negative")
-        correction = _products([[phi[k][j] for k in range(K)] for j in range(n)], lam)  # Φᵀλ
-        for j in range(n):
-            if R_hat[j] != R[j] - correction[j]:
-                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={j // A}, a={j % A})")
+        # R̂ = R − Φᵀλ, with Φ_k = −μ_k c_k: R̂ − R = Σ_k ν_k c_k, ν_k = μ_kλ_k, i.e. (R̂ − R)(s, a) = −ν_k
+        # off π† and Mᵀ(R̂ − R)(·, π†(·)) = Σ_k ν_k d_k (products with P's entries, not with Φ's)
+        nu = [lam[k] * occ[k] for k in range(K)]
+        for k, (s_k, a_k) in enumerate(pairs):
+            if R_hat[s_k * A + a_k] != R[s_k * A + a_k] - nu[k]:
+                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={s_k}, a={a_k})")
+        diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
+        lhs = _products(_columns_of(_value_rows(inst, list(enumerate(inst.target)))), diff)
+        rhs = _products(_columns_of(d_rows), nu)
+        for t in range(S):
+            if lhs[t] != rhs[t]:
+                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
         slack = [v + eps for v in _products(phi, R_hat)]
         for k in range(K):
             if slack[k] > 0:
@@ -257,6 +305,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
         poisoned[name] = R_hat
         if name == "R_bar":
+            gaps = [eps - v for v in slack]
             tight = [k for k in range(K) if slack[k] == 0]
             unique["lambda"] = _independent([phi[k] for k in tight])
             lam_main = lam
@@ -266,7 +315,6 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             resolve(rname, spec)
 
     # defenses (P3, primal and dual)
-    gaps = [-v for v in _products(phi, rewards["R_hat"])]
     eps_hat = min(gaps)
     if eps_hat <= 0:
         raise Rejected("π† is not the unique optimal policy of R̂")
