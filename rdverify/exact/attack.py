@@ -89,9 +89,9 @@ def bellman_point(
     no row of Φ).  By the performance-difference lemma Φ_k = −μ_k c_k with μ_k = μ^{π†{s;a}}(s) and
     c_k·R = V(s) − R(s, a) − γP(s, a, ·)V, V = M⁻¹ER, M = I − γP_{π†}.  With ν_k = μ_kλ_k the KKT
     system is Mᵀu = D_Wᵀν, MV = R_π + u, D_WV + ν = R_W + ε/μ_W (rows d_k = e_s − γP(s, a, ·));
-    eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with small
-    entries, solved for each of the 1 + |W| right-hand sides (the ε/μ_k have large, different
-    denominators; they enter only by one product).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
+    eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with products
+    of P's entries (not Φ's), solved for each of the 1 + |W| right-hand sides (the ε/μ_k have
+    large, different denominators; they enter only by one product).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
     slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)) for every k."""
     S, A, g = inst.n_states, inst.n_actions, inst.gamma
     tgt = nb.target

@@ -11,7 +11,8 @@ Steps as in ``rdverify.pipelines.defense``, in rational arithmetic:
    gap within rounding of ε ± τ may fall on the other side than in the float run; the certificate
    records the exact Θ it used);
 5. the LP max ⟨ψ, R̂⟩ s.t. Bellman flow, ψ ≥ 0, Γ_k(ψ) = Φ_kψ ≥ 0 on Θ^ε, solved by the exact simplex
-   warm-started from the float ψ_max's support; its dual (y, w) proves optimality
+   warm-started from the float ψ_max's support, in Bellman form (:func:`bellman_lp_matrix`: P's
+   entries, no row of Φ); its dual, stated for P3 as (y, w), proves optimality
    (Aᵀ_eq y − Φ_Θᵀ w ≥ R̂, w ≥ 0, ⟨(1−γ)σ, y⟩ = ⟨ψ, R̂⟩);
 6. πD(a|s) = ψ(s,a)/Σ_a' ψ(s,a') (Eq. 6), π†'s action where ψ has no mass.
 
