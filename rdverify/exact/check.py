@@ -5,8 +5,10 @@ arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves,
 ``rdverify.exact.rational.solve_exact`` — no QP/LP solver, no float), and re-derives everything it relies on:
 
 1. the instance: every row of P and σ sums to exactly 1, entries ≥ 0, 0 ≤ γ < 1;
-2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison);
-3. each attack: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0 — the KKT conditions of the
+2. Φ: each neighbour occupancy μ^{π†{s;a}} by its own exact solve (not Sherman–Morrison), and
+   Φ_k = −μ_k c_k for every row (the performance-difference lemma, :func:`_performance_difference`);
+3. each attack: R̂ = R − Φᵀλ (checked as R̂ − R = Σ_k μ_kλ_k c_k, with P's entries), λ ≥ 0,
+   ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0 — the KKT conditions of the
    strictly convex P1'', hence R̂ = A(R, π†, ε) (Lemma 7); λ unique iff Φ's tight rows are independent;
 4. each defense: the gaps of R̂, ε̂, ε and Θ^ε recomputed by the stated rule; ψ feasible (flow,
    ψ ≥ 0, Φ_Θψ ≥ 0), (y, w) dual feasible (A_eqᵀy − Φ_Θᵀw ≥ R̂, w ≥ 0), ⟨ψ, R̂⟩ = ⟨(1−γ)σ, y⟩
@@ -26,7 +28,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance, from_dict
-from rdverify.exact.rational import ONE, ZERO, parse, parse_all, solve_exact
+from rdverify.exact.rational import ONE, ZERO, independent, parse, parse_all, solve_exact
 
 FORMAT = "rdverify.certificate/1"
 CERTIFIED = "certified counterexample"
@@ -107,12 +109,19 @@ def _eye(n: int) -> fmpq_mat:
 
 
 def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
+    """P_π[s, ·] = Σ_a π(a|s) P(s, a, ·), row by row (a product Π·P would clear the denominators
+    of every row of P at once)."""
     S, A = inst.n_states, inst.n_actions
-    pi = fmpq_mat(S, S * A)
+    out: list[fmpq] = []
     for s in range(S):
+        acc = [ZERO] * S
         for a in range(A):
-            pi[s, s * A + a] = rows[s][a]
-    return pi * inst.P
+            p = rows[s][a]
+            if p != 0:
+                row = [inst.P[s * A + a, t] for t in range(S)]
+                acc = [x + (y if p == 1 else p * y) for x, y in zip(acc, row, strict=True)]
+        out.extend(acc)
+    return fmpq_mat(S, S, out)
 
 
 def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
@@ -123,17 +132,27 @@ def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
 
 
 def _dot(a: list[fmpq], b: list[fmpq]) -> fmpq:
-    return sum((x * y for x, y in zip(a, b, strict=True) if x != 0 and y != 0), ZERO)
+    """Σ a_i b_i (one matrix product: flint clears denominators instead of adding fractions)."""
+    if len(a) != len(b):
+        raise Rejected("vectors of different lengths")
+    return (fmpq_mat(1, len(a), a) * fmpq_mat(len(b), 1, b))[0, 0] if a else ZERO
+
+
+def _products(rows: list[list[fmpq]], v: list[fmpq]) -> list[fmpq]:
+    """[⟨row, v⟩ for each row], by one matrix product."""
+    if not rows:
+        return []
+    return (fmpq_mat(len(rows), len(v), [x for r in rows for x in r]) * fmpq_mat(len(v), 1, v)).entries()
 
 
 def _one_hot(inst: ExactInstance, actions: list[int]) -> list[list[fmpq]]:
     return [[ONE if b == a else ZERO for b in range(inst.n_actions)] for a in actions]
 
 
-def _rank(vectors: list[list[fmpq]]) -> int:
-    if not vectors:
-        return 0
-    return fmpq_mat(len(vectors), len(vectors[0]), [x for v in vectors for x in v]).rref()[1]
+def _independent(vectors: list[list[fmpq]]) -> bool:
+    """The vectors are linearly independent: decided modulo a prime (independent mod p ⇒
+    independent over Q; an unlucky prime can only answer False), exactly if a denominator vanishes."""
+    return len(independent(vectors)) == len(vectors)
 
 
 def _phi(inst: ExactInstance) -> tuple[list[tuple[int, int]], list[list[fmpq]], list[fmpq], list[list[fmpq]]]:
@@ -153,6 +172,43 @@ def _phi(inst: ExactInstance) -> tuple[list[tuple[int, int]], list[list[fmpq]], 
                 rows.append([x - y for x, y in zip(psi, psi_t, strict=True)])
                 deltas.append([sum(psi[t * A : (t + 1) * A], ZERO) - psi_t[t * A + tgt[t]] for t in range(S)])
     return pairs, rows, psi_t, deltas
+
+
+def _value_rows(inst: ExactInstance, pairs: list[tuple[int, int]]) -> list[list[fmpq]]:
+    """The rows d = e_s − γP(s, a, ·) of (V(s) − Q(s, a)) = d·V − R(s, a), one per pair."""
+    S = inst.n_states
+    return [
+        [(ONE if t == s else ZERO) - inst.gamma * inst.P[s * inst.n_actions + a, t] for t in range(S)]
+        for s, a in pairs
+    ]
+
+
+def _columns_of(rows: list[list[fmpq]]) -> list[list[fmpq]]:
+    return [list(col) for col in zip(*rows, strict=True)]
+
+
+def _performance_difference(
+    inst: ExactInstance, pairs: list[tuple[int, int]], phi: list[list[fmpq]]
+) -> tuple[list[fmpq], list[list[fmpq]]]:
+    """(μ_k, d_k) with Φ_k = −μ_k c_k proved for every row of Φ (the performance-difference lemma,
+    ρ^{π†} − ρ^{π†{s;a}} = μ^{π†{s;a}}(s)(V^{π†}(s) − Q^{π†}(s, a))): c_k = EᵀM⁻ᵀd_k − e_k with
+    M = I − γP_{π†}, so Φ_k is μ_k = ψ^{π†{s;a}}(s, a) at (s, a), 0 at every other action off π†,
+    and Mᵀ Φ_k(·, π†(·)) = −μ_k d_k.  The attack's stationarity is then checked with P's entries."""
+    S, A, tgt = inst.n_states, inst.n_actions, list(inst.target)
+    occ = [phi[k][s * A + a] for k, (s, a) in enumerate(pairs)]
+    d_rows = _value_rows(inst, pairs)
+    on_target = [[phi[k][t * A + tgt[t]] for t in range(S)] for k in range(len(pairs))]
+    Mt = fmpq_mat(S, S, [x for row in _columns_of(_value_rows(inst, list(enumerate(tgt)))) for x in row])
+    for k, (s, a) in enumerate(pairs):
+        off = [phi[k][t * A + b] for t in range(S) for b in range(A) if b != tgt[t] and (t, b) != (s, a)]
+        if any(x != 0 for x in off):
+            raise Rejected(f"Φ's row of neighbour {(s, a)} is not −μ_k c_k")
+    if pairs:
+        lhs = Mt * fmpq_mat(S, len(pairs), [x for row in _columns_of(on_target) for x in row])
+        for k in range(len(pairs)):
+            if any(lhs[t, k] != -occ[k] * d_rows[k][t] for t in range(S)):
+                raise Rejected(f"Φ's row of neighbour {pairs[k]} is not −μ_k c_k")
+    return occ, d_rows
 
 
 # ---------------------------------------------------------------- the checker
@@ -188,6 +244,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
     if not 0 <= inst.gamma < 1 or inst.epsilon <= 0 or inst.tolerance < 0:
         raise Rejected("need 0 ≤ γ < 1, ε† > 0, tolerance ≥ 0")
     pairs, phi, psi_t, deltas = _phi(inst)
+    occ, d_rows = _performance_difference(inst, pairs, phi)
     K = len(pairs)
     unique: dict[str, bool] = {}
 
@@ -228,10 +285,19 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         lam = parse_all(att["duals"], K, f"attack {name} duals")
         if any(v < 0 for v in lam):
             raise Rejected(f"attack {name}: a dual λ is negative")
-        for j in range(n):
-            if R_hat[j] != R[j] - sum((lam[k] * phi[k][j] for k in range(K) if lam[k] != 0), ZERO):
-                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={j // A}, a={j % A})")
-        slack = [_dot(phi[k], R_hat) + eps for k in range(K)]
+        # R̂ = R − Φᵀλ, with Φ_k = −μ_k c_k: R̂ − R = Σ_k ν_k c_k, ν_k = μ_kλ_k, i.e. (R̂ − R)(s, a) = −ν_k
+        # off π† and Mᵀ(R̂ − R)(·, π†(·)) = Σ_k ν_k d_k (products with P's entries, not with Φ's)
+        nu = [lam[k] * occ[k] for k in range(K)]
+        for k, (s_k, a_k) in enumerate(pairs):
+            if R_hat[s_k * A + a_k] != R[s_k * A + a_k] - nu[k]:
+                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={s_k}, a={a_k})")
+        diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
+        lhs = _products(_columns_of(_value_rows(inst, list(enumerate(inst.target)))), diff)
+        rhs = _products(_columns_of(d_rows), nu)
+        for t in range(S):
+            if lhs[t] != rhs[t]:
+                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
+        slack = [v + eps for v in _products(phi, R_hat)]
         for k in range(K):
             if slack[k] > 0:
                 raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
@@ -239,8 +305,9 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
         poisoned[name] = R_hat
         if name == "R_bar":
+            gaps = [eps - v for v in slack]
             tight = [k for k in range(K) if slack[k] == 0]
-            unique["lambda"] = _rank([phi[k] for k in tight]) == len(tight)
+            unique["lambda"] = _independent([phi[k] for k in tight])
             lam_main = lam
     if "R_hat" not in rewards:
         rewards["R_hat"] = poisoned["R_bar"]
@@ -248,7 +315,6 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             resolve(rname, spec)
 
     # defenses (P3, primal and dual)
-    gaps = [-_dot(phi[k], rewards["R_hat"]) for k in range(K)]
     eps_hat = min(gaps)
     if eps_hat <= 0:
         raise Rejected("π† is not the unique optimal policy of R̂")
@@ -278,7 +344,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
                 != (1 - inst.gamma) * inst.sigma[t]
             ):
                 raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
-        if any(_dot(phi[k], psi) < 0 for k in theta):
+        if any(v < 0 for v in _products([phi[k] for k in theta], psi)):
             raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
         # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
         Py = (inst.P * fmpq_mat(S, 1, y)).entries()
@@ -309,7 +375,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             for i in range(len(theta))
             if w[i] == 0
         ]
-        unique[f"defense:{name}"] = _rank(zero) == len(zero)
+        unique[f"defense:{name}"] = _independent(zero)
         rows = []
         for s in range(S):
             mass = sum(psi[s * A : (s + 1) * A], ZERO)
@@ -443,6 +509,8 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         theta_l = [k for k in range(K) if lam_main[k] > 0]
         if theta_l != cert["theta_lambda"]:
             raise Rejected("Θ_λ differs from the support of λ")
+    if {k: bool(v) for k, v in cert["unique"].items()} != unique:
+        raise Rejected(f"the stated uniqueness flags differ from the recomputed ones {unique}")
     verdict, margin, reason = verdict_of(results, depends, unique)
     if verdict != cert["verdict"]:
         raise Rejected(f"the verdict is {verdict!r}, not {cert['verdict']!r}")
