@@ -26,7 +26,7 @@ from rdverify.properties import prop_diff_defense_objective as diff_objective
 from rdverify.properties import prop_prop1_special_defense as prop1
 from rdverify.strategies import cases
 from rdverify.strategies.plausible import optimal_target_cases
-from rdverify.strategies.theorems import cone, special_cases
+from rdverify.strategies.theorems import cone
 
 import rdverify.suite.context as context_module
 from rdverify.core.tolerances import DEFAULT, alignment_tolerance, distance_tolerance, score_tolerance
@@ -115,8 +115,10 @@ def test_corollary1_catches_an_epsilon_hat_error_of_1e5(monkeypatch: pytest.Monk
 def test_prop1_catches_an_alignment_error_of_1e6(monkeypatch: pytest.MonkeyPatch) -> None:
     """The closed form's Γ on the tight set 1e-6 below its value (0): in μ^{π†}(s)² units, not an
     absolute 1e3·eps = 1e-6 (which let exactly this through)."""
-    stream_ = [c for c in stream(special_cases(extra=cone), 2 * EXAMPLES) if c.mdp.n_states > 1]
-    assert len(stream_) >= EXAMPLES // 2
+    # drawn with S > 1 by the strategy itself: a filter after drawing left 8 to 11 of 40 cases,
+    # depending on the Hypothesis release (bandits dominate special_cases' derandomized stream)
+    stream_ = stream(cases(family="special", extra=cone).filter(lambda c: c.mdp.n_states > 1))
+    assert len(stream_) == EXAMPLES
     before = verdicts(prop1.PROPERTY, stream_)
     assert Verdict.VIOLATION not in before
     assert float(alignment_tolerance(DEFAULT, np.array([0.99]))[0]) < 1e-6 <= DEFAULT.verify(1.0)
