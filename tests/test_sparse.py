@@ -82,10 +82,13 @@ def test_sparse_grid_sparse_agrees_with_dense(size):
     assert isinstance(att_s.poisoned_mdp, SparseMDP)
 
 
+@pytest.mark.parametrize("backends,name", [(("defense-ipm", "piqp"), "defense-ipm"),
+                                           (("piqp",), "piqp-sparse-lp")])
 @pytest.mark.parametrize("size", [100, 225])
-def test_sparse_defense_ipm_path_agrees_with_dense(size, monkeypatch):
-    """The interior-point path of the sparse defense (used beyond SIMPLEX_MAX_STATES) agrees with
-    the dense pipeline and with the warm-started simplex, and is verified like any answer."""
+def test_sparse_defense_ipm_path_agrees_with_dense(size, backends, name, monkeypatch):
+    """The interior-point path of the sparse defense (used beyond SIMPLEX_MAX_STATES), with each
+    interior-point backend, agrees with the dense pipeline and with the warm-started simplex,
+    and is verified like any answer."""
     import rdverify.pipelines.sparse as sparse_mod
 
     m = sparse_grid(size)
@@ -93,32 +96,36 @@ def test_sparse_defense_ipm_path_agrees_with_dense(size, monkeypatch):
     att = run_attack("sparse", m, eps)
     simplex = sparse_mod.sparse_defend(att.poisoned_mdp)
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(sparse_mod, "INTERIOR_POINT_BACKENDS", backends)
     ipm = sparse_mod.sparse_defend(att.poisoned_mdp)
     dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
-    assert ipm.backend == "sparse-tight-basis->piqp-sparse-lp"  # the guess is not optimal here
+    assert ipm.backend == "sparse-tight-basis->" + name  # the guess is not optimal here
     assert abs(ipm.objective - dense.objective) <= 1e-6
     assert abs(ipm.objective - simplex.objective) <= 1e-6
     assert np.array_equal(ipm.tight_rows, dense.tight_rows)
 
 
 def test_sparse_defense_rejects_inaccurate_ipm(monkeypatch):
-    """An interior-point answer that misses the tolerances is rejected and the simplex runs."""
+    """Interior-point answers that miss the tolerances are rejected and the simplex runs."""
     import dataclasses
 
     import rdverify.pipelines.sparse as sparse_mod
+    import rdverify.solvers.defense_ipm as ipm_mod
     import rdverify.solvers.piqp_ as piqp_mod
 
     m = sparse_grid(225)
     att = run_attack("sparse", m, default_epsilon(m.n_states))
-    real = piqp_mod.solve_lp_piqp
 
-    def sloppy(problem, accuracy):
-        sol = real(problem, accuracy)
-        return dataclasses.replace(sol, x=sol.x * (1.0 + 1e-3))  # violates the flow equations
+    def sloppy(real):
+        def solve(problem, accuracy):
+            sol = real(problem, accuracy)
+            return dataclasses.replace(sol, x=sol.x * (1.0 + 1e-3))  # violates the flow equations
+        return solve
 
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
-    monkeypatch.setattr(piqp_mod, "solve_lp_piqp", sloppy)
+    monkeypatch.setattr(piqp_mod, "solve_lp_piqp", sloppy(piqp_mod.solve_lp_piqp))
+    monkeypatch.setattr(ipm_mod, "solve_lp_defense_ipm", sloppy(ipm_mod.solve_lp_defense_ipm))
     d = sparse_mod.sparse_defend(att.poisoned_mdp)
-    assert d.backend == "sparse-tight-basis->piqp-rejected->highspy-warm"
+    assert d.backend == "sparse-tight-basis->defense-ipm-rejected->piqp-rejected->highspy-warm"
     dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
     assert abs(d.objective - dense.objective) <= 1e-6

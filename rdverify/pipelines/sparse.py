@@ -6,8 +6,9 @@ The defense's Γ constraints are the same identity with ψ as the "reward":
 Γ_{s,a}(ψ) ≥ 0  ⇔  ψ(s,a) + γ P(s,a,·)·y − y(s) ≥ 0 with (I − γP_{π†}) y = ψ_{π†}, y ≥ 0
 auxiliary variables.  The LP is first tried at the guessed optimal basis of
 :mod:`rdverify.solvers.activeset` (sparse LU per vertex); if that vertex is not optimal,
-HiGHS's simplex runs warm-started from it on small MDPs, and piqp's sparse interior-point
-solver on larger ones (see :func:`_solve_defense_lp`).
+HiGHS's simplex runs warm-started from it on small MDPs, and on larger ones a dedicated
+interior-point method on the LP's reduced 2S × 2S system (:mod:`rdverify.solvers.defense_ipm`),
+then piqp's sparse interior point if that answer is not verified (see :func:`_solve_defense_lp`).
 
 Every answer is verified as the dense pipelines' are: the KKT residuals of the sparse problem,
 the duality gap, and feasibility *in the original formulation* (the neighbour gaps recomputed by
@@ -272,7 +273,7 @@ def sparse_defend(
     accuracy: Accuracy = DEFAULT,
     recovered: Recovered | None = None,
 ) -> Defense:
-    """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or piqp IPM), verified.
+    """πD of P2a/P2b through the sparse LP (guessed basis, HiGHS simplex or an IPM), verified.
 
     Besides the LP's own certificate, ψ_max must be feasible in the original formulation: Γ on
     Θ is recomputed exactly from ψ.
@@ -305,13 +306,18 @@ def _alignment_residual(rec: Recovered, psi: np.ndarray, rows: np.ndarray) -> fl
 
 SIMPLEX_MAX_STATES = 400
 """Up to this size a guessed basis that is not optimal is repaired by HiGHS's warm-started simplex
-(an exact vertex, cheap there); beyond it piqp's sparse interior-point solver is tried first."""
+(an exact vertex, cheap there); beyond it the interior-point methods are tried first."""
 
 SWITCHES_MAX_STATES = 2000
 """Up to this size a guessed basis that is not optimal is handed to the ``tight-basis`` backend,
 which follows policy switches from it (one sparse LU of the whole (2S + |Θ|)-row basis per
 vertex); beyond it only the guess itself is tried (docs/benchmarks.md: at 30,000 states six such
 vertices took 45 s, none optimal)."""
+
+INTERIOR_POINT_BACKENDS = ("defense-ipm", "piqp")
+"""The interior-point LP backends tried in turn beyond SIMPLEX_MAX_STATES: the dedicated method
+on the defense LP's reduced 2S × 2S system (:mod:`rdverify.solvers.defense_ipm`), then piqp's
+sparse interior point on the whole KKT system."""
 
 
 def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
@@ -320,12 +326,13 @@ def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
 
     The guess is only accepted if it is primal and dual feasible.  Otherwise, up to
     SWITCHES_MAX_STATES states, policy switches from it (``tight-basis``); then on small MDPs
-    HiGHS's simplex warm-started from the guess; on larger ones piqp's sparse interior-point
-    solver (docs/benchmarks.md: the warm-started simplex needs ~10⁴ pivots on sparse-grid at
-    2,500 states), whose answer (no crossover) is kept only if it passes :func:`verify_lp` and
-    the exact recomputation of Γ on Θ; if it does not, the warm-started simplex runs after all
-    and the rejection is named in the backend.  The caller verifies whichever answer is
-    returned, with the same tolerances.
+    HiGHS's simplex warm-started from the guess; on larger ones the interior-point backends of
+    INTERIOR_POINT_BACKENDS in turn (docs/benchmarks.md: the warm-started simplex needs ~10⁴
+    pivots on sparse-grid at 2,500 states), whose answer (no crossover) is kept only if it
+    passes :func:`verify_lp` and the exact recomputation of Γ on Θ; each rejection is named in
+    the backend (``defense-ipm-rejected->piqp-sparse-lp``), and if every one is rejected the
+    warm-started simplex runs after all.  The caller verifies whichever answer is returned, with
+    the same tolerances.
     """
     S = rec.nb.mdp.n_states
     guess = _guessed_vertex(problem, rec.nb, rows)
@@ -335,23 +342,31 @@ def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
         sol = raw_solve("lp", "tight-basis", problem, accuracy, fallback=None)
         if sol.success:
             return sol
-    rejected = ""
+    rejected: list[str] = []
+    reasons: dict[str, str] = {}
     if S > SIMPLEX_MAX_STATES:
-        ipm = raw_solve("lp", "piqp", problem, accuracy)
-        try:
-            checked = verify_lp(problem, ipm, accuracy)
-            assert checked.x is not None
-            worst = _alignment_residual(rec, np.maximum(checked.x[: S * rec.nb.mdp.n_actions], 0.0), rows) \
-                if rows.size else 0.0
-            if worst <= accuracy.verify(problem.scale):
-                return dataclasses.replace(ipm, backend="tight-basis->" + ipm.backend)
-            rejected = f"original_alignment residual {worst:.3g}"
-        except SolverError as exc:
-            rejected = str(exc)
+        for name in INTERIOR_POINT_BACKENDS:
+            ipm = raw_solve("lp", name, problem, accuracy)
+            try:
+                checked = verify_lp(problem, ipm, accuracy)
+                assert checked.x is not None
+                worst = _alignment_residual(rec, np.maximum(checked.x[: S * rec.nb.mdp.n_actions], 0.0),
+                                            rows) if rows.size else 0.0
+                if worst <= accuracy.verify(problem.scale):
+                    info = {**ipm.info, "rejected": reasons} if reasons else ipm.info
+                    return dataclasses.replace(ipm, backend=_chain(rejected, ipm.backend), info=info)
+                reasons[ipm.backend] = f"original_alignment residual {worst:.3g}"
+            except SolverError as exc:
+                reasons[ipm.backend] = str(exc)
+            rejected.append(name)
     fb = raw_solve("lp", "highspy", problem, accuracy)  # warm-started from problem.hint
-    info = {**fb.info, "rejected": rejected} if rejected else fb.info
-    return dataclasses.replace(fb, backend="tight-basis->" + (rejected and "piqp-rejected->") + fb.backend,
-                               info=info)
+    info = {**fb.info, "rejected": reasons} if reasons else fb.info
+    return dataclasses.replace(fb, backend=_chain(rejected, fb.backend), info=info)
+
+
+def _chain(rejected: list[str], backend: str) -> str:
+    """The defense's backend name: the guess, every rejected interior-point answer, the one used."""
+    return "tight-basis->" + "".join(f"{r}-rejected->" for r in rejected) + backend
 
 
 def _resparse(poisoned: MDP | SparseMDP, recovered: Recovered) -> Recovered:
