@@ -14,8 +14,8 @@ and the Γ multipliers Δz, to one symmetric quasi-definite 2S × 2S system in (
     [ B                          −(F_Θ α F_Θᵀ + F_o d_o⁻¹ F_oᵀ) ] [Δv]
 
 with B = F_{π†} M + F_Θ diag(γ_Θ) D_Θ (d = w/ψ, e = s/z, β = d/(1 + e d), α = e/(1 + e d),
-γ = 1/(1 + e d); o the pairs in neither block), factorised once per iteration by SuperLU with a
-symmetric ordering and no pivoting (quasi-definite matrices factorise in any symmetric order),
+γ = 1/(1 + e d); o the pairs in neither block), factorised once per iteration by SuperLU in a fixed
+nested-dissection order (METIS) without pivoting (quasi-definite matrices factorise in any symmetric order),
 with iterative refinement against the unreduced Newton system.  y ≥ 0 is implied by ψ ≥ 0 and
 the y rows (M⁻¹ = Σ γᵏ P_{π†}ᵏ ≥ 0), so y is free inside the method and recomputed from ψ at
 the end (y = M⁻¹ψ_{π†}, one sparse LU).
@@ -126,7 +126,7 @@ class _Point:
 class _Newton:
     """One iteration's reduced 2S × 2S system and the elimination around it."""
 
-    def __init__(self, st: DefenseStructure, FtM: sp.csr_matrix, pt: _Point):
+    def __init__(self, st: DefenseStructure, FtM: sp.csr_matrix, pt: _Point, order: np.ndarray | None = None):
         self.st = st
         self.d = pt.w / pt.psi
         self.e = pt.s / pt.z
@@ -143,9 +143,15 @@ class _Newton:
         C = F @ sp.diags(q) @ F.T
         H = H + sp.diags(REGULARISATION * np.abs(H.diagonal()))
         C = C + sp.diags(REGULARISATION * np.abs(C.diagonal()))
-        K = sp.bmat([[H, B.T], [B, -C]], format="csc")
-        self.lu = spla.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+        K = sp.bmat([[H, B.T], [B, -C]], format="csr")
+        self.order = fill_reducing_order(K) if order is None else order
+        self.lu = spla.splu(K[self.order][:, self.order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
                             options={"SymmetricMode": True})
+
+    def _solve_reduced(self, rhs: np.ndarray) -> np.ndarray:
+        out = np.empty_like(rhs)
+        out[self.order] = self.lu.solve(rhs[self.order])
+        return out
 
     def _reduced(self, r: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
         """Δ for right-hand sides (r_F, r_Y, r_G, r_ψ, r_y, r_ψw, r_sz) of the Newton system
@@ -165,7 +171,7 @@ class _Newton:
         rhs_y = ry + M.T @ (dt * rY + gt) + D.T @ (self.beta * gG + self.gam * gc)
         rhs_v = (rF + F[:, st.t_cols] @ rY - F[:, st.c_cols] @ (self.alpha * gc - self.gam * gG)
                  - F[:, st.o_cols] @ (go / do))
-        sol = self.lu.solve(np.concatenate([rhs_y, rhs_v]))
+        sol = self._solve_reduced(np.concatenate([rhs_y, rhs_v]))
         dy, dv = sol[: st.S], sol[st.S:]
         f = F.T @ dv
         dpsi = np.empty(st.n)
@@ -216,6 +222,61 @@ class _Newton:
         return delta
 
 
+def fill_reducing_order(K: sp.csr_matrix) -> np.ndarray:
+    """A symmetric ordering of the reduced 2S × 2S system: METIS nested dissection of the state
+    graph (states s, t adjacent if any block couples (Δy, Δv)_s with (Δy, Δv)_t), each state's
+    two unknowns kept together.  On sparse-grid at 99,856 states it leaves 74 M entries in the LU
+    factors where SuperLU's own MMD ordering leaves 83 M (docs/benchmarks.md)."""
+    import pymetis
+
+    S = K.shape[0] // 2
+    A = abs(K).tocsr()
+    cells = (A[:S, :S] + A[S:, S:] + A[:S, S:] + A[S:, :S]).tocsr()
+    cells = (cells + cells.T).tocsr()
+    cells.setdiag(0)
+    cells.eliminate_zeros()
+    perm, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(cells.indptr, cells.indices))
+    perm = np.asarray(perm, dtype=np.int64)
+    order = np.empty(2 * S, dtype=np.int64)
+    order[0::2] = perm
+    order[1::2] = perm + S
+    return order
+
+
+def _steps(pt: _Point, delta: tuple[np.ndarray, ...]) -> tuple[float, float]:
+    """The primal and the dual step to the boundary (at most 1) along ``delta``."""
+    return (min(_step(pt.psi, delta[0]), _step(pt.s, delta[2])),
+            min(_step(pt.z, delta[5]), _step(pt.w, delta[6])))
+
+
+CORRECTORS = 3
+"""At most this many Gondzio centrality correctors per iteration (each one solve, no factorisation)."""
+
+
+def _centrality_correctors(newton: _Newton, pt: _Point, delta: tuple[np.ndarray, ...], ap: float,
+                           ad: float, target: float) -> tuple[tuple[np.ndarray, ...], float, float]:
+    """Gondzio's multiple centrality correctors: push the complementarity products of the point
+    reached by a longer step into [0.1, 10] × ``target`` (σμ), keep a corrected direction only
+    if it allows longer steps (Gondzio 1996, as in HOPDM and HiGHS's IPX)."""
+    zero = tuple(np.zeros_like(v) for v in (pt.v, pt.u, pt.s, pt.psi, pt.y))  # r_F, r_Y, r_G, r_ψ, r_y
+    for _ in range(CORRECTORS):
+        tp, td = min(1.0, 1.5 * ap + 0.1), min(1.0, 1.5 * ad + 0.1)
+        vpw = (pt.psi + tp * delta[0]) * (pt.w + td * delta[6])
+        vsz = (pt.s + tp * delta[2]) * (pt.z + td * delta[5])
+        lo, hi = 0.1 * target, 10.0 * target
+        tpw = np.maximum(np.clip(vpw, lo, hi) - vpw, -hi)
+        tsz = np.maximum(np.clip(vsz, lo, hi) - vsz, -hi)
+        corr = newton.solve(zero + (tpw / pt.psi, tsz / pt.z))
+        trial = tuple(a + b for a, b in zip(delta, corr, strict=True))
+        nap, nad = _steps(pt, trial)
+        if nap + nad < 1.01 * (ap + ad):
+            break
+        delta, ap, ad = trial, nap, nad
+        if min(ap, ad) >= 1.0:
+            break
+    return delta, ap, ad
+
+
 def _step(x: np.ndarray, dx: np.ndarray) -> float:
     """The largest α ≤ 1 with x + α dx ≥ 0."""
     neg = dx < 0
@@ -253,6 +314,7 @@ def solve_lp_defense_ipm(problem: LinearProgram, accuracy: Accuracy, *,
     pt = _Point(psi=psi, y=y, s=np.maximum(np.abs(psi[st.c_cols] - D @ y), mass),
                 v=np.zeros(S), u=np.zeros(S), z=np.full(K, cscale), w=np.full(n, cscale))
     bnorm = 1.0 + float(np.max(np.abs(b), initial=0.0))
+    order: np.ndarray | None = None  # the reduced system's ordering, computed once
     status, native = SolverStatus.MAX_ITERATIONS, "max iterations"
     history: list[tuple[float, float, float]] = []  # (primal, dual, gap) before each step
     steps = 0
@@ -280,23 +342,24 @@ def solve_lp_defense_ipm(problem: LinearProgram, accuracy: Accuracy, *,
             status, native = SolverStatus.NUMERICAL_ERROR, "non-finite iterate"
             break
         try:
-            newton = _Newton(st, FtM, pt)
+            newton = _Newton(st, FtM, pt, order)
+            order = newton.order
         except RuntimeError as exc:  # singular reduced system
             status, native = SolverStatus.NUMERICAL_ERROR, f"factorisation failed: {exc}"
             break
         base = (-rF, -rY, -rG, -rpsi, -ry)
         aff = newton.solve(base + (-pt.w, -pt.s))
-        ap = min(_step(pt.psi, aff[0]), _step(pt.s, aff[2]))
-        ad = min(_step(pt.z, aff[5]), _step(pt.w, aff[6]))
+        ap, ad = _steps(pt, aff)
         mu_aff = (float((pt.psi + ap * aff[0]) @ (pt.w + ad * aff[6]))
                   + float((pt.s + ap * aff[2]) @ (pt.z + ad * aff[5]))) / (n + K)
         sigma = min(1.0, (mu_aff / mu) ** 3)
         rpw = (-pt.psi * pt.w - aff[0] * aff[6] + sigma * mu) / pt.psi
         rsz = (-pt.s * pt.z - aff[2] * aff[5] + sigma * mu) / pt.z
-        dpsi, dy, ds, dv, du, dz, dw = newton.solve(base + (rpw, rsz))
-        ap = STEP_FRACTION * min(_step(pt.psi, dpsi), _step(pt.s, ds))
-        ad = STEP_FRACTION * min(_step(pt.z, dz), _step(pt.w, dw))
-        ap, ad = min(1.0, ap), min(1.0, ad)
+        delta = newton.solve(base + (rpw, rsz))
+        ap, ad = _steps(pt, delta)
+        delta, ap, ad = _centrality_correctors(newton, pt, delta, ap, ad, sigma * mu)
+        ap, ad = STEP_FRACTION * ap, STEP_FRACTION * ad
+        dpsi, dy, ds, dv, du, dz, dw = delta
         steps += 1
         pt = _Point(psi=pt.psi + ap * dpsi, y=pt.y + ap * dy, s=pt.s + ap * ds,
                     v=pt.v + ad * dv, u=pt.u + ad * du, z=pt.z + ad * dz, w=pt.w + ad * dw)
