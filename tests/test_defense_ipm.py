@@ -102,6 +102,7 @@ def test_pipeline_defense_by_the_ipm_agrees_with_dense(size, monkeypatch):
     m = sparse_grid(size)
     att = run_attack("sparse", m, default_epsilon(m.n_states))
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(sparse_mod, "DEFENSE_IPM_MIN_STATES", 0)
     ipm = run_defense("sparse", att.poisoned_mdp)
     assert ipm.backend == "sparse-tight-basis->defense-ipm"  # the guess is not optimal here
     for other in ("piqp+scipy", "active-set"):
@@ -125,8 +126,17 @@ def test_pipeline_hands_a_rejected_ipm_answer_over_to_piqp(monkeypatch):
         return dataclasses.replace(sol, x=sol.x * (1.0 + 1e-3))  # violates the flow equations
 
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(sparse_mod, "DEFENSE_IPM_MIN_STATES", 0)
     monkeypatch.setattr(ipm_mod, "solve_lp_defense_ipm", sloppy)
     d = sparse_mod.sparse_defend(att.poisoned_mdp)
     assert d.backend == "sparse-tight-basis->defense-ipm-rejected->piqp-sparse-lp"
     dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
     assert abs(d.objective - dense.objective) <= 1e-6
+
+
+def test_piqp_first_below_the_size_threshold():
+    import rdverify.pipelines.sparse as sparse_mod
+
+    n = sparse_mod.DEFENSE_IPM_MIN_STATES
+    assert sparse_mod._interior_point_order(n) == ("defense-ipm", "piqp")
+    assert sparse_mod._interior_point_order(n - 1) == ("piqp", "defense-ipm")

@@ -96,6 +96,7 @@ def test_sparse_defense_ipm_path_agrees_with_dense(size, backends, name, monkeyp
     att = run_attack("sparse", m, eps)
     simplex = sparse_mod.sparse_defend(att.poisoned_mdp)
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(sparse_mod, "DEFENSE_IPM_MIN_STATES", 0)
     monkeypatch.setattr(sparse_mod, "INTERIOR_POINT_BACKENDS", backends)
     ipm = sparse_mod.sparse_defend(att.poisoned_mdp)
     dense = run_defense("piqp+scipy", att.poisoned_mdp.to_dense())
@@ -123,6 +124,7 @@ def test_sparse_defense_rejects_inaccurate_ipm(monkeypatch):
         return solve
 
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
+    monkeypatch.setattr(sparse_mod, "DEFENSE_IPM_MIN_STATES", 0)
     monkeypatch.setattr(piqp_mod, "solve_lp_piqp", sloppy(piqp_mod.solve_lp_piqp))
     monkeypatch.setattr(ipm_mod, "solve_lp_defense_ipm", sloppy(ipm_mod.solve_lp_defense_ipm))
     d = sparse_mod.sparse_defend(att.poisoned_mdp)

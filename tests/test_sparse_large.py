@@ -100,7 +100,8 @@ def test_large_mdp_path_without_policy_switches(monkeypatch):
     reference = run_defense("sparse", att.poisoned_mdp)
     monkeypatch.setattr(sparse_pipeline, "SWITCHES_MAX_STATES", 10)
     monkeypatch.setattr(sparse_pipeline, "SIMPLEX_MAX_STATES", 10)
+    monkeypatch.setattr(sparse_pipeline, "DEFENSE_IPM_MIN_STATES", 10)
     large = run_defense("sparse", att.poisoned_mdp)
-    assert "piqp" in large.backend or large.backend == "sparse-tight-basis"
+    assert large.backend in ("sparse-tight-basis", "sparse-tight-basis->defense-ipm")
     assert np.array_equal(large.policy, reference.policy) or abs(
         float(np.sum(large.psi * att.poisoned)) - float(np.sum(reference.psi * att.poisoned))) <= 1e-6

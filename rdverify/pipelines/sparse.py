@@ -317,7 +317,18 @@ vertices took 45 s, none optimal)."""
 INTERIOR_POINT_BACKENDS = ("defense-ipm", "piqp")
 """The interior-point LP backends tried in turn beyond SIMPLEX_MAX_STATES: the dedicated method
 on the defense LP's reduced 2S × 2S system (:mod:`rdverify.solvers.defense_ipm`), then piqp's
-sparse interior point on the whole KKT system."""
+sparse interior point on the whole KKT system (in the other order below DEFENSE_IPM_MIN_STATES)."""
+
+DEFENSE_IPM_MIN_STATES = 5000
+"""From this size on ``defense-ipm`` is tried before piqp; below it piqp first (docs/benchmarks.md:
+CPU seconds on sparse-grid, defense-ipm vs piqp: 0.53 vs 0.25 at 1,024 states, 1.60 vs 1.32 at
+2,500, 10.4 vs 11.3 at 10,000)."""
+
+
+def _interior_point_order(n_states: int) -> tuple[str, ...]:
+    """INTERIOR_POINT_BACKENDS in the order tried for an MDP of ``n_states`` states."""
+    ordered = tuple(INTERIOR_POINT_BACKENDS)
+    return ordered if n_states >= DEFENSE_IPM_MIN_STATES else ordered[::-1]
 
 
 def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
@@ -327,9 +338,10 @@ def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
     The guess is only accepted if it is primal and dual feasible.  Otherwise, up to
     SWITCHES_MAX_STATES states, policy switches from it (``tight-basis``); then on small MDPs
     HiGHS's simplex warm-started from the guess; on larger ones the interior-point backends of
-    INTERIOR_POINT_BACKENDS in turn (docs/benchmarks.md: the warm-started simplex needs ~10⁴
-    pivots on sparse-grid at 2,500 states), whose answer (no crossover) is kept only if it
-    passes :func:`verify_lp` and the exact recomputation of Γ on Θ; each rejection is named in
+    INTERIOR_POINT_BACKENDS in turn (:func:`_interior_point_order`; docs/benchmarks.md: the
+    warm-started simplex needs ~10⁴ pivots on sparse-grid at 2,500 states), whose answer (no
+    crossover) is kept only if it passes :func:`verify_lp` and the exact recomputation of Γ on
+    Θ; each rejection is named in
     the backend (``defense-ipm-rejected->piqp-sparse-lp``), and if every one is rejected the
     warm-started simplex runs after all.  The caller verifies whichever answer is returned, with
     the same tolerances.
@@ -345,7 +357,7 @@ def _solve_defense_lp(problem: LinearProgram, rec: Recovered, rows: np.ndarray,
     rejected: list[str] = []
     reasons: dict[str, str] = {}
     if S > SIMPLEX_MAX_STATES:
-        for name in INTERIOR_POINT_BACKENDS:
+        for name in _interior_point_order(S):
             ipm = raw_solve("lp", name, problem, accuracy)
             try:
                 checked = verify_lp(problem, ipm, accuracy)
