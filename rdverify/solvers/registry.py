@@ -47,7 +47,7 @@ _BUILTIN: tuple[Backend, ...] = (
             "HiGHS simplex, warm-started from the problem's basis hint"),
     Backend("piqp", "lp", "rdverify.solvers.piqp_", "solve_lp_piqp", "piqp",
             "piqp sparse interior point (no crossover)"),
-    Backend("defense-ipm", "lp", "rdverify.solvers.defense_ipm", "solve_lp_defense_ipm", "scipy",
+    Backend("defense-ipm", "lp", "rdverify.solvers.defense_ipm", "solve_lp_defense_ipm", "pymetis",
             "Mehrotra interior point on the defense LP's reduced 2S x 2S system (no crossover)"),
     Backend("tight-basis", "lp", "rdverify.solvers.activeset", "solve_lp_tight_basis", "scipy",
             "the guessed optimal basis of the defense LP (exact vertex); scipy if it is not optimal"),
