@@ -93,18 +93,23 @@ def test_an_unconverged_answer_is_never_optimal():
         verify_lp(problem, sol, DEFAULT)
 
 
-@pytest.mark.parametrize("size", [100, 225])
-def test_pipeline_defense_by_the_ipm_agrees_with_dense(size, monkeypatch):
+PIPELINE_INSTANCES = [("sparse-grid-100", lambda: (sparse_grid(100), default_epsilon(100))),
+                      ("sparse-grid-225", lambda: (sparse_grid(225), default_epsilon(225)))] + [
+    (f"random-sparse-{seed}", lambda seed=seed: (random_sparse_mdp(seed), 0.05)) for seed in (10, 11, 12)]
+
+
+@pytest.mark.parametrize("make", [m for _, m in PIPELINE_INSTANCES], ids=[i for i, _ in PIPELINE_INSTANCES])
+def test_pipeline_defense_by_the_ipm_agrees_with_dense(make, monkeypatch):
     """`rdverify defend`'s sparse path beyond SIMPLEX_MAX_STATES: the dedicated IPM, same answer
     as the dense pipelines."""
     import rdverify.pipelines.sparse as sparse_mod
 
-    m = sparse_grid(size)
-    att = run_attack("sparse", m, default_epsilon(m.n_states))
+    m, eps = make()
+    att = run_attack("sparse", m, eps)
     monkeypatch.setattr(sparse_mod, "SIMPLEX_MAX_STATES", 0)
     monkeypatch.setattr(sparse_mod, "DEFENSE_IPM_MIN_STATES", 0)
     ipm = run_defense("sparse", att.poisoned_mdp)
-    assert ipm.backend == "sparse-tight-basis->defense-ipm"  # the guess is not optimal here
+    assert ipm.backend == "sparse-tight-basis->defense-ipm"  # the guessed basis is not optimal here
     for other in ("piqp+scipy", "active-set"):
         dense = run_defense(other, att.poisoned_mdp.to_dense())
         assert abs(ipm.objective - dense.objective) <= 1e-6
