@@ -4,14 +4,20 @@ A :class:`Task` (a property, a deadline, a mode) runs in a forked worker
 (:func:`rdverify.campaign.timeslice.run_slice`), which reports through its own pipe with one
 small frozen dataclass per message kind — :class:`Progress`, :class:`ReportWritten`,
 :class:`ReportRetracted`, :class:`Done` and :class:`WorkerFailed`.  The parent
-(:func:`run_pool`) starts tasks while slots are free and folds every message into a
-:class:`PoolState`.  A stop request (SIGINT/SIGTERM in the parent, or the worker's own signal)
-ends every worker after its current example, and each still writes its reports and statistics.
+(:func:`run_pool`) hands tasks to its workers while slots are free and folds every message into a
+:class:`PoolState`.  A worker lives across slices: after its :class:`Done` it waits for the next
+task on the same pipe (up to :data:`SLICES_PER_WORKER` of them), so a slice pays neither a fork
+nor the imports of the solver libraries; the parent imports those before it forks
+(:func:`preload`), and each slice still gets its own seed, settings profile, primary pipeline
+and example database (:func:`rdverify.campaign.timeslice.run_slice`).  A stop request
+(SIGINT/SIGTERM in the parent, or the worker's own signal) ends every worker after its current
+example, and each still writes its reports and statistics.
 
 A worker that dies without a word (``kill -9``, the OOM killer) loses only its slice: the slot
 gets a new worker, the slice is re-queued once with the time it had left, and the run says so
 (``PoolState.lost``); a slice lost again is an infrastructure failure (``PoolState.infrastructure``),
-which ``rdverify hunt`` reports with its own exit status.
+which ``rdverify hunt`` reports with its own exit status.  A worker whose slice raised
+(:class:`WorkerFailed`) is not reused.
 """
 
 from __future__ import annotations
@@ -37,6 +43,9 @@ if TYPE_CHECKING:
 
     from rdverify.suite.runner import Failure
 
+SLICES_PER_WORKER = 100
+"""A worker runs at most this many slices, then the parent forks a fresh one (bounds what a
+long hunt may accumulate in one process: caches, fragmentation)."""
 STOP_GRACE = 4.0
 """After a stop request, workers get this long to finish their example before being terminated."""
 REQUEUE_MIN = 1.0
@@ -52,6 +61,24 @@ Mode = Literal["verify", "hunt"]
 def default_workers() -> int:
     """Worker processes by default: the CPUs this process may run on."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+
+
+def preload() -> tuple[str, ...]:
+    """Import, in the parent, what every worker would otherwise import in each slice: every solver
+    backend (cvxpy alone costs 0.8–1.6 s), the exact certification of findings (python-flint) and
+    the failure reports; the forked workers inherit them.  Returns the modules imported."""
+    import importlib
+
+    from rdverify.solvers.registry import import_backends
+
+    done = list(import_backends())
+    for module in ("rdverify.campaign.reports", "rdverify.exact.certificate", "hypothesis.database"):
+        try:
+            importlib.import_module(module)
+        except ImportError:  # pragma: no cover - python-flint missing: reports say "not certified"
+            continue
+        done.append(module)
+    return tuple(done)
 
 
 # ---------------------------------------------------------------- tasks and messages
@@ -149,9 +176,11 @@ class _PipeSink:
         self.emit(ReportRetracted(self.task.index, self.task.prop_id, path))
 
 
-def _worker(task: Task, conn: Connection, stop_flag: c_bool, parent: int) -> None:
-    """Run one task in a forked worker; every result goes through its own pipe ``conn`` (a pipe per
-    worker: a worker killed mid-message breaks only its own)."""
+def _worker(conn: Connection, stop_flag: c_bool, parent: int) -> None:
+    """A forked worker: run the tasks the parent sends on ``conn`` (None: exit) one after the
+    other; every result goes back through the same pipe (a pipe per worker: a worker killed
+    mid-message breaks only its own).  It exits on None, on a stop request (signal, the
+    parent's stop flag, the parent gone) and after a task that raised."""
     stopped = {"signal": 0}
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
@@ -163,20 +192,56 @@ def _worker(task: Task, conn: Connection, stop_flag: c_bool, parent: int) -> Non
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)  # solver banners must not interleave with the parent's table (fd level)
     os.close(devnull)
+
+    def external_stop() -> bool:
+        return bool(stopped["signal"]) or stop_flag.value or os.getppid() != parent
+
+    try:
+        from rdverify.suite import runner
+
+        default_primary = runner.PRIMARY  # the parent's, for tasks that name none
+        while not external_stop():
+            task = _next_task(conn, external_stop)
+            if task is None:
+                break
+            if not _run_task(task, conn, external_stop, default_primary):
+                break
+    finally:
+        conn.close()
+
+
+def _next_task(conn: Connection, external_stop: Callable[[], bool]) -> Task | None:
+    """The next task the parent sends (None: it said to exit, a stop request, or the pipe is gone)."""
+    while not external_stop():
+        try:
+            if not conn.poll(0.2):
+                continue
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return None
+        return msg if isinstance(msg, Task) else None
+    return None
+
+
+def _run_task(task: Task, conn: Connection, external_stop: Callable[[], bool], default_primary: str) -> bool:
+    """Run one slice in this worker and send its :class:`Done` (or :class:`WorkerFailed`); returns
+    whether the worker may run another one."""
     try:
         from rdverify.campaign.database import open_database
         from rdverify.campaign.timeslice import run_slice
+        from rdverify.suite.runner import set_primary
 
-        def external_stop() -> bool:
-            return bool(stopped["signal"]) or stop_flag.value or os.getppid() != parent
-
+        set_primary(task.primary or default_primary)
         db = open_database(task.database) if task.mode == "hunt" and task.database else None
         result = run_slice(task, _PipeSink(task, conn.send), external_stop, db)
         conn.send(Done(task.index, task.prop_id, result))
+        return True
     except BaseException as exc:  # noqa: BLE001 — reported to the parent, never a silent death
-        conn.send(WorkerFailed(task.index, task.prop_id, f"{type(exc).__name__}: {exc}"))
-    finally:
-        conn.close()
+        try:
+            conn.send(WorkerFailed(task.index, task.prop_id, f"{type(exc).__name__}: {exc}"))
+        except (OSError, ValueError):  # the parent is gone: nobody to tell
+            pass
+        return False
 
 
 # ---------------------------------------------------------------- the pool
@@ -246,25 +311,35 @@ NextTask = Callable[[float, list[float]], Task | None]
 
 
 @dataclass
-class _Running:
+class _Worker:
+    """A forked worker as the parent sees it: its process, its end of the pipe, the task it runs."""
+
     proc: ForkProcess
-    task: Task
-    conn: Connection | None  # None once the worker's pipe is closed
+    conn: Connection | None  # None once the worker's pipe is closed (the worker is gone)
+    task: Task | None = None  # the slice it runs; None: idle
+    slices: int = 0  # slices it was given
+    retired: bool = False  # told to exit, or failed: never given another task
+
+    def idle(self) -> bool:
+        """Can it take a task now?"""
+        return (self.task is None and not self.retired and self.conn is not None
+                and self.proc.exitcode is None and self.slices < SLICES_PER_WORKER)
 
 
 def run_pool(next_task: NextTask, workers: int, state: PoolState,
              tick: Callable[[PoolState], None] | None = None, tick_every: float = 0.5) -> PoolState:
     """Run tasks in at most ``workers`` forked processes until ``next_task`` has none left.
 
-    SIGINT/SIGTERM set ``state.stop_signal``: no new task starts, running workers
-    are told to stop (they finish their example, write reports and statistics),
-    and are terminated if they have not exited after :data:`STOP_GRACE` seconds; a
+    The solver libraries are imported first (:func:`preload`), then workers are forked as slots
+    need them and kept across tasks.  SIGINT/SIGTERM set ``state.stop_signal``: no new task
+    starts, running workers are told to stop (they finish their example, write reports and
+    statistics), and are terminated if they have not exited after :data:`STOP_GRACE` seconds; a
     second signal terminates them at once.  A worker that dies is replaced and its slice
     re-queued (:meth:`PoolState.slice_lost`).
     """
     ctx = mp.get_context("fork")
     stop_flag = ctx.RawValue(c_bool, False)  # lock-free: a killed worker cannot leave it held
-    running: dict[int, _Running] = {}
+    pool: list[_Worker] = []
     requeued: list[Task] = []
     stop_at: list[float] = []
 
@@ -274,75 +349,126 @@ def run_pool(next_task: NextTask, workers: int, state: PoolState,
         state.stop_signal = signum
         stop_flag.value = True
 
+    def fork_worker() -> _Worker:
+        parent_end, child_end = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker, args=(child_end, stop_flag, os.getpid()),
+                           name="rdverify-worker", daemon=True)
+        proc.start()
+        child_end.close()  # the parent keeps only its own end: EOF when the worker is gone
+        state.workers_seen[str(proc.pid)] = f"pid {proc.pid}"
+        worker = _Worker(proc, parent_end)
+        pool.append(worker)
+        return worker
+
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     last_tick = 0.0
     try:
+        preload()
         while True:
             now = time.time()
             if state.stop_signal and not stop_at:
                 stop_at.append(now + STOP_GRACE)
-            while not state.stop_signal and len(running) < workers:
-                deadlines = [r.task.deadline for r in running.values()]
+            while not state.stop_signal and sum(w.task is not None for w in pool) < workers:
+                deadlines = [w.task.deadline for w in pool if w.task is not None]
                 task = requeued.pop(0) if requeued else next_task(now, deadlines)
                 if task is None:
                     break
-                reader, writer = ctx.Pipe(duplex=False)
-                proc = ctx.Process(target=_worker, args=(task, writer, stop_flag, os.getpid()),
-                                   name=f"rdverify-{task.mode}-{task.prop_id}", daemon=True)
-                proc.start()
-                writer.close()  # the parent keeps only the reading end: EOF when the worker is gone
-                running[task.index] = _Running(proc, task, reader)
+                worker = next((w for w in pool if w.idle()), None) or fork_worker()
+                worker.task, worker.slices = task, worker.slices + 1
                 state.task_prop[task.index] = task.prop_id
-                state.workers_seen[str(proc.pid)] = f"pid {proc.pid}"
-            if not running:
+                try:
+                    assert worker.conn is not None
+                    worker.conn.send(task)
+                except OSError:  # it died while idle: the check below re-queues the slice
+                    pass
+            _retire_extra(pool, workers)
+            if not any(w.task is not None for w in pool):
                 break
-            _drain(running, state, timeout=0.2)
-            for idx, run in list(running.items()):
-                if run.proc.exitcode is None or run.conn is not None:
+            _drain(pool, state, timeout=0.2)
+            for w in list(pool):
+                if w.proc.exitcode is None or w.conn is not None:
                     continue  # alive, or its last messages are still in the pipe
-                run.proc.join(0.1)
-                running.pop(idx)
-                if idx in state.done or any(e.startswith(f"[{idx}]") for e in state.errors):
-                    continue
-                again = state.slice_lost(run.task, f"worker (pid {run.proc.pid}) exited with status "
-                                         f"{run.proc.exitcode}", time.time())
+                w.proc.join(0.1)
+                pool.remove(w)
+                if w.task is None:
+                    continue  # it had finished its slice
+                again = state.slice_lost(w.task, f"worker (pid {w.proc.pid}) exited with status "
+                                         f"{w.proc.exitcode}", time.time())
                 if again is not None and not state.stop_signal:
                     requeued.append(again)
             if stop_at and time.time() >= stop_at[0]:
-                _terminate(running, state)
+                _terminate(pool, state)
             if tick is not None and time.monotonic() - last_tick >= tick_every:
                 last_tick = time.monotonic()
                 tick(state)
     finally:
-        for run in running.values():  # only on an exception in the parent itself
-            if run.proc.is_alive():
-                run.proc.kill()
+        _shut_down(pool)
         for s, h in old.items():
             signal.signal(s, h)
     return state
 
 
-def _terminate(running: dict[int, _Running], state: PoolState) -> None:
+def _retire_extra(pool: list[_Worker], workers: int) -> None:
+    """Tell the idle workers beyond what the free slots need (none once no task is left, and
+    those that ran :data:`SLICES_PER_WORKER` slices) to exit."""
+    keep = workers - sum(w.task is not None for w in pool)
+    for w in pool:
+        if w.task is not None or w.retired:
+            continue
+        if keep > 0 and w.idle():
+            keep -= 1
+            continue
+        w.retired = True
+        try:
+            if w.conn is not None:
+                w.conn.send(None)
+        except OSError:
+            pass
+
+
+def _shut_down(pool: list[_Worker]) -> None:
+    """The end of a run: every worker is told to exit and joined (killed if it does not)."""
+    for w in pool:
+        try:
+            if w.conn is not None and w.proc.exitcode is None:
+                w.conn.send(None)
+        except OSError:
+            pass
+    end = time.monotonic() + 2.0
+    for w in pool:
+        w.proc.join(max(0.0, end - time.monotonic()))
+        if w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join(1.0)
+        if w.conn is not None:
+            w.conn.close()
+            w.conn = None
+    pool.clear()
+
+
+def _terminate(pool: list[_Worker], state: PoolState) -> None:
     """The stop grace is over: terminate what still runs (its statistics are lost, its reports kept)."""
-    for run in running.values():
-        if run.proc.is_alive():
-            run.proc.terminate()
-    for run in running.values():
-        run.proc.join(2.0)
-        if run.proc.is_alive():
-            run.proc.kill()
-            run.proc.join(1.0)
-        if run.conn is not None:
-            _drain({run.task.index: run}, state, timeout=0.1)
-        if run.task.index not in state.done:
-            state.errors.append(f"[{run.task.index}] {run.task.prop_id}: terminated after the stop grace")
-    running.clear()
+    for w in pool:
+        if w.proc.is_alive():
+            w.proc.terminate()
+    for w in pool:
+        w.proc.join(2.0)
+        if w.proc.is_alive():
+            w.proc.kill()
+            w.proc.join(1.0)
+        if w.conn is not None:
+            _drain([w], state, timeout=0.1)
+        if w.task is not None and w.task.index not in state.done:
+            state.errors.append(f"[{w.task.index}] {w.task.prop_id}: terminated after the stop grace")
+        w.task = None
+    pool.clear()
 
 
-def _drain(running: dict[int, _Running], state: PoolState, timeout: float) -> None:
-    """Fold every message the running workers have sent (waiting up to ``timeout`` for the first);
-    a pipe at EOF (its worker gone) is closed."""
-    by_conn = {run.conn: run for run in running.values() if run.conn is not None}
+def _drain(pool: list[_Worker], state: PoolState, timeout: float) -> None:
+    """Fold every message the workers have sent (waiting up to ``timeout`` for the first); a
+    worker's :class:`Done` makes it idle, its :class:`WorkerFailed` retires it; a pipe at EOF
+    (its worker gone) is closed."""
+    by_conn = {w.conn: w for w in pool if w.conn is not None}
     if not by_conn:
         time.sleep(timeout)
         return
@@ -353,13 +479,16 @@ def _drain(running: dict[int, _Running], state: PoolState, timeout: float) -> No
             return
         for conn in ready:
             assert isinstance(conn, Connection)
-            run = by_conn[conn]
+            w = by_conn[conn]
             try:
                 msg = conn.recv()
             except (EOFError, OSError):  # the worker is gone (a torn last message included)
                 conn.close()
-                run.conn = None
+                w.conn = None
                 del by_conn[conn]
                 continue
             state.receive(msg)
+            if isinstance(msg, Done | WorkerFailed) and w.task is not None and msg.index == w.task.index:
+                w.task = None
+                w.retired = w.retired or isinstance(msg, WorkerFailed)
         deadline = min(deadline, time.monotonic() + 0.01)  # keep draining what is already there

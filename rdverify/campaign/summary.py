@@ -224,8 +224,8 @@ def summary_text(summary: dict[str, Any]) -> str:
         lines.append(f"error: {e}")
     seen = summary.get("workers_seen", [])
     if summary["mode"] == "hunt" and seen:
-        forked = all(w.startswith("pid ") for w in seen)  # the fork pool: a process per slice
-        lines.append(f"worker processes: {len(seen)} (one per slice)" if forked
+        forked = all(w.startswith("pid ") for w in seen)  # the fork pool: kept across slices
+        lines.append(f"worker processes: {len(seen)}" if forked
                      else f"workers seen: {len(seen)} ({', '.join(seen)})")
     lines += [f"lost slice: {x}" for x in summary.get("lost_slices", [])]
     lines += [f"infrastructure failure: {x}" for x in summary.get("infrastructure_failures", [])]

@@ -85,6 +85,22 @@ def available(kind: Kind) -> tuple[str, ...]:
     return tuple(b.name for b in BACKENDS if b.kind == kind and importlib.util.find_spec(b.library))
 
 
+def import_backends() -> tuple[str, ...]:
+    """Import every registered backend's module now (each is otherwise imported on first use);
+    returns the modules imported.  A process that forks workers calls it first, so that the
+    workers share the imported libraries instead of each importing them again (cvxpy alone:
+    0.8–1.6 s, docs/benchmarks.md); a backend whose library is missing is skipped (its
+    pipeline reports the error when it is used)."""
+    done = []
+    for module in dict.fromkeys(b.module for b in BACKENDS):
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            continue
+        done.append(module)
+    return tuple(done)
+
+
 def raw_solve(kind: Kind, name: str, problem: Any, accuracy: Accuracy = DEFAULT, **options: Any) -> Solution:
     """The backend's own answer, not yet verified (callers verify it, or use solve_qp/solve_lp)."""
     b = backend(kind, name)

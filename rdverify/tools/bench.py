@@ -306,15 +306,11 @@ def _import_solver_modules() -> None:
     """Import every backend module up front: a fallback (e.g. HiGHS after a failed basis guess)
     that first happens inside the timed loop would otherwise charge one pipeline a one-off
     import of scipy.optimize (its cost: see docs/benchmarks.md)."""
-    import importlib
+    import rdverify.pipelines.sparse  # noqa: F401 (and rdverify.core.sparse with it)
+    import rdverify.solvers.certification  # noqa: F401
+    from rdverify.solvers.registry import import_backends
 
-    for mod in ("rdverify.solvers.scipy_", "rdverify.solvers.piqp_", "rdverify.solvers.cvxpy_",
-                "rdverify.solvers.activeset", "rdverify.solvers.certification", "rdverify.core.sparse",
-                "rdverify.pipelines.sparse"):
-        try:
-            importlib.import_module(mod)
-        except ImportError:  # pragma: no cover - an optional solver missing: its pipeline errors
-            pass
+    import_backends()
 
 
 def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES,
