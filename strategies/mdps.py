@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
-from rdverify.strategies.params import gammas, initial_distributions, normalise, rewards, weights
+from rdverify.strategies.params import gammas, initial_distributions, normalise, reused, rewards, weights
 
 from rdverify.core.mdp import MDP
 from rdverify.envs.paper import chain, gridworld, navigation
@@ -25,12 +25,14 @@ def _sizes(draw, min_states: int = 1) -> tuple[int, int]:
     return draw(st.integers(min_states, max_s)), draw(st.integers(2, max_a))
 
 
+@reused
 @st.composite
 def dense_transitions(draw, S: int, A: int) -> np.ndarray:
     rows = [normalise(draw(weights(S))) for _ in range(S * A)]
     return _mix(np.array(rows).reshape(S, A, S), draw(st.sampled_from(NOISE)))
 
 
+@reused
 @st.composite
 def sparse_transitions(draw, S: int, A: int) -> np.ndarray:
     """One intended successor per (s, a) w.p. 0.9 (like the paper's environments), noise elsewhere."""
@@ -40,6 +42,7 @@ def sparse_transitions(draw, S: int, A: int) -> np.ndarray:
     return _mix(P.reshape(S, A, S), draw(st.sampled_from(NOISE)))
 
 
+@reused
 @st.composite
 def special_transitions(draw, S: int, A: int) -> np.ndarray:
     """P(s, a, ·) the same for all a (Eq. condition.no_action_influence)."""
@@ -48,6 +51,7 @@ def special_transitions(draw, S: int, A: int) -> np.ndarray:
     return np.repeat(rows[:, None, :], A, axis=1)
 
 
+@reused
 @st.composite
 def near_special_transitions(draw, S: int, A: int) -> np.ndarray:
     """(1 − κ)·special + κ·arbitrary with κ small, so that β^μ ≤ μ_min² can happen."""
@@ -64,6 +68,7 @@ TRANSITIONS = {
 FAMILIES = ("dense", "sparse", "special", "near-special", "bandit", "paper")
 
 
+@reused
 @st.composite
 def mdps(draw, family: str | None = None) -> MDP:
     """An ergodic MDP of the given family (default: any), rewards on a grid of halves, no target."""

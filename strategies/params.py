@@ -2,19 +2,40 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 from hypothesis import strategies as st
+
+F = TypeVar("F", bound=Callable[..., st.SearchStrategy])
+
+
+def reused(factory: F) -> F:
+    """One strategy object per argument tuple of ``factory`` (memoised).
+
+    Hypothesis strategies are immutable values: the same object draws exactly what a fresh,
+    equal one would (the same choices, spans and shrinking), but Hypothesis validates a strategy
+    object (and works out whether it can be empty) on its first draw, so a factory called inside
+    a draw — a list per transition row — paid that again on every row of every example.
+    Only for factories whose arguments are hashable and whose strategy does not depend on
+    anything else at construction time (sizes that follow the profile are read when drawing).
+    """
+    return functools.lru_cache(maxsize=4096)(factory)  # type: ignore[return-value]
+
 
 GAMMAS = (0.9, 0.5, 0.99, 0.8)
 """Discount factors; the first is where failures shrink to."""
 
 
+@reused
 def gammas() -> st.SearchStrategy[float]:
     return st.sampled_from(GAMMAS)
 
 
+@reused
 def weights(n: int, low: int = 0, high: int = 4) -> st.SearchStrategy[np.ndarray]:
     """n non-negative integer weights (not all zero is the caller's job)."""
     return st.lists(st.integers(low, high), min_size=n, max_size=n).map(np.array)
@@ -26,6 +47,7 @@ def normalise(w: np.ndarray) -> np.ndarray:
     return np.full(len(w), 1.0 / len(w)) if total <= 0 else w / total
 
 
+@reused
 @st.composite
 def initial_distributions(draw, n_states: int) -> np.ndarray:
     """Full support (integer weights 1..3) or a point mass at state 0 (ergodicity keeps μ > 0)."""
@@ -34,6 +56,7 @@ def initial_distributions(draw, n_states: int) -> np.ndarray:
     return normalise(draw(weights(n_states, 1, 3)))
 
 
+@reused
 @st.composite
 def rewards(draw, n_states: int, n_actions: int, half_range: int = 4) -> np.ndarray:
     """R(s, a) on a grid of halves in [−half_range/2, half_range/2]."""
@@ -42,6 +65,7 @@ def rewards(draw, n_states: int, n_actions: int, half_range: int = 4) -> np.ndar
     return np.array(vals, dtype=float).reshape(n_states, n_actions) / 2.0
 
 
+@reused
 def epsilons() -> st.SearchStrategy[float]:
     """ε† ∈ {0.05, 0.1, …, 1}: twentieths, shrinking toward 0.05."""
     return st.integers(1, 20).map(lambda k: k / 20.0)
@@ -72,6 +96,7 @@ def defense_epsilon(draw, eps: float, kind: str = "any", epsilon_hat: float | No
     return math.inf if math.isinf(factor) else factor * eps
 
 
+@reused
 def defense_factors(kind: str = "any") -> st.SearchStrategy[float]:
     if kind == "over":
         return st.sampled_from([f for f in EPS_D_FACTORS if f >= 1.0])
@@ -80,6 +105,7 @@ def defense_factors(kind: str = "any") -> st.SearchStrategy[float]:
     return st.sampled_from(EPS_D_FACTORS)
 
 
+@reused
 def tolerances() -> st.SearchStrategy[float]:
     """Defense-side tight-set tolerances: the paper's 1e-4 first."""
     return st.sampled_from([1e-4, 1e-6, 1e-3])

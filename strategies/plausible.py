@@ -35,6 +35,7 @@ from rdverify.strategies.params import (
     gammas,
     initial_distributions,
     normalise,
+    reused,
     rewards,
     weights,
 )
@@ -61,6 +62,7 @@ def n_neighbours(mdp: MDP) -> int:
     return mdp.n_states * (mdp.n_actions - 1)
 
 
+@reused
 def positive_alphas(k: int) -> st.SearchStrategy[list[float]]:
     """Cone coefficients α > 0 on a grid of quarters in [0.25, 2] (shrinking toward 0.25).
 
