@@ -65,13 +65,17 @@ def default_workers() -> int:
 
 def preload() -> tuple[str, ...]:
     """Import, in the parent, what every worker would otherwise import in each slice: every solver
-    backend (cvxpy alone costs 0.8–1.6 s), the exact certification of findings (python-flint) and
-    the failure reports; the forked workers inherit them.  Returns the modules imported."""
+    backend (cvxpy alone costs 0.8–1.6 s), the property modules, the exact certification of
+    findings (python-flint) and the failure reports; the forked workers inherit them.  Returns the
+    modules imported."""
     import importlib
 
     from rdverify.solvers.registry import import_backends
+    from rdverify.suite.property import PROPERTIES_PACKAGE, all_properties
 
     done = list(import_backends())
+    all_properties()
+    done.append(PROPERTIES_PACKAGE)
     for module in ("rdverify.campaign.reports", "rdverify.exact.certificate", "hypothesis.database"):
         try:
             importlib.import_module(module)
