@@ -17,7 +17,7 @@ from rdverify.campaign.database import keys_of, open_database
 from rdverify.campaign.pool import PoolState, Task, run_pool
 from rdverify.suite import profiles, runner
 from rdverify.suite.case import Case
-from rdverify.suite.property import _REGISTRY, Kind, holds, register
+from rdverify.suite.property import _REGISTRY, Kind, all_properties, holds, register
 from tests.test_reports import make_prop
 from tests.test_verify_hunt import BANDIT
 
@@ -55,7 +55,9 @@ def recording(pid: str, log: Path, margin: float = 1.0, kind: Kind = Kind.CLAIM)
 
 
 def run_tasks(specs: list[tuple[str, int | None, str | None]], reports: Path, workers: int = 1) -> PoolState:
-    """Run one short hunt slice per (property, seed, database) in ``specs``, in order."""
+    """Run one short hunt slice per (property, seed, database) in ``specs``, in order (the
+    property modules imported first, as the CLI does, so that the first slice is not spent on it)."""
+    all_properties()
     queue = list(specs)
     index = [0]
 
@@ -108,7 +110,7 @@ def test_a_reused_worker_opens_each_slices_own_database(registered, tmp_path) ->
     assert list(stored_a.fetch(key_a)) and list(stored_b.fetch(key_b))  # each its own counterexample
     assert not any(list(stored_a.fetch(k)) for k in keys_of(key_b))
     assert not any(list(stored_b.fetch(k)) for k in keys_of(key_a))
-    assert sorted(state.reports.values()) == ["test-db-a", "test-db-b"]
+    assert set(state.reports.values()) == {"test-db-a", "test-db-b"}  # (a shrink cut short: two)
     assert all(Path(p).exists() for p in state.reports)
 
 
@@ -151,10 +153,19 @@ def test_workers_are_gone_when_the_run_ends(registered, tmp_path) -> None:
             os.kill(int(pid), 0)
 
 
-def test_preload_imports_the_solver_backends() -> None:
-    """The parent imports every backend module before forking."""
+def test_preload_imports_the_solver_backends(monkeypatch, tmp_path) -> None:
+    """The hunt's parent imports every backend module before forking (verify's does not: its
+    budget is bounded and its properties may need none)."""
+    import rdverify.campaign.hunt as hunt_module
+
     done = pool.preload()
     assert {"rdverify.solvers.cvxpy_", "rdverify.solvers.piqp_", "rdverify.solvers.scipy_"} <= set(done)
+    seen: list[bool] = []
+    monkeypatch.setattr(hunt_module, "run_pool", lambda *a, **k: seen.append(k.get("preload_modules")))
+    with open(os.devnull, "w") as quiet:
+        hunt_module.hunt([make_prop("test-preload", Kind.CLAIM, lambda c, x: None)], 1.0, workers=1,
+                         reports_dir=tmp_path, live=False, out=quiet)
+    assert seen == [True]
 
 
 # --------------------------------------------------------------------------- memoised strategies

@@ -64,18 +64,15 @@ def default_workers() -> int:
 
 
 def preload() -> tuple[str, ...]:
-    """Import, in the parent, what every worker would otherwise import in each slice: every solver
-    backend (cvxpy alone costs 0.8–1.6 s), the property modules, the exact certification of
-    findings (python-flint) and the failure reports; the forked workers inherit them.  Returns the
+    """Import, in the parent, what every worker would otherwise import itself: every solver
+    backend (cvxpy alone costs 0.8–1.6 s), the exact certification of findings (python-flint) and
+    the failure reports; the forked workers inherit them (and share their pages).  Returns the
     modules imported."""
     import importlib
 
     from rdverify.solvers.registry import import_backends
-    from rdverify.suite.property import PROPERTIES_PACKAGE, all_properties
 
     done = list(import_backends())
-    all_properties()
-    done.append(PROPERTIES_PACKAGE)
     for module in ("rdverify.campaign.reports", "rdverify.exact.certificate", "hypothesis.database"):
         try:
             importlib.import_module(module)
@@ -331,11 +328,13 @@ class _Worker:
 
 
 def run_pool(next_task: NextTask, workers: int, state: PoolState,
-             tick: Callable[[PoolState], None] | None = None, tick_every: float = 0.5) -> PoolState:
+             tick: Callable[[PoolState], None] | None = None, tick_every: float = 0.5,
+             preload_modules: bool = False) -> PoolState:
     """Run tasks in at most ``workers`` forked processes until ``next_task`` has none left.
 
-    The solver libraries are imported first (:func:`preload`), then workers are forked as slots
-    need them and kept across tasks.  SIGINT/SIGTERM set ``state.stop_signal``: no new task
+    Workers are forked as slots need them and kept across tasks; with ``preload_modules`` (the
+    open-ended hunt) the solver libraries are imported first, in this process (:func:`preload`:
+    inside the run's time, before the first fork).  SIGINT/SIGTERM set ``state.stop_signal``: no new task
     starts, running workers are told to stop (they finish their example, write reports and
     statistics), and are terminated if they have not exited after :data:`STOP_GRACE` seconds; a
     second signal terminates them at once.  A worker that dies is replaced and its slice
@@ -367,7 +366,8 @@ def run_pool(next_task: NextTask, workers: int, state: PoolState,
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     last_tick = 0.0
     try:
-        preload()
+        if preload_modules:
+            preload()
         while True:
             now = time.time()
             if state.stop_signal and not stop_at:
