@@ -7,7 +7,7 @@ small frozen dataclass per message kind — :class:`Progress`, :class:`ReportWri
 (:func:`run_pool`) hands tasks to its workers while slots are free and folds every message into a
 :class:`PoolState`.  A worker lives across slices: after its :class:`Done` it waits for the next
 task on the same pipe (up to :data:`SLICES_PER_WORKER` of them), so a slice pays neither a fork
-nor the imports of the solver libraries; the parent imports those before it forks
+nor the imports of the solver libraries again; a hunt's parent imports those before it forks
 (:func:`preload`), and each slice still gets its own seed, settings profile, primary pipeline
 and example database (:func:`rdverify.campaign.timeslice.run_slice`).  A stop request
 (SIGINT/SIGTERM in the parent, or the worker's own signal) ends every worker after its current
