@@ -201,27 +201,27 @@ def _worker(conn: Connection, stop_flag: c_bool, parent: int) -> None:
         from rdverify.suite import runner
 
         default_primary = runner.PRIMARY  # the parent's, for tasks that name none
-        while not external_stop():
+        while True:
             task = _next_task(conn, external_stop)
-            if task is None:
-                break
-            if not _run_task(task, conn, external_stop, default_primary):
+            if task is None or not _run_task(task, conn, external_stop, default_primary):
                 break
     finally:
         conn.close()
 
 
 def _next_task(conn: Connection, external_stop: Callable[[], bool]) -> Task | None:
-    """The next task the parent sends (None: it said to exit, a stop request, or the pipe is gone)."""
-    while not external_stop():
+    """The next task the parent sends; None when it says to exit, the pipe is gone, or a stop is
+    requested with no task waiting.  A task already sent is taken even during a stop (its slice
+    then ends at once and answers with its :class:`Done`), so that none is left unanswered."""
+    while True:
         try:
-            if not conn.poll(0.2):
-                continue
-            msg = conn.recv()
+            if conn.poll(0.2):
+                msg = conn.recv()
+                return msg if isinstance(msg, Task) else None
         except (EOFError, OSError):
             return None
-        return msg if isinstance(msg, Task) else None
-    return None
+        if external_stop():
+            return None
 
 
 def _run_task(task: Task, conn: Connection, external_stop: Callable[[], bool], default_primary: str) -> bool:
