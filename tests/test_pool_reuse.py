@@ -207,3 +207,19 @@ def test_memoised_strategy_factories_draw_what_fresh_ones_would() -> None:
         assert len(set(_draws(cases()))) > 10  # and they do vary
     finally:
         profiles.select(None)
+
+
+def test_a_task_already_sent_is_taken_even_during_a_stop() -> None:
+    """A stop request does not leave a task the parent already sent unanswered: the worker takes
+    it (its slice then ends at once with its Done); with nothing waiting it exits."""
+    import multiprocessing as mp
+
+    parent_end, child_end = mp.Pipe(duplex=True)
+    task = Task(1, "test-any", time.time(), "hunt", profiles.HUNT, "reports")
+    parent_end.send(task)
+    assert pool._next_task(child_end, lambda: True) == task
+    assert pool._next_task(child_end, lambda: True) is None  # nothing more waiting
+    parent_end.send(None)
+    assert pool._next_task(child_end, lambda: False) is None  # told to exit
+    parent_end.close()
+    assert pool._next_task(child_end, lambda: False) is None  # the parent is gone
