@@ -153,21 +153,6 @@ def test_workers_are_gone_when_the_run_ends(registered, tmp_path) -> None:
             os.kill(int(pid), 0)
 
 
-def test_preload_imports_the_solver_backends(monkeypatch, tmp_path) -> None:
-    """The hunt's parent imports every backend module before forking (verify's does not: its
-    budget is bounded and its properties may need none)."""
-    import rdverify.campaign.hunt as hunt_module
-
-    done = pool.preload()
-    assert {"rdverify.solvers.cvxpy_", "rdverify.solvers.piqp_", "rdverify.solvers.scipy_"} <= set(done)
-    seen: list[bool] = []
-    monkeypatch.setattr(hunt_module, "run_pool", lambda *a, **k: seen.append(k.get("preload_modules")))
-    with open(os.devnull, "w") as quiet:
-        hunt_module.hunt([make_prop("test-preload", Kind.CLAIM, lambda c, x: None)], 1.0, workers=1,
-                         reports_dir=tmp_path, live=False, out=quiet)
-    assert seen == [True]
-
-
 # --------------------------------------------------------------------------- memoised strategies
 
 

@@ -231,7 +231,7 @@ def hunt(props: list[Property], duration: float, workers: int | None = None,
 
                 run_cluster(dask, next_task, state, open_database(database), tick)
             else:
-                run_pool(next_task, workers, state, tick, preload_modules=True)
+                run_pool(next_task, workers, state, tick)
         finally:
             display.close(state)
             summary = summary_now()

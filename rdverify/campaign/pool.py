@@ -7,9 +7,9 @@ small frozen dataclass per message kind — :class:`Progress`, :class:`ReportWri
 (:func:`run_pool`) hands tasks to its workers while slots are free and folds every message into a
 :class:`PoolState`.  A worker lives across slices: after its :class:`Done` it waits for the next
 task on the same pipe (up to :data:`SLICES_PER_WORKER` of them), so a slice pays neither a fork
-nor the imports of the solver libraries again; a hunt's parent imports those before it forks
-(:func:`preload`), and each slice still gets its own seed, settings profile, primary pipeline
-and example database (:func:`rdverify.campaign.timeslice.run_slice`).  A stop request
+nor the imports of the solver libraries again (a worker imports them once, on first use), and
+each slice still gets its own seed, settings profile, primary pipeline and example database
+(:func:`rdverify.campaign.timeslice.run_slice`).  A stop request
 (SIGINT/SIGTERM in the parent, or the worker's own signal) ends every worker after its current
 example, and each still writes its reports and statistics.
 
@@ -61,25 +61,6 @@ Mode = Literal["verify", "hunt"]
 def default_workers() -> int:
     """Worker processes by default: the CPUs this process may run on."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-
-
-def preload() -> tuple[str, ...]:
-    """Import, in the parent, what every worker would otherwise import itself: every solver
-    backend (cvxpy alone costs 0.8–1.6 s), the exact certification of findings (python-flint) and
-    the failure reports; the forked workers inherit them (and share their pages).  Returns the
-    modules imported."""
-    import importlib
-
-    from rdverify.solvers.registry import import_backends
-
-    done = list(import_backends())
-    for module in ("rdverify.campaign.reports", "rdverify.exact.certificate", "hypothesis.database"):
-        try:
-            importlib.import_module(module)
-        except ImportError:  # pragma: no cover - python-flint missing: reports say "not certified"
-            continue
-        done.append(module)
-    return tuple(done)
 
 
 # ---------------------------------------------------------------- tasks and messages
@@ -328,17 +309,14 @@ class _Worker:
 
 
 def run_pool(next_task: NextTask, workers: int, state: PoolState,
-             tick: Callable[[PoolState], None] | None = None, tick_every: float = 0.5,
-             preload_modules: bool = False) -> PoolState:
+             tick: Callable[[PoolState], None] | None = None, tick_every: float = 0.5) -> PoolState:
     """Run tasks in at most ``workers`` forked processes until ``next_task`` has none left.
 
-    Workers are forked as slots need them and kept across tasks; with ``preload_modules`` (the
-    open-ended hunt) the solver libraries are imported first, in this process (:func:`preload`:
-    inside the run's time, before the first fork).  SIGINT/SIGTERM set ``state.stop_signal``: no new task
-    starts, running workers are told to stop (they finish their example, write reports and
-    statistics), and are terminated if they have not exited after :data:`STOP_GRACE` seconds; a
-    second signal terminates them at once.  A worker that dies is replaced and its slice
-    re-queued (:meth:`PoolState.slice_lost`).
+    Workers are forked as slots need them and kept across tasks.  SIGINT/SIGTERM set
+    ``state.stop_signal``: no new task starts, running workers are told to stop (they finish
+    their example, write reports and statistics), and are terminated if they have not exited
+    after :data:`STOP_GRACE` seconds; a second signal terminates them at once.  A worker that
+    dies is replaced and its slice re-queued (:meth:`PoolState.slice_lost`).
     """
     ctx = mp.get_context("fork")
     stop_flag = ctx.RawValue(c_bool, False)  # lock-free: a killed worker cannot leave it held
@@ -366,8 +344,6 @@ def run_pool(next_task: NextTask, workers: int, state: PoolState,
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     last_tick = 0.0
     try:
-        if preload_modules:
-            preload()
         while True:
             now = time.time()
             if state.stop_signal and not stop_at:
