@@ -235,8 +235,8 @@ def fill_reducing_order(K: sp.csr_matrix) -> np.ndarray:
     cells = (cells + cells.T).tocsr()
     cells.setdiag(0)
     cells.eliminate_zeros()
-    perm, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(cells.indptr, cells.indices))
-    perm = np.asarray(perm, dtype=np.int64)
+    dissection = pymetis.nested_dissection(pymetis.CSRAdjacency(cells.indptr, cells.indices))
+    perm = np.asarray(dissection[0], dtype=np.int64)
     order = np.empty(2 * S, dtype=np.int64)
     order[0::2] = perm
     order[1::2] = perm + S
