@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
@@ -71,19 +72,58 @@ def score(psi: Sequence[fmpq], rewards: Sequence[fmpq]) -> fmpq:
 
 
 def values(
-    inst: ExactInstance, pi: tuple[int, ...], rewards: Sequence[fmpq]
+    inst: ExactInstance,
+    pi: tuple[int, ...],
+    rewards: Sequence[fmpq],
+    inverses: dict[tuple[int, ...], fmpq_mat] | None = None,
 ) -> tuple[list[fmpq], list[fmpq]]:
-    """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV."""
+    """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV.
+
+    With ``inverses`` (a dict the caller keeps per instance) (I − γP_π)⁻¹ is computed once per
+    policy and V is one product: the maxima over policies (ζ, μ_min, max Γ) evaluate the same
+    few policies under many reward tables."""
     S, A = inst.n_states, inst.n_actions
-    M = identity(S) - policy_transitions(inst, pi) * inst.gamma
     r = fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])
-    V = solve_exact(M, r)
+    if inverses is None:
+        V = solve_exact(identity(S) - policy_transitions(inst, pi) * inst.gamma, r)
+    else:
+        if pi not in inverses:
+            inverses[pi] = (identity(S) - policy_transitions(inst, pi) * inst.gamma).inv()
+        V = inverses[pi] * r
     PV = entries(inst.P * V)
     return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
 
 
+def float_policy(inst: ExactInstance, rewards: Sequence[fmpq]) -> tuple[int, ...]:
+    """An optimal deterministic policy of the rounded instance (floats): only a start for
+    :func:`policy_iteration`, which switches on every strict exact improvement, so its answer is
+    exactly optimal whatever this start is."""
+    S, A = inst.n_states, inst.n_actions
+    P = np.array([float(x) for x in inst.P.entries()]).reshape(S, A, S)
+    R = np.array([float(x) for x in rewards]).reshape(S, A)
+    return tuple(int(a) for a in _float_policy_iteration(P, R, float(inst.gamma)))
+
+
+def _float_policy_iteration(P: np.ndarray, R: np.ndarray, gamma: float, max_iter: int = 1000) -> np.ndarray:
+    S = R.shape[0]
+    rows = np.arange(S)
+    pi = np.argmax(R, axis=1)
+    for _ in range(max_iter):
+        V = np.linalg.solve(np.eye(S) - gamma * P[rows, pi], R[rows, pi])
+        Q = R + gamma * P @ V
+        better = Q.max(axis=1) > Q[rows, pi] + 1e-12 * (1.0 + np.abs(Q).max())
+        if not better.any():
+            break
+        pi = np.where(better, Q.argmax(axis=1), pi)
+    return pi
+
+
 def policy_iteration(
-    inst: ExactInstance, rewards: Sequence[fmpq], start: Sequence[int] | None = None, max_iter: int = 1000
+    inst: ExactInstance,
+    rewards: Sequence[fmpq],
+    start: Sequence[int] | None = None,
+    max_iter: int = 1000,
+    inverses: dict[tuple[int, ...], fmpq_mat] | None = None,
 ) -> tuple[tuple[int, ...], list[fmpq]]:
     """An exactly optimal deterministic policy for ``rewards`` and its value V (Howard's policy
     iteration: switch a state only on a strict exact improvement, to the lowest best action)."""
@@ -93,7 +133,7 @@ def policy_iteration(
     else:
         pi = tuple(int(a) for a in start)
     for _ in range(max_iter):
-        V, Q = values(inst, pi, rewards)
+        V, Q = values(inst, pi, rewards, inverses)
         new = list(pi)
         for s in range(S):
             best = _best(Q, s, A)

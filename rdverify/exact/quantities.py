@@ -15,13 +15,21 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from flint import fmpq
+from flint import fmpq, fmpq_mat
 
 from rdverify.exact import attack as exact_attack
 from rdverify.exact import defense as exact_defense
 from rdverify.exact.check import evaluate
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.mdp import ExactNeighbours, Policy, neighbours, occupancy, policy_iteration, score
+from rdverify.exact.mdp import (
+    ExactNeighbours,
+    Policy,
+    float_policy,
+    neighbours,
+    occupancy,
+    policy_iteration,
+    score,
+)
 from rdverify.exact.rational import ZERO, exact, text
 
 Expr = Any
@@ -87,6 +95,7 @@ class Builder:
         self.checks: list[dict[str, Any]] = []
         self.depends: set[str] = set()
         self._psi: dict[str, list[fmpq]] = {}
+        self._inverses: dict[tuple[int, ...], fmpq_mat] = {}  # (I − γP_π)⁻¹ per policy (optimum)
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -219,7 +228,8 @@ class Builder:
         """max_π ρ^π by exact policy iteration; the attaining policy is its witness."""
         name = f"max_rho[{rewards}]"
         if name not in self.values:
-            pi, _ = policy_iteration(self.inst, self.reward_values[rewards])
+            R = self.reward_values[rewards]
+            pi, _ = policy_iteration(self.inst, R, start=float_policy(self.inst, R), inverses=self._inverses)
             self.policies[f"opt[{rewards}]"] = pi
             value = score(self.psi(f"opt[{rewards}]"), self.reward_values[rewards])
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)

@@ -179,17 +179,60 @@ def row_lcm(M: fmpq_mat, i: int) -> fmpz:
     return denominator_lcm(M[i, j] for j in range(M.ncols()))
 
 
+CHUNK_MIN_BITS = 4096
+"""The smallest chunk (in bits) :func:`solve_integral` splits a long right-hand side into."""
+
+
 def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     """X with MX = rhs for a square M with integer entries: the right-hand side is scaled to
     integers and solved over Z (fmpz_mat.solve), several times faster than fmpq_mat.solve when the
-    right-hand side has rationals with thousands of digits."""
+    right-hand side has rationals with thousands of digits.
+
+    A right-hand side much longer than det(M) (an attack's R̂ has denominators of 10⁵ bits, the
+    matrices' determinants 10³–10⁴) is split into k-bit chunks, b = Σ_j b_j 2^{kj} with
+    0 ≤ |b_j| < 2^k, and X = Σ_j (M⁻¹b_j) 2^{kj} — an identity, so the answer is the same exact X.
+    The integer solvers' cost grows with the square of the right-hand side's length; with one
+    column per chunk it grows only linearly (:func:`chunk_bits`)."""
     L = denominator_lcm(rhs[i, j] for i in range(rhs.nrows()) for j in range(rhs.ncols()))
     Mz = fmpz_mat(M.nrows(), M.ncols(), [M[i, j].p for i in range(M.nrows()) for j in range(M.ncols())])
-    rz = fmpz_mat(
-        rhs.nrows(), rhs.ncols(), [(rhs[i, j] * L).p for i in range(rhs.nrows()) for j in range(rhs.ncols())]
-    )
-    X = cast(fmpq_mat, Mz.solve(rz))  # python-flint returns the rational solution (an fmpq_mat)
-    return X / L
+    values = [[int((rhs[i, j] * L).p) for j in range(rhs.ncols())] for i in range(rhs.nrows())]
+    longest = max((abs(v).bit_length() for row in values for v in row), default=0)
+    k = chunk_bits(Mz)
+    if longest <= 4 * k:
+        X = cast(fmpq_mat, Mz.solve(fmpz_mat(rhs.nrows(), rhs.ncols(), [v for row in values for v in row])))
+        return X / L
+    return _solve_chunked(Mz, values, k, -(-longest // k)) / L
+
+
+def chunk_bits(Mz: fmpz_mat) -> int:
+    """The chunk length for :func:`solve_integral`: about twice the bits of Hadamard's bound on
+    det(M) (n times the longest entry), at least CHUNK_MIN_BITS.  Measured with 50 × 50 and
+    172 × 172 matrices of 60-bit entries and a 260,000-bit right-hand side: 12.2 s → 1.1 s and
+    40 s → 10 s (docs/certificates.md, "Speed")."""
+    n = Mz.nrows()
+    entry = max((abs(int(Mz[i, j])).bit_length() for i in range(n) for j in range(Mz.ncols())), default=1)
+    return max(CHUNK_MIN_BITS, 2 * n * entry)
+
+
+def _solve_chunked(Mz: fmpz_mat, values: list[list[int]], k: int, m: int) -> fmpq_mat:
+    """M⁻¹b for integer columns b, each split into m chunks of k bits (sign kept per entry)."""
+    rows, cols = len(values), len(values[0])
+    mask = (1 << k) - 1
+    chunks = fmpz_mat(rows, cols * m, [
+        (-1 if v < 0 else 1) * ((abs(v) >> (k * j)) & mask)
+        for row in values for v in row for j in range(m)
+    ])
+    Xc = cast(fmpq_mat, Mz.solve(chunks))
+    D = denominator_lcm(Xc[i, j] for i in range(Xc.nrows()) for j in range(Xc.ncols()))
+    out = []
+    for i in range(Xc.nrows()):
+        for c in range(cols):
+            num = 0
+            for j in range(m):
+                x = Xc[i, c * m + j]
+                num += int(x.p * (D // x.q)) << (k * j)
+            out.append(fmpq(num, D))
+    return fmpq_mat(Xc.nrows(), cols, out)
 
 
 def col_lcm(M: fmpq_mat, j: int) -> fmpz:
