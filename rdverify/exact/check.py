@@ -256,12 +256,12 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             rewards[name] = list(phi[int(spec["row"])])
         elif kind == "minus_indicator":
             rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
-        elif kind == "combination":
-            vals = list(rewards[spec["base"]])
-            for k, c in spec["coefficients"].items():
-                c = parse(c, "coefficient")
-                vals = [v + c * p for v, p in zip(vals, phi[int(k)], strict=True)]
-            rewards[name] = vals
+        elif kind == "combination":  # base + Σ_k c_k Φ_k
+            coef = {int(k): parse(c, "coefficient") for k, c in spec["coefficients"].items()}
+            added = [ZERO] * n
+            if coef:
+                added = _products(_columns_of([phi[k] for k in coef]), list(coef.values()))
+            rewards[name] = [v + a for v, a in zip(rewards[spec["base"]], added, strict=True)]
         else:
             raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
 

@@ -164,10 +164,12 @@ class Builder:
             "coefficients": {str(k): text(c) for k, c in sorted(coef.items())},
         }
         vals = list(self.reward_values[base])
-        for k, c in coef.items():
-            for j, p in enumerate(self.nb.phi_row(k)):
-                if p != 0:
-                    vals[j] += c * p
+        if coef:  # Σ_k c_k Φ_k by one product (flint clears the denominators once)
+            ks = sorted(coef)
+            n = self.nb.phi.ncols()
+            rows = fmpq_mat(len(ks), n, [self.nb.phi[k, j] for k in ks for j in range(n)])
+            added = (fmpq_mat(1, len(ks), [coef[k] for k in ks]) * rows).entries()
+            vals = [v + a for v, a in zip(vals, added, strict=True)]
         self.reward_values[name] = vals
         return name
 
