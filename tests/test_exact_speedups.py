@@ -84,3 +84,20 @@ def test_a_wrong_hint_still_ends_exactly_optimal() -> None:
     plain = policy_iteration(inst, R)
     worst = tuple((a + 1) % inst.n_actions for a in plain[0])
     assert policy_iteration(inst, R, start=worst, inverses={}) == plain
+
+
+def test_a_score_by_one_product_is_the_exact_sum() -> None:
+    from fractions import Fraction
+
+    from rdverify.exact.mdp import score
+
+    rnd = random.Random(5)
+    psi = [fmpq(rnd.randrange(0, 1 << 70), rnd.randrange(1, 1 << 70)) for _ in range(12)] + [fmpq(0)]
+    R = [fmpq(rnd.randrange(-(1 << 90), 1 << 90), rnd.randrange(1, 1 << 90)) for _ in range(13)]
+    def frac(q: fmpq) -> Fraction:
+        return Fraction(int(q.p), int(q.q))
+
+    exact_sum = sum((frac(x) * frac(r) for x, r in zip(psi, R, strict=True)), Fraction(0))
+    value = score(psi, R)
+    assert Fraction(int(value.p), int(value.q)) == exact_sum
+    assert score([fmpq(0)] * 3, [fmpq(1)] * 3) == 0

@@ -63,12 +63,15 @@ def occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
 
 
 def score(psi: Sequence[fmpq], rewards: Sequence[fmpq]) -> fmpq:
-    """ρ = ⟨ψ, R⟩."""
-    total = ZERO
-    for x, r in zip(psi, rewards, strict=True):
-        if x != 0 and r != 0:
-            total += x * r
-    return total
+    """ρ = ⟨ψ, R⟩, by one matrix product (flint clears the denominators once instead of adding
+    fractions term by term)."""
+    if len(psi) != len(rewards):
+        raise ValueError("ψ and R have different lengths")
+    pairs = [(x, r) for x, r in zip(psi, rewards, strict=True) if x != 0 and r != 0]
+    if not pairs:
+        return ZERO
+    xs = fmpq_mat(1, len(pairs), [x for x, _ in pairs])
+    return (xs * fmpq_mat(len(pairs), 1, [r for _, r in pairs]))[0, 0]
 
 
 def values(
