@@ -101,3 +101,30 @@ def test_a_score_by_one_product_is_the_exact_sum() -> None:
     value = score(psi, R)
     assert Fraction(int(value.p), int(value.q)) == exact_sum
     assert score([fmpq(0)] * 3, [fmpq(1)] * 3) == 0
+
+
+def test_the_exact_simplex_on_the_scaled_lp_ends_at_a_certified_optimum() -> None:
+    """Random LPs max cᵀx, [G I]x = b, x ≥ 0 whose columns have different denominators, from
+    several starting bases (pivots, phase 1): x is feasible, y dual feasible (Aᵀy ≥ c), bᵀy = cᵀx,
+    and the reported reduced costs are c − Aᵀy, all exactly."""
+    from rdverify.exact.simplex import solve
+
+    rnd = random.Random(11)
+    for trial in range(12):
+        m, k = rnd.randint(2, 4), rnd.randint(2, 5)
+        G = [[fmpq(rnd.randint(1, 9), rnd.choice([1, 2, 3, 7, 2**61 - 1]) * (j + 1)) for j in range(k)]
+             for _ in range(m)]
+        A = fmpq_mat(m, k + m, [x for i in range(m) for x in [*G[i], *(fmpq(int(i == r)) for r in range(m))]])
+        b = [fmpq(rnd.randint(1, 20), rnd.choice([1, 5, 3])) for _ in range(m)]
+        c = [fmpq(rnd.randint(-5, 9), rnd.choice([1, 4, 9])) for _ in range(k)] + [fmpq(0)] * m
+        for guess in ([], list(range(m)), list(range(k, k + m)), [trial % (k + m)]):
+            res = solve(A, b, c, guess)
+            assert res.x is not None and res.y is not None, res.reason
+            x, y = list(res.x), list(res.y)
+            assert all(v >= 0 for v in x)
+            assert all(sum((A[i, j] * x[j] for j in range(k + m)), fmpq(0)) == b[i] for i in range(m))
+            Aty = [sum((A[i, j] * y[i] for i in range(m)), fmpq(0)) for j in range(k + m)]
+            assert all(Aty[j] >= c[j] for j in range(k + m))
+            assert list(res.reduced) == [c[j] - Aty[j] for j in range(k + m)]
+            assert sum((bi * yi for bi, yi in zip(b, y, strict=True)), fmpq(0)) == \
+                sum((cj * xj for cj, xj in zip(c, x, strict=True)), fmpq(0))

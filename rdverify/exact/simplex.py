@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from flint import fmpq, fmpq_mat
+from flint import fmpq, fmpq_mat, fmpz
 
-from rdverify.exact.rational import ZERO, entries, independent, row_lcm, solve_integral
+from rdverify.exact.rational import ZERO, col_lcm, entries, independent, row_lcm, solve_integral
 
 MAX_PIVOTS = 5000
 
@@ -47,36 +47,51 @@ def complete_basis(A: fmpq_mat, preferred: Sequence[int]) -> list[int] | None:
     return [order[i] for i in chosen]
 
 
+COLUMN_SCALE_BITS = 256
+"""A column whose denominators have a least common multiple of at most this many bits is scaled
+to integers before the rows are (:class:`_Tableau`)."""
+
+
 class _Tableau:
     """The basis B of (A, b, c) with x_B = B⁻¹b, y = B⁻ᵀc_B and reduced costs d = c − Aᵀy.
 
-    Computed on the row-scaled system (DA)x = Db, D = diag(lcm of each row's denominators), whose
-    matrix is integral: exact solves with integer matrices are much faster than with rationals of
-    thousands of digits.  B_s = DB gives x_B = B_s⁻¹(Db), z = B_s⁻ᵀc_B, y = Dz, d = c − (DA)ᵀz.
+    Computed on the scaled LP A' = D_rAD_c, b' = D_rb, c' = D_cc, x = D_cx', whose matrix is
+    integral: exact solves with integer matrices are much faster than with rationals, and the
+    smaller the integers the faster (the right-hand side c'_B carries R̂'s long denominators).
+    D_c scales a column by the lcm of its denominators when that lcm is short (a column of the
+    defense LP's ψ is one row of P: one denominator), then D_r each row by the lcm of the rest
+    (a y-row or Γ-row is one row of P too).  Row scaling alone multiplied every flow row by the
+    lcm of a whole column of P — thousands of bits once rows of P were renormalised exactly.
+    The scaled LP has the same bases and pivots (D_r, D_c > 0); x_B = D_c x'_B, z = B'⁻ᵀc'_B,
+    y = D_r z, d' = c' − A'ᵀz = D_c d.
     """
 
     def __init__(self, A: fmpq_mat, b: fmpq_mat, c: Sequence[fmpq], basis: list[int]) -> None:
         self.A, self.b, self.c, self.basis = A, b, list(c), list(basis)
-        self.D = [row_lcm(A, i) for i in range(A.nrows())]
-        self.As = fmpq_mat(
-            A.nrows(), A.ncols(), [A[i, j] * self.D[i] for i in range(A.nrows()) for j in range(A.ncols())]
-        )
-        self.bs = fmpq_mat(A.nrows(), 1, [b[i, 0] * self.D[i] for i in range(A.nrows())])
+        m, n = A.nrows(), A.ncols()
+        cols = [col_lcm(A, j) for j in range(n)]
+        self.C = [q if q.bit_length() <= COLUMN_SCALE_BITS else fmpz(1) for q in cols]
+        AC = fmpq_mat(m, n, [A[i, j] * self.C[j] for i in range(m) for j in range(n)])
+        self.D = [row_lcm(AC, i) for i in range(m)]
+        self.As = fmpq_mat(m, n, [AC[i, j] * self.D[i] for i in range(m) for j in range(n)])
+        self.bs = fmpq_mat(m, 1, [b[i, 0] * self.D[i] for i in range(m)])
+        self.cs = [cj * Cj for cj, Cj in zip(self.c, self.C, strict=True)]
         self.refresh()
 
     def refresh(self) -> None:
         self.B = _columns(self.As, self.basis)  # integral
-        self.xB = entries(solve_integral(self.B, self.bs))
-        cB = fmpq_mat(len(self.basis), 1, [self.c[j] for j in self.basis])
+        self.xB = entries(solve_integral(self.B, self.bs))  # x'_B, the scaled basic values
+        cB = fmpq_mat(len(self.basis), 1, [self.cs[j] for j in self.basis])
         z = entries(solve_integral(self.B.transpose(), cB))
         self.y = [zi * di for zi, di in zip(z, self.D, strict=True)]
         zA = entries(fmpq_mat(1, len(z), z) * self.As)
-        self.d = [self.c[j] - zA[j] for j in range(self.A.ncols())]
+        self.ds = [self.cs[j] - zA[j] for j in range(self.A.ncols())]  # d' = D_c d, for the pivots
+        self.d = [dj / Cj for dj, Cj in zip(self.ds, self.C, strict=True)]
 
     def x(self) -> list[fmpq]:
         out = [ZERO] * self.A.ncols()
         for i, j in enumerate(self.basis):
-            out[j] = self.xB[i]
+            out[j] = self.xB[i] * self.C[j]
         return out
 
     def primal_feasible(self) -> bool:
@@ -130,7 +145,7 @@ class _Tableau:
         best: tuple[fmpq, int] | None = None
         for j in range(self.A.ncols()):
             if j not in basic and alpha[j] < 0 and (allowed is None or j in allowed):
-                key = (self.d[j] / alpha[j], j)
+                key = (self.ds[j] / alpha[j], j)
                 if best is None or key < best:
                     best = key
         if best is None:
