@@ -64,15 +64,14 @@ def _instance(seed: int, S: int = 5, A: int = 3):
 
 
 def test_policy_iteration_from_the_float_hint_is_exactly_optimal() -> None:
-    """From the float hint, with cached inverses, the policy and V are those of unhinted exact
-    policy iteration, and no action improves exactly on V (Bellman optimality)."""
+    """From the float hint the policy and V are those of unhinted exact policy iteration, and no
+    action improves exactly on V (Bellman optimality)."""
     for seed in range(6):
         inst = _instance(seed)
         R = list(inst.R)
-        cache: dict = {}
-        hinted = policy_iteration(inst, R, start=float_policy(inst, R), inverses=cache)
+        hinted = policy_iteration(inst, R, start=float_policy(inst, R))
         plain = policy_iteration(inst, R)
-        assert hinted == plain and cache
+        assert hinted == plain
         _, Q = values(inst, hinted[0], R)
         S, A = inst.n_states, inst.n_actions
         assert all(Q[s * A + a] <= hinted[1][s] for s in range(S) for a in range(A))
@@ -83,7 +82,7 @@ def test_a_wrong_hint_still_ends_exactly_optimal() -> None:
     R = list(inst.R)
     plain = policy_iteration(inst, R)
     worst = tuple((a + 1) % inst.n_actions for a in plain[0])
-    assert policy_iteration(inst, R, start=worst, inverses={}) == plain
+    assert policy_iteration(inst, R, start=worst) == plain
 
 
 def test_a_score_by_one_product_is_the_exact_sum() -> None:

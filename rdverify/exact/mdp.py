@@ -75,24 +75,13 @@ def score(psi: Sequence[fmpq], rewards: Sequence[fmpq]) -> fmpq:
 
 
 def values(
-    inst: ExactInstance,
-    pi: tuple[int, ...],
-    rewards: Sequence[fmpq],
-    inverses: dict[tuple[int, ...], fmpq_mat] | None = None,
+    inst: ExactInstance, pi: tuple[int, ...], rewards: Sequence[fmpq]
 ) -> tuple[list[fmpq], list[fmpq]]:
-    """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV.
-
-    With ``inverses`` (a dict the caller keeps per instance) (I − γP_π)⁻¹ is computed once per
-    policy and V is one product: the maxima over policies (ζ, μ_min, max Γ) evaluate the same
-    few policies under many reward tables."""
+    """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV."""
     S, A = inst.n_states, inst.n_actions
+    M = identity(S) - policy_transitions(inst, pi) * inst.gamma
     r = fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])
-    if inverses is None:
-        V = solve_exact(identity(S) - policy_transitions(inst, pi) * inst.gamma, r)
-    else:
-        if pi not in inverses:
-            inverses[pi] = (identity(S) - policy_transitions(inst, pi) * inst.gamma).inv()
-        V = inverses[pi] * r
+    V = solve_exact(M, r)
     PV = entries(inst.P * V)
     return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
 
@@ -126,7 +115,6 @@ def policy_iteration(
     rewards: Sequence[fmpq],
     start: Sequence[int] | None = None,
     max_iter: int = 1000,
-    inverses: dict[tuple[int, ...], fmpq_mat] | None = None,
 ) -> tuple[tuple[int, ...], list[fmpq]]:
     """An exactly optimal deterministic policy for ``rewards`` and its value V (Howard's policy
     iteration: switch a state only on a strict exact improvement, to the lowest best action)."""
@@ -136,7 +124,7 @@ def policy_iteration(
     else:
         pi = tuple(int(a) for a in start)
     for _ in range(max_iter):
-        V, Q = values(inst, pi, rewards, inverses)
+        V, Q = values(inst, pi, rewards)
         new = list(pi)
         for s in range(S):
             best = _best(Q, s, A)

@@ -95,7 +95,6 @@ class Builder:
         self.checks: list[dict[str, Any]] = []
         self.depends: set[str] = set()
         self._psi: dict[str, list[fmpq]] = {}
-        self._inverses: dict[tuple[int, ...], fmpq_mat] = {}  # (I − γP_π)⁻¹ per policy (optimum)
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -231,7 +230,7 @@ class Builder:
         name = f"max_rho[{rewards}]"
         if name not in self.values:
             R = self.reward_values[rewards]
-            pi, _ = policy_iteration(self.inst, R, start=float_policy(self.inst, R), inverses=self._inverses)
+            pi, _ = policy_iteration(self.inst, R, start=float_policy(self.inst, R))
             self.policies[f"opt[{rewards}]"] = pi
             value = score(self.psi(f"opt[{rewards}]"), self.reward_values[rewards])
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)

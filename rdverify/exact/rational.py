@@ -205,13 +205,14 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
 
 
 def chunk_bits(Mz: fmpz_mat) -> int:
-    """The chunk length for :func:`solve_integral`: about twice the bits of Hadamard's bound on
-    det(M) (n times the longest entry), at least CHUNK_MIN_BITS.  Measured with 50 × 50 and
-    172 × 172 matrices of 60-bit entries and a 260,000-bit right-hand side: 12.2 s → 1.1 s and
-    40 s → 10 s (docs/certificates.md, "Speed")."""
+    """The chunk length for :func:`solve_integral`: half of n times the longest entry (Hadamard's
+    bound on det(M), less for the sparse bases met here), at least CHUNK_MIN_BITS.  Measured on
+    the defense LP's 172 × 172 basis of the 50-state benchmark (245-bit entries) with R̂'s
+    260,000-bit right-hand side, CPU seconds: one piece 16.4; chunks of 10,000 bits 14.4, 20,000
+    7.3, 40,000 8.5, 80,000 10.0 (this length: 21,070)."""
     n = Mz.nrows()
     entry = max((abs(int(Mz[i, j])).bit_length() for i in range(n) for j in range(Mz.ncols())), default=1)
-    return max(CHUNK_MIN_BITS, 2 * n * entry)
+    return max(CHUNK_MIN_BITS, n * entry // 2)
 
 
 def _solve_chunked(Mz: fmpz_mat, values: list[list[int]], k: int, m: int) -> fmpq_mat:
