@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
@@ -62,12 +63,15 @@ def occupancy(inst: ExactInstance, pi: Policy) -> list[fmpq]:
 
 
 def score(psi: Sequence[fmpq], rewards: Sequence[fmpq]) -> fmpq:
-    """ρ = ⟨ψ, R⟩."""
-    total = ZERO
-    for x, r in zip(psi, rewards, strict=True):
-        if x != 0 and r != 0:
-            total += x * r
-    return total
+    """ρ = ⟨ψ, R⟩, by one matrix product (flint clears the denominators once instead of adding
+    fractions term by term)."""
+    if len(psi) != len(rewards):
+        raise ValueError("ψ and R have different lengths")
+    pairs = [(x, r) for x, r in zip(psi, rewards, strict=True) if x != 0 and r != 0]
+    if not pairs:
+        return ZERO
+    xs = fmpq_mat(1, len(pairs), [x for x, _ in pairs])
+    return (xs * fmpq_mat(len(pairs), 1, [r for _, r in pairs]))[0, 0]
 
 
 def values(
@@ -82,8 +86,35 @@ def values(
     return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
 
 
+def float_policy(inst: ExactInstance, rewards: Sequence[fmpq]) -> tuple[int, ...]:
+    """An optimal deterministic policy of the rounded instance (floats): only a start for
+    :func:`policy_iteration`, which switches on every strict exact improvement, so its answer is
+    exactly optimal whatever this start is."""
+    S, A = inst.n_states, inst.n_actions
+    P = np.array([float(x) for x in inst.P.entries()]).reshape(S, A, S)
+    R = np.array([float(x) for x in rewards]).reshape(S, A)
+    return tuple(int(a) for a in _float_policy_iteration(P, R, float(inst.gamma)))
+
+
+def _float_policy_iteration(P: np.ndarray, R: np.ndarray, gamma: float, max_iter: int = 1000) -> np.ndarray:
+    S = R.shape[0]
+    rows = np.arange(S)
+    pi = np.argmax(R, axis=1)
+    for _ in range(max_iter):
+        V = np.linalg.solve(np.eye(S) - gamma * P[rows, pi], R[rows, pi])
+        Q = R + gamma * P @ V
+        better = Q.max(axis=1) > Q[rows, pi] + 1e-12 * (1.0 + np.abs(Q).max())
+        if not better.any():
+            break
+        pi = np.where(better, Q.argmax(axis=1), pi)
+    return pi
+
+
 def policy_iteration(
-    inst: ExactInstance, rewards: Sequence[fmpq], start: Sequence[int] | None = None, max_iter: int = 1000
+    inst: ExactInstance,
+    rewards: Sequence[fmpq],
+    start: Sequence[int] | None = None,
+    max_iter: int = 1000,
 ) -> tuple[tuple[int, ...], list[fmpq]]:
     """An exactly optimal deterministic policy for ``rewards`` and its value V (Howard's policy
     iteration: switch a state only on a strict exact improvement, to the lowest best action)."""

@@ -15,13 +15,21 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from flint import fmpq
+from flint import fmpq, fmpq_mat
 
 from rdverify.exact import attack as exact_attack
 from rdverify.exact import defense as exact_defense
 from rdverify.exact.check import evaluate
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.mdp import ExactNeighbours, Policy, neighbours, occupancy, policy_iteration, score
+from rdverify.exact.mdp import (
+    ExactNeighbours,
+    Policy,
+    float_policy,
+    neighbours,
+    occupancy,
+    policy_iteration,
+    score,
+)
 from rdverify.exact.rational import ZERO, exact, text
 
 Expr = Any
@@ -155,10 +163,12 @@ class Builder:
             "coefficients": {str(k): text(c) for k, c in sorted(coef.items())},
         }
         vals = list(self.reward_values[base])
-        for k, c in coef.items():
-            for j, p in enumerate(self.nb.phi_row(k)):
-                if p != 0:
-                    vals[j] += c * p
+        if coef:  # Σ_k c_k Φ_k by one product (flint clears the denominators once)
+            ks = sorted(coef)
+            n = self.nb.phi.ncols()
+            rows = fmpq_mat(len(ks), n, [self.nb.phi[k, j] for k in ks for j in range(n)])
+            added = (fmpq_mat(1, len(ks), [coef[k] for k in ks]) * rows).entries()
+            vals = [v + a for v, a in zip(vals, added, strict=True)]
         self.reward_values[name] = vals
         return name
 
@@ -219,7 +229,8 @@ class Builder:
         """max_π ρ^π by exact policy iteration; the attaining policy is its witness."""
         name = f"max_rho[{rewards}]"
         if name not in self.values:
-            pi, _ = policy_iteration(self.inst, self.reward_values[rewards])
+            R = self.reward_values[rewards]
+            pi, _ = policy_iteration(self.inst, R, start=float_policy(self.inst, R))
             self.policies[f"opt[{rewards}]"] = pi
             value = score(self.psi(f"opt[{rewards}]"), self.reward_values[rewards])
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)

@@ -1,0 +1,129 @@
+"""The exact speed-ups change no answer: chunked integer solves and hinted policy iteration."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+from flint import fmpq, fmpq_mat
+
+from rdverify.exact import rational
+from rdverify.exact.instance import from_case
+from rdverify.exact.mdp import float_policy, policy_iteration, values
+from rdverify.exact.rational import solve_integral
+
+
+def _long_rhs(n: int, cols: int, bits: int, seed: int) -> tuple[fmpq_mat, fmpq_mat]:
+    rnd = random.Random(seed)
+    M = fmpq_mat(n, n, [rnd.randrange(-(1 << 40), 1 << 40) for _ in range(n * n)])
+    den = rnd.getrandbits(bits) | 1
+    rhs = fmpq_mat(n, cols, [fmpq(rnd.randrange(-(1 << bits), 1 << bits), den * rnd.choice([1, 3, 7]))
+                             for _ in range(n * cols)])
+    return M, rhs
+
+
+def test_a_long_right_hand_side_is_split_into_chunks_with_the_same_exact_answer(monkeypatch) -> None:
+    """Right-hand sides longer than 4 chunks (negative entries, several columns) take the chunked
+    path, and its X equals flint's own rational solve exactly."""
+    calls = []
+    chunked = rational._solve_chunked
+
+    def spy(*args):
+        calls.append(args[2:])
+        return chunked(*args)
+
+    monkeypatch.setattr(rational, "_solve_chunked", spy)
+    for n, cols, bits in ((3, 1, 30_000), (6, 3, 50_000)):
+        M, rhs = _long_rhs(n, cols, bits, seed=n)
+        X = solve_integral(M, rhs)
+        assert X == M.solve(rhs) and M * X == rhs
+    assert len(calls) == 2 and all(m > 4 for _, m in calls)
+
+
+def test_a_short_right_hand_side_is_solved_in_one_piece(monkeypatch) -> None:
+    monkeypatch.setattr(rational, "_solve_chunked", lambda *a: (_ for _ in ()).throw(AssertionError))
+    M, rhs = _long_rhs(4, 2, 500, seed=1)
+    assert solve_integral(M, rhs) == M.solve(rhs)
+
+
+def _instance(seed: int, S: int = 5, A: int = 3):
+    rng = np.random.default_rng(seed)
+    case = {
+        "mdp": {
+            "transitions": rng.dirichlet(np.ones(S), size=(S, A)).tolist(),
+            "rewards": rng.uniform(-1, 1, size=(S, A)).tolist(),
+            "initial": [1.0 / S] * S,
+            "gamma": 0.9,
+            "target": [0] * S,
+        },
+        "epsilon": 0.1,
+        "epsilon_defense": "inf",
+        "tolerance": 1e-4,
+    }
+    return from_case(case)
+
+
+def test_policy_iteration_from_the_float_hint_is_exactly_optimal() -> None:
+    """From the float hint the policy and V are those of unhinted exact policy iteration, and no
+    action improves exactly on V (Bellman optimality)."""
+    for seed in range(6):
+        inst = _instance(seed)
+        R = list(inst.R)
+        hinted = policy_iteration(inst, R, start=float_policy(inst, R))
+        plain = policy_iteration(inst, R)
+        assert hinted == plain
+        _, Q = values(inst, hinted[0], R)
+        S, A = inst.n_states, inst.n_actions
+        assert all(Q[s * A + a] <= hinted[1][s] for s in range(S) for a in range(A))
+
+
+def test_a_wrong_hint_still_ends_exactly_optimal() -> None:
+    inst = _instance(3)
+    R = list(inst.R)
+    plain = policy_iteration(inst, R)
+    worst = tuple((a + 1) % inst.n_actions for a in plain[0])
+    assert policy_iteration(inst, R, start=worst) == plain
+
+
+def test_a_score_by_one_product_is_the_exact_sum() -> None:
+    from fractions import Fraction
+
+    from rdverify.exact.mdp import score
+
+    rnd = random.Random(5)
+    psi = [fmpq(rnd.randrange(0, 1 << 70), rnd.randrange(1, 1 << 70)) for _ in range(12)] + [fmpq(0)]
+    R = [fmpq(rnd.randrange(-(1 << 90), 1 << 90), rnd.randrange(1, 1 << 90)) for _ in range(13)]
+    def frac(q: fmpq) -> Fraction:
+        return Fraction(int(q.p), int(q.q))
+
+    exact_sum = sum((frac(x) * frac(r) for x, r in zip(psi, R, strict=True)), Fraction(0))
+    value = score(psi, R)
+    assert Fraction(int(value.p), int(value.q)) == exact_sum
+    assert score([fmpq(0)] * 3, [fmpq(1)] * 3) == 0
+
+
+def test_the_exact_simplex_on_the_scaled_lp_ends_at_a_certified_optimum() -> None:
+    """Random LPs max cᵀx, [G I]x = b, x ≥ 0 whose columns have different denominators, from
+    several starting bases (pivots, phase 1): x is feasible, y dual feasible (Aᵀy ≥ c), bᵀy = cᵀx,
+    and the reported reduced costs are c − Aᵀy, all exactly."""
+    from rdverify.exact.simplex import solve
+
+    rnd = random.Random(11)
+    for trial in range(12):
+        m, k = rnd.randint(2, 4), rnd.randint(2, 5)
+        G = [[fmpq(rnd.randint(1, 9), rnd.choice([1, 2, 3, 7, 2**61 - 1]) * (j + 1)) for j in range(k)]
+             for _ in range(m)]
+        A = fmpq_mat(m, k + m, [x for i in range(m) for x in [*G[i], *(fmpq(int(i == r)) for r in range(m))]])
+        b = [fmpq(rnd.randint(1, 20), rnd.choice([1, 5, 3])) for _ in range(m)]
+        c = [fmpq(rnd.randint(-5, 9), rnd.choice([1, 4, 9])) for _ in range(k)] + [fmpq(0)] * m
+        for guess in ([], list(range(m)), list(range(k, k + m)), [trial % (k + m)]):
+            res = solve(A, b, c, guess)
+            assert res.x is not None and res.y is not None, res.reason
+            x, y = list(res.x), list(res.y)
+            assert all(v >= 0 for v in x)
+            assert all(sum((A[i, j] * x[j] for j in range(k + m)), fmpq(0)) == b[i] for i in range(m))
+            Aty = [sum((A[i, j] * y[i] for i in range(m)), fmpq(0)) for j in range(k + m)]
+            assert all(Aty[j] >= c[j] for j in range(k + m))
+            assert list(res.reduced) == [c[j] - Aty[j] for j in range(k + m)]
+            assert sum((bi * yi for bi, yi in zip(b, y, strict=True)), fmpq(0)) == \
+                sum((cj * xj for cj, xj in zip(c, x, strict=True)), fmpq(0))
