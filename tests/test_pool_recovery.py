@@ -13,27 +13,9 @@ import pytest
 
 from rdverify.campaign.reports import read_report
 from rdverify.cli import main
-from rdverify.suite import runner
-from rdverify.suite.property import _REGISTRY, Kind, holds, register
+from rdverify.suite.property import Kind, holds
 from tests.test_reports import make_prop
 from tests.test_verify_hunt import CANARY, _group_gone, _hunt_cmd, _start, _wait_for_line, many_cases
-
-
-@pytest.fixture
-def registered(monkeypatch):
-    """Register throwaway properties for one test (forked workers inherit them); no global hooks."""
-    monkeypatch.setattr(runner, "FAILURE_HOOKS", [])
-    added: list[str] = []
-
-    def add(*props):
-        for p in props:
-            register(p)
-            added.append(p.id)
-        return list(props)
-
-    yield add
-    for pid in added:
-        _REGISTRY.pop(pid, None)
 
 
 def dying(pid: str, kind: Kind, margin: float, flag: Path | None):

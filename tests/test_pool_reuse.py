@@ -17,29 +17,12 @@ from rdverify.campaign.database import keys_of, open_database
 from rdverify.campaign.pool import PoolState, Task, run_pool
 from rdverify.suite import profiles, runner
 from rdverify.suite.case import Case
-from rdverify.suite.property import _REGISTRY, Kind, all_properties, holds, register
+from rdverify.suite.property import Kind, all_properties, holds
 from tests.test_reports import make_prop
 from tests.test_verify_hunt import BANDIT
 
 SLICE = 1.5
 """Seconds per slice in these tests."""
-
-
-@pytest.fixture
-def registered(monkeypatch):
-    """Register throwaway properties for one test (forked workers inherit them); no global hooks."""
-    monkeypatch.setattr(runner, "FAILURE_HOOKS", [])
-    added: list[str] = []
-
-    def add(*props):
-        for p in props:
-            register(p)
-            added.append(p.id)
-        return list(props)
-
-    yield add
-    for pid in added:
-        _REGISTRY.pop(pid, None)
 
 
 def recording(pid: str, log: Path, margin: float = 1.0, kind: Kind = Kind.CLAIM):

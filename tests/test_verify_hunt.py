@@ -21,9 +21,8 @@ from rdverify.campaign.verify import fair_share, select_properties, verify
 from rdverify.cli import main
 from rdverify.core.errors import InvalidInput
 from rdverify.envs.paper import environment
-from rdverify.suite import runner
 from rdverify.suite.case import Case
-from rdverify.suite.property import _REGISTRY, Kind, holds, register
+from rdverify.suite.property import Kind, holds
 from tests.test_reports import make_prop
 
 CASES = [Case(environment("bandit"), epsilon=e) for e in (0.1, 0.2, 0.3)]
@@ -45,23 +44,6 @@ def fast(pid: str, kind: Kind, margin: float, delay: float = 0.0):
         return holds(margin, 0.0, {"lhs": margin, "rhs": 0.0})
 
     return make_prop(pid, kind, check, strategy=many_cases if delay else lambda: st.sampled_from(CASES))
-
-
-@pytest.fixture
-def registered(monkeypatch):
-    """Register throwaway properties for one test (forked workers inherit them); no global hooks."""
-    monkeypatch.setattr(runner, "FAILURE_HOOKS", [])  # e.g. the pytest plugin's (repo reports/)
-    added: list[str] = []
-
-    def add(*props):
-        for p in props:
-            register(p)
-            added.append(p.id)
-        return list(props)
-
-    yield add
-    for pid in added:
-        _REGISTRY.pop(pid, None)
 
 
 def test_parse_duration() -> None:

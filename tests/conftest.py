@@ -1,0 +1,26 @@
+"""Fixtures shared by the test modules."""
+
+from __future__ import annotations
+
+import pytest
+
+from rdverify.suite import runner
+from rdverify.suite.property import _REGISTRY, register
+
+
+@pytest.fixture
+def registered(monkeypatch):
+    """Register throwaway properties for one test (forked workers inherit them); no global hooks
+    (e.g. the pytest plugin's failure reports into the repository's reports/)."""
+    monkeypatch.setattr(runner, "FAILURE_HOOKS", [])
+    added: list[str] = []
+
+    def add(*props):
+        for p in props:
+            register(p)
+            added.append(p.id)
+        return list(props)
+
+    yield add
+    for pid in added:
+        _REGISTRY.pop(pid, None)
