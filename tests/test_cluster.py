@@ -32,7 +32,6 @@ from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, get_property, holds
 from rdverify.suite.runner import database_key
 from tests.test_database import fake_redis  # noqa: F401 (a fixture)
-from tests.test_pool_recovery import registered  # noqa: F401 (a fixture)
 from tests.test_reports import make_prop
 from tests.test_verify_hunt import CANARY, _start, _wait_for_line
 
@@ -78,7 +77,7 @@ def needle():
 
 
 @pytest.fixture
-def needle_property(registered):  # noqa: F811
+def needle_property(registered):
     """:func:`needle`, registered with a module-level ``@given`` test as every property has
     (its examples are stored under that test's key); removed again afterwards."""
     [prop] = registered(needle())
