@@ -89,7 +89,8 @@ def values(
 def float_policy(inst: ExactInstance, rewards: Sequence[fmpq]) -> tuple[int, ...]:
     """An optimal deterministic policy of the rounded instance (floats): only a start for
     :func:`policy_iteration`, which switches on every strict exact improvement, so its answer is
-    exactly optimal whatever this start is."""
+    exactly optimal whatever this start is.  Not ``core.occupancy.optimal_policy``: that module
+    imports scipy, and the exact layer may not (import-linter contract)."""
     S, A = inst.n_states, inst.n_actions
     P = np.array([float(x) for x in inst.P.entries()]).reshape(S, A, S)
     R = np.array([float(x) for x in rewards]).reshape(S, A)

@@ -197,11 +197,12 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     Mz = fmpz_mat(M.nrows(), M.ncols(), [M[i, j].p for i in range(M.nrows()) for j in range(M.ncols())])
     values = [[int((rhs[i, j] * L).p) for j in range(rhs.ncols())] for i in range(rhs.nrows())]
     longest = max((abs(v).bit_length() for row in values for v in row), default=0)
-    k = chunk_bits(Mz)
-    if longest <= 4 * k:
-        X = cast(fmpq_mat, Mz.solve(fmpz_mat(rhs.nrows(), rhs.ncols(), [v for row in values for v in row])))
-        return X / L
-    return _solve_chunked(Mz, values, k, -(-longest // k)) / L
+    if longest > 4 * CHUNK_MIN_BITS:  # only then can a chunk be a quarter of it or less
+        k = chunk_bits(Mz)
+        if longest > 4 * k:
+            return _solve_chunked(Mz, values, k, -(-longest // k)) / L
+    X = cast(fmpq_mat, Mz.solve(fmpz_mat(rhs.nrows(), rhs.ncols(), [v for row in values for v in row])))
+    return X / L
 
 
 def chunk_bits(Mz: fmpz_mat) -> int:
