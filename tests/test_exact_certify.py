@@ -832,6 +832,8 @@ def _bump(q: str) -> str:
         ("margin", "margin differs"),
         ("depends", "'depends' omits defense:known"),
         ("unique", "uniqueness flags differ"),
+        ("w", "the dual is infeasible"),
+        ("witness", "not optimal \\(Bellman\\)"),
     ],
 )
 def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
@@ -849,6 +851,11 @@ def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
         bad["defenses"]["known"]["psi"][0][0] = _bump(bad["defenses"]["known"]["psi"][0][0])
     elif field == "unique":  # would claim a unique λ where the tight rows are dependent
         bad["unique"]["lambda"] = not bad["unique"]["lambda"]
+    elif field == "w":  # same objective ⟨(1−γ)σ, y⟩, so only dual feasibility can catch it
+        bad["defenses"]["known"]["w"][0] = _bump(bad["defenses"]["known"]["w"][0])
+    elif field == "witness":  # another policy claimed optimal for the cone's rewards (R̄ = 0 here)
+        pol = bad["policies"]["opt[cone]"]
+        pol[0] = (pol[0] + 1) % bad["instance"]["actions"]
     elif field == "depends":  # would hide a non-unique optimum
         bad["depends"] = [d for d in bad["depends"] if d != "defense:known"]
     else:

@@ -28,7 +28,17 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance, from_dict
-from rdverify.exact.rational import ONE, ZERO, independent, parse, parse_all, solve_exact
+from rdverify.exact.rational import (
+    ONE,
+    ZERO,
+    bellman_signs,
+    combination_cleared,
+    independent,
+    integer_rows,
+    parse,
+    parse_all,
+    solve_exact,
+)
 
 FORMAT = "rdverify.certificate/1"
 CERTIFIED = "certified counterexample"
@@ -260,7 +270,8 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             coef = {int(k): parse(c, "coefficient") for k, c in spec["coefficients"].items()}
             added = [ZERO] * n
             if coef:
-                added = _products(_columns_of([phi[k] for k in coef]), list(coef.values()))
+                num, den = combination_cleared([phi[k] for k in coef], list(coef.values()))
+                added = [fmpq(x, den) for x in num]
             rewards[name] = [v + a for v, a in zip(rewards[spec["base"]], added, strict=True)]
         else:
             raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
@@ -347,18 +358,17 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         if any(v < 0 for v in _products([phi[k] for k in theta], psi)):
             raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
         # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
+        # reduced cost r_j = (y(s) − γ(Py)_j − R̂_j) − (Φ_Θᵀw)_j, with Φ_Θᵀw = Pw/Dw (integers over
+        # one denominator, :func:`combination_cleared`): r_j ≥ 0 and r_j = 0 by cross-multiplication
         Py = (inst.P * fmpq_mat(S, 1, y)).entries()
-        Pw = [ZERO] * n
-        if theta:
-            Pw = (
-                fmpq_mat(1, len(theta), w) * fmpq_mat(len(theta), n, [x for k in theta for x in phi[k]])
-            ).entries()
-        reduced = []
+        Pw, Dw = combination_cleared([phi[k] for k in theta], w)
+        zero_reduced = []
         for j in range(n):
-            col = y[j // A] - inst.gamma * Py[j] - Pw[j]
-            if col < rewards["R_hat"][j]:
+            rest = y[j // A] - inst.gamma * Py[j] - rewards["R_hat"][j]
+            left, right = rest.p * Dw, (Pw[j] if theta else 0) * rest.q
+            if left < right:
                 raise Rejected(f"defense {name}: the dual is infeasible at (s={j // A}, a={j % A})")
-            reduced.append(col - rewards["R_hat"][j])
+            zero_reduced.append(left == right)
         if _dot(psi, rewards["R_hat"]) != sum(
             ((1 - inst.gamma) * inst.sigma[t] * y[t] for t in range(S)), ZERO
         ):
@@ -369,7 +379,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             [cols[j][t] - inst.gamma * inst.P[j, t] for t in range(S)] + [phi[k][j] for k in theta]
             for j in range(n)
         ]
-        zero = [cols[j] for j in range(n) if reduced[j] == 0]
+        zero = [cols[j] for j in range(n) if zero_reduced[j]]
         zero += [
             [ZERO] * S + [fmpq(-1) if i2 == i else ZERO for i2 in range(len(theta))]
             for i in range(len(theta))
@@ -424,6 +434,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         return psis[p]
 
     values: dict[str, fmpq] = {}
+    P_rows = integer_rows(inst.P)
     for name, q in cert["quantities"].items():
         kind = q["kind"]
         if kind == "score":
@@ -432,8 +443,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             R, pol = rewards[q["rewards"]], cert["policies"][q["policy"]]
             M = _eye(S) - _transitions(inst, policies[q["policy"]]) * inst.gamma
             V = solve_exact(M, fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
-            PV = inst.P * V
-            if any(R[j] + inst.gamma * PV[j, 0] > V[j // A, 0] for j in range(n)):
+            if any(x < 0 for x in bellman_signs(P_rows, inst.gamma, V.entries(), R, A)):  # Q ≤ V
                 raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")
             v = _dot(psi_of(q["policy"]), R)
         elif kind == "beta_mu":

@@ -17,7 +17,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.rational import ZERO, entries, identity, solve_exact
+from rdverify.exact.rational import ZERO, bellman_signs, dot, entries, identity, integer_rows, solve_exact
 
 Policy = tuple[int, ...] | tuple[tuple[fmpq, ...], ...]
 """A deterministic policy (one action per state) or a stochastic one (S rows of A probabilities)."""
@@ -124,15 +124,22 @@ def policy_iteration(
         pi = tuple(_best(rewards, s, A) for s in range(S))
     else:
         pi = tuple(int(a) for a in start)
+    P_rows = integer_rows(inst.P)
     for _ in range(max_iter):
-        V, Q = values(inst, pi, rewards)
-        new = list(pi)
-        for s in range(S):
-            best = _best(Q, s, A)
-            if Q[s * A + best] > Q[s * A + pi[s]]:
-                new[s] = best
-        if tuple(new) == pi:
+        M = identity(S) - policy_transitions(inst, pi) * inst.gamma
+        V = entries(solve_exact(M, fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])))
+        # Q(s, π(s)) = V(s) exactly, so s improves iff some Q(s, a) > V(s) (a negative sign);
+        # only there are the Q values formed, to pick the lowest best action
+        signs = bellman_signs(P_rows, inst.gamma, V, rewards, A)
+        improving = [s for s in range(S) if any(x < 0 for x in signs[s * A : (s + 1) * A])]
+        if not improving:
             return pi, V
+        new = list(pi)
+        for s in improving:
+            Q = [ZERO] * (S * A)
+            for a in range(A):
+                Q[s * A + a] = rewards[s * A + a] + inst.gamma * dot(inst.row(s, a), V)
+            new[s] = _best(Q, s, A)
         pi = tuple(new)
     raise InvalidInput("exact policy iteration did not converge")  # pragma: no cover - finite
 

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
-from flint import fmpq, fmpq_mat
+from flint import fmpq
 
 from rdverify.exact import attack as exact_attack
 from rdverify.exact import defense as exact_defense
@@ -30,7 +30,7 @@ from rdverify.exact.mdp import (
     policy_iteration,
     score,
 )
-from rdverify.exact.rational import ZERO, exact, text
+from rdverify.exact.rational import ZERO, combination_cleared, exact, text
 
 Expr = Any
 """A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
@@ -163,12 +163,10 @@ class Builder:
             "coefficients": {str(k): text(c) for k, c in sorted(coef.items())},
         }
         vals = list(self.reward_values[base])
-        if coef:  # Σ_k c_k Φ_k by one product (flint clears the denominators once)
+        if coef:  # Σ_k c_k Φ_k by one integer product (combination_cleared)
             ks = sorted(coef)
-            n = self.nb.phi.ncols()
-            rows = fmpq_mat(len(ks), n, [self.nb.phi[k, j] for k in ks for j in range(n)])
-            added = (fmpq_mat(1, len(ks), [coef[k] for k in ks]) * rows).entries()
-            vals = [v + a for v, a in zip(vals, added, strict=True)]
+            num, den = combination_cleared([self.nb.phi_row(k) for k in ks], [coef[k] for k in ks])
+            vals = [v + fmpq(a, den) for v, a in zip(vals, num, strict=True)]
         self.reward_values[name] = vals
         return name
 

@@ -179,6 +179,57 @@ def row_lcm(M: fmpq_mat, i: int) -> fmpz:
     return denominator_lcm(M[i, j] for j in range(M.ncols()))
 
 
+def combination_cleared(
+    rows: Sequence[Sequence[fmpq]], coefficients: Sequence[fmpq]
+) -> tuple[list[fmpz], fmpz]:
+    """Σ_k c_k·rows[k] as (integer numerators, one positive common denominator), uncanonicalised.
+
+    The same vector as ``fmpq_mat(1, K, c) * fmpq_mat(K, n, rows)``, whose product clears each
+    *column* of ``rows`` by the lcm of its denominators: for rows of Φ (each neighbour's occupancy
+    has its own denominator) that lcm is the product of all K of them.  Here each row is scaled
+    to integers instead (r_k = N_k/L_k, so Σ c_k r_k = Σ (c_k/L_k) N_k), and the entries are left
+    over one denominator D (no gcd per entry): compare them by cross-multiplication."""
+    if not rows:
+        return [], fmpz(1)
+    n = len(rows[0])
+    scales = [denominator_lcm(r) for r in rows]
+    c = [x / L for x, L in zip(coefficients, scales, strict=True)]
+    D = denominator_lcm(c)
+    a = fmpz_mat(1, len(c), [(x * D).p for x in c])
+    N = fmpz_mat(len(rows), n, [(x * L).p for r, L in zip(rows, scales, strict=True) for x in r])
+    return list((a * N).entries()), D
+
+
+def integer_rows(M: fmpq_mat) -> tuple[fmpz_mat, list[fmpz]]:
+    """(N, d) with row i of M = N[i, :]/d_i: each row scaled by the lcm of its denominators."""
+    d = [row_lcm(M, i) for i in range(M.nrows())]
+    m, n = M.nrows(), M.ncols()
+    N = fmpz_mat(m, n, [(M[i, j] * d[i]).p for i in range(m) for j in range(n)])
+    return N, d
+
+
+def bellman_signs(
+    P: tuple[fmpz_mat, list[fmpz]], gamma: fmpq, V: Sequence[fmpq], rewards: Sequence[fmpq], n_actions: int
+) -> list[int]:
+    """sign(V(s) − Q(s, a)) for every row i = s·A + a, Q(s, a) = R(s, a) + γ⟨P(s, a, ·), V⟩, exactly.
+
+    Bellman optimality of V is "every sign ≥ 0".  No fraction is canonicalised (a gcd of the
+    values' ten-thousand-bit numbers per entry): with V = v/D over one denominator, P's row
+    i = N_i/d_i (:func:`integer_rows`) and γ = g/h, V(s) − γ⟨P_i, V⟩ = (h·d_i·v_s − g·(Nv)_i)/(h·d_i·D),
+    compared with R_i by cross-multiplication."""
+    N, d = P
+    D = denominator_lcm(V)
+    v = [(x * D).p for x in V]
+    Nv = (N * fmpz_mat(len(v), 1, v)).entries()
+    g, h = gamma.p, gamma.q
+    out = []
+    for i, r in enumerate(rewards):
+        t = h * d[i] * v[i // n_actions] - g * Nv[i]
+        diff = t * r.q - r.p * h * d[i] * D
+        out.append((diff > 0) - (diff < 0))
+    return out
+
+
 CHUNK_MIN_BITS = 4096
 """The smallest chunk (in bits) :func:`solve_integral` splits a long right-hand side into."""
 
