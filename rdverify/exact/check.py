@@ -14,7 +14,8 @@ arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves,
    ψ ≥ 0, Φ_Θψ ≥ 0), (y, w) dual feasible (A_eqᵀy − Φ_Θᵀw ≥ R̂, w ≥ 0), ⟨ψ, R̂⟩ = ⟨(1−γ)σ, y⟩
    (so ψ is optimal for P3); πD = ψ/Σψ (Eq. 6); uniqueness as in ``rdverify.exact.defense``;
 5. each quantity from its definition: scores ⟨ψ^π, R⟩, optima (the witness policy satisfies
-   Bellman optimality Q ≤ V exactly), β^μ, ε̂, instance constants, occupancy distances;
+   Bellman optimality Q ≤ V exactly; its score as (1−γ)⟨σ, V⟩), β^μ, ε̂, instance constants,
+   occupancy distances;
 6. each check's conditions and margin, and the verdict by the rule of :func:`verdict_of`.
 
 Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
@@ -445,7 +446,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             V = solve_exact(M, fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
             if any(x < 0 for x in bellman_signs(P_rows, inst.gamma, V.entries(), R, A)):  # Q ≤ V
                 raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")
-            v = _dot(psi_of(q["policy"]), R)
+            v = (1 - inst.gamma) * _dot(list(inst.sigma), V.entries())  # ρ^π = (1−γ)⟨σ, V^π⟩
         elif kind == "beta_mu":
             v = max((abs(x) for d in deltas for x in d), default=ZERO)
         elif kind == "epsilon_hat":

@@ -9,12 +9,13 @@ certificate says which instance it is about and how far that is from the report'
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
-from flint import fmpq, fmpq_mat
+from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
 from rdverify.core.errors import InvalidInput
-from rdverify.exact.rational import ONE, ZERO, exact, parse, parse_all, text, texts
+from rdverify.exact.rational import ONE, ZERO, exact, integer_rows, parse, parse_all, text, texts
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,12 @@ class ExactInstance:
     family: str = ""
     renormalised: tuple[Renormalised, ...] = ()
     derived: str = ""  # how the instance was derived from the report's, if it was
+
+    @cached_property
+    def P_rows(self) -> tuple[fmpz_mat, list[fmpz]]:
+        """P's rows as integers over their own denominators (:func:`~rdverify.exact.rational.integer_rows`),
+        computed once per instance."""
+        return integer_rows(self.P)
 
     def row(self, s: int, a: int) -> list[fmpq]:
         """P(s, a, ·)."""

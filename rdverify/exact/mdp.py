@@ -17,7 +17,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.rational import ZERO, bellman_signs, dot, entries, identity, integer_rows, solve_exact
+from rdverify.exact.rational import ZERO, bellman_signs, dot, entries, identity, solve_exact
 
 Policy = tuple[int, ...] | tuple[tuple[fmpq, ...], ...]
 """A deterministic policy (one action per state) or a stochastic one (S rows of A probabilities)."""
@@ -124,13 +124,12 @@ def policy_iteration(
         pi = tuple(_best(rewards, s, A) for s in range(S))
     else:
         pi = tuple(int(a) for a in start)
-    P_rows = integer_rows(inst.P)
     for _ in range(max_iter):
         M = identity(S) - policy_transitions(inst, pi) * inst.gamma
         V = entries(solve_exact(M, fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])))
         # Q(s, π(s)) = V(s) exactly, so s improves iff some Q(s, a) > V(s) (a negative sign);
         # only there are the Q values formed, to pick the lowest best action
-        signs = bellman_signs(P_rows, inst.gamma, V, rewards, A)
+        signs = bellman_signs(inst.P_rows, inst.gamma, V, rewards, A)
         improving = [s for s in range(S) if any(x < 0 for x in signs[s * A : (s + 1) * A])]
         if not improving:
             return pi, V

@@ -30,7 +30,7 @@ from rdverify.exact.mdp import (
     policy_iteration,
     score,
 )
-from rdverify.exact.rational import ZERO, combination_cleared, exact, text
+from rdverify.exact.rational import ZERO, combination_cleared, dot, exact, text
 
 Expr = Any
 """A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
@@ -224,13 +224,15 @@ class Builder:
         return name
 
     def optimum(self, rewards: str) -> str:
-        """max_π ρ^π by exact policy iteration; the attaining policy is its witness."""
+        """max_π ρ^π by exact policy iteration; the attaining policy is its witness.  The value is
+        ρ^π = ⟨ψ^π, R⟩ = (1−γ)⟨σ, V^π⟩ (ψ^π = (1−γ)σᵀ(I − γP_π)⁻¹ per action), from the V that
+        policy iteration proved optimal."""
         name = f"max_rho[{rewards}]"
         if name not in self.values:
             R = self.reward_values[rewards]
-            pi, _ = policy_iteration(self.inst, R, start=float_policy(self.inst, R))
+            pi, V = policy_iteration(self.inst, R, start=float_policy(self.inst, R))
             self.policies[f"opt[{rewards}]"] = pi
-            value = score(self.psi(f"opt[{rewards}]"), self.reward_values[rewards])
+            value = (1 - self.inst.gamma) * dot(self.inst.sigma, V)
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)
         return name
 
