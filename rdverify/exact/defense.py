@@ -30,7 +30,7 @@ from flint import fmpq, fmpq_mat
 
 from rdverify.exact import simplex
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.mdp import ExactNeighbours, score_gaps
+from rdverify.exact.mdp import ExactNeighbours, score, score_gaps
 from rdverify.exact.rational import ZERO, independent
 
 
@@ -169,7 +169,7 @@ def defend(
             policy.append(tuple(psi[s * A + a] / mass for a in range(A)))
         else:
             policy.append(tuple(fmpq(1) if a == inst.target[s] else ZERO for a in range(A)))
-    objective = sum((psi[j] * poisoned[j] for j in range(n)), ZERO)
+    objective = score(psi, poisoned)  # ⟨ψ_max, R̂⟩ by one product
     unique = unique_optimum(M, res.reduced, n, S)
     return ExactDefense(
         mode,

@@ -11,9 +11,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from flint import fmpq, fmpq_mat, fmpz
+from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
-from rdverify.exact.rational import ZERO, col_lcm, entries, independent, row_lcm, solve_integral
+from rdverify.exact.rational import (
+    ZERO,
+    col_lcm,
+    denominator_lcm,
+    entries,
+    independent,
+    row_lcm,
+    solve_integral,
+)
 
 MAX_PIVOTS = 5000
 
@@ -74,6 +82,7 @@ class _Tableau:
         AC = fmpq_mat(m, n, [A[i, j] * self.C[j] for i in range(m) for j in range(n)])
         self.D = [row_lcm(AC, i) for i in range(m)]
         self.As = fmpq_mat(m, n, [AC[i, j] * self.D[i] for i in range(m) for j in range(n)])
+        self.As_int = fmpz_mat(m, n, [self.As[i, j].p for i in range(m) for j in range(n)])
         self.bs = fmpq_mat(m, 1, [b[i, 0] * self.D[i] for i in range(m)])
         self.cs = [cj * Cj for cj, Cj in zip(self.c, self.C, strict=True)]
         self.refresh()
@@ -84,8 +93,10 @@ class _Tableau:
         cB = fmpq_mat(len(self.basis), 1, [self.cs[j] for j in self.basis])
         z = entries(solve_integral(self.B.transpose(), cB))
         self.y = [zi * di for zi, di in zip(z, self.D, strict=True)]
-        zA = entries(fmpq_mat(1, len(z), z) * self.As)
-        self.ds = [self.cs[j] - zA[j] for j in range(self.A.ncols())]  # d' = D_c d, for the pivots
+        # d' = c' − A'ᵀz with z = Z/D_z over one denominator: one canonicalisation per entry
+        Dz = denominator_lcm(z)
+        zA = (fmpz_mat(1, len(z), [(zi * Dz).p for zi in z]) * self.As_int).entries()
+        self.ds = [fmpq(cj.p * Dz - a * cj.q, cj.q * Dz) for cj, a in zip(self.cs, zA, strict=True)]
         self.d = [dj / Cj for dj, Cj in zip(self.ds, self.C, strict=True)]
 
     def x(self) -> list[fmpq]:
