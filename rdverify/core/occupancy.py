@@ -214,8 +214,10 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
 def flow_matrix(mdp: MDP) -> np.ndarray:
     """The Bellman flow constraints (Eq. bellman.occupancy.1) as A_eq ψ = (1-γ)σ, A_eq (S, SA)."""
     S, A = mdp.n_states, mdp.n_actions
-    E = np.repeat(np.eye(S), A, axis=1)  # = kron(I_S, 1_Aᵀ)
-    return E - mdp.gamma * mdp.P.reshape(S * A, S).T
+    F = -mdp.gamma * mdp.P.reshape(S * A, S).T
+    cols = np.arange(S * A)
+    F[cols // A, cols] += 1.0  # + E, E = kron(I_S, 1_Aᵀ): the same numbers as E − γPᵀ
+    return F
 
 
 def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

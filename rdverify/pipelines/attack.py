@@ -19,6 +19,7 @@ from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.neighbour import Neighbours, neighbours
 from rdverify.core.tolerances import DEFAULT, Accuracy
 from rdverify.solvers import QuadraticProgram, Solution, solve_qp
+from rdverify.solvers.problem import identity
 
 
 def check_epsilon(epsilon: object, what: str = "epsilon") -> float:
@@ -97,7 +98,7 @@ def attack_problem(mdp: MDP, nb: Neighbours, epsilon: float) -> QuadraticProgram
     """P1'' with the dense Φ: min ½‖R‖² − ⟨R̄, R⟩ s.t. Φ R ≤ −ε."""
     n = mdp.n_states * mdp.n_actions
     return QuadraticProgram(
-        P=np.eye(n),
+        P=identity(n),
         q=-mdp.R.ravel(),
         G=np.asarray(nb.phi),
         h=-epsilon * np.ones(len(nb.pairs)),

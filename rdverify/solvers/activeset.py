@@ -32,7 +32,14 @@ import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import BasisHint, LinearProgram, QuadraticProgram, Solution, SolverStatus
+from rdverify.solvers.problem import (
+    BasisHint,
+    LinearProgram,
+    QuadraticProgram,
+    Solution,
+    SolverStatus,
+    is_identity,
+)
 
 MAX_ACTIVE_SET_ITERATIONS = 50
 
@@ -56,17 +63,41 @@ def _lu_solve(lu, b: np.ndarray, trans: int = 0) -> np.ndarray:
     return x
 
 
-def _is_identity(P) -> bool:
-    import scipy.sparse as sp
+FULL_FACTOR_INACTIVE = 0.25
+"""When at most this fraction of the constraints starts out inactive, the active-set attack
+factorises the whole H = GGᵀ once and solves each step from that factor (:class:`_InactiveSchur`)
+while at most twice this fraction is inactive."""
 
-    if sp.issparse(P):
-        P = P.tocoo()
-        n = P.shape[0]
-        return P.shape == (n, n) and P.nnz == n and bool(
-            np.all(P.row == P.col) and np.all(P.data == 1.0)
-        )
-    P = np.asarray(P)
-    return P.ndim == 2 and P.shape[0] == P.shape[1] and bool(np.array_equal(P, np.eye(P.shape[0])))
+
+class _InactiveSchur:
+    """H_AA λ_A = b_A with λ = 0 on the inactive rows I, from one Cholesky factor of the whole H:
+    with Y = H⁻¹E_I and ν = (Y_I)⁻¹(H⁻¹b)_I, λ = H⁻¹b − Yν vanishes on I, and Hλ = b − E_I ν
+    gives H_AA λ_A = b_A on the active rows (exactly, in exact arithmetic)."""
+
+    def __init__(self, factor: np.ndarray, b: np.ndarray) -> None:
+        self.factor = factor
+        self.full = _potrs(factor, b, lower=False)[0]  # H⁻¹b
+
+    @staticmethod
+    def of(H: np.ndarray, b: np.ndarray) -> _InactiveSchur | None:
+        """The factorised H, or None if H is not positive definite (dependent rows of G)."""
+        c, info = _potrf(H, lower=False, clean=True)
+        return _InactiveSchur(c, b) if info == 0 else None
+
+    def solve(self, inactive: np.ndarray) -> np.ndarray | None:
+        """λ (zero on ``inactive``), or None if Y_I is not positive definite (to working precision)."""
+        m = inactive.size
+        if m == 0:
+            return self.full.copy()
+        E = np.zeros((self.full.size, m))
+        E[inactive, np.arange(m)] = 1.0
+        Y = _potrs(self.factor, E, lower=False)[0]
+        c, info = _potrf(Y[inactive], lower=False, clean=True)
+        if info != 0:
+            return None
+        lam = self.full - Y @ _potrs(c, self.full[inactive], lower=False)[0]
+        lam[inactive] = 0.0
+        return lam
 
 
 def projection_active_set(
@@ -76,6 +107,11 @@ def projection_active_set(
 
     Returns (x, λ, iterations), or None if the method does not settle (cycling, a
     singular active system) within MAX_ACTIVE_SET_ITERATIONS.
+
+    Each step solves H_AA λ_A = b_A (H = GGᵀ) on the current active set A: by a Cholesky
+    factorisation of H_AA, or, when few rows are inactive, from one factorisation of the whole
+    H (:class:`_InactiveSchur`), whose λ is used only if it solves the rows of A to a relative
+    residual of 1e-12 (|b_A − H_AA λ_A| ≤ 1e-12 (max|b| + max|H| Σ|λ|)), else H_AA is factorised.
     """
     G = np.asarray(G, dtype=float)
     K = G.shape[0]
@@ -83,25 +119,41 @@ def projection_active_set(
     H = G @ G.T
     slack_tol = 1e-13 * max(1.0, scale) * (1.0 + float(np.max(np.abs(h), initial=0.0)))
     active = b > slack_tol
+    schur = None
+    if K and K - int(np.count_nonzero(active)) <= FULL_FACTOR_INACTIVE * K:
+        schur = _InactiveSchur.of(H, b)
+        residual_tol = (1e-12 * float(np.max(np.abs(b))), 1e-12 * float(np.max(np.abs(H))))
     seen: set[bytes] = set()
     for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
         key = np.packbits(active).tobytes()
         if key in seen:
             return None  # cycling
         seen.add(key)
-        lam = np.zeros(K)
-        idx = np.flatnonzero(active)
-        if idx.size:
-            c, info = _potrf(H[np.ix_(idx, idx)], lower=False, clean=True)
-            if info != 0:
-                return None  # not positive definite (dependent active rows)
-            sol, info = _potrs(c, b[idx], lower=False)
-            if info != 0:  # pragma: no cover - only for malformed arguments
-                return None
-            lam[idx] = sol
-            if not np.all(np.isfinite(lam)):
-                return None
-        slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
+        lam = None
+        inactive = np.flatnonzero(~active)
+        if schur is not None and inactive.size <= 2 * FULL_FACTOR_INACTIVE * K:
+            lam = schur.solve(inactive)
+            if lam is not None and np.all(np.isfinite(lam)):
+                slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
+                bound = residual_tol[0] + residual_tol[1] * float(np.sum(np.abs(lam)))
+                if not np.max(np.abs(slack[active]), initial=0.0) <= bound:
+                    lam = None
+            else:
+                lam = None
+        if lam is None:
+            lam = np.zeros(K)
+            idx = np.flatnonzero(active)
+            if idx.size:
+                c, info = _potrf(H[np.ix_(idx, idx)], lower=False, clean=True)
+                if info != 0:
+                    return None  # not positive definite (dependent active rows)
+                sol, info = _potrs(c, b[idx], lower=False)
+                if info != 0:  # pragma: no cover - only for malformed arguments
+                    return None
+                lam[idx] = sol
+                if not np.all(np.isfinite(lam)):
+                    return None
+            slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
         new_active = np.where(active, lam > 0.0, slack > slack_tol)
         if np.array_equal(new_active, active):
             x = x0 - G.T @ lam
@@ -114,7 +166,7 @@ def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Soluti
     """The attack QP (P = I, no equalities) by the dual active-set method; piqp if it does not settle."""
     t0 = time.perf_counter()
     out = None
-    if problem.A is None and _is_identity(problem.P):
+    if problem.A is None and is_identity(problem.P):
         out = projection_active_set(-np.asarray(problem.q, float), problem.G, problem.h, problem.scale)
     if out is None:
         from rdverify.solvers.registry import raw_solve
@@ -199,6 +251,140 @@ class _BasisCache:
               and np.max(np.abs(B.T @ dual - cb), initial=0.0)
               <= 1e-12 * scale * (1.0 + np.max(np.abs(dual))))
         return (xb, dual) if ok else None
+
+
+class _TightSchur:
+    """The dense defense vertex by its Schur complement on the Γ rows: one S×S system per vertex
+    instead of one (S+t)×(S+t) LU of the basis.
+
+    In P3 every Γ row k meets the tight columns in one entry only, its own (s_k, a_k): Φ_k is
+    ψ^{π†{s_k;a_k}} − ψ^{π†}, which vanishes at every (s, a) with a ≠ π†(s) except (s_k, a_k)
+    (Remark only.neighbor).  So the basis is B = [[A_c, A_t], [G_c, diag(g)]] (the choice
+    columns c, one per state, then the tight columns t), and with K = A_c − A_t diag(g)⁻¹ G_c:
+
+        A_c u + A_t v = b,  G_c u + g∘v = h    ⇔   K u = b − A_t (h/g),  v = (h − G_c u)/g,
+        Bᵀ(y, z) = −c_B                        ⇔   Kᵀ y = G_cᵀ (c_t/g) − c_c,  z = −(c_t + A_tᵀ y)/g.
+
+    After a policy switch only the switched states' columns of K change: K = K₀ + U E_pᵀ is then
+    solved by a Woodbury correction of K₀'s LU (the caller checks the vertex against the full
+    systems and asks for a fresh factorisation if it fails).  Built by :meth:`of` only when the
+    LP has that structure (checked exactly).
+    """
+
+    MAX_UPDATED_COLUMNS = 16
+    """A switch of at most this many states is solved by a Woodbury correction of K₀'s LU."""
+
+    def __init__(self, A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
+                 tight_cols: np.ndarray, g: np.ndarray) -> None:
+        self.A_eq, self.G, self.b_eq, self.h, self.c, self.g = A_eq, G, b_eq, h, c, g
+        # max|B| of a basis is the largest of its columns' max|[A_eq; G][:, j]|
+        self.colmax = np.maximum(np.max(np.abs(A_eq), axis=0), np.max(np.abs(G), axis=0, initial=0.0))
+        self.At = A_eq[:, tight_cols]
+        self.Atg = self.At / g  # A_t diag(g)⁻¹
+        self.rhs_u = b_eq - self.Atg @ h
+        self.ct = c[tight_cols]
+        self.rhs_y = (self.ct / g) @ G - c  # at the choice columns: G_cᵀ (c_t/g) − c_c
+        self.cols: np.ndarray | None = None  # the choice columns of the factorised K₀
+        self.K: np.ndarray | None = None
+        self.lu: Any = None
+
+    @staticmethod
+    def of(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
+           n_choice: int, tight_cols: np.ndarray, extra: np.ndarray) -> _TightSchur | None:
+        """The Schur complement of this LP, or None if it has not the structure: one equality row
+        per choice column, one Γ row per tight column, no extra columns, and G[:, tight_cols]
+        diagonal with no zero on the diagonal."""
+        t = tight_cols.size
+        if extra.size or A_eq.shape[0] != n_choice or G.shape[0] != t:
+            return None
+        Gt = G[:, tight_cols]
+        g = Gt.diagonal().copy()
+        if np.count_nonzero(Gt) != t or np.count_nonzero(g) != t:
+            return None  # a zero on the diagonal, or an entry off it
+        return _TightSchur(A_eq, G, b_eq, h, c, tight_cols, g)
+
+    def _columns(self, cols: np.ndarray) -> np.ndarray:
+        """The columns of K = A_c − A_t diag(g)⁻¹ G_c at the choice columns ``cols``."""
+        return self.A_eq[:, cols] - self.Atg @ self.G[:, cols]
+
+    def vertex(self, cols: np.ndarray, fresh: bool = False) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """(x_B, dual, updated) in the order of B for the choice columns ``cols``, or None if K is
+        singular (an exactly zero pivot, as in :func:`_basis_vertex`).  ``updated``: solved by a
+        Woodbury correction of K₀'s LU (never when ``fresh``); otherwise K is factorised and
+        becomes K₀."""
+        rhs_y = self.rhs_y[cols]
+        out = None if fresh else self._woodbury(cols, rhs_y)
+        if out is None:
+            if self.K is None or self.cols is None:
+                K = self._columns(cols)
+            else:
+                K = self.K.copy()
+                pos = np.flatnonzero(cols != self.cols)
+                K[:, pos] = self._columns(cols[pos])
+            lu = _lu(K)
+            if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(K))))):
+                return None
+            self.K, self.cols, self.lu = K, cols, lu
+            u, y = _lu_solve(lu, self.rhs_u), _lu_solve(lu, rhs_y, trans=1)
+        else:
+            u, y = out
+        v = (self.h - self.G[:, cols] @ u) / self.g
+        z = -(self.ct + self.At.T @ y) / self.g
+        return np.concatenate([u, v]), np.concatenate([y, z]), out is not None
+
+    def _woodbury(self, cols: np.ndarray, rhs_y: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """K u = rhs_u and Kᵀ y = rhs_y for K = K₀ + U E_pᵀ (p: the positions where ``cols``
+        differs from K₀'s, at most MAX_UPDATED_COLUMNS of them) from K₀'s LU: with W = K₀⁻¹U,
+        C = I + W[p] and Z = K₀⁻ᵀE_p, u = K₀⁻¹rhs_u − W C⁻¹(K₀⁻¹rhs_u)[p] and
+        y = K₀⁻ᵀrhs_y − Z C⁻ᵀ Uᵀ(K₀⁻ᵀrhs_y).  None if there is no K₀, too many columns changed,
+        or C is singular."""
+        if self.K is None or self.cols is None or self.cols.shape != cols.shape:
+            return None
+        pos = np.flatnonzero(cols != self.cols)
+        if pos.size > self.MAX_UPDATED_COLUMNS:
+            return None
+        m, p = self.K.shape[0], pos.size
+        U = self._columns(cols[pos]) - self.K[:, pos]
+        right = np.empty((m, p + 1), order="F")
+        right[:, 0], right[:, 1:] = self.rhs_u, U
+        right = _lu_solve(self.lu, right)  # [K₀⁻¹rhs_u, W]
+        left = np.zeros((m, p + 1), order="F")
+        left[:, 0] = rhs_y
+        left[pos, np.arange(1, p + 1)] = 1.0
+        left = _lu_solve(self.lu, left, trans=1)  # [K₀⁻ᵀrhs_y, Z]
+        u0, W, y0, Z = right[:, 0], right[:, 1:], left[:, 0], left[:, 1:]
+        C = np.eye(p) + W[pos]
+        lu = _lu(C)
+        if lu is None:
+            return None
+        return u0 - W @ _lu_solve(lu, u0[pos]), y0 - Z @ _lu_solve(lu, U.T @ y0, trans=1)
+
+
+def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
+    """:func:`_basis_vertex` by :class:`_TightSchur`: (x_B, dual, reduced costs), or None if K is
+    singular or the vertex does not solve the full systems B x_B = rhs and Bᵀ dual = −c_B to
+    the relative residual 1e-12 of :class:`_BasisCache`; a Woodbury-corrected vertex that fails
+    the check is solved again from a fresh LU of K."""
+    A_eq, G = schur.A_eq, schur.G
+    m_eq = A_eq.shape[0]
+    scale = max(1.0, float(np.max(schur.colmax[basic])))  # = max|B|
+    for fresh in (False, True):
+        out = schur.vertex(basic[:m_eq], fresh)
+        if out is None:
+            return None
+        xb, dual, updated = out
+        if np.all(np.isfinite(xb)) and np.all(np.isfinite(dual)):
+            x = np.zeros(A_eq.shape[1])
+            x[basic] = xb
+            # at the basic columns: Bᵀ dual + c_B, the dual system's residual
+            reduced = schur.c + A_eq.T @ dual[:m_eq] + G.T @ dual[m_eq:]
+            primal = max(np.max(np.abs(A_eq @ x - schur.b_eq)), np.max(np.abs(G @ x - schur.h), initial=0.0))
+            if (primal <= 1e-12 * scale * (1.0 + np.max(np.abs(xb)))
+                    and np.max(np.abs(reduced[basic])) <= 1e-12 * scale * (1.0 + np.max(np.abs(dual)))):
+                return xb, dual, reduced
+        if not updated:
+            return None
+    return None  # pragma: no cover - the fresh pass returns
 
 
 def _slack_form(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray,
@@ -313,6 +499,13 @@ def _sparse_vertex(M, rhs: np.ndarray, c: np.ndarray, basic: np.ndarray):
     return xb, dual, c + M.T @ dual
 
 
+def _distinct(cols: np.ndarray, n: int) -> bool:
+    """Whether the column indices (all in 0..n−1) are pairwise different (as np.unique would say)."""
+    seen = np.zeros(n, dtype=bool)
+    seen[cols] = True
+    return int(np.count_nonzero(seen)) == cols.size
+
+
 def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | None, int]:
     """The defense LP's vertex at ``hint``: every inequality active, ψ basic on ``hint.choice(s)``
     for every s and on ``hint.tight_cols``, ``hint.extra_basic`` always basic.
@@ -340,9 +533,9 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     else:
         A_eq = np.asarray(problem.A_eq, dtype=float)
         G = np.zeros((0, n)) if problem.G is None else np.asarray(problem.G, dtype=float)
-        M = np.vstack([A_eq, G])
+        M = None  # [A_eq; G], made only if a vertex is not solved by the Schur complement
     rhs = np.concatenate([problem.b_eq, h])
-    m_eq = A_eq.shape[0]
+    m_eq, m = A_eq.shape[0], A_eq.shape[0] + G.shape[0]
     S, A = hint.n_states, hint.n_actions
     tight_cols = np.asarray(hint.tight_cols, dtype=np.int64)
     extra = np.asarray(hint.extra_basic, dtype=np.int64)
@@ -353,14 +546,20 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     tol = 1e-12 * max(1.0, problem.scale)
     seen = {choice.tobytes()}
     cache = None if sparse else _BasisCache()
+    schur = None if sparse else _TightSchur.of(A_eq, G, problem.b_eq, h, problem.c, S, tight_cols, extra)
     for attempt in range(1, MAX_BASIS_SWITCHES + 2):
         # fixed positions (ψ(s, choice(s)) at position s, then the tight and extra columns), so
         # that a policy switch changes only the switched states' columns (see _BasisCache)
         basic = np.concatenate([np.arange(S) * A + choice, tight_cols, extra])
-        if basic.size != M.shape[0] or np.unique(basic).size != basic.size:
+        if basic.size != m or not _distinct(basic, n):
             return None, attempt
-        out = _sparse_vertex(M, rhs, problem.c, basic) if sparse else _basis_vertex(
-            M, rhs, problem.c, basic, cache)
+        if sparse:
+            out = _sparse_vertex(M, rhs, problem.c, basic)
+        else:
+            out = None if schur is None else _schur_vertex(schur, basic)
+            if out is None:
+                M = np.vstack([A_eq, G]) if M is None else M
+                out = _basis_vertex(M, rhs, problem.c, basic, cache)
         if out is None:
             return None, attempt
         xb, dual, reduced = out
@@ -380,7 +579,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
                 return None, attempt
             # not optimal, and no free action to switch: finish by simplex pivots from this
             # basis, primal if it is primal feasible, dual if it is dual feasible, else give up
-            pivots = 10 * (M.shape[0] + M.shape[1])
+            pivots = 10 * (m + n)
             if feasible:
                 done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
             elif np.min(z, initial=0.0) >= -tol:

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from rdverify.core.errors import SolverError
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution
+from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, is_identity
 
 
 def _mul(M: Any, x: np.ndarray) -> np.ndarray:
@@ -120,7 +120,7 @@ def dense_kkt(problem: QuadraticProgram, active: np.ndarray) -> tuple[np.ndarray
     C = np.vstack([E, G[active]])
     d = np.concatenate([e, h[active]])
     m, n_eq = C.shape[0], E.shape[0]
-    if n_eq == 0 and P.shape == (n, n) and bool(np.array_equal(P, np.eye(n))):
+    if n_eq == 0 and is_identity(P):
         x = -q - np.linalg.lstsq(C, C @ (-q) - d, rcond=None)[0] if m else -q
     else:
         kkt = np.block([[P, C.T], [C, np.zeros((m, m))]])

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, SolverStatus
+from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, SolverStatus, is_identity
 
 DEFAULT_SOLVER = "CLARABEL"
 
@@ -215,8 +215,7 @@ def _set(entry: _Compiled, **values: Any) -> _Compiled:
 def _p_key(P: np.ndarray) -> Any:
     """The key's part for P: "I" for an identity (the attack), else a hash of P's bytes (a hit
     compares P itself)."""
-    n = P.shape[0]
-    if P.shape == (n, n) and np.array_equal(P, np.eye(n)):
+    if is_identity(P):
         return "I"
     return hash(np.ascontiguousarray(P).tobytes())
 

@@ -31,6 +31,40 @@ class SolverStatus(StrEnum):
     UNKNOWN = "unknown"
 
 
+IDENTITY_CACHE_MAX = 1 << 20
+"""Identities of at most this many entries (8 MB) are made once per size by :func:`identity`."""
+_IDENTITIES: dict[int, np.ndarray] = {}
+
+
+def identity(n: int) -> np.ndarray:
+    """The n×n identity as a read-only array, one shared array per size (up to
+    IDENTITY_CACHE_MAX entries): the attack QP's P = I, which :func:`is_identity` then
+    recognises without comparing it entry by entry."""
+    eye = _IDENTITIES.get(n)
+    if eye is None:
+        eye = np.eye(n)
+        eye.setflags(write=False)
+        if n * n <= IDENTITY_CACHE_MAX:
+            _IDENTITIES[n] = eye
+    return eye
+
+
+def is_identity(P: Any) -> bool:
+    """Whether P (a dense array or a scipy.sparse matrix) is a square identity matrix."""
+    import scipy.sparse as sp
+
+    if sp.issparse(P):
+        P = P.tocoo()
+        n = P.shape[0]
+        return P.shape == (n, n) and P.nnz == n and bool(
+            np.all(P.row == P.col) and np.all(P.data == 1.0)
+        )
+    P = np.asarray(P)
+    if P.ndim != 2 or P.shape[0] != P.shape[1]:
+        return False
+    return _IDENTITIES.get(P.shape[0]) is P or bool(np.array_equal(P, np.eye(P.shape[0])))
+
+
 @dataclass(frozen=True)
 class QuadraticProgram:
     """min ½ xᵀPx + qᵀx  s.t.  A x = b,  G x ≤ h; ``scale`` sets the verification tolerances."""
