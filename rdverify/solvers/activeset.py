@@ -336,11 +336,13 @@ class _TightSchur:
         """K u = rhs_u and Kᵀ y = rhs_y for K = K₀ + U E_pᵀ (p: the positions where ``cols``
         differs from K₀'s, at most MAX_UPDATED_COLUMNS of them) from K₀'s LU: with W = K₀⁻¹U,
         C = I + W[p] and Z = K₀⁻ᵀE_p, u = K₀⁻¹rhs_u − W C⁻¹(K₀⁻¹rhs_u)[p] and
-        y = K₀⁻ᵀrhs_y − Z C⁻ᵀ Uᵀ(K₀⁻ᵀrhs_y).  None if there is no K₀, too many columns changed,
-        or C is singular."""
+        y = K₀⁻ᵀrhs_y − Z C⁻ᵀ Uᵀ(K₀⁻ᵀrhs_y) (K₀'s own solves if no column changed).  None if there
+        is no K₀ of that size, too many columns changed, or C is singular."""
         if self.K is None or self.cols is None or self.cols.shape != cols.shape:
             return None
         pos = np.flatnonzero(cols != self.cols)
+        if pos.size == 0:
+            return _lu_solve(self.lu, self.rhs_u), _lu_solve(self.lu, rhs_y, trans=1)
         if pos.size > self.MAX_UPDATED_COLUMNS:
             return None
         m, p = self.K.shape[0], pos.size
