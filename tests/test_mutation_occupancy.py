@@ -325,3 +325,93 @@ def test_rows_of_theta_may_be_any_integer_valued_sequence() -> None:
     assert want.shape == (2,)
     for rows in (np.array([1, 0], dtype=np.int32), [1, 0], np.array([1.0, 0.0])):
         assert np.array_equal(max_alignment(mdp, nb, rows), want)
+
+
+# ------------------------------------------------------------------ one gesv, the kept factor
+
+
+def test_dense_solve_is_numpys_solve() -> None:
+    rng = np.random.default_rng(11)
+    M = rng.normal(size=(5, 5)) + 5 * np.eye(5)
+    for b in (rng.normal(size=5), rng.normal(size=(5, 3))):
+        x = occ.dense_solve(M, b)
+        assert x.shape == b.shape
+        np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=1e-13)
+    with pytest.raises(np.linalg.LinAlgError):
+        occ.dense_solve(np.zeros((2, 2)), np.ones(2))
+
+
+def test_lu_factor_policy_raises_on_a_singular_matrix() -> None:
+    """γ = 1 on a chain that stays where it is: I − P_πᵀ = 0 (not an MDP: the raw matrix)."""
+    from types import SimpleNamespace
+
+    fake = SimpleNamespace(n_states=2, n_actions=2, gamma=1.0, P=np.stack([np.eye(2), np.eye(2)], axis=1))
+    with pytest.raises(np.linalg.LinAlgError):
+        lu_factor_policy(fake, np.array([0, 1]))  # type: ignore[arg-type]
+
+
+def _count_solves(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    calls: list[int] = []
+    real = occ.dense_solve
+
+    def counting(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+        calls.append(1)
+        return real(M, b)
+
+    monkeypatch.setattr(occ, "dense_solve", counting)
+    return calls
+
+
+def test_the_kept_factor_evaluates_the_same_policy_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    """After lu_factor_policy(π) on a read-only P, values(π) solves with the kept LU's transpose
+    (no new solve) and gives the direct solve's V; another π, another γ, another P object (even
+    equal), a writable P, a stochastic policy or clear_kept_factor() mean a fresh solve."""
+    mdp = _dense(4, 3, 21)
+    pi, other = np.array([2, 0, 1, 1]), np.array([2, 0, 1, 0])
+    want = {tuple(p): values(mdp, p) for p in (pi, other)}
+    calls = _count_solves(monkeypatch)
+    occ.clear_kept_factor()
+    lu_factor_policy(mdp, pi)
+    V, Q = values(mdp, pi)
+    assert calls == []
+    np.testing.assert_allclose(V, want[tuple(pi)][0], rtol=1e-12)
+    np.testing.assert_allclose(Q, want[tuple(pi)][1], rtol=1e-12)
+    np.testing.assert_allclose(values(mdp, pi.astype(np.int32))[0], V, rtol=0)  # the same action vector
+    assert calls == []
+    np.testing.assert_allclose(values(mdp, other)[0], want[tuple(other)][0], rtol=1e-12)
+    assert calls == [1]
+    other_gamma = MDP(mdp.P, mdp.R, mdp.sigma, 0.5)
+    object.__setattr__(other_gamma, "P", mdp.P)  # the very same read-only P, another γ
+    direct = values(MDP(mdp.P.copy(), mdp.R, mdp.sigma, 0.5), pi)[0]
+    np.testing.assert_allclose(values(other_gamma, pi)[0], direct, rtol=1e-12)
+    assert len(calls) == 3
+    values(MDP(mdp.P.copy(), mdp.R, mdp.sigma, mdp.gamma), pi)
+    assert len(calls) == 4
+    lu_factor_policy(mdp, _one_hot(pi, 3))  # a stochastic form is not kept: the π one still is
+    values(mdp, pi)
+    assert len(calls) == 4
+    occ.clear_kept_factor()
+    values(mdp, pi)
+    assert len(calls) == 5
+    writable = MDP(mdp.P, mdp.R, mdp.sigma, mdp.gamma)
+    object.__setattr__(writable, "P", mdp.P.copy())  # a writable P is never kept
+    lu_factor_policy(writable, pi)
+    values(writable, pi)
+    assert len(calls) == 6
+
+
+def test_neighbours_keep_the_factor_for_the_targets_evaluation(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Φ's LU of I − γP_{π†}ᵀ serves the policy iteration that ends at π† (the defense's
+    recovery on M̂); clear_cache() forgets both."""
+    from rdverify.core.neighbour import clear_cache
+
+    mdp = _dense(5, 2, 4)
+    target = optimal_policy(mdp)
+    clear_cache()
+    neighbours(mdp, target)
+    calls = _count_solves(monkeypatch)
+    values(mdp, target)
+    assert calls == []
+    clear_cache()
+    values(mdp, target)
+    assert calls == [1]

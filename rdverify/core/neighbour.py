@@ -16,7 +16,7 @@ import numpy as np
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
-from rdverify.core.occupancy import policy_transitions
+from rdverify.core.occupancy import clear_kept_factor, factor_solve, lu_factor_policy
 
 UNVISITED_STATE = 1e-12
 """μ^{π†}(s) at or below this counts as 'never visited' (the attack is then infeasible)."""
@@ -92,8 +92,10 @@ def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
 
 def clear_cache() -> None:
     """Forget the kept :func:`neighbours` result (the benchmark does before each timed run,
-    so that a repeat never reuses the previous repeat's Φ)."""
+    so that a repeat never reuses the previous repeat's Φ), and the LU of I − γP_{π†}ᵀ kept
+    with it (:func:`rdverify.core.occupancy.lu_factor_policy`)."""
     _LAST[0] = None
+    clear_kept_factor()
 
 
 def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
@@ -102,12 +104,12 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     s_idx, a_idx = np.nonzero(np.arange(A)[None, :] != target[:, None])
     pairs = list(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
     D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
-    # one LAPACK gesv: a single LU of M and one solve for all right-hand sides [(1−γ)σ, D]
-    # (scipy's lu_factor/lu_solve pair does the same with far more per-call overhead)
+    # a single LU of M (kept for the evaluation of π† on the same P) and one solve for all
+    # right-hand sides [(1−γ)σ, D]: LAPACK getrf + getrs, what gesv does
     rhs = np.empty((S, 1 + len(pairs)))
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
     rhs[:, 1:] = D
-    sol = np.linalg.solve(np.eye(S) - gamma * policy_transitions(mdp, target).T, rhs)
+    sol = factor_solve(lu_factor_policy(mdp, target), rhs)
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D

@@ -7,12 +7,58 @@ All of them come from direct linear solves, never from value iteration.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.policy import as_stochastic
+
+_gesv, _getrf, _getrs = sla.lapack.get_lapack_funcs(("gesv", "getrf", "getrs"), (np.zeros(1),))
+
+
+def dense_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(M, b)`` for one square system (b a vector or a matrix of right-hand
+    sides) by one LAPACK gesv call (partial pivoting, as numpy's), without numpy's per-call
+    dispatch, which costs more than the solve of a small MDP; raises
+    :class:`numpy.linalg.LinAlgError` if M is exactly singular, as numpy does."""
+    _, _, x, info = _gesv(M, b)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"gesv failed ({info})")
+    return x
+
+
+_Factor = tuple[np.ndarray, np.ndarray]
+_KEPT_FACTOR: list[tuple[weakref.ref[np.ndarray], float, bytes, _Factor] | None] = [None]
+"""The last LU of I − γP_πᵀ made by :func:`lu_factor_policy` for an action vector π and a
+read-only P, with the γ and π it belongs to."""
+
+
+def factor_solve(factor: _Factor, b: np.ndarray, trans: int = 0) -> np.ndarray:
+    """M⁻¹b (``trans`` 0) or M⁻ᵀb (``trans`` 1) from :func:`lu_factor_policy`'s LU of M."""
+    x, info = _getrs(factor[0], factor[1], b, trans=trans)
+    if info != 0:  # pragma: no cover - only for malformed arguments
+        raise ValueError(f"getrs failed ({info})")
+    return x
+
+
+def _kept_factor(P: np.ndarray, gamma: float, pi: np.ndarray) -> _Factor | None:
+    """The kept LU of I − γP_πᵀ if it was made for this very P, this γ and this π."""
+    kept = _KEPT_FACTOR[0]
+    if kept is not None and kept[0]() is P and kept[1] == gamma and kept[2] == _key(pi):
+        return kept[3]
+    return None
+
+
+def _key(pi: np.ndarray) -> bytes:
+    return np.asarray(pi, dtype=np.int64).tobytes()
+
+
+def clear_kept_factor() -> None:
+    """Forget the kept LU of :func:`lu_factor_policy` (with the kept Φ: ``neighbour.clear_cache``)."""
+    _KEPT_FACTOR[0] = None
 
 
 def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarray | None:
@@ -41,7 +87,7 @@ def state_occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """μ^π solving μ = (1-γ)σ + γ P_πᵀ μ (Eq. bellman.occstate)."""
     Ppi = policy_transitions(mdp, policy)
     M = np.eye(mdp.n_states) - mdp.gamma * Ppi.T
-    return np.linalg.solve(M, (1.0 - mdp.gamma) * mdp.sigma)
+    return dense_solve(M, (1.0 - mdp.gamma) * mdp.sigma)
 
 
 def occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
@@ -82,7 +128,11 @@ def _values_deterministic(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
     rows = np.arange(pi.shape[0])
-    V = np.linalg.solve(eye - gamma * P[rows, pi], R[rows, pi])
+    factor = _kept_factor(P, gamma, pi)
+    if factor is None:
+        V = dense_solve(eye - gamma * P[rows, pi], R[rows, pi])
+    else:  # I − γP_π is the transpose of the kept I − γP_πᵀ
+        V = factor_solve(factor, R[rows, pi], trans=1)
     Q = R + gamma * np.einsum("sat,t->sa", P, V)
     return V, Q
 
@@ -220,7 +270,20 @@ def flow_matrix(mdp: MDP) -> np.ndarray:
     return F
 
 
-def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One LU factorisation of (I − γ P_πᵀ), reused by the neighbour computations."""
+def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
+    """One LU factorisation (lu, piv) of M = I − γP_πᵀ, the matrix of μ^π = (1 − γ)σ + γP_πᵀμ^π
+    (LAPACK getrf), reused by the neighbour computations; :class:`numpy.linalg.LinAlgError` if
+    M is exactly singular.
+
+    For an action vector π and a read-only P the last factorisation is kept with its γ and π:
+    the evaluation of that policy on the same transitions (:func:`values`, policy iteration)
+    then solves with its transpose I − γP_π instead of factorising again
+    (:func:`clear_kept_factor` forgets it)."""
     Ppi = policy_transitions(mdp, policy)
-    return sla.lu_factor(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)
+    lu, piv, info = _getrf(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)
+    if info != 0:
+        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"getrf failed ({info})")
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None and not mdp.P.flags.writeable:
+        _KEPT_FACTOR[0] = (weakref.ref(mdp.P), float(mdp.gamma), _key(det), (lu, piv))
+    return lu, piv

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.tolerances import Accuracy
+from rdverify.solvers.certification import amax, min0
 from rdverify.solvers.problem import (
     BasisHint,
     LinearProgram,
@@ -117,12 +118,12 @@ def projection_active_set(
     K = G.shape[0]
     b = G @ x0 - h  # violation at x0
     H = G @ G.T
-    slack_tol = 1e-13 * max(1.0, scale) * (1.0 + float(np.max(np.abs(h), initial=0.0)))
+    slack_tol = 1e-13 * max(1.0, scale) * (1.0 + amax(h))
     active = b > slack_tol
     schur = None
     if K and K - int(np.count_nonzero(active)) <= FULL_FACTOR_INACTIVE * K:
         schur = _InactiveSchur.of(H, b)
-        residual_tol = (1e-12 * float(np.max(np.abs(b))), 1e-12 * float(np.max(np.abs(H))))
+        residual_tol = (1e-12 * amax(b), 1e-12 * amax(H))
     seen: set[bytes] = set()
     for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
         key = np.packbits(active).tobytes()
@@ -133,10 +134,10 @@ def projection_active_set(
         inactive = np.flatnonzero(~active)
         if schur is not None and inactive.size <= 2 * FULL_FACTOR_INACTIVE * K:
             lam = schur.solve(inactive)
-            if lam is not None and np.all(np.isfinite(lam)):
+            if lam is not None and np.isfinite(lam).all():
                 slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
                 bound = residual_tol[0] + residual_tol[1] * float(np.sum(np.abs(lam)))
-                if not np.max(np.abs(slack[active]), initial=0.0) <= bound:
+                if not amax(slack[active]) <= bound:
                     lam = None
             else:
                 lam = None
@@ -151,7 +152,7 @@ def projection_active_set(
                 if info != 0:  # pragma: no cover - only for malformed arguments
                     return None
                 lam[idx] = sol
-                if not np.all(np.isfinite(lam)):
+                if not np.isfinite(lam).all():
                     return None
             slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
         new_active = np.where(active, lam > 0.0, slack > slack_tol)
@@ -322,7 +323,7 @@ class _TightSchur:
                 pos = np.flatnonzero(cols != self.cols)
                 K[:, pos] = self._columns(cols[pos])
             lu = _lu(K)
-            if lu is None or np.any(np.abs(np.diag(lu[0])) <= 1e-14 * max(1.0, float(np.max(np.abs(K))))):
+            if lu is None or (np.abs(lu[0].diagonal()) <= 1e-14 * max(1.0, amax(K))).any():
                 return None
             self.K, self.cols, self.lu = K, cols, lu
             u, y = _lu_solve(lu, self.rhs_u), _lu_solve(lu, rhs_y, trans=1)
@@ -369,20 +370,20 @@ def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
     the check is solved again from a fresh LU of K."""
     A_eq, G = schur.A_eq, schur.G
     m_eq = A_eq.shape[0]
-    scale = max(1.0, float(np.max(schur.colmax[basic])))  # = max|B|
+    scale = max(1.0, float(schur.colmax[basic].max()))  # = max|B|
     for fresh in (False, True):
         out = schur.vertex(basic[:m_eq], fresh)
         if out is None:
             return None
         xb, dual, updated = out
-        if np.all(np.isfinite(xb)) and np.all(np.isfinite(dual)):
+        if np.isfinite(xb).all() and np.isfinite(dual).all():
             x = np.zeros(A_eq.shape[1])
             x[basic] = xb
             # at the basic columns: Bᵀ dual + c_B, the dual system's residual
             reduced = schur.c + A_eq.T @ dual[:m_eq] + G.T @ dual[m_eq:]
-            primal = max(np.max(np.abs(A_eq @ x - schur.b_eq)), np.max(np.abs(G @ x - schur.h), initial=0.0))
-            if (primal <= 1e-12 * scale * (1.0 + np.max(np.abs(xb)))
-                    and np.max(np.abs(reduced[basic])) <= 1e-12 * scale * (1.0 + np.max(np.abs(dual)))):
+            primal = max(amax(A_eq @ x - schur.b_eq), amax(G @ x - schur.h))
+            if (primal <= 1e-12 * scale * (1.0 + amax(xb))
+                    and amax(reduced[basic]) <= 1e-12 * scale * (1.0 + amax(dual))):
                 return xb, dual, reduced
         if not updated:
             return None
@@ -566,9 +567,9 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
             return None, attempt
         xb, dual, reduced = out
         z = dual[m_eq:]
-        feasible = np.min(xb, initial=0.0) >= -tol
-        primal_ok = feasible and np.min(z, initial=0.0) >= -tol
-        if primal_ok and np.min(reduced, initial=0.0) >= -tol:
+        feasible = min0(xb) >= -tol
+        primal_ok = feasible and min0(z) >= -tol
+        if primal_ok and min0(reduced) >= -tol:
             x = np.zeros(n)
             x[basic] = np.maximum(xb, 0.0)
             sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
@@ -576,7 +577,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
         r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
         best = np.argmin(r, axis=1)
         switch = r[np.arange(S), best] < -tol
-        if not np.any(switch):
+        if not switch.any():
             if sparse:
                 return None, attempt
             # not optimal, and no free action to switch: finish by simplex pivots from this
@@ -584,7 +585,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
             pivots = 10 * (m + n)
             if feasible:
                 done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
-            elif np.min(z, initial=0.0) >= -tol:
+            elif min0(z) >= -tol:
                 done = _dual_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
             else:
                 return None, attempt

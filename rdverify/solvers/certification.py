@@ -21,6 +21,22 @@ from rdverify.core.tolerances import Accuracy
 from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, is_identity
 
 
+def amax(v: np.ndarray) -> float:
+    """max|v|, 0 for an empty array: ``np.max(np.abs(v), initial=0.0)`` without numpy's Python-level
+    reduction wrapper (a few µs a call, many calls per verified answer); NaN gives NaN."""
+    return float(np.abs(v).max()) if v.size else 0.0
+
+
+def max0(v: np.ndarray) -> float:
+    """max(0, max v): ``np.max(v, initial=0.0)`` without the wrapper; NaN gives NaN."""
+    return max(float(v.max()), 0.0) if v.size else 0.0
+
+
+def min0(v: np.ndarray) -> float:
+    """min(0, min v): ``np.min(v, initial=0.0)`` without the wrapper; NaN gives NaN."""
+    return min(float(v.min()), 0.0) if v.size else 0.0
+
+
 def _mul(M: Any, x: np.ndarray) -> np.ndarray:
     return np.asarray(M @ x).ravel()
 
@@ -35,7 +51,7 @@ def _require(solution: Solution) -> None:
         detail = f"{native}: no optimal solution" if native and native != solution.status else (
             "no optimal solution")
         raise SolverError(solution.backend, str(solution.status), detail)
-    if not np.all(np.isfinite(solution.x)):
+    if not np.isfinite(solution.x).all():
         raise SolverError(solution.backend, str(solution.status), "non-finite primal values")
 
 
@@ -63,15 +79,15 @@ def qp_residuals(
         assert problem.b is not None
         yy = np.zeros(problem.n_eq) if y is None else y
         stat = stat + _tmul(problem.A, yy)
-        res["equality"] = float(np.max(np.abs(_mul(problem.A, x) - problem.b), initial=0.0))
+        res["equality"] = amax(_mul(problem.A, x) - problem.b)
         dual_obj -= float(problem.b @ yy)
     primal_obj = 0.5 * float(x @ Px) + float(problem.q @ x)
-    zscale = 1.0 + float(np.max(np.abs(z), initial=0.0))
+    zscale = 1.0 + amax(z)
     res.update({
-        "stationarity": float(np.max(np.abs(stat), initial=0.0)),
-        "primal": float(np.max(slack, initial=0.0)),
-        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
-        "complementarity": float(np.max(np.abs(z * slack), initial=0.0)) / zscale,
+        "stationarity": amax(stat),
+        "primal": max0(slack),
+        "dual": max(0.0, -min0(z)),
+        "complementarity": amax(z * slack) / zscale,
         "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
     })
     return res
@@ -81,9 +97,9 @@ def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy)
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
     assert solution.x is not None
-    if solution.z is None or not np.all(np.isfinite(solution.z)):
+    if solution.z is None or not np.isfinite(solution.z).all():
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
-    if problem.A is not None and (solution.y is None or not np.all(np.isfinite(solution.y))):
+    if problem.A is not None and (solution.y is None or not np.isfinite(solution.y).all()):
         raise SolverError(solution.backend, str(solution.status), "no equality multipliers")
     res = qp_residuals(problem, solution.x, solution.z, solution.y)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
@@ -175,7 +191,7 @@ def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy,
     # thresholds relative to the answer's own magnitude too: a badly scaled attack (small μ(s),
     # R̂ of order ε/μ(s) ≫ R̄) leaves interior-point slacks far above eps·scale; the acceptance
     # test below (the full KKT conditions at eps·scale) is unchanged
-    reach = max(1.0, problem.scale, float(np.max(np.abs(solution.x), initial=0.0)))
+    reach = max(1.0, problem.scale, amax(solution.x))
     tried: set[tuple[int, ...]] = set()
     for threshold in POLISH_THRESHOLDS:
         active = np.flatnonzero(slack >= -threshold * reach)
@@ -212,11 +228,11 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
     primal_obj = float(c @ x)
     dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) and problem.h is not None else 0.0)
     return {
-        "equality": float(np.max(np.abs(eq), initial=0.0)),
-        "inequality": float(np.max(ineq, initial=0.0)),
-        "bounds": float(max(0.0, -float(np.min(x, initial=0.0)))),
-        "dual": float(max(0.0, -float(np.min(z, initial=0.0)))),
-        "reduced_cost": float(max(0.0, -float(np.min(reduced, initial=0.0)))),
+        "equality": amax(eq),
+        "inequality": max0(ineq),
+        "bounds": max(0.0, -min0(x)),
+        "dual": max(0.0, -min0(z)),
+        "reduced_cost": max(0.0, -min0(reduced)),
         "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
     }
 
@@ -224,7 +240,7 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
 def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
-    if solution.y is None or not np.all(np.isfinite(solution.y)):
+    if solution.y is None or not np.isfinite(solution.y).all():
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     res = lp_residuals(problem, solution)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
