@@ -19,6 +19,14 @@ from rdverify.core.policy import as_stochastic
 _gesv, _getrf, _getrs = sla.lapack.get_lapack_funcs(("gesv", "getrf", "getrs"), (np.zeros(1),))
 
 
+def _identity_minus(X: np.ndarray) -> np.ndarray:
+    """I − X for a square X as a new C-ordered array (the numbers of ``np.eye(n) - X``, without
+    the identity's own array)."""
+    out = np.negative(X, order="C")
+    out.flat[:: out.shape[0] + 1] += 1.0
+    return out
+
+
 def dense_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.linalg.solve(M, b)`` for one square system (b a vector or a matrix of right-hand
     sides) by one LAPACK gesv call (partial pivoting, as numpy's), without numpy's per-call
@@ -114,26 +122,32 @@ def values(
     R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
     if det is not None:
-        return _values_deterministic(mdp.P, R, mdp.gamma, det, np.eye(mdp.n_states))
+        return _values_deterministic(mdp.P, R, mdp.gamma, det)
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     Ppi = np.einsum("sa,sat->st", pi, mdp.P)
     r_pi = np.sum(pi * R, axis=1)
     V = np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * Ppi, r_pi)
-    Q = R + mdp.gamma * np.einsum("sat,t->sa", mdp.P, V)
+    Q = R + mdp.gamma * _expected_next(mdp.P, V)
     return V, Q
 
 
+def _expected_next(P: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Σ_s' P(s, a, s') V(s') as an (S, A) array, by one matrix–vector product."""
+    S, A = P.shape[0], P.shape[1]
+    return (P.reshape(S * A, S) @ V).reshape(S, A)
+
+
 def _values_deterministic(
-    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray, eye: np.ndarray
+    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
     rows = np.arange(pi.shape[0])
     factor = _kept_factor(P, gamma, pi)
     if factor is None:
-        V = dense_solve(eye - gamma * P[rows, pi], R[rows, pi])
+        V = dense_solve(_identity_minus(gamma * P[rows, pi]), R[rows, pi])
     else:  # I − γP_π is the transpose of the kept I − γP_πᵀ
         V = factor_solve(factor, R[rows, pi], trans=1)
-    Q = R + gamma * np.einsum("sat,t->sa", P, V)
+    Q = R + gamma * _expected_next(P, V)
     return V, Q
 
 
@@ -151,11 +165,11 @@ def optimal_policy(
     S = mdp.n_states
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
-    P, gamma, eye, rows = mdp.P, mdp.gamma, np.eye(S), np.arange(S)
+    P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
     scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
     pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
-        _, Q = _values_deterministic(P, R, gamma, pi, eye)
+        _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
         best = np.argmax(Q, axis=1)
         improve = Q[rows, best] > current + 1e-12 * scale
@@ -280,7 +294,7 @@ def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
     then solves with its transpose I − γP_π instead of factorising again
     (:func:`clear_kept_factor` forgets it)."""
     Ppi = policy_transitions(mdp, policy)
-    lu, piv, info = _getrf(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)
+    lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi.T))
     if info != 0:
         raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"getrf failed ({info})")
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
