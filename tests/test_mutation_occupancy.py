@@ -337,7 +337,7 @@ def test_dense_solve_is_numpys_solve() -> None:
         x = occ.dense_solve(M, b)
         assert x.shape == b.shape
         np.testing.assert_allclose(x, np.linalg.solve(M, b), rtol=1e-13)
-    with pytest.raises(np.linalg.LinAlgError):
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
         occ.dense_solve(np.zeros((2, 2)), np.ones(2))
 
 
@@ -346,7 +346,7 @@ def test_lu_factor_policy_raises_on_a_singular_matrix() -> None:
     from types import SimpleNamespace
 
     fake = SimpleNamespace(n_states=2, n_actions=2, gamma=1.0, P=np.stack([np.eye(2), np.eye(2)], axis=1))
-    with pytest.raises(np.linalg.LinAlgError):
+    with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
         lu_factor_policy(fake, np.array([0, 1]))  # type: ignore[arg-type]
 
 

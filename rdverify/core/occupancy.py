@@ -20,10 +20,11 @@ _gesv, _getrf, _getrs = sla.lapack.get_lapack_funcs(("gesv", "getrf", "getrs"), 
 
 
 def _identity_minus(X: np.ndarray) -> np.ndarray:
-    """I − X for a square X as a new C-ordered array (the numbers of ``np.eye(n) - X``, without
-    the identity's own array)."""
-    out = np.negative(X, order="C")
-    out.flat[:: out.shape[0] + 1] += 1.0
+    """I − X for a square X as a new array (the numbers of ``np.eye(n) - X``, without the
+    identity's own array)."""
+    out = np.negative(X)
+    diagonal = np.arange(len(out))
+    out[diagonal, diagonal] += 1.0
     return out
 
 
@@ -33,8 +34,8 @@ def dense_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
     dispatch, which costs more than the solve of a small MDP; raises
     :class:`numpy.linalg.LinAlgError` if M is exactly singular, as numpy does."""
     _, _, x, info = _gesv(M, b)
-    if info != 0:
-        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"gesv failed ({info})")
+    if info != 0:  # > 0: an exactly zero pivot (< 0, a malformed argument, cannot come from here)
+        raise np.linalg.LinAlgError(f"Singular matrix (LAPACK gesv info {info})")
     return x
 
 
@@ -44,11 +45,11 @@ _KEPT_FACTOR: list[tuple[weakref.ref[np.ndarray], float, bytes, _Factor] | None]
 read-only P, with the γ and π it belongs to."""
 
 
-def factor_solve(factor: _Factor, b: np.ndarray, trans: int = 0) -> np.ndarray:
-    """M⁻¹b (``trans`` 0) or M⁻ᵀb (``trans`` 1) from :func:`lu_factor_policy`'s LU of M."""
-    x, info = _getrs(factor[0], factor[1], b, trans=trans)
+def factor_solve(factor: _Factor, b: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """M⁻¹b, or M⁻ᵀb if ``transposed``, from :func:`lu_factor_policy`'s LU of M."""
+    x, info = _getrs(factor[0], factor[1], b, trans=int(transposed))
     if info != 0:  # pragma: no cover - only for malformed arguments
-        raise ValueError(f"getrs failed ({info})")
+        raise ValueError("LAPACK getrs: malformed argument")
     return x
 
 
@@ -146,7 +147,7 @@ def _values_deterministic(
     if factor is None:
         V = dense_solve(_identity_minus(gamma * P[rows, pi]), R[rows, pi])
     else:  # I − γP_π is the transpose of the kept I − γP_πᵀ
-        V = factor_solve(factor, R[rows, pi], trans=1)
+        V = factor_solve(factor, R[rows, pi], transposed=True)
     Q = R + gamma * _expected_next(P, V)
     return V, Q
 
@@ -295,8 +296,8 @@ def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
     (:func:`clear_kept_factor` forgets it)."""
     Ppi = policy_transitions(mdp, policy)
     lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi.T))
-    if info != 0:
-        raise np.linalg.LinAlgError("Singular matrix" if info > 0 else f"getrf failed ({info})")
+    if info != 0:  # > 0: an exactly zero pivot (< 0, a malformed argument, cannot come from here)
+        raise np.linalg.LinAlgError(f"Singular matrix (LAPACK getrf info {info})")
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
     if det is not None and not mdp.P.flags.writeable:
         _KEPT_FACTOR[0] = (weakref.ref(mdp.P), float(mdp.gamma), _key(det), (lu, piv))
