@@ -293,3 +293,13 @@ def test_chain_100_pipeline_is_verified_and_unchanged():
     assert att.backend == "active-set" and dfn.backend == "tight-basis"
     ref = run_defense("piqp+scipy", run_attack("piqp+scipy", chain(100), PAPER_EPSILON["chain"]).poisoned_mdp)
     assert abs(dfn.objective - ref.objective) <= 1e-6
+
+
+def test_column_amax_is_the_largest_magnitude_per_column():
+    X = np.array([[1.0, -3.0, 0.0], [-2.0, 2.0, -0.5]])
+    assert np.array_equal(AS._column_amax(X), np.abs(X).max(axis=0))
+    assert np.array_equal(AS._column_amax(np.zeros((0, 4))), np.zeros(4))
+    lp = _defense_lp(chain(10), 0.1)
+    A_eq, G, h, tight, hint = _parts(lp)
+    schur = AS._TightSchur.of(A_eq, G, lp.b_eq, h, lp.c, hint.n_states, tight, hint.extra_basic)
+    assert np.array_equal(schur.colmax, np.abs(np.vstack([A_eq, G])).max(axis=0))

@@ -279,7 +279,7 @@ class _TightSchur:
                  tight_cols: np.ndarray, g: np.ndarray) -> None:
         self.A_eq, self.G, self.b_eq, self.h, self.c, self.g = A_eq, G, b_eq, h, c, g
         # max|B| of a basis is the largest of its columns' max|[A_eq; G][:, j]|
-        self.colmax = np.maximum(np.max(np.abs(A_eq), axis=0), np.max(np.abs(G), axis=0, initial=0.0))
+        self.colmax = np.maximum(_column_amax(A_eq), _column_amax(G))
         self.At = A_eq[:, tight_cols]
         self.Atg = self.At / g  # A_t diag(g)⁻¹
         self.rhs_u = b_eq - self.Atg @ h
@@ -361,6 +361,13 @@ class _TightSchur:
         if lu is None:
             return None
         return u0 - W @ _lu_solve(lu, u0[pos]), y0 - Z @ _lu_solve(lu, U.T @ y0, trans=1)
+
+
+def _column_amax(X: np.ndarray) -> np.ndarray:
+    """max|X[:, j]| for every column (0 for a matrix without rows), without an |X| temporary."""
+    if X.shape[0] == 0:
+        return np.zeros(X.shape[1])
+    return np.maximum(X.max(axis=0), -X.min(axis=0))
 
 
 def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
