@@ -136,7 +136,7 @@ def projection_active_set(
             lam = schur.solve(inactive)
             if lam is not None and np.isfinite(lam).all():
                 slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
-                bound = residual_tol[0] + residual_tol[1] * float(np.sum(np.abs(lam)))
+                bound = residual_tol[0] + residual_tol[1] * float(np.abs(lam).sum())
                 if not amax(slack[active]) <= bound:
                     lam = None
             else:
@@ -156,7 +156,7 @@ def projection_active_set(
                     return None
             slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
         new_active = np.where(active, lam > 0.0, slack > slack_tol)
-        if np.array_equal(new_active, active):
+        if (new_active == active).all():  # = np.array_equal(new_active, active)
             x = x0 - G.T @ lam
             return x, lam, it
         active = new_active
