@@ -303,3 +303,18 @@ def test_column_amax_is_the_largest_magnitude_per_column():
     A_eq, G, h, tight, hint = _parts(lp)
     schur = AS._TightSchur.of(A_eq, G, lp.b_eq, h, lp.c, hint.n_states, tight, hint.extra_basic)
     assert np.array_equal(schur.colmax, np.abs(np.vstack([A_eq, G])).max(axis=0))
+
+
+def test_an_empty_tight_set_is_solved_by_the_schur_complement(monkeypatch):
+    """Known-parameter mode with ε† far from every gap: Θ = ∅, K is the flow block itself."""
+    att = run_attack("active-set", chain(20), 0.1)
+
+    def no_full_lu(*args, **kwargs):
+        raise AssertionError("the full basis was factorised")
+
+    monkeypatch.setattr(AS, "_basis_vertex", no_full_lu)
+    dfn = run_defense("active-set", att.poisoned_mdp, epsilon_known=0.5)
+    monkeypatch.undo()
+    ref = run_defense("piqp+scipy", att.poisoned_mdp, epsilon_known=0.5)
+    assert len(dfn.tight_rows) == 0 and dfn.backend == "tight-basis"
+    assert abs(dfn.objective - ref.objective) <= 1e-9
