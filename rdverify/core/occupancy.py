@@ -7,12 +7,67 @@ All of them come from direct linear solves, never from value iteration.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.policy import as_stochastic
+
+_gesv, _getrf, _getrs = sla.lapack.get_lapack_funcs(("gesv", "getrf", "getrs"), (np.zeros(1),))
+
+
+def _identity_minus(X: np.ndarray) -> np.ndarray:
+    """I − X for a square X as a new array (the numbers of ``np.eye(n) - X``, without the
+    identity's own array)."""
+    out = np.negative(X)
+    diagonal = np.arange(len(out))
+    out[diagonal, diagonal] += 1.0
+    return out
+
+
+def dense_solve(M: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(M, b)`` for one square system (b a vector or a matrix of right-hand
+    sides) by one LAPACK gesv call (partial pivoting, as numpy's), without numpy's per-call
+    dispatch, which costs more than the solve of a small MDP; raises
+    :class:`numpy.linalg.LinAlgError` if M is exactly singular, as numpy does."""
+    _, _, x, info = _gesv(M, b)
+    if info != 0:  # > 0: an exactly zero pivot (< 0, a malformed argument, cannot come from here)
+        raise np.linalg.LinAlgError(f"Singular matrix (LAPACK gesv info {info})")
+    return x
+
+
+_Factor = tuple[np.ndarray, np.ndarray]
+_KEPT_FACTOR: list[tuple[weakref.ref[np.ndarray], float, bytes, _Factor] | None] = [None]
+"""The last LU of I − γP_πᵀ made by :func:`lu_factor_policy` for an action vector π and a
+read-only P, with the γ and π it belongs to."""
+
+
+def factor_solve(factor: _Factor, b: np.ndarray, transposed: bool = False) -> np.ndarray:
+    """M⁻¹b, or M⁻ᵀb if ``transposed``, from :func:`lu_factor_policy`'s LU of M."""
+    x, info = _getrs(factor[0], factor[1], b, trans=int(transposed))
+    if info != 0:  # pragma: no cover - only for malformed arguments
+        raise ValueError("LAPACK getrs: malformed argument")
+    return x
+
+
+def _kept_factor(P: np.ndarray, gamma: float, pi: np.ndarray) -> _Factor | None:
+    """The kept LU of I − γP_πᵀ if it was made for this very P, this γ and this π."""
+    kept = _KEPT_FACTOR[0]
+    if kept is not None and kept[0]() is P and kept[1] == gamma and kept[2] == _key(pi):
+        return kept[3]
+    return None
+
+
+def _key(pi: np.ndarray) -> bytes:
+    return np.asarray(pi, dtype=np.int64).tobytes()
+
+
+def clear_kept_factor() -> None:
+    """Forget the kept LU of :func:`lu_factor_policy` (with the kept Φ: ``neighbour.clear_cache``)."""
+    _KEPT_FACTOR[0] = None
 
 
 def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndarray | None:
@@ -41,7 +96,7 @@ def state_occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """μ^π solving μ = (1-γ)σ + γ P_πᵀ μ (Eq. bellman.occstate)."""
     Ppi = policy_transitions(mdp, policy)
     M = np.eye(mdp.n_states) - mdp.gamma * Ppi.T
-    return np.linalg.solve(M, (1.0 - mdp.gamma) * mdp.sigma)
+    return dense_solve(M, (1.0 - mdp.gamma) * mdp.sigma)
 
 
 def occupancy(mdp: MDP, policy: np.ndarray) -> np.ndarray:
@@ -68,22 +123,32 @@ def values(
     R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
     if det is not None:
-        return _values_deterministic(mdp.P, R, mdp.gamma, det, np.eye(mdp.n_states))
+        return _values_deterministic(mdp.P, R, mdp.gamma, det)
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     Ppi = np.einsum("sa,sat->st", pi, mdp.P)
     r_pi = np.sum(pi * R, axis=1)
     V = np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * Ppi, r_pi)
-    Q = R + mdp.gamma * np.einsum("sat,t->sa", mdp.P, V)
+    Q = R + mdp.gamma * _expected_next(mdp.P, V)
     return V, Q
 
 
+def _expected_next(P: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Σ_s' P(s, a, s') V(s') as an (S, A) array, by one matrix–vector product."""
+    S, A = P.shape[0], P.shape[1]
+    return (P.reshape(S * A, S) @ V).reshape(S, A)
+
+
 def _values_deterministic(
-    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray, eye: np.ndarray
+    P: np.ndarray, R: np.ndarray, gamma: float, pi: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`values` for a validated action vector (P_π and r_π by selection, no one-hot)."""
     rows = np.arange(pi.shape[0])
-    V = np.linalg.solve(eye - gamma * P[rows, pi], R[rows, pi])
-    Q = R + gamma * np.einsum("sat,t->sa", P, V)
+    factor = _kept_factor(P, gamma, pi)
+    if factor is None:
+        V = dense_solve(_identity_minus(gamma * P[rows, pi]), R[rows, pi])
+    else:  # I − γP_π is the transpose of the kept I − γP_πᵀ
+        V = factor_solve(factor, R[rows, pi], transposed=True)
+    Q = R + gamma * _expected_next(P, V)
     return V, Q
 
 
@@ -101,11 +166,11 @@ def optimal_policy(
     S = mdp.n_states
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
-    P, gamma, eye, rows = mdp.P, mdp.gamma, np.eye(S), np.arange(S)
+    P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
     scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
     pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
-        _, Q = _values_deterministic(P, R, gamma, pi, eye)
+        _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
         best = np.argmax(Q, axis=1)
         improve = Q[rows, best] > current + 1e-12 * scale
@@ -214,11 +279,26 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
 def flow_matrix(mdp: MDP) -> np.ndarray:
     """The Bellman flow constraints (Eq. bellman.occupancy.1) as A_eq ψ = (1-γ)σ, A_eq (S, SA)."""
     S, A = mdp.n_states, mdp.n_actions
-    E = np.repeat(np.eye(S), A, axis=1)  # = kron(I_S, 1_Aᵀ)
-    return E - mdp.gamma * mdp.P.reshape(S * A, S).T
+    F = -mdp.gamma * mdp.P.reshape(S * A, S).T
+    cols = np.arange(S * A)
+    F[cols // A, cols] += 1.0  # + E, E = kron(I_S, 1_Aᵀ): the same numbers as E − γPᵀ
+    return F
 
 
-def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One LU factorisation of (I − γ P_πᵀ), reused by the neighbour computations."""
+def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
+    """One LU factorisation (lu, piv) of M = I − γP_πᵀ, the matrix of μ^π = (1 − γ)σ + γP_πᵀμ^π
+    (LAPACK getrf), reused by the neighbour computations; :class:`numpy.linalg.LinAlgError` if
+    M is exactly singular.
+
+    For an action vector π and a read-only P the last factorisation is kept with its γ and π:
+    the evaluation of that policy on the same transitions (:func:`values`, policy iteration)
+    then solves with its transpose I − γP_π instead of factorising again
+    (:func:`clear_kept_factor` forgets it)."""
     Ppi = policy_transitions(mdp, policy)
-    return sla.lu_factor(np.eye(mdp.n_states) - mdp.gamma * Ppi.T)
+    lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi.T))
+    if info != 0:  # > 0: an exactly zero pivot (< 0, a malformed argument, cannot come from here)
+        raise np.linalg.LinAlgError(f"Singular matrix (LAPACK getrf info {info})")
+    det = _deterministic(policy, mdp.n_states, mdp.n_actions)
+    if det is not None and not mdp.P.flags.writeable:
+        _KEPT_FACTOR[0] = (weakref.ref(mdp.P), float(mdp.gamma), _key(det), (lu, piv))
+    return lu, piv
