@@ -825,6 +825,7 @@ def _bump(q: str) -> str:
     "field, reason",
     [
         ("poisoned", "R̂ ≠ R − Φᵀλ"),
+        ("poisoned on π†", "R̂ ≠ R − Φᵀλ at \\(s=0"),
         ("duals", "R̂ ≠ R − Φᵀλ"),
         ("transitions", "not a probability distribution"),
         ("verdict", "the verdict is"),
@@ -841,6 +842,9 @@ def test_checker_rejects_an_altered_field(certificate, field, reason) -> None:
     bad = copy.deepcopy(certificate)
     if field == "poisoned":
         bad["attacks"]["R_bar"]["poisoned"][0][0] = _bump(bad["attacks"]["R_bar"]["poisoned"][0][0])
+    elif field == "poisoned on π†":  # the entry π†(0) of state 0: proved through Mᵀ(R̂ − R)
+        a = bad["instance"]["target"][0]
+        bad["attacks"]["R_bar"]["poisoned"][0][a] = _bump(bad["attacks"]["R_bar"]["poisoned"][0][a])
     elif field == "duals":
         bad["attacks"]["R_bar"]["duals"][0] = _bump(bad["attacks"]["R_bar"]["duals"][0])
     elif field == "transitions":

@@ -209,13 +209,18 @@ def _performance_difference(
     occ = [phi[k][s * A + a] for k, (s, a) in enumerate(pairs)]
     d_rows = _value_rows(inst, pairs)
     on_target = [[phi[k][t * A + tgt[t]] for t in range(S)] for k in range(len(pairs))]
-    Mt = fmpq_mat(S, S, [x for row in _columns_of(_value_rows(inst, list(enumerate(tgt)))) for x in row])
+    # Mᵀ = M'ᵀ·diag(1/δ) with M's rows M'_j/δ_j integral (integer_rows): Mᵀx = M'ᵀ(x/δ), a product
+    # with short integers instead of fractions whose lcm mixes every row's denominator
+    M_rows = _value_rows(inst, list(enumerate(tgt)))
+    Mz, delta = integer_rows(fmpq_mat(S, S, [x for row in M_rows for x in row]))
+    Mt = fmpq_mat(Mz.transpose())
     for k, (s, a) in enumerate(pairs):
         off = [phi[k][t * A + b] for t in range(S) for b in range(A) if b != tgt[t] and (t, b) != (s, a)]
         if any(x != 0 for x in off):
             raise Rejected(f"Φ's row of neighbour {(s, a)} is not −μ_k c_k")
     if pairs:
-        lhs = Mt * fmpq_mat(S, len(pairs), [x for row in _columns_of(on_target) for x in row])
+        scaled = [[x / delta[t] for t, x in enumerate(row)] for row in on_target]
+        lhs = Mt * fmpq_mat(S, len(pairs), [x for row in _columns_of(scaled) for x in row])
         for k in range(len(pairs)):
             if any(lhs[t, k] != -occ[k] * d_rows[k][t] for t in range(S)):
                 raise Rejected(f"Φ's row of neighbour {pairs[k]} is not −μ_k c_k")
@@ -304,10 +309,12 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             if R_hat[s_k * A + a_k] != R[s_k * A + a_k] - nu[k]:
                 raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={s_k}, a={a_k})")
         diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
-        lhs = _products(_columns_of(_value_rows(inst, list(enumerate(inst.target)))), diff)
-        rhs = _products(_columns_of(d_rows), nu)
+        # Mᵀdiff = Σ_t diff_t·M_t and Σ_k ν_k d_k over integer rows (combination_cleared), compared
+        # by cross-multiplication
+        lhs, lhs_den = combination_cleared(_value_rows(inst, list(enumerate(inst.target))), diff)
+        rhs, rhs_den = combination_cleared(d_rows, nu) if K else ([0] * S, 1)
         for t in range(S):
-            if lhs[t] != rhs[t]:
+            if lhs[t] * rhs_den != rhs[t] * lhs_den:
                 raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
         slack = [v + eps for v in _products(phi, R_hat)]
         for k in range(K):
