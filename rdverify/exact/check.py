@@ -125,6 +125,10 @@ def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
     S, A = inst.n_states, inst.n_actions
     out: list[fmpq] = []
     for s in range(S):
+        if ONE in rows[s] and rows[s].count(ZERO) == A - 1:  # one-hot: P(s, π(s), ·) itself
+            a = rows[s].index(ONE)
+            out.extend(inst.P[s * A + a, t] for t in range(S))
+            continue
         acc = [ZERO] * S
         for a in range(A):
             p = rows[s][a]

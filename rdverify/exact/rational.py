@@ -298,6 +298,11 @@ MANY_RIGHT_HAND_SIDES = 8
 right-hand sides: 0.3 s against 4.6 s for the integer solve)."""
 
 
+SHORT_SCALE_BITS = 256
+"""Column lcms of at most this many bits are used by :func:`solve_exact` without computing the
+row lcms (the choice changes the speed only, never X)."""
+
+
 def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     """X with MX = rhs (M square, invertible), exactly, by :func:`solve_integral` on an integer
     matrix: M's rows or its columns are scaled by the lcm of their denominators, whichever gives
@@ -307,9 +312,11 @@ def solve_exact(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     if rhs.ncols() >= MANY_RIGHT_HAND_SIDES:  # one exact inverse, then a product (measured faster)
         inverse: fmpq_mat = M.inv()
         return inverse * rhs
-    rows = [row_lcm(M, i) for i in range(n)]
     cols = [col_lcm(M, j) for j in range(n)]
-    if max(c.bit_length() for c in cols) < max(r.bit_length() for r in rows):
+    col_bits = max(c.bit_length() for c in cols)
+    # short column lcms (I − γP_πᵀ: a column is one row of P) decide without the rows' lcms
+    rows = [] if col_bits <= SHORT_SCALE_BITS else [row_lcm(M, i) for i in range(n)]
+    if not rows or col_bits < max(r.bit_length() for r in rows):
         Mc = fmpq_mat(n, n, [M[i, j] * cols[j] for i in range(n) for j in range(n)])
         X = solve_integral(Mc, rhs)
         return fmpq_mat(n, X.ncols(), [X[i, k] * cols[i] for i in range(n) for k in range(X.ncols())])
