@@ -16,8 +16,9 @@ attack and defense (:mod:`rdverify.pipelines.sparse`) never form the dense Φ.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -123,14 +124,58 @@ def as_sparse(mdp: MDP | SparseMDP) -> SparseMDP:
 # --------------------------------------------------------------------- exact sparse MDP solves
 
 
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
 def _target_rows(S: int, A: int, target: np.ndarray) -> np.ndarray:
     return np.arange(S) * A + np.asarray(target, dtype=np.int64)
 
 
+def csr_rows(B: sp.csr_matrix, rows: np.ndarray) -> sp.csr_matrix:
+    """B[rows] for a CSR matrix: each row's index range gathered by numpy, one construction
+    (what scipy's fancy row indexing computes, without its per-call overhead)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    starts = B.indptr[rows].astype(np.int64)
+    lengths = B.indptr[rows + 1] - starts
+    take = _concat_ranges(starts, lengths)
+    indptr = np.zeros(rows.size + 1, dtype=np.int64)
+    np.cumsum(lengths, out=indptr[1:])
+    return sp.csr_matrix((B.data[take], B.indices[take], indptr), shape=(rows.size, B.shape[1]))
+
+
+def bellman_rows(B: sp.csr_matrix, cols: np.ndarray, gamma: float) -> sp.csr_matrix:
+    """The rows e_{cols[k]} − γ B_k (k-th row of B), CSR, in one construction from B's arrays.
+
+    I − γP_π (cols = 0…S−1, B = P_π) and the neighbour rows e_s − γP(s, a, ·): entry for entry
+    what scipy's ``E - gamma * B`` gives (the same values, sorted indices, no stored zeros).
+    """
+    K = B.shape[0]
+    cols = np.asarray(cols, dtype=np.int64)
+    per_row = np.diff(B.indptr).astype(np.int64)
+    first = np.arange(K, dtype=np.int64) + np.concatenate([[0], np.cumsum(per_row)[:-1]]).astype(np.int64)
+    n = K + int(per_row.sum())
+    indices = np.empty(n, dtype=np.int64)
+    data = np.empty(n)
+    rest = np.ones(n, dtype=bool)
+    rest[first] = False
+    indices[first] = cols
+    data[first] = 1.0
+    indices[rest] = B.indices
+    data[rest] = -gamma * B.data
+    indptr = np.zeros(K + 1, dtype=np.int64)
+    np.cumsum(per_row + 1, out=indptr[1:])
+    out = sp.csr_matrix((data, indices, indptr), shape=(K, B.shape[1]))
+    out.sum_duplicates()
+    out.eliminate_zeros()
+    return out
+
+
 def _evaluation_lu(m: SparseMDP, policy: np.ndarray):
     S, A = m.n_states, m.n_actions
-    P_pi = m.P[_target_rows(S, A, policy)]
-    return spla.splu((sp.identity(S, format="csc") - m.gamma * P_pi).tocsc(), permc_spec="COLAMD"), P_pi
+    P_pi = csr_rows(m.P, _target_rows(S, A, policy))
+    return spla.splu(bellman_rows(P_pi, np.arange(S), m.gamma).tocsc(), permc_spec="COLAMD"), P_pi
 
 
 def sparse_values(m: SparseMDP, policy: np.ndarray, rewards: np.ndarray | None = None, lu=None):
@@ -171,6 +216,12 @@ class SparseNeighbours:
     Compatible with :class:`rdverify.core.neighbour.Neighbours`: ``pairs``, ``target``,
     ``mu_target``, ``psi_target``, ``rows``; ``phi`` and ``delta_mu`` are built lazily (dense,
     small MDPs only) for code that needs the dense matrices.
+
+    Everything here but ``mdp``'s rewards depends on the instance (P, σ, γ, π†) only.  The
+    sparse matrices and index arrays derived from it are built on first use and kept in
+    ``shared`` (:meth:`memo`), one dict for every SparseNeighbours of the same instance
+    (:meth:`with_mdp`, :func:`sparse_neighbours`): the attack on R̄ and the defense's recovery on
+    R̂ build each of them once.
     """
 
     mdp: SparseMDP
@@ -179,50 +230,65 @@ class SparseNeighbours:
     mu_target: np.ndarray  # μ^{π†}, (S,)
     mu_at_state: np.ndarray  # μ^{π†{s;a}}(s), (K,)
     lu: Any = field(repr=False, default=None)  # splu of I − γ P_{π†}
+    shared: dict[str, Any] = field(repr=False, default_factory=dict)  # the instance's structures
 
-    @cached_property
+    def memo(self, name: str, build: Callable[[], Any]) -> Any:
+        """The instance's structure ``name``: ``build()`` on first use, then kept in ``shared``.
+
+        Only for what depends on (P, σ, γ, π†) alone, never on the rewards (the sparse pipeline
+        keeps its problems' constraint matrices here too)."""
+        value = self.shared.get(name)
+        if value is None:
+            value = self.shared[name] = build()
+        return value
+
+    def with_mdp(self, mdp: SparseMDP) -> SparseNeighbours:
+        """The same neighbours for ``mdp``, which must be this instance with other rewards
+        (the structures in ``shared`` are shared, not copied)."""
+        return dataclasses.replace(self, mdp=mdp)
+
+    @property
     def s_idx(self) -> np.ndarray:
         """The neighbours' states (read-only)."""
-        out = np.array([p[0] for p in self.pairs], dtype=np.int64)
-        out.setflags(write=False)
-        return out
+        return self.memo("s_idx", lambda: _read_only(np.array([p[0] for p in self.pairs], dtype=np.int64)))
 
-    @cached_property
+    @property
     def a_idx(self) -> np.ndarray:
         """The neighbours' actions (read-only)."""
-        out = np.array([p[1] for p in self.pairs], dtype=np.int64)
-        out.setflags(write=False)
-        return out
+        return self.memo("a_idx", lambda: _read_only(np.array([p[1] for p in self.pairs], dtype=np.int64)))
 
-    @cached_property
+    @property
     def pair_rows(self) -> np.ndarray:
-        """The rows s·A + a of P (and of R.ravel()) of the neighbours."""
-        return self.s_idx * self.mdp.n_actions + self.a_idx
+        """The rows s·A + a of P (and of R.ravel()) of the neighbours (read-only)."""
+        return self.memo("pair_rows", lambda: _read_only(self.s_idx * self.mdp.n_actions + self.a_idx))
 
-    @cached_property
+    @property
+    def target_rows(self) -> np.ndarray:
+        """The rows s·A + π†(s) of P (and of R.ravel()) (read-only)."""
+        S, A = self.mdp.n_states, self.mdp.n_actions
+        return self.memo("target_rows", lambda: _read_only(_target_rows(S, A, self.target)))
+
+    @property
     def P_pairs(self) -> sp.csr_matrix:
         """P(s, a, ·) of every neighbour (s, a), K × S."""
-        return sp.csr_matrix(self.mdp.P[self.pair_rows])
+        return self.memo("P_pairs", lambda: csr_rows(self.mdp.P, self.pair_rows))
 
-    @cached_property
+    @property
     def P_target(self) -> sp.csr_matrix:
         """P(s, π†(s), ·), S × S."""
-        m = self.mdp
-        return sp.csr_matrix(m.P[_target_rows(m.n_states, m.n_actions, self.target)])
+        return self.memo("P_target", lambda: csr_rows(self.mdp.P, self.target_rows))
 
-    @cached_property
+    @property
     def bellman_target(self) -> sp.csr_matrix:
         """M = I − γ P_{π†} (the evaluation matrix of π†), S × S."""
         S = self.mdp.n_states
-        return sp.csr_matrix(sp.identity(S, format="csr") - self.mdp.gamma * self.P_target)
+        return self.memo("bellman_target", lambda: bellman_rows(self.P_target, np.arange(S), self.mdp.gamma))
 
-    @cached_property
+    @property
     def bellman_pairs(self) -> sp.csr_matrix:
         """D with row k = e_s − γ P(s, a, ·) for the k-th neighbour (s, a), K × S: the advantage of
         π† under r is r(s, a) − D_k·v for v the values of r."""
-        K, S = len(self.pairs), self.mdp.n_states
-        E = sp.csr_matrix((np.ones(K), (np.arange(K), self.s_idx)), shape=(K, S))
-        return sp.csr_matrix(E - self.mdp.gamma * self.P_pairs)
+        return self.memo("bellman_pairs", lambda: bellman_rows(self.P_pairs, self.s_idx, self.mdp.gamma))
 
     @property
     def psi_target(self) -> np.ndarray:
@@ -235,11 +301,11 @@ class SparseNeighbours:
         index = {p: k for k, p in enumerate(self.pairs)}
         return np.array([index[(int(s), int(a))] for s, a in pairs], dtype=np.int64)
 
-    @cached_property
-    def _dense(self):
+    @property
+    def _dense(self) -> Any:
         from rdverify.core.neighbour import neighbours
 
-        return neighbours(self.mdp.to_dense(), self.target)
+        return self.memo("dense", lambda: neighbours(self.mdp.to_dense(), self.target))
 
     @property
     def phi(self) -> np.ndarray:
@@ -512,6 +578,27 @@ def _return_terms_selected(m: SparseMDP, target: np.ndarray, checks: int = 8, lu
     return c
 
 
+NEIGHBOURS_KEPT_MAX_STATES = 2000
+"""Up to this size the last :func:`sparse_neighbours` result is kept and returned again for the
+same instance (its key holds P's arrays; larger instances are recomputed every time)."""
+
+_LAST: list[tuple[tuple[Any, ...], SparseNeighbours] | None] = [None]
+"""The last :func:`sparse_neighbours` result of an instance of at most NEIGHBOURS_KEPT_MAX_STATES
+states, with the key of what it was computed from."""
+
+
+def _instance_key(m: SparseMDP, target: np.ndarray, block: int, method: str) -> tuple[Any, ...]:
+    """Everything :func:`sparse_neighbours` reads, by value: P's CSR arrays, σ, γ, π†, the method."""
+    P = m.P
+    return (m.R.shape, P.indptr.tobytes(), P.indices.tobytes(), P.data.tobytes(), m.sigma.tobytes(),
+            m.gamma, target.tobytes(), block, method)
+
+
+def clear_cache() -> None:
+    """Forget the kept :func:`sparse_neighbours` result (the benchmark does before each timed run)."""
+    _LAST[0] = None
+
+
 def sparse_neighbours(
     mdp: MDP | SparseMDP, target: np.ndarray, block: int = SOLVE_BLOCK, method: str = "auto"
 ) -> SparseNeighbours:
@@ -520,10 +607,26 @@ def sparse_neighbours(
     ``method``: "selected" (selected inversion, checked; falls back to blocks if not
     applicable), "blocks" (S solves with the LU, in blocks), or "auto" (selected inversion from
     SELECTED_INVERSION_MIN_STATES states on; its memory is that of the LU factors).
+
+    They depend on P, σ, γ and π† only, not on the rewards: the attack on M̄ and the defense's
+    recovery on M̂ ask for the same ones.  So, up to NEIGHBOURS_KEPT_MAX_STATES states, the
+    last result is kept and, asked again for an instance equal in every array it was computed
+    from, returned for the new MDP (:meth:`SparseNeighbours.with_mdp`, its structures shared).
     """
     m = as_sparse(mdp)
-    S, A, gamma = m.n_states, m.n_actions, m.gamma
     target = np.asarray(target, dtype=np.int64)
+    key = _instance_key(m, target, block, method) if m.n_states <= NEIGHBOURS_KEPT_MAX_STATES else None
+    last = _LAST[0]
+    if key is not None and last is not None and last[0] == key:
+        return last[1].with_mdp(m)
+    nb = _sparse_neighbours(m, target, block, method)
+    if key is not None:
+        _LAST[0] = (key, nb)
+    return nb
+
+
+def _sparse_neighbours(m: SparseMDP, target: np.ndarray, block: int, method: str) -> SparseNeighbours:
+    S, A, gamma = m.n_states, m.n_actions, m.gamma
     pairs = tuple(neighbour_pairs(target, A))
     lu, _ = _evaluation_lu(m, target)
     mu = lu.solve((1.0 - gamma) * m.sigma, trans="T")

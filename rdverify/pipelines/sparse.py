@@ -31,7 +31,6 @@ from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.sparse import (
     SparseMDP,
     SparseNeighbours,
-    _target_rows,
     as_sparse,
     sparse_neighbours,
     sparse_optimal_policy,
@@ -56,22 +55,33 @@ def attack_problem_sparse(nb: SparseNeighbours, epsilon: float) -> QuadraticProg
     """P1'' in advantage form, x = [R (S·A); V (S)]: min ½‖R − R̄‖² s.t. C x = 0 (Bellman), G x ≤ h.
 
     Row k of G x ≤ h is A^{π†}(s, a) ≤ −ε / μ^{π†{s;a}}(s) for the k-th neighbour (Φ_k R ≤ −ε
-    divided by μ^{π†{s;a}}(s) > 0).
+    divided by μ^{π†{s;a}}(s) > 0).  P, G and C depend on the instance only (built once per
+    instance, :meth:`SparseNeighbours.memo`); q and h are R̄'s and ε's.
     """
     m = nb.mdp
-    S, A = m.n_states, m.n_actions
-    n = S * A
-    t_rows = _target_rows(S, A, nb.target)
-    K = len(nb.pairs)
+    S = m.n_states
+    P, G, C = nb.memo("attack_matrices", lambda: _attack_matrices(nb))
     return QuadraticProgram(
-        P=sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc"),
+        P=P,
         q=np.concatenate([-m.R.ravel(), np.zeros(S)]),
-        G=_unit_and(nb.pair_rows, -nb.bellman_pairs, n, K),
+        G=G,
         h=-epsilon / nb.mu_at_state,
-        A=_unit_and(t_rows, nb.bellman_target, n, S, sign=-1.0),
+        A=C,
         b=np.zeros(S),
         scale=m.scale + epsilon / float(np.min(nb.mu_at_state, initial=1.0)),
     )
+
+
+def _attack_matrices(nb: SparseNeighbours) -> tuple[sp.csc_matrix, sp.csr_matrix, sp.csr_matrix]:
+    """P = diag(1 on R, 0 on V), the advantage rows G = [e_{(s,a)} | −D] and the Bellman rows
+    C = [−e_{(s,π†(s))} | M] of :func:`attack_problem_sparse`."""
+    m = nb.mdp
+    S, A = m.n_states, m.n_actions
+    n = S * A
+    K = len(nb.pairs)
+    return (sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc"),
+            _unit_and(nb.pair_rows, -nb.bellman_pairs, n, K),
+            _unit_and(nb.target_rows, nb.bellman_target, n, S, sign=-1.0))
 
 
 def _unit_and(cols: np.ndarray, B: sp.csr_matrix, n: int, rows: int, sign: float = 1.0) -> sp.csc_matrix:
@@ -105,15 +115,15 @@ def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
     S, A = m.n_states, m.n_actions
     n = S * A
     M = nb.bellman_target
-    t_rows = _target_rows(S, A, nb.target)
+    t_rows = nb.target_rows
 
     def solve(problem: QuadraticProgram,
               active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         R_bar = -np.asarray(problem.q[:n], dtype=float)
         active = np.asarray(active, dtype=np.int64)
-        D = nb.bellman_pairs[active]
+        D, K = _normal_matrix(nb, active)
         rhs_a = R_bar[nb.pair_rows[active]] - np.asarray(problem.h, dtype=float)[active]
-        V = _spd_solve(sp.csr_matrix(M.T @ M + D.T @ D), M.T @ R_bar[t_rows] + D.T @ rhs_a)
+        V = _spd_solve(K, M.T @ R_bar[t_rows] + D.T @ rhs_a)
         if V is None:
             return None
         y = M @ V - R_bar[t_rows]
@@ -124,6 +134,14 @@ def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
         return np.concatenate([R, V]), y, np.maximum(z, 0.0)
 
     return solve
+
+
+def _normal_matrix(nb: SparseNeighbours, rows: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """D_X, the rows X of D (e_s − γP(s, a, ·)), and the reduced matrix MᵀM + D_XᵀD_X of the
+    attack's polish and the defense's guessed basis (MᵀM, the instance's, built once)."""
+    D = nb.bellman_pairs[rows]
+    MtM = nb.memo("normal_target", lambda: sp.csr_matrix(nb.bellman_target.T @ nb.bellman_target))
+    return D, sp.csr_matrix(MtM + D.T @ D)
 
 
 DENSE_SOLVE_MAX = 300
@@ -204,11 +222,7 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
     m = nb.mdp
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     n = S * A
-    E = sp.csr_matrix((np.ones(n), (np.arange(n) // A, np.arange(n))), shape=(S, n))
-    flow = sp.csr_matrix(E - gamma * m.P.T)
-    t_rows = _target_rows(S, A, nb.target)
-    A_eq = sp.vstack([sp.csr_matrix((flow.data, flow.indices, flow.indptr), shape=(S, n + S)),
-                      _unit_and(t_rows, nb.bellman_target, n, S, sign=-1.0)], format="csr")
+    A_eq = nb.memo("defense_equalities", lambda: _defense_equalities(nb))
     b_eq = np.concatenate([(1.0 - gamma) * m.sigma, np.zeros(S)])
     rows = np.asarray(rows, dtype=np.int64)
     G = h = None
@@ -219,6 +233,18 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
     c = np.concatenate([-m.R.ravel(), np.zeros(S)])
     hint = BasisHint(S, A, np.asarray(nb.target, dtype=np.int64), tight_cols, n + np.arange(S))
     return LinearProgram(c=c, A_eq=A_eq, b_eq=b_eq, G=G, h=h, scale=m.scale, hint=hint)
+
+
+def _defense_equalities(nb: SparseNeighbours) -> sp.csr_matrix:
+    """The defense LP's equality rows (instance only): the Bellman flow of ψ, then
+    ψ_{π†} − M y = 0."""
+    m = nb.mdp
+    S, A, gamma = m.n_states, m.n_actions, m.gamma
+    n = S * A
+    E = sp.csr_matrix((np.ones(n), (np.arange(n) // A, np.arange(n))), shape=(S, n))
+    flow = sp.csr_matrix(E - gamma * m.P.T)
+    return sp.vstack([sp.csr_matrix((flow.data, flow.indices, flow.indptr), shape=(S, n + S)),
+                      _unit_and(nb.target_rows, nb.bellman_target, n, S, sign=-1.0)], format="csr")
 
 
 def _guessed_vertex(problem: LinearProgram, nb: SparseNeighbours, rows: np.ndarray) -> Solution | None:
@@ -237,12 +263,12 @@ def _guessed_vertex(problem: LinearProgram, nb: SparseNeighbours, rows: np.ndarr
     S, A = m.n_states, m.n_actions
     n = S * A
     rows = np.asarray(rows, dtype=np.int64)
-    M, D = nb.bellman_target, nb.bellman_pairs[rows]
-    t_rows = _target_rows(S, A, nb.target)
+    M = nb.bellman_target
+    t_rows = nb.target_rows
     R = m.R.ravel()
     t0 = time.perf_counter()
-    out = _spd_solve(sp.csr_matrix(M.T @ M + D.T @ D),
-                     [(1.0 - m.gamma) * m.sigma, M.T @ R[t_rows] + D.T @ R[nb.pair_rows[rows]]])
+    D, K = _normal_matrix(nb, rows)
+    out = _spd_solve(K, [(1.0 - m.gamma) * m.sigma, M.T @ R[t_rows] + D.T @ R[nb.pair_rows[rows]]])
     if out is None:
         return None
     y, v = out
