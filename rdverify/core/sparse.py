@@ -17,6 +17,7 @@ attack and defense (:mod:`rdverify.pipelines.sparse`) never form the dense Φ.
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -92,9 +93,7 @@ class SparseMDP:
 
     @classmethod
     def from_dense(cls, mdp: MDP) -> SparseMDP:
-        S, A = mdp.n_states, mdp.n_actions
-        return cls(sp.csr_matrix(mdp.P.reshape(S * A, S)), mdp.R, mdp.sigma, mdp.gamma, mdp.target,
-                   mdp.name)
+        return cls(_csr_transitions(mdp.P), mdp.R, mdp.sigma, mdp.gamma, mdp.target, mdp.name)
 
     n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
     n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
@@ -115,6 +114,28 @@ class SparseMDP:
             raise InvalidInput(f"refusing to build a dense {S}-state MDP (limit {DENSE_VIEW_MAX_STATES})")
         return MDP(self.P.toarray().reshape(S, A, S), self.R, self.sigma, self.gamma, self.target,
                    self.name)
+
+
+_LAST_CSR: list[tuple[weakref.ref[np.ndarray], sp.csr_matrix] | None] = [None]
+"""The last :func:`_csr_transitions` result of a read-only P, with a weak reference to P."""
+
+
+def _csr_transitions(P: np.ndarray) -> sp.csr_matrix:
+    """P (S, A, S) as the (S·A) × S CSR matrix (arrays read-only).
+
+    The last conversion of a read-only P (every validated MDP's) is kept and returned again for
+    the very same array object: the attack's M̄ and the defense's M̂ share their P."""
+    last = _LAST_CSR[0]
+    frozen = not P.flags.writeable
+    if frozen and last is not None and last[0]() is P:
+        return last[1]
+    S, A = P.shape[0], P.shape[1]
+    out = sp.csr_matrix(P.reshape(S * A, S))
+    for arr in (out.data, out.indices, out.indptr):
+        arr.setflags(write=False)
+    if frozen:
+        _LAST_CSR[0] = (weakref.ref(P), out)
+    return out
 
 
 def as_sparse(mdp: MDP | SparseMDP) -> SparseMDP:
@@ -349,7 +370,7 @@ def _return_terms_blocks(m: SparseMDP, lu, block: int) -> np.ndarray:
         E[states, np.arange(states.size)] = 1.0
         X = lu.solve(E)  # columns G e_s
         rows = (states[:, None] * A + np.arange(A)[None, :]).ravel()
-        Pb = P[rows].tocoo()
+        Pb = csr_rows(P, rows).tocoo()
         col = Pb.row // A  # which state (column of X) each row belongs to
         vals = Pb.data * X[Pb.col, col]
         c[states] = np.bincount(Pb.row, weights=vals, minlength=rows.size).reshape(states.size, A)
@@ -595,8 +616,10 @@ def _instance_key(m: SparseMDP, target: np.ndarray, block: int, method: str) -> 
 
 
 def clear_cache() -> None:
-    """Forget the kept :func:`sparse_neighbours` result (the benchmark does before each timed run)."""
+    """Forget the kept :func:`sparse_neighbours` result and CSR conversion (the benchmark does
+    before each timed run)."""
     _LAST[0] = None
+    _LAST_CSR[0] = None
 
 
 def sparse_neighbours(

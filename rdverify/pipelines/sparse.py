@@ -32,6 +32,7 @@ from rdverify.core.sparse import (
     SparseMDP,
     SparseNeighbours,
     as_sparse,
+    csr_rows,
     sparse_neighbours,
     sparse_optimal_policy,
 )
@@ -79,7 +80,8 @@ def _attack_matrices(nb: SparseNeighbours) -> tuple[sp.csc_matrix, sp.csr_matrix
     S, A = m.n_states, m.n_actions
     n = S * A
     K = len(nb.pairs)
-    return (sp.diags(np.concatenate([np.ones(n), np.zeros(S)]), format="csc"),
+    indptr = np.concatenate([np.arange(n + 1), np.full(S, n)])  # one 1 in each of the n R-columns
+    return (sp.csc_matrix((np.ones(n), np.arange(n), indptr), shape=(n + S, n + S)),
             _unit_and(nb.pair_rows, -nb.bellman_pairs, n, K),
             _unit_and(nb.target_rows, nb.bellman_target, n, S, sign=-1.0))
 
@@ -139,7 +141,7 @@ def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
 def _normal_matrix(nb: SparseNeighbours, rows: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """D_X, the rows X of D (e_s − γP(s, a, ·)), and the reduced matrix MᵀM + D_XᵀD_X of the
     attack's polish and the defense's guessed basis (MᵀM, the instance's, built once)."""
-    D = nb.bellman_pairs[rows]
+    D = csr_rows(nb.bellman_pairs, rows)
     MtM = nb.memo("normal_target", lambda: sp.csr_matrix(nb.bellman_target.T @ nb.bellman_target))
     return D, sp.csr_matrix(MtM + D.T @ D)
 
@@ -228,7 +230,7 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
     G = h = None
     tight_cols = nb.pair_rows[rows].astype(np.int64)
     if rows.size:
-        G = _unit_and(tight_cols, nb.bellman_pairs[rows], n, rows.size, sign=-1.0)
+        G = _unit_and(tight_cols, csr_rows(nb.bellman_pairs, rows), n, rows.size, sign=-1.0)
         h = np.zeros(rows.size)
     c = np.concatenate([-m.R.ravel(), np.zeros(S)])
     hint = BasisHint(S, A, np.asarray(nb.target, dtype=np.int64), tight_cols, n + np.arange(S))

@@ -56,9 +56,13 @@ def solve_qp_piqp(problem: QuadraticProgram, accuracy: Accuracy, sparse: bool | 
     use_sparse = _use_sparse(problem) if sparse is None else sparse
     n = problem.q.shape[0]
     A = b = None
+    # equilibrate the inequality rows (each scaled to max-abs 1; the multipliers are scaled back):
+    # the attack's rows have norm of order μ(s), which can be 1e-5 and makes piqp report a
+    # feasible problem infeasible; the answer is certified against the original problem
     if use_sparse:
         solver = configure(piqp.SparseSolver(), accuracy)
-        P, G = sp.csc_matrix(problem.P), sp.csc_matrix(problem.G)
+        P = sp.csc_matrix(problem.P)
+        d, G = _scaled_rows(sp.csr_matrix(problem.G))
         if problem.A is not None:
             A = sp.csc_matrix(problem.A)
     else:
@@ -67,13 +71,10 @@ def solve_qp_piqp(problem: QuadraticProgram, accuracy: Accuracy, sparse: bool | 
         G = np.asfortranarray(problem.G, dtype=float)
         if problem.A is not None:
             A = np.asfortranarray(problem.A, dtype=float)
+        d = _row_scales(G)
+        G = np.asfortranarray(G * d[:, None])
     if problem.b is not None:
         b = np.asarray(problem.b, dtype=float)
-    # equilibrate the inequality rows (each scaled to max-abs 1; the multipliers are scaled back):
-    # the attack's rows have norm of order μ(s), which can be 1e-5 and makes piqp report a
-    # feasible problem infeasible; the answer is certified against the original problem
-    d = _row_scales(G)
-    G = (sp.diags(d) @ G).tocsc() if use_sparse else np.asfortranarray(G * d[:, None])
     t0 = time.perf_counter()
     solver.setup(P, np.asarray(problem.q, dtype=float), A, b, G, None, np.asarray(problem.h, dtype=float) * d)
     raw = solver.solve()
@@ -86,7 +87,29 @@ def _row_scales(G: Any) -> np.ndarray:
     """1 / max|G_k| per row (1 for an all-zero row)."""
     m = abs(G).max(axis=1)
     norms = np.asarray(m.toarray() if sp.issparse(m) else m, dtype=float).ravel()
+    return _inverse_norms(norms)
+
+
+def _inverse_norms(norms: np.ndarray) -> np.ndarray:
     return np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
+
+
+def _scaled_rows(G: sp.csr_matrix) -> tuple[np.ndarray, sp.csc_matrix]:
+    """(d, diag(d) G as CSC) with d = :func:`_row_scales` of G, from G's CSR arrays directly
+    (the same numbers as ``abs(G).max(axis=1)`` and ``sp.diags(d) @ G``, which sums duplicate
+    entries and stores no zeros)."""
+    if not G.has_canonical_format:
+        G = G.copy()
+        G.sum_duplicates()
+    counts = np.diff(G.indptr)
+    rows = np.repeat(np.arange(G.shape[0]), counts)
+    norms = np.zeros(G.shape[0])
+    np.maximum.at(norms, rows, np.abs(G.data))
+    d = _inverse_norms(norms)
+    scaled = sp.csr_matrix((G.data * d[rows], G.indices, G.indptr), shape=G.shape)
+    if not np.all(scaled.data):
+        scaled.eliminate_zeros()
+    return d, scaled.tocsc()
 
 
 def _solution(name: str, solver: Any, raw: Any, t0: float, n: int, with_y: bool, with_z: bool) -> Solution:
