@@ -123,8 +123,16 @@ def bench_instance(env: str, size: int, pipeline: str) -> tuple[MDP | SparseMDP,
     raise InvalidInput(f"unknown environment '{env}' (choose from chain, sparse-grid, {names})")
 
 
+def clear_caches() -> None:
+    """Forget the neighbours kept by the dense and the sparse core (Φ, the sparse neighbour
+    scalars and structures, the last CSR conversion), so that a timed run computes its own."""
+    from rdverify.core import neighbour, sparse
+
+    neighbour.clear_cache()
+    sparse.clear_cache()
+
+
 def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict[str, Any]:
-    from rdverify.core.neighbour import clear_cache
     from rdverify.pipelines import run_attack, run_defense
 
     mdp, eps = bench_instance(env, size, pipeline)
@@ -132,7 +140,7 @@ def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict[str, Any]:
     def_t: list[float] = []
     backends = ("", "")
     for i in range(repeat + 1):  # the first run is the warm-up
-        clear_cache()  # each run computes its own Φ (the defense may reuse its attack's)
+        clear_caches()  # each run computes its own Φ (the defense may reuse its attack's)
         t0 = time.perf_counter()
         att = run_attack(pipeline, mdp, eps)
         t1 = time.perf_counter()
@@ -281,10 +289,9 @@ def random_instance(rng: np.random.Generator) -> tuple[MDP, float]:
 def property_pipeline(pipeline: str, mdp: MDP, eps: float) -> None:
     """attack → defense → bound quantities ζ, β^μ, μ_min (what every property needs)."""
     from rdverify.core.influence import beta_mu, mu_min, zeta
-    from rdverify.core.neighbour import clear_cache
     from rdverify.pipelines import run_attack, run_defense
 
-    clear_cache()  # nothing carried over from a previous run on the same instance
+    clear_caches()  # nothing carried over from a previous run on the same instance
 
     att = run_attack(pipeline, mdp, eps)
     dfn = run_defense(pipeline, att.poisoned_mdp)
