@@ -638,6 +638,8 @@ def sparse_neighbours(
     """
     m = as_sparse(mdp)
     target = np.asarray(target, dtype=np.int64)
+    if method == "auto":  # resolved here, so that the key names the method that computes
+        method = "selected" if m.n_states >= SELECTED_INVERSION_MIN_STATES else "blocks"
     key = _instance_key(m, target, block, method) if m.n_states <= NEIGHBOURS_KEPT_MAX_STATES else None
     last = _LAST[0]
     if key is not None and last is not None and last[0] == key:
@@ -649,13 +651,13 @@ def sparse_neighbours(
 
 
 def _sparse_neighbours(m: SparseMDP, target: np.ndarray, block: int, method: str) -> SparseNeighbours:
-    S, A, gamma = m.n_states, m.n_actions, m.gamma
+    A, gamma = m.n_actions, m.gamma
     pairs = tuple(neighbour_pairs(target, A))
     lu, _ = _evaluation_lu(m, target)
     mu = lu.solve((1.0 - gamma) * m.sigma, trans="T")
     require_visited(mu)
     c = None
-    if method == "selected" or (method == "auto" and S >= SELECTED_INVERSION_MIN_STATES):
+    if method == "selected":
         c = _return_terms_selected(m, target, lu=lu)
     if c is None:
         c = _return_terms_blocks(m, lu, block)
