@@ -8,7 +8,8 @@ conjecture) for SECONDS each, with a directory example database and the workers'
 a temporary directory, one after the other in one warm process (solver libraries imported once,
 as in a kept worker).  Prints the examples/s, the wall-clock seconds inside each pipeline's
 attack and defense, Python's garbage collection and the cvxpy backend's cache counters.
-Set ``PROFILE=FILE`` to write a cProfile of the slices.
+Set ``PROFILE=FILE`` to write a cProfile of the slices, ``CVXPY_CACHE_SIZE=N`` to give the cvxpy
+backend's cache of parametrised problems another size.
 """
 
 from __future__ import annotations
@@ -33,6 +34,10 @@ from rdverify.suite.property import Kind, all_properties
 
 seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 4.0
 limit_blas_threads()
+if os.environ.get("CVXPY_CACHE_SIZE"):
+    import rdverify.solvers.cvxpy_ as cvxpy_backend
+
+    cvxpy_backend.CACHE_SIZE = int(os.environ["CVXPY_CACHE_SIZE"])
 props = all_properties()
 chosen = sys.argv[2:] or [p.id for p in props.values() if p.kind in (Kind.CLAIM, Kind.CONJECTURE)]
 
