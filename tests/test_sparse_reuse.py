@@ -179,3 +179,16 @@ def test_bench_repeats_compute_their_own_neighbours(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(core_sparse, "_sparse_neighbours", counted)
     _measure("chain", 10, "sparse", 2)
     assert len(calls) == 3  # the warm-up and two repeats, one computation each
+
+
+def test_kept_csr_goes_with_its_P() -> None:
+    """The kept CSR conversion is dropped when the dense P it came from is garbage."""
+    import gc
+
+    clear_caches()
+    mdp = _random_mdp(6)
+    core_sparse._csr_transitions(mdp.P)
+    assert core_sparse._LAST_CSR[0] is not None
+    del mdp
+    gc.collect()
+    assert core_sparse._LAST_CSR[0] is None

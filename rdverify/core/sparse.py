@@ -123,8 +123,9 @@ _LAST_CSR: list[tuple[weakref.ref[np.ndarray], sp.csr_matrix] | None] = [None]
 def _csr_transitions(P: np.ndarray) -> sp.csr_matrix:
     """P (S, A, S) as the (S·A) × S CSR matrix (arrays read-only).
 
-    The last conversion of a read-only P (every validated MDP's) is kept and returned again for
-    the very same array object: the attack's M̄ and the defense's M̂ share their P."""
+    The last conversion of a read-only P (every validated MDP's) is kept, while P lives, and
+    returned again for the very same array object: the attack's M̄ and the defense's M̂ share
+    their P."""
     last = _LAST_CSR[0]
     frozen = not P.flags.writeable
     if frozen and last is not None and last[0]() is P:
@@ -134,8 +135,15 @@ def _csr_transitions(P: np.ndarray) -> sp.csr_matrix:
     for arr in (out.data, out.indices, out.indptr):
         arr.setflags(write=False)
     if frozen:
-        _LAST_CSR[0] = (weakref.ref(P), out)
+        _LAST_CSR[0] = (weakref.ref(P, _forget_csr), out)
     return out
+
+
+def _forget_csr(ref: weakref.ref[np.ndarray]) -> None:
+    """P is gone: its kept conversion goes too (unless a newer one replaced it)."""
+    last = _LAST_CSR[0]
+    if last is not None and last[0] is ref:
+        _LAST_CSR[0] = None
 
 
 def as_sparse(mdp: MDP | SparseMDP) -> SparseMDP:
