@@ -33,11 +33,32 @@ def test_a_long_right_hand_side_is_split_into_chunks_with_the_same_exact_answer(
         return chunked(*args)
 
     monkeypatch.setattr(rational, "_solve_chunked", spy)
+    monkeypatch.setattr(rational, "INVERSE_RHS_FACTOR", 10**9)  # the chunks, not M⁻¹, for these
     for n, cols, bits in ((3, 1, 30_000), (6, 3, 50_000)):
         M, rhs = _long_rhs(n, cols, bits, seed=n)
         X = solve_integral(M, rhs)
         assert X == M.solve(rhs) and M * X == rhs
     assert len(calls) == 2 and all(m > 4 for _, m in calls)
+
+
+def test_a_right_hand_side_far_longer_than_det_is_multiplied_by_the_inverse(monkeypatch) -> None:
+    """Beyond INVERSE_RHS_FACTOR · n · (longest entry) bits, X = M⁻¹b by one inverse and a
+    product, the same exact X as flint's rational solve (and no chunks)."""
+    monkeypatch.setattr(rational, "_solve_chunked", lambda *a: (_ for _ in ()).throw(AssertionError))
+    inverses = []
+    real_inv = rational.fmpz_mat.inv
+
+    class Spy(rational.fmpz_mat):  # type: ignore[misc]
+        def inv(self):
+            inverses.append(self.nrows())
+            return real_inv(self)
+
+    monkeypatch.setattr(rational, "fmpz_mat", Spy)
+    for n, cols, bits in ((3, 1, 30_000), (5, 2, 60_000)):
+        M, rhs = _long_rhs(n, cols, bits, seed=n)
+        X = solve_integral(M, rhs)
+        assert X == M.solve(rhs) and M * X == rhs
+    assert inverses == [3, 5]
 
 
 def test_a_short_right_hand_side_is_solved_in_one_piece(monkeypatch) -> None:

@@ -30,7 +30,7 @@ from rdverify.exact.mdp import (
     policy_iteration,
     score,
 )
-from rdverify.exact.rational import ZERO, combination_cleared, dot, exact, text
+from rdverify.exact.rational import ZERO, combination_cleared, exact, text
 
 Expr = Any
 """A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
@@ -232,7 +232,7 @@ class Builder:
             R = self.reward_values[rewards]
             pi, V = policy_iteration(self.inst, R, start=float_policy(self.inst, R))
             self.policies[f"opt[{rewards}]"] = pi
-            value = (1 - self.inst.gamma) * dot(self.inst.sigma, V)
+            value = (1 - self.inst.gamma) * score(list(self.inst.sigma), V)
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)
         return name
 

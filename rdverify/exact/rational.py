@@ -249,11 +249,21 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     values = [[int((rhs[i, j] * L).p) for j in range(rhs.ncols())] for i in range(rhs.nrows())]
     longest = max((abs(v).bit_length() for row in values for v in row), default=0)
     if longest > 4 * CHUNK_MIN_BITS:  # only then can a chunk be a quarter of it or less
+        if longest > INVERSE_RHS_FACTOR * det_bits(Mz):  # far longer than det(M): M⁻¹ once, a product
+            B = fmpq_mat(rhs.nrows(), rhs.ncols(), [v for row in values for v in row])
+            return cast(fmpq_mat, Mz.inv()) * B / L
         k = chunk_bits(Mz)
         if longest > 4 * k:
             return _solve_chunked(Mz, values, k, -(-longest // k)) / L
     X = cast(fmpq_mat, Mz.solve(fmpz_mat(rhs.nrows(), rhs.ncols(), [v for row in values for v in row])))
     return X / L
+
+
+INVERSE_RHS_FACTOR = 32
+"""A right-hand side longer than this many times n·(M's longest entry) (a bound on det(M)'s
+length) is multiplied by M⁻¹ instead of solved in chunks.  Measured on a 50 × 50 I − γP_π with
+121-bit entries, one column, CPU seconds chunked / inverse: 130,000 bits 0.74 / 1.09; 260,000
+bits 2.95 / 1.68; 570,000 bits 6.86 / 3.17 (the cone reward of Theorem 2's certificate)."""
 
 
 def chunk_bits(Mz: fmpz_mat) -> int:
@@ -262,9 +272,14 @@ def chunk_bits(Mz: fmpz_mat) -> int:
     the defense LP's 172 × 172 basis of the 50-state benchmark (245-bit entries) with R̂'s
     260,000-bit right-hand side, CPU seconds: one piece 16.4; chunks of 10,000 bits 14.4, 20,000
     7.3, 40,000 8.5, 80,000 10.0 (this length: 21,070)."""
+    return max(CHUNK_MIN_BITS, det_bits(Mz) // 2)
+
+
+def det_bits(Mz: fmpz_mat) -> int:
+    """n times the bit length of M's longest entry: a bound on the length of det(M) (Hadamard's,
+    up to a log term), and of the denominators M⁻¹b can have."""
     n = Mz.nrows()
-    entry = max((abs(int(Mz[i, j])).bit_length() for i in range(n) for j in range(Mz.ncols())), default=1)
-    return max(CHUNK_MIN_BITS, n * entry // 2)
+    return n * max((abs(int(Mz[i, j])).bit_length() for i in range(n) for j in range(Mz.ncols())), default=1)
 
 
 def _solve_chunked(Mz: fmpz_mat, values: list[list[int]], k: int, m: int) -> fmpq_mat:
