@@ -78,12 +78,16 @@ def values(
     inst: ExactInstance, pi: tuple[int, ...], rewards: Sequence[fmpq]
 ) -> tuple[list[fmpq], list[fmpq]]:
     """(V^π, Q^π) of a deterministic policy, unscaled: V = r_π + γP_πV, Q = R + γPV."""
+    V = policy_values(inst, pi, rewards)
+    PV = entries(inst.P * fmpq_mat(len(V), 1, V))
+    return V, [rewards[i] + inst.gamma * PV[i] for i in range(len(rewards))]
+
+
+def policy_values(inst: ExactInstance, pi: tuple[int, ...], rewards: Sequence[fmpq]) -> list[fmpq]:
+    """V^π of a deterministic policy, unscaled, by one exact solve of (I − γP_π)V = r_π."""
     S, A = inst.n_states, inst.n_actions
     M = identity(S) - policy_transitions(inst, pi) * inst.gamma
-    r = fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])
-    V = solve_exact(M, r)
-    PV = entries(inst.P * V)
-    return entries(V), [rewards[i] + inst.gamma * PV[i] for i in range(S * A)]
+    return entries(solve_exact(M, fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])))
 
 
 def float_policy(inst: ExactInstance, rewards: Sequence[fmpq]) -> tuple[int, ...]:
@@ -125,8 +129,7 @@ def policy_iteration(
     else:
         pi = tuple(int(a) for a in start)
     for _ in range(max_iter):
-        M = identity(S) - policy_transitions(inst, pi) * inst.gamma
-        V = entries(solve_exact(M, fmpq_mat(S, 1, [rewards[s * A + pi[s]] for s in range(S)])))
+        V = policy_values(inst, pi, rewards)
         # Q(s, π(s)) = V(s) exactly, so s improves iff some Q(s, a) > V(s) (a negative sign);
         # only there are the Q values formed, to pick the lowest best action
         signs = bellman_signs(inst.P_rows, inst.gamma, V, rewards, A)
