@@ -280,7 +280,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             coef = {int(k): parse(c, "coefficient") for k, c in spec["coefficients"].items()}
             added = [ZERO] * n
             if coef:
-                num, den = combination_cleared([phi[k] for k in coef], list(coef.values()))
+                num, den = combination_cleared([phi[k] for k in coef], list(coef.values()), n)
                 added = [fmpq(x, den) for x in num]
             rewards[name] = [v + a for v, a in zip(rewards[spec["base"]], added, strict=True)]
         else:
@@ -315,8 +315,8 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
         # Mᵀdiff = Σ_t diff_t·M_t and Σ_k ν_k d_k over integer rows (combination_cleared), compared
         # by cross-multiplication
-        lhs, lhs_den = combination_cleared(_value_rows(inst, list(enumerate(inst.target))), diff)
-        rhs, rhs_den = combination_cleared(d_rows, nu) if K else ([0] * S, 1)
+        lhs, lhs_den = combination_cleared(_value_rows(inst, list(enumerate(inst.target))), diff, S)
+        rhs, rhs_den = combination_cleared(d_rows, nu, S)
         for t in range(S):
             if lhs[t] * rhs_den != rhs[t] * lhs_den:
                 raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
@@ -373,11 +373,11 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         # reduced cost r_j = (y(s) − γ(Py)_j − R̂_j) − (Φ_Θᵀw)_j, with Φ_Θᵀw = Pw/Dw (integers over
         # one denominator, :func:`combination_cleared`): r_j ≥ 0 and r_j = 0 by cross-multiplication
         Py = (inst.P * fmpq_mat(S, 1, y)).entries()
-        Pw, Dw = combination_cleared([phi[k] for k in theta], w)
+        Pw, Dw = combination_cleared([phi[k] for k in theta], w, n)
         zero_reduced = []
         for j in range(n):
             rest = y[j // A] - inst.gamma * Py[j] - rewards["R_hat"][j]
-            left, right = rest.p * Dw, (Pw[j] if theta else 0) * rest.q
+            left, right = rest.p * Dw, Pw[j] * rest.q
             if left < right:
                 raise Rejected(f"defense {name}: the dual is infeasible at (s={j // A}, a={j % A})")
             zero_reduced.append(left == right)
@@ -446,7 +446,6 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         return psis[p]
 
     values: dict[str, fmpq] = {}
-    P_rows = integer_rows(inst.P)
     for name, q in cert["quantities"].items():
         kind = q["kind"]
         if kind == "score":
@@ -455,7 +454,7 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             R, pol = rewards[q["rewards"]], cert["policies"][q["policy"]]
             M = _eye(S) - _transitions(inst, policies[q["policy"]]) * inst.gamma
             V = solve_exact(M, fmpq_mat(S, 1, [R[s * A + pol[s]] for s in range(S)]))
-            if any(x < 0 for x in bellman_signs(P_rows, inst.gamma, V.entries(), R, A)):  # Q ≤ V
+            if any(x < 0 for x in bellman_signs(inst.P_rows, inst.gamma, V.entries(), R, A)):  # Q ≤ V
                 raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")
             v = (1 - inst.gamma) * _dot(list(inst.sigma), V.entries())  # ρ^π = (1−γ)⟨σ, V^π⟩
         elif kind == "beta_mu":

@@ -165,7 +165,9 @@ class Builder:
         vals = list(self.reward_values[base])
         if coef:  # Σ_k c_k Φ_k by one integer product (combination_cleared)
             ks = sorted(coef)
-            num, den = combination_cleared([self.nb.phi_row(k) for k in ks], [coef[k] for k in ks])
+            num, den = combination_cleared(
+                [self.nb.phi_row(k) for k in ks], [coef[k] for k in ks], len(vals)
+            )
             vals = [v + fmpq(a, den) for v, a in zip(vals, num, strict=True)]
         self.reward_values[name] = vals
         return name

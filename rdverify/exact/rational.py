@@ -180,9 +180,10 @@ def row_lcm(M: fmpq_mat, i: int) -> fmpz:
 
 
 def combination_cleared(
-    rows: Sequence[Sequence[fmpq]], coefficients: Sequence[fmpq]
+    rows: Sequence[Sequence[fmpq]], coefficients: Sequence[fmpq], n: int
 ) -> tuple[list[fmpz], fmpz]:
-    """Σ_k c_k·rows[k] as (integer numerators, one positive common denominator), uncanonicalised.
+    """Σ_k c_k·rows[k] (rows of length n; none: the zero vector) as (integer numerators, one
+    positive common denominator), uncanonicalised.
 
     The same vector as ``fmpq_mat(1, K, c) * fmpq_mat(K, n, rows)``, whose product clears each
     *column* of ``rows`` by the lcm of its denominators: for rows of Φ (each neighbour's occupancy
@@ -190,8 +191,7 @@ def combination_cleared(
     to integers instead (r_k = N_k/L_k, so Σ c_k r_k = Σ (c_k/L_k) N_k), and the entries are left
     over one denominator D (no gcd per entry): compare them by cross-multiplication."""
     if not rows:
-        return [], fmpz(1)
-    n = len(rows[0])
+        return [fmpz(0)] * n, fmpz(1)
     scales = [denominator_lcm(r) for r in rows]
     c = [x / L for x, L in zip(coefficients, scales, strict=True)]
     D = denominator_lcm(c)
