@@ -14,9 +14,11 @@ arithmetic only (python-flint's fmpq/fmpq_mat: products and exact linear solves,
    ψ ≥ 0, Φ_Θψ ≥ 0), (y, w) dual feasible (A_eqᵀy − Φ_Θᵀw ≥ R̂, w ≥ 0), ⟨ψ, R̂⟩ = ⟨(1−γ)σ, y⟩
    (so ψ is optimal for P3); πD = ψ/Σψ (Eq. 6); uniqueness as in ``rdverify.exact.defense``;
 5. each quantity from its definition: scores ⟨ψ^π, R⟩, optima (the witness policy satisfies
-   Bellman optimality Q ≤ V exactly; its score as (1−γ)⟨σ, V⟩), β^μ, ε̂, instance constants,
-   occupancy distances;
-6. each check's conditions and margin, and the verdict by the rule of :func:`verdict_of`.
+   Bellman optimality Q ≤ V exactly; its score as (1−γ)⟨σ, V⟩), upper bounds of optima (a stated
+   V with V ≥ R + γPV exactly: LP weak duality), β^μ, ε̂, instance constants, occupancy distances;
+6. each check's conditions and margin (a ``max_bounded`` is accepted only if no upper bound in it
+   exceeds its exact terms' max, :func:`_max_bounded`), and the verdict by the rule of
+   :func:`verdict_of`.
 
 Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
 """
@@ -62,6 +64,8 @@ def evaluate(expr: Any, values: dict[str, fmpq]) -> fmpq:
         return parse(expr.get("q"), "constant")
     if not isinstance(expr, list) or not expr:
         raise Rejected("malformed expression")
+    if expr[0] == "max_bounded":
+        return _max_bounded(expr, values)
     op, args = expr[0], [evaluate(e, values) for e in expr[1:]]
     if op == "+":
         return sum(args, ZERO)
@@ -76,6 +80,21 @@ def evaluate(expr: Any, values: dict[str, fmpq]) -> fmpq:
     if op in ("max", "min") and args:
         return max(args) if op == "max" else min(args)
     raise Rejected(f"malformed expression operator {op!r}")
+
+
+def _max_bounded(expr: list[Any], values: dict[str, fmpq]) -> fmpq:
+    """["max_bounded", n, e_1, …, e_m]: the max of the n exact terms e_1 … e_n, where e_{n+1} … e_m
+    are upper bounds of the max's other terms (a term with an optimum replaced by an
+    ``optimum_bound``, in a place where the term grows with it).  Each bound must be at most the
+    exact max, so that max is the max of all the terms."""
+    n = expr[1] if len(expr) > 1 else None
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= len(expr) - 2:
+        raise Rejected("malformed max_bounded expression")
+    terms = [evaluate(e, values) for e in expr[2:]]
+    top = max(terms[:n])
+    if any(t > top for t in terms[n:]):
+        raise Rejected("max_bounded: an upper bound exceeds the exact max (that term was not solved)")
+    return top
 
 
 def verdict_of(
@@ -457,6 +476,11 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
             if any(x < 0 for x in bellman_signs(inst.P_rows, inst.gamma, V.entries(), R, A)):  # Q ≤ V
                 raise Rejected(f"quantity {name}: the witness policy is not optimal (Bellman)")
             v = (1 - inst.gamma) * _dot(list(inst.sigma), V.entries())  # ρ^π = (1−γ)⟨σ, V^π⟩
+        elif kind == "optimum_bound":  # LP weak duality: V ≥ R + γPV ⇒ ρ^π ≤ (1−γ)⟨σ, V⟩ for every π
+            upper = parse_all(q["values"], S, f"quantity {name} values")
+            if any(x < 0 for x in bellman_signs(inst.P_rows, inst.gamma, upper, rewards[q["rewards"]], A)):
+                raise Rejected(f"quantity {name}: V < R + γPV somewhere (not an upper bound)")
+            v = (1 - inst.gamma) * _dot(list(inst.sigma), upper)
         elif kind == "beta_mu":
             v = max((abs(x) for d in deltas for x in d), default=ZERO)
         elif kind == "epsilon_hat":

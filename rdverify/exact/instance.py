@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
 
+import numpy as np
 from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
 from rdverify.core.errors import InvalidInput
@@ -53,6 +54,14 @@ class ExactInstance:
         """P's rows as integers over their own denominators (:func:`~rdverify.exact.rational.integer_rows`),
         computed once per instance."""
         return integer_rows(self.P)
+
+    @cached_property
+    def P_float(self) -> np.ndarray:
+        """P rounded to floats, (S·A) × S (only for starting points and bounds an exact check follows)."""
+        S, A = self.n_states, self.n_actions
+        P = np.array([float(x) for x in self.P.entries()]).reshape(S * A, S)
+        P.flags.writeable = False
+        return P
 
     def row(self, s: int, a: int) -> list[fmpq]:
         """P(s, a, ·)."""

@@ -13,11 +13,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from flint import fmpq, fmpq_mat
+from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance
-from rdverify.exact.rational import ZERO, bellman_signs, dot, entries, identity, solve_exact
+from rdverify.exact.rational import (
+    ZERO,
+    bellman_signs,
+    denominator_lcm,
+    dot,
+    entries,
+    exact,
+    identity,
+    solve_exact,
+)
 
 Policy = tuple[int, ...] | tuple[tuple[fmpq, ...], ...]
 """A deterministic policy (one action per state) or a stochastic one (S rows of A probabilities)."""
@@ -95,14 +104,16 @@ def float_policy(inst: ExactInstance, rewards: Sequence[fmpq]) -> tuple[int, ...
     :func:`policy_iteration`, which switches on every strict exact improvement, so its answer is
     exactly optimal whatever this start is.  Not ``core.occupancy.optimal_policy``: that module
     imports scipy, and the exact layer may not (import-linter contract)."""
-    S, A = inst.n_states, inst.n_actions
-    P = np.array([float(x) for x in inst.P.entries()]).reshape(S, A, S)
+    return tuple(int(a) for a in _float_policy_iteration(inst, rewards)[0])
+
+
+def _float_policy_iteration(
+    inst: ExactInstance, rewards: Sequence[fmpq], max_iter: int = 1000
+) -> tuple[np.ndarray, np.ndarray]:
+    """(π, V^π) of float policy iteration on the rounded instance."""
+    S, A, gamma = inst.n_states, inst.n_actions, float(inst.gamma)
+    P = inst.P_float.reshape(S, A, S)
     R = np.array([float(x) for x in rewards]).reshape(S, A)
-    return tuple(int(a) for a in _float_policy_iteration(P, R, float(inst.gamma)))
-
-
-def _float_policy_iteration(P: np.ndarray, R: np.ndarray, gamma: float, max_iter: int = 1000) -> np.ndarray:
-    S = R.shape[0]
     rows = np.arange(S)
     pi = np.argmax(R, axis=1)
     for _ in range(max_iter):
@@ -112,7 +123,30 @@ def _float_policy_iteration(P: np.ndarray, R: np.ndarray, gamma: float, max_iter
         if not better.any():
             break
         pi = np.where(better, Q.argmax(axis=1), pi)
-    return pi
+    return pi, V
+
+
+BOUND_BITS = 128
+"""The shift of :func:`bellman_upper` is rounded up to a multiple of 2^-BOUND_BITS."""
+
+
+def bellman_upper(inst: ExactInstance, rewards: Sequence[fmpq]) -> list[fmpq]:
+    """A V with V ≥ R + γPV at every (s, a), exactly: by LP weak duality max_π ρ^π ≤ (1−γ)⟨σ, V⟩
+    for every policy π (V − V^π ≥ γP_π(V − V^π), so V ≥ V^π).  It is the float optimum's value
+    (its exact binary value, short dyadic rationals) plus the constant c ≥ max_{s,a}(R + γPV − V)/(1−γ),
+    rounded up to a multiple of 2^-BOUND_BITS: adding c to V lowers every residual by (1−γ)c.
+    So the bound exceeds the optimum by about the float solve's error."""
+    S, A, g = inst.n_states, inst.n_actions, inst.gamma
+    V = [exact(float(v)) for v in _float_policy_iteration(inst, rewards)[1]]
+    N, d = inst.P_rows  # P's row i = N_i/d_i; V = v/D over one (power-of-two) denominator
+    D = denominator_lcm(V)
+    Nv = (N * fmpz_mat(S, 1, [(x * D).p for x in V])).entries()
+    residual = max(rewards[i] + g * fmpq(Nv[i], d[i] * D) - V[i // A] for i in range(S * A))
+    if residual <= 0:
+        return V
+    scale = fmpz(2) ** BOUND_BITS
+    shift = fmpq((residual / (1 - g) * scale).ceil(), scale)
+    return [v + shift for v in V]
 
 
 def policy_iteration(

@@ -24,16 +24,18 @@ from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import (
     ExactNeighbours,
     Policy,
+    bellman_upper,
     float_policy,
     neighbours,
     occupancy,
     policy_iteration,
     score,
 )
-from rdverify.exact.rational import ZERO, combination_cleared, exact, text
+from rdverify.exact.rational import ZERO, combination_cleared, exact, text, texts
 
 Expr = Any
-"""A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
+"""A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg, or
+["max_bounded", n, e_1, …, e_m] (the checker's :func:`~rdverify.exact.check.evaluate`)."""
 
 
 def unpoisoned_instance(inst: ExactInstance, guess: Sequence[int]) -> ExactInstance:
@@ -70,6 +72,13 @@ def emax(*xs: Expr) -> Expr:
     return ["max", *xs]
 
 
+def emax_bounded(exact_terms: Sequence[Expr], bounds: Sequence[Expr]) -> Expr:
+    """max of ``exact_terms`` and of further terms of which only upper bounds ``bounds`` are given,
+    each at most that max (the checker rejects the certificate otherwise), so the value is the
+    max of all the terms exactly."""
+    return ["max_bounded", len(exact_terms), *exact_terms, *bounds]
+
+
 class Builder:
     """Exact attack, defenses and named quantities of one instance, with their witnesses."""
 
@@ -95,6 +104,7 @@ class Builder:
         self.checks: list[dict[str, Any]] = []
         self.depends: set[str] = set()
         self._psi: dict[str, list[fmpq]] = {}
+        self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -238,12 +248,34 @@ class Builder:
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)
         return name
 
+    def optimum_bound(self, rewards: str) -> str:
+        """An upper bound of max_π ρ^π: (1−γ)⟨σ, V⟩ for a V with V ≥ R + γPV exactly
+        (:func:`~rdverify.exact.mdp.bellman_upper`; LP weak duality).  The certificate states V
+        (short dyadic rationals); the checker proves the inequality by products."""
+        name = f"max_rho_bound[{rewards}]"
+        if name not in self.values:
+            V, value = self.bound_value(rewards)
+            spec = {"kind": "optimum_bound", "rewards": rewards, "values": texts(V)}
+            self._quantity(name, spec, value)
+        return name
+
+    def bound_value(self, rewards: str) -> tuple[list[fmpq], fmpq]:
+        """(V, (1−γ)⟨σ, V⟩) of :meth:`optimum_bound`, without recording it."""
+        if rewards not in self._bounds:
+            V = bellman_upper(self.inst, self.reward_values[rewards])
+            self._bounds[rewards] = (V, (1 - self.inst.gamma) * score(list(self.inst.sigma), V))
+        return self._bounds[rewards]
+
     def alignment(self, k: int, policy: str) -> str:
         """Γ_k(π) = ⟨Φ_k, ψ^π⟩."""
         return self.score(self.phi_reward(k), policy)
 
     def max_alignment(self, k: int) -> str:
         return self.optimum(self.phi_reward(k))
+
+    def max_alignment_bound(self, k: int) -> str:
+        """An upper bound of max_π Γ_k(π) (:meth:`optimum_bound`)."""
+        return self.optimum_bound(self.phi_reward(k))
 
     def mu_min(self) -> Expr:
         """μ_min = min_{π,s} μ^π(s) = min_s −max_π ⟨ψ^π, −1{s}⟩."""

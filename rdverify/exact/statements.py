@@ -14,7 +14,17 @@ from collections.abc import Callable
 
 from flint import fmpq
 
-from rdverify.exact.quantities import Builder, Expr, NotCertified, add, const, emax, mul, sub
+from rdverify.exact.quantities import (
+    Builder,
+    Expr,
+    NotCertified,
+    add,
+    const,
+    emax,
+    emax_bounded,
+    mul,
+    sub,
+)
 from rdverify.exact.rational import column, entries, exact
 
 
@@ -41,7 +51,9 @@ def _condition(b: Builder, rows: list[int], policy: str) -> list[tuple[Expr, str
 
 def _factor(b: Builder, rows: list[int], policy: str) -> tuple[Expr, list[tuple[Expr, str]]]:
     """ζ/(1+ζ) of Theorem 2 and the branch conditions that choose it (``zeta_factor``):
-    0 if Θ = ∅; 1 if some D_k ≤ 0 (ζ = ∞); else max_k N_k/(N_k + D_k), N_k = max Γ_k − Γ_k(πD)."""
+    0 if Θ = ∅; 1 if some D_k ≤ 0 (ζ = ∞); else max_k N_k/(N_k + D_k), N_k = max Γ_k − Γ_k(πD),
+    with max Γ_k exact for the rows that may attain the max and an upper bound for the others
+    (``max_bounded``)."""
     if not rows:
         return const(0), []
     D = {k: sub(b.alignment(k, policy), b.alignment(k, "target")) for k in rows}
@@ -49,8 +61,31 @@ def _factor(b: Builder, rows: list[int], policy: str) -> tuple[Expr, list[tuple[
     low = min(rows, key=lambda k: values[k])
     if values[low] <= 0:
         return const(1), [(["neg", D[low]], ">=")]
-    N = {k: sub(b.max_alignment(k), b.alignment(k, policy)) for k in rows}
-    return emax(*(["/", N[k], add(N[k], D[k])] for k in rows)), [(D[k], ">") for k in rows]
+    def ratio(opt: str, k: int) -> Expr:
+        n = sub(opt, b.alignment(k, policy))
+        return ["/", n, add(n, D[k])]
+
+    def ratio_value(opt: fmpq, k: int) -> fmpq:
+        n = opt - b.values[b.alignment(k, policy)]
+        return n / (n + values[k])
+
+    # N/(N + D) grows with N when D > 0 (the branch conditions), so a row whose ratio with an upper
+    # bound of max Γ_k (bound_value: LP weak duality, short numbers) is at most an exact ratio
+    # cannot attain the max: only the rows above the best exact ratio so far are solved exactly
+    upper = {k: ratio_value(b.bound_value(b.phi_reward(k))[1], k) for k in rows}
+    exact_rows: list[int] = []
+    best: fmpq | None = None
+    for k in sorted(rows, key=lambda k: upper[k], reverse=True):
+        if best is not None and upper[k] <= best:
+            break
+        exact_rows.append(k)
+        v = ratio_value(b.values[b.max_alignment(k)], k)
+        best = v if best is None or v > best else best
+    factor = emax_bounded(
+        [ratio(b.max_alignment(k), k) for k in exact_rows],
+        [ratio(b.max_alignment_bound(k), k) for k in rows if k not in exact_rows],
+    )
+    return factor, [(D[k], ">") for k in rows]
 
 
 def _bound(q: dict[str, Expr], factor: Expr, eps: Expr) -> Expr:
