@@ -67,6 +67,11 @@ def _find(expr: object, op: str) -> list:
     return []
 
 
+def _max_bounded(cert: dict) -> list:
+    found = [_find(c["margin"], "max_bounded") for c in cert["checks"]]
+    return next(f for f in found if f)
+
+
 @pytest.fixture(scope="module")
 def thm2() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
@@ -75,7 +80,7 @@ def thm2() -> dict:
 
 def test_theorem2_factor_uses_bounds_and_gives_the_all_exact_margin(thm2, monkeypatch) -> None:
     """12 states, 48 tight rows: most rows only bounded; the margin is the one with every row exact."""
-    mb = next(_find(c["margin"], "max_bounded") for c in thm2["checks"] if _find(c["margin"], "max_bounded"))
+    mb = _max_bounded(thm2)
     n, terms = mb[1], mb[2:]
     assert 1 <= n < len(terms) and len(terms) == len(thm2["defenses"]["known"]["theta"])
     bounds = [k for k, q in thm2["quantities"].items() if q["kind"] == "optimum_bound"]
@@ -86,7 +91,7 @@ def test_theorem2_factor_uses_bounds_and_gives_the_all_exact_margin(thm2, monkey
     )
     with tempfile.TemporaryDirectory() as tmp:
         full = time_certify(12, "thm2-influence-bound", tmp)[1]
-    mb_full = next(_find(c["margin"], "max_bounded") for c in full["checks"] if _find(c["margin"], "max_bounded"))
+    mb_full = _max_bounded(full)
     assert mb_full[1] == len(mb_full) - 2  # no bound left
     assert full["verdict"] == thm2["verdict"]
     assert parse(full["margin"]["fraction"]) == parse(thm2["margin"]["fraction"])

@@ -148,3 +148,28 @@ def test_the_exact_simplex_on_the_scaled_lp_ends_at_a_certified_optimum() -> Non
             assert list(res.reduced) == [c[j] - Aty[j] for j in range(k + m)]
             assert sum((bi * yi for bi, yi in zip(b, y, strict=True)), fmpq(0)) == \
                 sum((cj * xj for cj, xj in zip(c, x, strict=True)), fmpq(0))
+
+
+def test_the_defense_lp_with_the_objective_without_lambda_gives_the_same_answer() -> None:
+    """P3 solved with ⟨ψ, R̄⟩ − Σ_Θ ν_k slack_k (R̂ = R̄ − Φᵀλ) gives R̂'s ψ, y, w, reduced costs
+    and pivots exactly; off Θ's support (εD below ε̂: Θ^{εD} misses λ's rows) R̂ itself is used."""
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact import defense as exact_defense
+    from rdverify.exact.mdp import neighbours
+
+    shifted = 0
+    for seed in range(6):
+        inst = _instance(seed)
+        nb = neighbours(inst, inst.target)
+        att = exact_attack.solve(nb, inst.R, inst.epsilon, [], inst)
+        assert att.poisoned is not None and att.duals is not None
+        assert any(x > 0 for x in att.duals)
+        for mode, param in (("known", inst.epsilon), ("unknown", None), ("unknown", inst.epsilon / 2)):
+            args = (inst, nb, att.poisoned, mode, param, inst.tolerance, None, att.gaps)
+            plain = exact_defense.defend(*args)
+            split = exact_defense.defend(*args, (att.rewards, att.duals))
+            assert plain.certified and split == plain
+            nu = exact_defense.objective_without_lambda(nb, split.theta, (att.rewards, att.duals))
+            assert (nu is None) == (param == inst.epsilon / 2)
+            shifted += nu is not None
+    assert shifted == 12

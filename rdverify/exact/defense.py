@@ -139,9 +139,12 @@ def defend(
     tolerance: fmpq,
     psi_hint: Sequence[float] | None,
     gaps: Sequence[fmpq] | None = None,
+    attack: tuple[Sequence[fmpq], Sequence[fmpq]] | None = None,
 ) -> ExactDefense:
     """The exact defense on R̂ = ``poisoned`` (``parameter``: ε† when known, εD when unknown);
-    ``gaps``: R̂'s neighbour gaps if known (the exact attack's), else −ΦR̂."""
+    ``gaps``: R̂'s neighbour gaps if known (the exact attack's), else −ΦR̂; ``attack``: (R, λ)
+    with R̂ = R − Φᵀλ, if known (then the LP is solved with the objective of
+    :func:`objective_without_lambda`)."""
     S, A = inst.n_states, inst.n_actions
     n = S * A
     gaps = list(gaps) if gaps is not None else score_gaps(nb, poisoned)
@@ -155,13 +158,19 @@ def defend(
     M = bellman_lp_matrix(inst, nb, theta)
     b = [(1 - inst.gamma) * x for x in inst.sigma] + [ZERO] * (S + T)
     c = list(poisoned) + [ZERO] * (2 * S + T)
+    nu = objective_without_lambda(nb, theta, attack)
+    if nu is not None:
+        assert attack is not None
+        c = list(attack[0]) + [ZERO] * (2 * S) + [-x for x in nu]
     res = simplex.solve(M, b, c, _guess(inst, nb, theta, psi_hint))
     if res.x is None or res.y is None:
         return _replace(base, reason=f"exact LP: {res.reason}")
     psi = res.x[:n]
     y = res.y[:S]
-    # P3's dual from the Bellman form's: w_k = w'_k / μ^{π†{s;a}}(s) (Φ_k = −μ^{π†{s;a}}(s)·c_k)
-    w = tuple(res.y[2 * S + i] / nb.own_occupancy(k) for i, k in enumerate(theta))
+    # P3's dual from the Bellman form's: w_k = w'_k / μ^{π†{s;a}}(s) (Φ_k = −μ^{π†{s;a}}(s)·c_k),
+    # with ν_k added back to w'_k when the objective was R's (objective_without_lambda)
+    back = nu if nu is not None else [ZERO] * T
+    w = tuple((res.y[2 * S + i] + back[i]) / nb.own_occupancy(k) for i, k in enumerate(theta))
     policy = []
     for s in range(S):
         mass = sum(psi[s * A : (s + 1) * A], ZERO)
@@ -186,6 +195,28 @@ def defend(
         res.pivots,
         res.phase1,
     )
+
+
+def objective_without_lambda(
+    nb: ExactNeighbours, theta: Sequence[int], attack: tuple[Sequence[fmpq], Sequence[fmpq]] | None
+) -> list[fmpq] | None:
+    """ν_k = μ_kλ_k on Θ, when the objective ⟨ψ, R̂⟩ of the Bellman-form LP may be replaced by
+    ⟨ψ, R⟩ − Σ_{k∈Θ} ν_k slack_k (None when λ is unknown or not zero off Θ).
+
+    R̂ = R − Φᵀλ = R + Σ_k ν_k c_k (Φ_k = −μ_kc_k, μ_k = μ^{π†{s;a}}(s)), and on the LP's feasible
+    set c_k·ψ = d_k·v − ψ(s, a) = −slack_k: the two objectives agree on every feasible point.
+    Their difference is Mᵀu for u = (0 on the flow rows, −M_{π†}⁻ᵀΣ_k ν_kd_k on the value rows,
+    ν on the rows of Θ), so every basis has the same reduced costs (the same pivots, the same
+    optimal basis) and R̂'s dual is the new one plus u: the flow rows' y unchanged, ν_k added on
+    the row of k.  R has the report's short numbers where R̂ has λ's long denominators, so the dual
+    solve is much cheaper."""
+    if attack is None:
+        return None
+    lam = attack[1]
+    rows = set(theta)
+    if any(x != 0 and k not in rows for k, x in enumerate(lam)):
+        return None
+    return [lam[k] * nb.own_occupancy(k) for k in theta]
 
 
 def _guess(

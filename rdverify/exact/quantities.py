@@ -133,8 +133,11 @@ class Builder:
         if name not in self.defenses:
             param = self.inst.epsilon if mode == "known" else self.inst.epsilon_defense
             hint = self.psi_hints.get((mode, loose))
+            main = self.main_attack
+            assert main.duals is not None
             d = exact_defense.defend(
-                self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, self.main_attack.gaps
+                self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, main.gaps,
+                (main.rewards, main.duals),
             )
             if not d.certified:
                 raise NotCertified(f"{mode} defense: {d.reason}")
