@@ -41,6 +41,7 @@ from rdverify.exact.rational import (
     parse,
     parse_all,
     solve_exact,
+    solve_integral,
 )
 
 FORMAT = "rdverify.certificate/1"
@@ -159,10 +160,20 @@ def _transitions(inst: ExactInstance, rows: list[list[fmpq]]) -> fmpq_mat:
 
 
 def _occupancy(inst: ExactInstance, rows: list[list[fmpq]]) -> list[fmpq]:
+    """ψ^π from μ = (1−γ)σ + γP_πᵀμ.  A deterministic π: column s of I − γP_πᵀ is the row
+    e_s − γP(s, π(s), ·) = Z_s/z_s over the integers (``value_rows``), so Zᵀx = (1−γ)σ is one
+    integer solve and μ_s = z_s·x_s."""
     S, A = inst.n_states, inst.n_actions
-    M = _eye(S) - _transitions(inst, rows).transpose() * inst.gamma
-    mu = solve_exact(M, fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma]))
-    return [mu[s, 0] * rows[s][a] for s in range(S) for a in range(A)]
+    b = fmpq_mat(S, 1, [(1 - inst.gamma) * x for x in inst.sigma])
+    actions = [r.index(ONE) if ONE in r and r.count(ZERO) == A - 1 else -1 for r in rows]
+    if -1 not in actions:
+        Z, z = inst.value_rows(list(enumerate(actions)))
+        x = solve_integral(fmpq_mat(Z.transpose()), b)
+        mu = [x[s, 0] * z[s] for s in range(S)]
+    else:
+        M = _eye(S) - _transitions(inst, rows).transpose() * inst.gamma
+        mu = solve_exact(M, b).entries()
+    return [mu[s] * rows[s][a] for s in range(S) for a in range(A)]
 
 
 def _dot(a: list[fmpq], b: list[fmpq]) -> fmpq:

@@ -8,6 +8,7 @@ certificate says which instance it is about and how far that is from the report'
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -54,6 +55,22 @@ class ExactInstance:
         """P's rows as integers over their own denominators (:func:`~rdverify.exact.rational.integer_rows`),
         computed once per instance."""
         return integer_rows(self.P)
+
+    def value_rows(self, pairs: Sequence[tuple[int, int]]) -> tuple[fmpz_mat, list[fmpz]]:
+        """The rows e_s − γP(s, a, ·) of the pairs as integers over their own denominators, Z_k/z_k:
+        with γ = g/h and P's row N_i/d_i (:attr:`P_rows`), Z_k = h·d_i·e_s − g·N_i, z_k = h·d_i."""
+        N, d = self.P_rows
+        g, h = self.gamma.p, self.gamma.q
+        S, A = self.n_states, self.n_actions
+        Z = fmpz_mat(len(pairs), S)
+        scales = []
+        for k, (s, a) in enumerate(pairs):
+            i = s * A + a
+            for t in range(S):
+                Z[k, t] = -g * N[i, t]
+            Z[k, s] += h * d[i]
+            scales.append(h * d[i])
+        return Z, scales
 
     @cached_property
     def P_float(self) -> np.ndarray:
