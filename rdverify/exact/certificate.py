@@ -17,6 +17,7 @@ from typing import Any
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.io import read_json, write_json_atomic
+from rdverify.exact import selfcheck
 from rdverify.exact.check import FORMAT, NOT_CERTIFIED, check_certificate, verdict_of
 from rdverify.exact.instance import ExactInstance, from_case
 from rdverify.exact.mdp import is_deterministic
@@ -91,6 +92,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         "unique": {},
     }
     statement = STATEMENTS.get(prop_id)
+    checker: selfcheck.ConcurrentCheck | None = None
     try:
         if statement is None:
             raise NotCertified(
@@ -100,9 +102,12 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             inst = unpoisoned_instance(inst, guess)
             guess = []  # A(R̄) = R̄ for the derived R̄: λ = 0
             cert["instance"] = inst.to_dict()
+        checker = selfcheck.start(cert["instance"])  # the checker's instance stage, meanwhile
         b = Builder(inst, guess, psi_hints)
         statement(b)
     except NotCertified as exc:
+        if checker is not None:
+            checker.close()
         cert.update(
             verdict=NOT_CERTIFIED,
             reason=str(exc),
@@ -110,6 +115,10 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             seconds=round(time.perf_counter() - start, 3),
         )
         return cert
+    except BaseException:
+        if checker is not None:
+            checker.close()
+        raise
     cert["attacks"] = {
         name: {
             "rewards": b.attack_rewards[name],
@@ -161,7 +170,11 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             "decimal": None if margin is None else decimal(margin),
         },
     )
-    check_certificate(cert)  # the independent checker must agree before anyone sees the verdict
+    # the independent checker must agree before anyone sees the verdict
+    if checker is not None:
+        checker.check(cert)
+    else:
+        check_certificate(cert)
     cert["seconds"] = round(time.perf_counter() - start, 3)
     return cert
 

@@ -25,7 +25,9 @@ Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from flint import fmpq, fmpq_mat
 
@@ -49,6 +51,7 @@ CERTIFIED = "certified counterexample"
 NOT_COUNTEREXAMPLE = "not a counterexample"
 NOT_CERTIFIED = "not certified"
 VERDICTS = (CERTIFIED, NOT_COUNTEREXAMPLE, NOT_CERTIFIED)
+T = TypeVar("T")
 
 
 class Rejected(InvalidInput):
@@ -270,20 +273,49 @@ def _table(data: object, S: int, A: int, what: str) -> list[fmpq]:
     return [x for row in data for x in parse_all(row, A, what)]
 
 
-def check_certificate(cert: object) -> dict[str, Any]:
-    """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`."""
-    if not isinstance(cert, dict) or cert.get("format") != FORMAT:
-        raise Rejected(f"not a {FORMAT} certificate")
+@dataclass(frozen=True)
+class Prepared:
+    """What the checker derives from a certificate's instance alone (steps 1 and 2), and the
+    ``instance`` object it was derived from: :func:`prepare`."""
+
+    instance: Any
+    inst: ExactInstance
+    pairs: list[tuple[int, int]]
+    phi: list[list[fmpq]]
+    psi_t: list[fmpq]
+    deltas: list[list[fmpq]]
+    occ: list[fmpq]
+    d_rows: list[list[fmpq]]
+
+
+def _guarded(step: Callable[[], T]) -> T:
+    """Run a step of the checker; a malformed field becomes a one-line :class:`Rejected`."""
     try:
-        return _check(cert)
+        return step()
     except (KeyError, IndexError, TypeError, ValueError, ZeroDivisionError) as exc:
         if isinstance(exc, Rejected):
             raise
         raise Rejected(f"malformed certificate ({type(exc).__name__}: {exc})") from exc
 
 
-def _check(cert: dict[str, Any]) -> dict[str, Any]:
-    inst = from_dict(cert["instance"])
+def prepare(instance: object) -> Prepared:
+    """Steps 1 and 2 on a certificate's ``instance`` object: the exact instance validated, Φ by one
+    solve per neighbour and Φ_k = −μ_kc_k proved."""
+    return _guarded(lambda: _prepare(instance))
+
+
+def check_certificate(cert: object, prepared: Prepared | None = None) -> dict[str, Any]:
+    """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`.
+
+    ``prepared``: :func:`prepare` of this certificate's instance, if already done (it is used only
+    if its ``instance`` equals the certificate's, else computed again)."""
+    if not isinstance(cert, dict) or cert.get("format") != FORMAT:
+        raise Rejected(f"not a {FORMAT} certificate")
+    return _guarded(lambda: _check(cert, prepared))
+
+
+def _prepare(instance: object) -> Prepared:
+    inst = from_dict(instance)
     S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
     for i in range(n):
         row = [inst.P[i, t] for t in range(S)]
@@ -295,6 +327,15 @@ def _check(cert: dict[str, Any]) -> dict[str, Any]:
         raise Rejected("need 0 ≤ γ < 1, ε† > 0, tolerance ≥ 0")
     pairs, phi, psi_t, deltas = _phi(inst)
     occ, d_rows = _performance_difference(inst, pairs, phi)
+    return Prepared(instance, inst, pairs, phi, psi_t, deltas, occ, d_rows)
+
+
+def _check(cert: dict[str, Any], prepared: Prepared | None) -> dict[str, Any]:
+    if prepared is None or prepared.instance != cert["instance"]:
+        prepared = _prepare(cert["instance"])
+    inst, pairs, phi, deltas = prepared.inst, prepared.pairs, prepared.phi, prepared.deltas
+    occ, d_rows = prepared.occ, prepared.d_rows
+    S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
     K = len(pairs)
     unique: dict[str, bool] = {}
 

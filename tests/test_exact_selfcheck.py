@@ -1,0 +1,88 @@
+"""certify's concurrent run of the checker: the same verdicts and rejections as in-process, and a
+dead checker process is an infrastructure failure that only makes the check run again here."""
+
+from __future__ import annotations
+
+import copy
+import os
+import signal
+
+import pytest
+
+from rdverify.exact import selfcheck
+from rdverify.exact.check import Rejected, check_certificate
+from tests.test_exact_benchmark import time_certify
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> dict:
+    return time_certify(4, "thm2-influence-bound", str(tmp_path_factory.mktemp("small")))[1]
+
+
+def _tampered(cert: dict) -> dict:
+    bad = copy.deepcopy(cert)
+    bad["verdict"] = "certified counterexample" if cert["verdict"] != "certified counterexample" else (
+        "not a counterexample"
+    )
+    return bad
+
+
+def test_the_concurrent_checker_accepts_and_rejects_as_in_process(small, monkeypatch) -> None:
+    bad = _tampered(small)
+    with pytest.raises(Rejected) as here:
+        check_certificate(copy.deepcopy(bad))
+    accept, reject = (selfcheck.ConcurrentCheck(small["instance"]) for _ in range(2))
+
+    def not_here(cert, prepared=None):  # patched after the fork: the children keep the checker
+        raise AssertionError("the verdict must come from the checker process")
+
+    monkeypatch.setattr(selfcheck, "check_certificate", not_here)
+    accept.check(copy.deepcopy(small))  # accepted: no error
+    with pytest.raises(Rejected) as there:
+        reject.check(bad)
+    assert str(there.value) == str(here.value)
+
+
+def test_a_certificate_of_another_instance_is_prepared_again(small, tmp_path) -> None:
+    other = time_certify(3, "thm2-influence-bound", str(tmp_path))[1]
+    selfcheck.ConcurrentCheck(small["instance"]).check(other)  # other's own Φ, not small's
+
+
+def test_a_dead_checker_process_means_the_check_runs_in_process(small) -> None:
+    for cert, rejected in ((copy.deepcopy(small), False), (_tampered(small), True)):
+        check = selfcheck.ConcurrentCheck(small["instance"])
+        os.kill(check._proc.pid, signal.SIGKILL)
+        check._proc.join()
+        if rejected:
+            with pytest.raises(Rejected):
+                check.check(cert)
+        else:
+            check.check(cert)
+
+
+def test_certify_checks_large_instances_concurrently(monkeypatch, tmp_path) -> None:
+    used = []
+    real = selfcheck.ConcurrentCheck.check
+
+    def spy(self, cert):
+        used.append(cert["instance"]["states"])
+        return real(self, cert)
+
+    monkeypatch.setattr(selfcheck.ConcurrentCheck, "check", spy)
+    monkeypatch.setattr(selfcheck, "CONCURRENT_MIN_PAIRS", 20)
+    cert = time_certify(4, "conj-hat-influence-general", str(tmp_path))[1]  # 4 × 5 = 20 pairs
+    # the report's own certification (write_report) and the certificate itself
+    assert used and set(used) == {4} and check_certificate(cert)["verdict"] == cert["verdict"]
+    used.clear()
+    time_certify(3, "conj-hat-influence-general", str(tmp_path))  # 15 pairs: in-process
+    assert used == []
+
+
+def test_no_concurrent_checker_below_the_threshold_or_in_a_daemon(small, monkeypatch) -> None:
+    assert selfcheck.start(small["instance"]) is None  # 4 × 5 pairs < CONCURRENT_MIN_PAIRS
+    monkeypatch.setattr(selfcheck, "CONCURRENT_MIN_PAIRS", 1)
+    check = selfcheck.start(small["instance"])
+    assert check is not None
+    check.close()
+    monkeypatch.setattr(selfcheck.mp.current_process(), "daemon", True, raising=False)
+    assert selfcheck.start(small["instance"]) is None
