@@ -92,7 +92,7 @@ def bellman_point(
     eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with products
     of P's entries (not Φ's), solved for each of the 1 + |W| right-hand sides (the ε/μ_k have
     large, different denominators; they enter only by one product).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
-    slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)) for every k."""
+    slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)), which is 0 on W by construction."""
     S, A, g = inst.n_states, inst.n_actions, inst.gamma
     tgt = nb.target
     K = len(nb.pairs)
@@ -129,9 +129,15 @@ def bellman_point(
         s, a = nb.pairs[k]
         R_new[s * A + a] -= nu[i, 0]
         lam[k] = nu[i, 0] / occ[k]
-    D_all = fmpq_mat(K, S, [x for s, a in nb.pairs for x in d_row(s, a)])
-    adv = entries(D_all * V)
-    slack = [eps - occ[k] * (adv[k] - R_new[s * A + a]) for k, (s, a) in enumerate(nb.pairs)]
+    # on W, R'(s, a) = d_k·V − ε/μ_k by construction, so slack_k = 0 exactly; the others from V
+    active = set(W)
+    rest = [k for k in range(K) if k not in active]
+    D_rest = fmpq_mat(len(rest), S, [x for k in rest for x in d_row(*nb.pairs[k])])
+    adv = entries(D_rest * V) if rest else []
+    slack = [ZERO] * K
+    for k, v in zip(rest, adv, strict=True):
+        s, a = nb.pairs[k]
+        slack[k] = eps - occ[k] * (v - R_new[s * A + a])
     return R_new, lam, slack
 
 
