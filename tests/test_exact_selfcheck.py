@@ -86,3 +86,29 @@ def test_no_concurrent_checker_below_the_threshold_or_in_a_daemon(small, monkeyp
     check.close()
     monkeypatch.setattr(selfcheck.mp.current_process(), "daemon", True, raising=False)
     assert selfcheck.start(small["instance"]) is None
+
+
+def test_a_checked_attack_is_reused_only_for_the_same_entry(small) -> None:
+    from rdverify.exact.check import check_main_attack, prepare
+
+    prepared = prepare(small["instance"])
+    main = check_main_attack(prepared, small["attacks"]["R_bar"])
+    assert check_certificate(copy.deepcopy(small), prepared, main)["verdict"] == small["verdict"]
+    bad = copy.deepcopy(small)  # another λ: the entry differs, so it is proved again (and fails)
+    bad["attacks"]["R_bar"]["duals"][0] = "1" if bad["attacks"]["R_bar"]["duals"][0] != "1" else "2"
+    with pytest.raises(Rejected, match="attack R_bar"):
+        check_certificate(bad, prepared, main)
+    with pytest.raises(Rejected, match="attack R_bar"):
+        check_main_attack(prepared, bad["attacks"]["R_bar"])
+
+
+def test_the_attack_stage_then_the_certificate(small) -> None:
+    check = selfcheck.ConcurrentCheck(small["instance"])
+    check.attack(small["attacks"]["R_bar"])
+    check.check(copy.deepcopy(small))
+    bad = copy.deepcopy(small)
+    bad["attacks"]["R_bar"]["duals"][0] = "1" if bad["attacks"]["R_bar"]["duals"][0] != "1" else "2"
+    check = selfcheck.ConcurrentCheck(small["instance"])
+    check.attack(small["attacks"]["R_bar"])  # the genuine entry first, a different one in the certificate
+    with pytest.raises(Rejected, match="attack R_bar"):
+        check.check(bad)

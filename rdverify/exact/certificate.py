@@ -68,6 +68,19 @@ def _table(inst: ExactInstance, flat: Any) -> list[list[str]]:
     return [texts(flat[s * A : (s + 1) * A]) for s in range(inst.n_states)]
 
 
+def _attack_json(inst: ExactInstance, b: Builder, name: str) -> dict[str, Any]:
+    a = b.attacks[name]
+    return {
+        "rewards": b.attack_rewards[name],
+        "epsilon": text(a.epsilon),
+        "poisoned": _table(inst, a.poisoned),
+        "duals": texts(a.duals or ()),
+        "active_set_steps": a.steps,
+        "tight": list(a.tight),
+        "unique_duals": a.unique_duals,
+    }
+
+
 def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     """The certificate of a ``rdverify.report/1`` object (already parsed)."""
     if not isinstance(report, dict) or report.get("format") != "rdverify.report/1":
@@ -104,6 +117,8 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             cert["instance"] = inst.to_dict()
         checker = selfcheck.start(cert["instance"])  # the checker's instance stage, meanwhile
         b = Builder(inst, guess, psi_hints)
+        if checker is not None:
+            checker.attack(_attack_json(inst, b, "R_bar"))  # and the attack of R̄, meanwhile
         statement(b)
     except NotCertified as exc:
         if checker is not None:
@@ -119,18 +134,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         if checker is not None:
             checker.close()
         raise
-    cert["attacks"] = {
-        name: {
-            "rewards": b.attack_rewards[name],
-            "epsilon": text(a.epsilon),
-            "poisoned": _table(inst, a.poisoned),
-            "duals": texts(a.duals or ()),
-            "active_set_steps": a.steps,
-            "tight": list(a.tight),
-            "unique_duals": a.unique_duals,
-        }
-        for name, a in b.attacks.items()
-    }
+    cert["attacks"] = {name: _attack_json(inst, b, name) for name in b.attacks}
     cert["rewards"] = {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
     cert["defenses"] = {
         name: {

@@ -304,14 +304,17 @@ def prepare(instance: object) -> Prepared:
     return _guarded(lambda: _prepare(instance))
 
 
-def check_certificate(cert: object, prepared: Prepared | None = None) -> dict[str, Any]:
+def check_certificate(
+    cert: object, prepared: Prepared | None = None, main: CheckedAttack | None = None
+) -> dict[str, Any]:
     """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`.
 
-    ``prepared``: :func:`prepare` of this certificate's instance, if already done (it is used only
-    if its ``instance`` equals the certificate's, else computed again)."""
+    ``prepared``: :func:`prepare` of this certificate's instance, ``main``: :func:`check_main_attack`
+    of its attack of R̄, if already done (each used only if what it was computed from equals the
+    certificate's, else computed again)."""
     if not isinstance(cert, dict) or cert.get("format") != FORMAT:
         raise Rejected(f"not a {FORMAT} certificate")
-    return _guarded(lambda: _check(cert, prepared))
+    return _guarded(lambda: _check(cert, prepared, main))
 
 
 def _prepare(instance: object) -> Prepared:
@@ -330,11 +333,60 @@ def _prepare(instance: object) -> Prepared:
     return Prepared(instance, inst, pairs, phi, psi_t, deltas, occ, d_rows)
 
 
-def _check(cert: dict[str, Any], prepared: Prepared | None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class CheckedAttack:
+    """An attack proved to be A(R, π†, ε) (step 3), with the certificate's ``data`` it was proved from."""
+
+    data: Any
+    poisoned: list[fmpq]
+    duals: list[fmpq]
+    gaps: list[fmpq]  # ε − (ΦR̂ + ε)_k = −(ΦR̂)_k
+    unique: bool  # Φ's tight rows independent: λ unique
+
+
+def check_main_attack(prepared: Prepared, data: object) -> CheckedAttack:
+    """Step 3 for the attack of R̄ alone (its certificate entry ``data``), before the rest of the
+    certificate exists; :func:`check_certificate` reuses it only for an identical entry."""
+    return _guarded(lambda: _check_attack(prepared, "R_bar", data, list(prepared.inst.R)))
+
+
+def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> CheckedAttack:
+    """The KKT conditions of P1'' for one attack of R: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0."""
+    inst, pairs, phi, occ, d_rows = prepared.inst, prepared.pairs, prepared.phi, prepared.occ, prepared.d_rows
+    S, A, K = inst.n_states, inst.n_actions, len(pairs)
+    eps = parse(att["epsilon"], "attack epsilon")
+    R_hat = _table(att["poisoned"], S, A, f"attack {name} poisoned")
+    lam = parse_all(att["duals"], K, f"attack {name} duals")
+    if any(v < 0 for v in lam):
+        raise Rejected(f"attack {name}: a dual λ is negative")
+    # R̂ = R − Φᵀλ, with Φ_k = −μ_k c_k: R̂ − R = Σ_k ν_k c_k, ν_k = μ_kλ_k, i.e. (R̂ − R)(s, a) = −ν_k
+    # off π† and Mᵀ(R̂ − R)(·, π†(·)) = Σ_k ν_k d_k (products with P's entries, not with Φ's)
+    nu = [lam[k] * occ[k] for k in range(K)]
+    for k, (s_k, a_k) in enumerate(pairs):
+        if R_hat[s_k * A + a_k] != R[s_k * A + a_k] - nu[k]:
+            raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={s_k}, a={a_k})")
+    diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
+    # Mᵀdiff = Σ_t diff_t·M_t and Σ_k ν_k d_k over integer rows (combination_cleared), compared
+    # by cross-multiplication
+    lhs, lhs_den = combination_cleared(_value_rows(inst, list(enumerate(inst.target))), diff, S)
+    rhs, rhs_den = combination_cleared(d_rows, nu, S)
+    for t in range(S):
+        if lhs[t] * rhs_den != rhs[t] * lhs_den:
+            raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
+    slack = [v + eps for v in _products(phi, R_hat)]
+    for k in range(K):
+        if slack[k] > 0:
+            raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
+        if lam[k] != 0 and slack[k] != 0:
+            raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
+    tight = [k for k in range(K) if slack[k] == 0]
+    return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], _independent([phi[k] for k in tight]))
+
+
+def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack | None) -> dict[str, Any]:
     if prepared is None or prepared.instance != cert["instance"]:
-        prepared = _prepare(cert["instance"])
+        prepared, main = _prepare(cert["instance"]), None
     inst, pairs, phi, deltas = prepared.inst, prepared.pairs, prepared.phi, prepared.deltas
-    occ, d_rows = prepared.occ, prepared.d_rows
     S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
     K = len(pairs)
     unique: dict[str, bool] = {}
@@ -371,38 +423,14 @@ def _check(cert: dict[str, Any], prepared: Prepared | None) -> dict[str, Any]:
                 resolve(rname, spec)
         if att["rewards"] not in rewards:
             raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
-        R = rewards[att["rewards"]]
-        eps = parse(att["epsilon"], "attack epsilon")
-        R_hat = _table(att["poisoned"], S, A, f"attack {name} poisoned")
-        lam = parse_all(att["duals"], K, f"attack {name} duals")
-        if any(v < 0 for v in lam):
-            raise Rejected(f"attack {name}: a dual λ is negative")
-        # R̂ = R − Φᵀλ, with Φ_k = −μ_k c_k: R̂ − R = Σ_k ν_k c_k, ν_k = μ_kλ_k, i.e. (R̂ − R)(s, a) = −ν_k
-        # off π† and Mᵀ(R̂ − R)(·, π†(·)) = Σ_k ν_k d_k (products with P's entries, not with Φ's)
-        nu = [lam[k] * occ[k] for k in range(K)]
-        for k, (s_k, a_k) in enumerate(pairs):
-            if R_hat[s_k * A + a_k] != R[s_k * A + a_k] - nu[k]:
-                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={s_k}, a={a_k})")
-        diff = [R_hat[t * A + b_t] - R[t * A + b_t] for t, b_t in enumerate(inst.target)]
-        # Mᵀdiff = Σ_t diff_t·M_t and Σ_k ν_k d_k over integer rows (combination_cleared), compared
-        # by cross-multiplication
-        lhs, lhs_den = combination_cleared(_value_rows(inst, list(enumerate(inst.target))), diff, S)
-        rhs, rhs_den = combination_cleared(d_rows, nu, S)
-        for t in range(S):
-            if lhs[t] * rhs_den != rhs[t] * lhs_den:
-                raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
-        slack = [v + eps for v in _products(phi, R_hat)]
-        for k in range(K):
-            if slack[k] > 0:
-                raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
-            if lam[k] != 0 and slack[k] != 0:
-                raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
-        poisoned[name] = R_hat
+        if name == "R_bar" and main is not None and main.data == att:
+            checked = main
+        else:
+            checked = _check_attack(prepared, name, att, rewards[att["rewards"]])
+        poisoned[name] = checked.poisoned
         if name == "R_bar":
-            gaps = [eps - v for v in slack]
-            tight = [k for k in range(K) if slack[k] == 0]
-            unique["lambda"] = _independent([phi[k] for k in tight])
-            lam_main = lam
+            gaps, lam_main = checked.gaps, checked.duals
+            unique["lambda"] = checked.unique
     if "R_hat" not in rewards:
         rewards["R_hat"] = poisoned["R_bar"]
         for rname, spec in cert["rewards"].items():

@@ -3,8 +3,10 @@
 The checker's first stage (:func:`~rdverify.exact.check.prepare`: the instance validated, Φ by one
 exact solve per neighbour, Φ_k = −μ_kc_k proved) depends on the certificate's instance alone, so a
 forked process can run it while :func:`~rdverify.exact.certificate.certify` computes the exact
-attack and defenses; it then receives the finished certificate (as JSON text, the same bytes a
-file would hold) and runs the rest of :func:`~rdverify.exact.check.check_certificate`.  The
+attack; it then receives the attack of R̄'s entry (:func:`~rdverify.exact.check.check_main_attack`,
+step 3, while the defenses and the statement are computed) and finally the whole certificate (as
+JSON text, the same bytes a file would hold), and runs the rest of
+:func:`~rdverify.exact.check.check_certificate`.  The
 verdict is the checker's in every case: the child's code is the checker's, on the certificate's
 own data.  Only where this cannot run (a daemonic process — a pool worker — may not fork, or the
 platform has no ``fork``), or for small instances (below CONCURRENT_MIN_PAIRS state–action pairs,
@@ -19,7 +21,14 @@ import json
 import multiprocessing as mp
 from typing import TYPE_CHECKING, Any
 
-from rdverify.exact.check import Prepared, Rejected, check_certificate, prepare
+from rdverify.exact.check import (
+    CheckedAttack,
+    Prepared,
+    Rejected,
+    check_certificate,
+    check_main_attack,
+    prepare,
+)
 
 if TYPE_CHECKING:
     from multiprocessing.connection import Connection
@@ -30,25 +39,34 @@ CONCURRENT_MIN_PAIRS = 100
 
 
 def _child(conn: Connection, instance: object) -> None:
-    """prepare(instance), then the check of the certificate the parent sends (b"" cancels)."""
+    """prepare(instance), then the parent's messages: ("attack", JSON) checks the attack of R̄,
+    ("cert", JSON) the whole certificate (answered, then the child ends), anything else ends it.
+    A stage that rejects is left to the full check, which then rejects with its own reason."""
     prepared: Prepared | None = None
-    early = ""
+    main: CheckedAttack | None = None
     try:
         prepared = prepare(instance)
-    except Rejected as exc:
-        early = str(exc)
-    data = conn.recv_bytes()
-    if not data:
+    except Rejected:
+        pass
+    while True:
+        kind, data = conn.recv()
+        if kind == "attack":
+            if prepared is not None:
+                try:
+                    main = check_main_attack(prepared, json.loads(data))
+                except Rejected:
+                    pass
+            continue
+        if kind != "cert":
+            return
+        try:
+            check_certificate(json.loads(data), prepared, main)
+            conn.send(("ok", ""))
+        except Rejected as exc:
+            conn.send(("rejected", str(exc)))
+        except Exception as exc:  # reported to the parent, which checks again in-process
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
-    try:
-        if early:
-            raise Rejected(early)
-        check_certificate(json.loads(data), prepared)
-        conn.send(("ok", ""))
-    except Rejected as exc:
-        conn.send(("rejected", str(exc)))
-    except Exception as exc:  # reported to the parent, which checks again in-process
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
 
 class ConcurrentCheck:
@@ -61,11 +79,18 @@ class ConcurrentCheck:
         self._proc.start()
         child.close()
 
+    def attack(self, data: dict[str, Any]) -> None:
+        """Hand over the certificate's entry of the attack of R̄, as soon as it is built."""
+        try:
+            self._conn.send(("attack", json.dumps(data)))
+        except OSError:
+            pass  # a dead child: check() finds out and checks in-process
+
     def check(self, cert: dict[str, Any]) -> None:
         """Raise :class:`Rejected` if the checker rejects ``cert``; a failed child (no answer, or an
         error outside the checker's rejections) means the check runs again here."""
         try:
-            self._conn.send_bytes(json.dumps(cert).encode())
+            self._conn.send(("cert", json.dumps(cert)))
             status, message = self._conn.recv()
         except (EOFError, OSError):
             status, message = "error", "the checker process ended without an answer"
@@ -80,7 +105,7 @@ class ConcurrentCheck:
         """Stop the child (cancelling its check if it still waits for a certificate)."""
         if self._proc.is_alive():
             try:
-                self._conn.send_bytes(b"")
+                self._conn.send(("cancel", ""))
             except OSError:
                 pass
             self._proc.join(timeout=1.0)
