@@ -173,3 +173,63 @@ def test_the_defense_lp_with_the_objective_without_lambda_gives_the_same_answer(
             assert (nu is None) == (param == inst.epsilon / 2)
             shifted += nu is not None
     assert shifted == 12
+
+
+def test_the_primal_pivots_end_on_beales_cycling_example() -> None:
+    """Beale's LP, on which Dantzig's rule with the textbook lowest-index ties cycles from the
+    slack basis (with those ties and no switch to Bland's rule this test fails): the pivots end at
+    the optimum 5/4 of the max form, with a certified dual."""
+    from rdverify.exact.simplex import solve
+
+    q = fmpq
+    rows = [
+        [1, 0, 0, q(1, 4), -8, -1, 9],
+        [0, 1, 0, q(1, 2), -12, q(-1, 2), 3],
+        [0, 0, 1, 0, 0, 1, 0],
+    ]
+    A = fmpq_mat(3, 7, [q(x) for r in rows for x in r])
+    b = [q(0), q(0), q(1)]
+    c = [q(0), q(0), q(0), q(3, 4), q(-20), q(1, 2), q(-6)]
+    res = solve(A, b, c, [0, 1, 2])
+    assert res.x is not None and res.y is not None, res.reason
+    value = sum((cj * xj for cj, xj in zip(c, res.x, strict=True)), q(0))
+    assert value == q(5, 4)
+    assert sum((bi * yi for bi, yi in zip(b, res.y, strict=True)), q(0)) == value
+    assert all(d <= 0 for d in res.reduced)
+
+
+def test_defenses_with_the_same_tight_set_share_one_lp() -> None:
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact import defense as exact_defense
+    from rdverify.exact.mdp import neighbours
+
+    inst = _instance(2)
+    nb = neighbours(inst, inst.target)
+    att = exact_attack.solve(nb, inst.R, inst.epsilon, [], inst)
+    assert att.poisoned is not None and att.duals is not None
+    split = (att.rewards, att.duals)
+    solved: dict = {}
+    tol, gaps = inst.tolerance, att.gaps
+    R_hat, eps = att.poisoned, inst.epsilon
+    known = exact_defense.defend(inst, nb, R_hat, "known", eps, tol, None, gaps, split, solved)
+    unknown = exact_defense.defend(inst, nb, att.poisoned, "unknown", None, tol, None, gaps, split, solved)
+    assert known.theta == unknown.theta and len(solved) == 1  # ε̂ = ε†: one LP for both
+    alone = exact_defense.defend(inst, nb, att.poisoned, "unknown", None, tol, None, gaps, split)
+    assert unknown == alone
+
+
+def test_the_guess_completes_a_degenerate_basis_with_the_tight_rows_slacks() -> None:
+    from rdverify.exact import defense as exact_defense
+    from rdverify.exact.mdp import neighbours, occupancy
+
+    inst = _instance(1)
+    nb = neighbours(inst, inst.target)
+    S, A = inst.n_states, inst.n_actions
+    n = S * A
+    theta = list(range(len(nb.pairs)))
+    psi = [float(x) for x in occupancy(inst, inst.target)]  # π†'s ψ: Γ_k(ψ) = 0 on every row
+    guess = exact_defense._guess(inst, nb, theta, psi)
+    support = [j for j in range(n) if psi[j] > 1e-10]
+    assert guess[: len(support)] == sorted(support, key=lambda j: -psi[j])
+    assert guess[len(support) : len(support) + S] == [n + t for t in range(S)]
+    assert guess[len(support) + S :] == [n + 2 * S + i for i in range(len(theta))]

@@ -140,11 +140,13 @@ def defend(
     psi_hint: Sequence[float] | None,
     gaps: Sequence[fmpq] | None = None,
     attack: tuple[Sequence[fmpq], Sequence[fmpq]] | None = None,
+    solved: dict[tuple[tuple[int, ...], bool], simplex.LPResult] | None = None,
 ) -> ExactDefense:
     """The exact defense on R̂ = ``poisoned`` (``parameter``: ε† when known, εD when unknown);
     ``gaps``: R̂'s neighbour gaps if known (the exact attack's), else −ΦR̂; ``attack``: (R, λ)
     with R̂ = R − Φᵀλ, if known (then the LP is solved with the objective of
-    :func:`objective_without_lambda`)."""
+    :func:`objective_without_lambda`); ``solved``: the LP answers of earlier defenses on the same
+    R̂ by Θ, filled in (the LP depends on ε and the tolerance only through Θ)."""
     S, A = inst.n_states, inst.n_actions
     n = S * A
     gaps = list(gaps) if gaps is not None else score_gaps(nb, poisoned)
@@ -162,7 +164,13 @@ def defend(
     if nu is not None:
         assert attack is not None
         c = list(attack[0]) + [ZERO] * (2 * S) + [-x for x in nu]
-    res = simplex.solve(M, b, c, _guess(inst, nb, theta, psi_hint))
+    key = (theta, nu is not None)
+    if solved is not None and key in solved:  # the same LP (it depends on ε only through Θ)
+        res = solved[key]
+    else:
+        res = simplex.solve(M, b, c, _guess(inst, nb, theta, psi_hint))
+        if solved is not None:
+            solved[key] = res
     if res.x is None or res.y is None:
         return _replace(base, reason=f"exact LP: {res.reason}")
     psi = res.x[:n]
@@ -223,7 +231,9 @@ def _guess(
     inst: ExactInstance, nb: ExactNeighbours, theta: Sequence[int], psi_hint: Sequence[float] | None
 ) -> list[int]:
     """A starting basis of the Bellman-form LP from the float ψ_max (floats only pick the basis):
-    its support, v⁺, and the slacks of the rows of Θ where the float Γ_k(ψ) is clearly positive."""
+    its support, v⁺, and the slacks of the rows of Θ where the float Γ_k(ψ) is clearly positive;
+    then, in the order :func:`~rdverify.exact.simplex.complete_basis` fills a basis, the slacks of
+    the other rows of Θ."""
     S, A = inst.n_states, inst.n_actions
     n = S * A
     values = [n + t for t in range(S)]
@@ -236,12 +246,14 @@ def _guess(
     tgt = list(inst.target)
     M = np.eye(S) - g * P[[s * A + tgt[s] for s in range(S)]]
     v = np.linalg.solve(M, psi[[s * A + tgt[s] for s in range(S)]])
+    tight: list[int] = []
     for i, k in enumerate(theta):
         s, a = nb.pairs[k]
         c_psi = v[s] - g * (P[s * A + a] @ v) - psi[s * A + a]  # c_k·ψ = −Γ_k(ψ)/μ'(s)
-        if c_psi < -1e-9:
-            guess.append(n + 2 * S + i)
-    return guess + values
+        (guess if c_psi < -1e-9 else tight).append(n + 2 * S + i)
+    # a degenerate ψ (fewer positive entries than the basis needs) is completed with the slacks
+    # of the rows where Γ_k(ψ) = 0 — basic at level 0 — before any other column
+    return guess + values + tight
 
 
 def unique_optimum(M: fmpq_mat, reduced: Sequence[fmpq], n: int, S: int) -> bool:

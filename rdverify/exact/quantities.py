@@ -105,6 +105,7 @@ class Builder:
         self.depends: set[str] = set()
         self._psi: dict[str, list[fmpq]] = {}
         self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
+        self._lp: dict[tuple[tuple[int, ...], bool], Any] = {}  # the defenses' LP answers by Θ
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -137,7 +138,7 @@ class Builder:
             assert main.duals is not None
             d = exact_defense.defend(
                 self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, main.gaps,
-                (main.rewards, main.duals),
+                (main.rewards, main.duals), self._lp,
             )
             if not d.certified:
                 raise NotCertified(f"{mode} defense: {d.reason}")

@@ -1,9 +1,11 @@
-"""An exact revised simplex method (Bland's rule) for max cᵀx s.t. Ax = b, x ≥ 0, warm-started.
+"""An exact revised simplex method for max cᵀx s.t. Ax = b, x ≥ 0, warm-started.
 
 Started from a guessed basis (the float LP answer's support): if it is primal feasible, primal
 pivots; if it is dual feasible, dual pivots; otherwise an exact phase 1 (artificial variables)
-from scratch.  Bland's rule cannot cycle, and every pivot is an exact rational solve, so the
-answer is an exactly optimal vertex with its exact dual y (Aᵀy ≥ c, bᵀy = cᵀx).
+from scratch.  Primal pivots enter the largest reduced cost, and switch to Bland's rule for good
+once a basis repeats (so they cannot cycle); dual pivots use Bland's rule.  Every
+pivot is an exact rational solve, so the answer is an exactly optimal vertex with its exact dual y
+(Aᵀy ≥ c, bᵀy = cᵀx).
 """
 
 from __future__ import annotations
@@ -85,6 +87,8 @@ class _Tableau:
         self.As_int = fmpz_mat(m, n, [self.As[i, j].p for i in range(m) for j in range(n)])
         self.bs = fmpq_mat(m, 1, [b[i, 0] * self.D[i] for i in range(m)])
         self.cs = [cj * Cj for cj, Cj in zip(self.c, self.C, strict=True)]
+        self.bland = False  # Bland's rule for the primal pivots once a basis has repeated
+        self.visited = {frozenset(self.basis)}
         self.refresh()
 
     def refresh(self) -> None:
@@ -117,28 +121,33 @@ class _Tableau:
         )
 
     def primal_pivot(self, allowed: set[int] | None = None) -> str:
-        """One primal Bland pivot; 'optimal', 'unbounded' or 'pivot'."""
+        """One primal pivot; 'optimal', 'unbounded' or 'pivot'.  The entering column has the
+        largest reduced cost (Dantzig's rule) as long as no basis repeats; from the first repeated
+        basis on, the lowest improving index (Bland's rule, which cannot cycle).  So the pivots
+        end: Dantzig's rule visits each basis at most once."""
         basic = set(self.basis)
-        enter = next(
-            (
-                j
-                for j in range(self.A.ncols())
-                if j not in basic and self.d[j] > 0 and (allowed is None or j in allowed)
-            ),
-            None,
-        )
-        if enter is None:
+        improving = [
+            j
+            for j in range(self.A.ncols())
+            if j not in basic and self.d[j] > 0 and (allowed is None or j in allowed)
+        ]
+        if not improving:
             return "optimal"
+        enter = improving[0] if self.bland else max(improving, key=lambda j: (self.d[j], -j))
         u = entries(solve_integral(self.B, _columns(self.As, [enter])))
         best: tuple[fmpq, int, int] | None = None
         for i, ui in enumerate(u):
             if ui > 0:
-                key = (self.xB[i] / ui, self.basis[i], i)
+                # ties: the lowest index under Bland's rule, else the highest (a slack before ψ)
+                key = (self.xB[i] / ui, self.basis[i] if self.bland else -self.basis[i], i)
                 if best is None or key[:2] < best[:2]:
                     best = key
         if best is None:
             return "unbounded"
         self.basis[best[2]] = enter
+        seen = frozenset(self.basis)
+        self.bland = self.bland or seen in self.visited
+        self.visited.add(seen)
         self.refresh()
         return "pivot"
 
