@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import random
 
 import numpy as np
@@ -175,11 +176,12 @@ def test_the_defense_lp_with_the_objective_without_lambda_gives_the_same_answer(
     assert shifted == 12
 
 
-def test_the_primal_pivots_end_on_beales_cycling_example() -> None:
+def test_the_primal_pivots_end_on_beales_cycling_example(monkeypatch) -> None:
     """Beale's LP, on which Dantzig's rule with the textbook lowest-index ties cycles from the
     slack basis (with those ties and no switch to Bland's rule this test fails): the pivots end at
-    the optimum 5/4 of the max form, with a certified dual."""
-    from rdverify.exact.simplex import solve
+    the optimum 5/4 of the max form, with a certified dual — by the exact pivots alone, and with
+    the float pivots first (the same rules in float64)."""
+    from rdverify.exact import simplex
 
     q = fmpq
     rows = [
@@ -190,12 +192,17 @@ def test_the_primal_pivots_end_on_beales_cycling_example() -> None:
     A = fmpq_mat(3, 7, [q(x) for r in rows for x in r])
     b = [q(0), q(0), q(1)]
     c = [q(0), q(0), q(0), q(3, 4), q(-20), q(1, 2), q(-6)]
-    res = solve(A, b, c, [0, 1, 2])
-    assert res.x is not None and res.y is not None, res.reason
-    value = sum((cj * xj for cj, xj in zip(c, res.x, strict=True)), q(0))
-    assert value == q(5, 4)
-    assert sum((bi * yi for bi, yi in zip(b, res.y, strict=True)), q(0)) == value
-    assert all(d <= 0 for d in res.reduced)
+    for floats in (False, True):
+        with monkeypatch.context() as m:
+            if not floats:
+                m.setattr(simplex, "float_pivots", _no_float_pivots)
+            res = simplex.solve(A, b, c, [0, 1, 2])
+        assert res.x is not None and res.y is not None, res.reason
+        assert (res.float_pivots > 0) == floats and (res.pivots > 0) != floats
+        value = sum((cj * xj for cj, xj in zip(c, res.x, strict=True)), q(0))
+        assert value == q(5, 4)
+        assert sum((bi * yi for bi, yi in zip(b, res.y, strict=True)), q(0)) == value
+        assert all(d <= 0 for d in res.reduced)
 
 
 def test_defenses_with_the_same_tight_set_share_one_lp() -> None:
@@ -233,3 +240,95 @@ def test_the_guess_completes_a_degenerate_basis_with_the_tight_rows_slacks() -> 
     assert guess[: len(support)] == sorted(support, key=lambda j: -psi[j])
     assert guess[len(support) : len(support) + S] == [n + t for t in range(S)]
     assert guess[len(support) + S :] == [n + 2 * S + i for i in range(len(theta))]
+
+
+def _no_float_pivots(A, b, c, basis):
+    return list(basis), 0
+
+
+def _loose_defense_lp(seed: int):
+    """The Bellman-form LP of the unknown-parameter defense with tolerance 0.1 (a large, degenerate
+    tight set), and the guess from its optimal ψ in floats (as from the float defense's ψ_max)."""
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact import defense as exact_defense
+    from rdverify.exact import simplex
+    from rdverify.exact.mdp import neighbours
+
+    inst = _instance(seed, S=6, A=3)
+    nb = neighbours(inst, inst.target)
+    att = exact_attack.solve(nb, inst.R, inst.epsilon, [], inst)
+    assert att.poisoned is not None
+    theta = exact_defense.tight_set(att.gaps, min(att.gaps), fmpq(1, 10))
+    M = exact_defense.bellman_lp_matrix(inst, nb, theta)
+    S, T = inst.n_states, len(theta)
+    b = [(1 - inst.gamma) * x for x in inst.sigma] + [fmpq(0)] * (S + T)
+    c = list(att.poisoned) + [fmpq(0)] * (2 * S + T)
+    plain = simplex.solve(M, b, c, exact_defense._guess(inst, nb, theta, None))
+    assert plain.x is not None  # its ψ, rounded, plays the float solver's ψ_max
+    psi = [float(x) for x in plain.x[: inst.n_states * inst.n_actions]]
+    return M, b, c, exact_defense._guess(inst, nb, theta, psi)
+
+
+def test_float_pivots_replace_the_degenerate_exact_pivots(monkeypatch, tmp_path) -> None:
+    """The benchmark's 10-state report of the tolerance-0.1 conjecture: its degenerate defense LPs
+    need 25 exact pivots from the float ψ_max's support; the float pivots take their place (no exact
+    pivot left).  The certificate is the same in every other field but the dual w: a degenerate
+    primal optimum has several optimal duals, and the checker accepts both certificates."""
+    from rdverify.exact import simplex
+    from rdverify.exact.check import check_certificate
+    from tests.test_exact_benchmark import time_certify
+
+    def without_pivots(cert: dict) -> dict:
+        assert check_certificate(copy.deepcopy(cert))["verdict"] == cert["verdict"]
+        out = copy.deepcopy(cert)
+        out.pop("seconds")
+        for d in out["defenses"].values():
+            d.pop("pivots"), d.pop("float_pivots"), d.pop("w")
+        return out
+
+    _, fast = time_certify(10, "conj-loose-tolerance-certifies", str(tmp_path / "fast"))
+    monkeypatch.setattr(simplex, "float_pivots", _no_float_pivots)
+    _, slow = time_certify(10, "conj-loose-tolerance-certifies", str(tmp_path / "slow"))
+    assert without_pivots(fast) == without_pivots(slow)
+    loose = [name for name, d in slow["defenses"].items() if d["pivots"] > 0]
+    assert loose
+    for name in loose:
+        assert fast["defenses"][name]["pivots"] < slow["defenses"][name]["pivots"]
+        assert fast["defenses"][name]["float_pivots"] > 0
+    assert all(d["float_pivots"] == 0 for d in slow["defenses"].values())
+
+
+def test_a_float_basis_the_exact_tableau_refutes_falls_back_to_the_guess(monkeypatch) -> None:
+    """A float stage that ends at a basis that is neither exactly primal nor dual feasible, or at a
+    singular one, is discarded: the exact pivots start from the guess and end at the same exact
+    optimum."""
+    from rdverify.exact import simplex
+
+    M, b, c, guess = _loose_defense_lp(0)
+    with monkeypatch.context() as m:
+        m.setattr(simplex, "float_pivots", _no_float_pivots)
+        plain = simplex.solve(M, b, c, guess)
+    start = simplex.complete_basis(M, guess)
+    assert start is not None and plain.x is not None
+    rows = M.nrows()
+    infeasible = None
+    for j in range(M.ncols()):  # a basis exchange neither primal nor dual feasible
+        for r in range(rows):
+            trial = [*start[:r], j, *start[r + 1 :]]
+            columns = [[M[i, k] for i in range(rows)] for k in trial]
+            if j in start or len(rational.independent(columns)) < rows:
+                continue
+            tab = simplex._Tableau(M, fmpq_mat(rows, 1, b), c, trial)
+            if not tab.primal_feasible() and not tab.dual_feasible():
+                infeasible = trial
+                break
+        if infeasible:
+            break
+    assert infeasible is not None
+    singular = [*start[:-1], start[0]]
+    for wrong in (infeasible, singular):
+        with monkeypatch.context() as m:
+            m.setattr(simplex, "float_pivots", lambda A, b_, c_, basis, w=wrong: (list(w), 7))
+            res = simplex.solve(M, b, c, guess)
+        assert res.x == plain.x and res.y == plain.y and res.pivots == plain.pivots
+        assert res.float_pivots == 0

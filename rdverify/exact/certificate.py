@@ -149,6 +149,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             "objective": text(d.objective) if d.objective is not None else None,
             "unique": d.unique,
             "pivots": d.pivots,
+            "float_pivots": d.float_pivots,
             "phase1": d.phase1,
         }
         for name, d in b.defenses.items()

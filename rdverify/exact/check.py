@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from flint import fmpq, fmpq_mat
+from flint import fmpq, fmpq_mat, fmpz_mat
 
 from rdverify.core.errors import InvalidInput
 from rdverify.exact.instance import ExactInstance, from_dict
@@ -38,6 +38,7 @@ from rdverify.exact.rational import (
     ZERO,
     bellman_signs,
     combination_cleared,
+    denominator_lcm,
     independent,
     integer_rows,
     parse,
@@ -383,6 +384,66 @@ def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> Che
     return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], _independent([phi[k] for k in tight]))
 
 
+def _check_lp(
+    prepared: Prepared, name: str, theta: list[int], d: dict[str, Any], R_hat: list[fmpq]
+) -> tuple[list[fmpq], list[list[fmpq]], bool]:
+    """Step 4 for one defense: ψ_max feasible for P3 on Θ and proved optimal by its dual (y, w);
+    returns (ψ, πD = ψ/Σψ, whether ψ is the unique optimum)."""
+    inst, phi = prepared.inst, prepared.phi
+    S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
+    psi = _table(d["psi"], S, A, f"defense {name} psi")
+    y = parse_all(d["y"], S, f"defense {name} y")
+    w = parse_all(d["w"], len(theta), f"defense {name} w")
+    if any(x < 0 for x in psi) or any(x < 0 for x in w):
+        raise Rejected(f"defense {name}: ψ or w has a negative entry")
+    # flow: Σ_a ψ(t,a) − γ Σ_{s,a} P(s,a,t) ψ(s,a) = (1−γ)σ(t)
+    inflow = (fmpq_mat(1, n, psi) * inst.P).entries()
+    for t in range(S):
+        if (
+            sum(psi[t * A : (t + 1) * A], ZERO) - inst.gamma * inflow[t]
+            != (1 - inst.gamma) * inst.sigma[t]
+        ):
+            raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
+    if any(v < 0 for v in _products([phi[k] for k in theta], psi)):
+        raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
+    # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
+    # reduced cost r_j = (e_s − γP_j)·y − R̂_j − (Φ_Θᵀw)_j in integers (y and R̂ carry λ's long
+    # denominators; fractions would take a gcd per operation): e_s − γP_j = Z_j/z_j
+    # (``value_rows``), y = Y/D_y, R̂ = N/D_R, Φ_Θᵀw = W/D_w (:func:`combination_cleared`), so
+    # r_j·z_jD_yD_RD_w = (Z_j·Y)D_RD_w − N_j z_jD_yD_w − W_j z_jD_yD_R: r_j ≥ 0, and r_j = 0
+    Z, z = inst.value_rows([(j // A, j % A) for j in range(n)])
+    Dy, DR = denominator_lcm(y), denominator_lcm(R_hat)
+    ZY = (Z * fmpz_mat(S, 1, [(v * Dy).p for v in y])).entries()
+    N = [(v * DR).p for v in R_hat]
+    W, Dw = combination_cleared([phi[k] for k in theta], w, n)
+    zero_reduced, DRw = [], DR * Dw
+    for j in range(n):
+        r = ZY[j] * DRw - (N[j] * Dw + W[j] * DR) * (z[j] * Dy)
+        if r < 0:
+            raise Rejected(f"defense {name}: the dual is infeasible at (s={j // A}, a={j % A})")
+        zero_reduced.append(r == 0)
+    if _dot(psi, R_hat) != _dot([(1 - inst.gamma) * x for x in inst.sigma], y):
+        raise Rejected(f"defense {name}: ⟨ψ, R̂⟩ ≠ ⟨(1−γ)σ, y⟩ (ψ not proved optimal)")
+    # uniqueness: columns with zero reduced cost (ψ's and the Γ slacks') independent
+    cols = [[fmpq(Z[j, t], z[j]) for t in range(S)] + [phi[k][j] for k in theta] for j in range(n)]
+    zero = [cols[j] for j in range(n) if zero_reduced[j]]
+    zero += [
+        [ZERO] * S + [fmpq(-1) if i2 == i else ZERO for i2 in range(len(theta))]
+        for i in range(len(theta))
+        if w[i] == 0
+    ]
+    rows = []
+    for s in range(S):
+        mass = sum(psi[s * A : (s + 1) * A], ZERO)
+        rows.append(
+            [
+                psi[s * A + a] / mass if mass > 0 else (ONE if a == inst.target[s] else ZERO)
+                for a in range(A)
+            ]
+        )
+    return psi, rows, _independent(zero)
+
+
 def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack | None) -> dict[str, Any]:
     if prepared is None or prepared.instance != cert["instance"]:
         prepared, main = _prepare(cert["instance"]), None
@@ -442,6 +503,7 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         raise Rejected("π† is not the unique optimal policy of R̂")
     policies: dict[str, list[list[fmpq]]] = {}
     psis: dict[str, list[fmpq]] = {}
+    checked_lps: list[tuple[Any, tuple[list[fmpq], list[list[fmpq]], bool]]] = []
     for name, d in cert["defenses"].items():
         tol = parse(d["tolerance"], "tolerance")
         if d["mode"] == "known":
@@ -453,59 +515,12 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         theta = [k for k in range(K) if abs(gaps[k] - eps) <= tol]
         if theta != [int(k) for k in d["theta"]]:
             raise Rejected(f"defense {name}: Θ^ε is {theta}, not {d['theta']}")
-        psi = _table(d["psi"], S, A, f"defense {name} psi")
-        y = parse_all(d["y"], S, f"defense {name} y")
-        w = parse_all(d["w"], len(theta), f"defense {name} w")
-        if any(x < 0 for x in psi) or any(x < 0 for x in w):
-            raise Rejected(f"defense {name}: ψ or w has a negative entry")
-        # flow: Σ_a ψ(t,a) − γ Σ_{s,a} P(s,a,t) ψ(s,a) = (1−γ)σ(t)
-        inflow = (fmpq_mat(1, n, psi) * inst.P).entries()
-        for t in range(S):
-            if (
-                sum(psi[t * A : (t + 1) * A], ZERO) - inst.gamma * inflow[t]
-                != (1 - inst.gamma) * inst.sigma[t]
-            ):
-                raise Rejected(f"defense {name}: ψ violates the Bellman flow at state {t}")
-        if any(v < 0 for v in _products([phi[k] for k in theta], psi)):
-            raise Rejected(f"defense {name}: Γ(ψ) < 0 on Θ")
-        # dual: y(s) − γ Σ_t P(s,a,t) y(t) − Σ_{k∈Θ} w_k Φ_k(s,a) ≥ R̂(s,a) for every (s,a)
-        # reduced cost r_j = (y(s) − γ(Py)_j − R̂_j) − (Φ_Θᵀw)_j, with Φ_Θᵀw = Pw/Dw (integers over
-        # one denominator, :func:`combination_cleared`): r_j ≥ 0 and r_j = 0 by cross-multiplication
-        Py = (inst.P * fmpq_mat(S, 1, y)).entries()
-        Pw, Dw = combination_cleared([phi[k] for k in theta], w, n)
-        zero_reduced = []
-        for j in range(n):
-            rest = y[j // A] - inst.gamma * Py[j] - rewards["R_hat"][j]
-            left, right = rest.p * Dw, Pw[j] * rest.q
-            if left < right:
-                raise Rejected(f"defense {name}: the dual is infeasible at (s={j // A}, a={j % A})")
-            zero_reduced.append(left == right)
-        if _dot(psi, rewards["R_hat"]) != sum(
-            ((1 - inst.gamma) * inst.sigma[t] * y[t] for t in range(S)), ZERO
-        ):
-            raise Rejected(f"defense {name}: ⟨ψ, R̂⟩ ≠ ⟨(1−γ)σ, y⟩ (ψ not proved optimal)")
-        # uniqueness: columns with zero reduced cost (ψ's and the Γ slacks') independent
-        cols = [[ONE if t == j // A else ZERO for t in range(S)] for j in range(n)]
-        cols = [
-            [cols[j][t] - inst.gamma * inst.P[j, t] for t in range(S)] + [phi[k][j] for k in theta]
-            for j in range(n)
-        ]
-        zero = [cols[j] for j in range(n) if zero_reduced[j]]
-        zero += [
-            [ZERO] * S + [fmpq(-1) if i2 == i else ZERO for i2 in range(len(theta))]
-            for i in range(len(theta))
-            if w[i] == 0
-        ]
-        unique[f"defense:{name}"] = _independent(zero)
-        rows = []
-        for s in range(S):
-            mass = sum(psi[s * A : (s + 1) * A], ZERO)
-            rows.append(
-                [
-                    psi[s * A + a] / mass if mass > 0 else (ONE if a == inst.target[s] else ZERO)
-                    for a in range(A)
-                ]
-            )
+        key = (theta, d["psi"], d["y"], d["w"])  # defenses with the same LP data: checked once
+        done = next((v for k, v in checked_lps if k == key), None)
+        if done is None:
+            done = _check_lp(prepared, name, theta, d, rewards["R_hat"])
+            checked_lps.append((key, done))
+        psi, rows, unique[f"defense:{name}"] = done
         policies[f"defense:{name}"] = rows
         psis[f"defense:{name}"] = psi
 

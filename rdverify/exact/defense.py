@@ -11,8 +11,8 @@ Steps as in ``rdverify.pipelines.defense``, in rational arithmetic:
    gap within rounding of ε ± τ may fall on the other side than in the float run; the certificate
    records the exact Θ it used);
 5. the LP max ⟨ψ, R̂⟩ s.t. Bellman flow, ψ ≥ 0, Γ_k(ψ) = Φ_kψ ≥ 0 on Θ^ε, solved by the exact simplex
-   warm-started from the float ψ_max's support, in Bellman form (:func:`bellman_lp_matrix`: P's
-   entries, no row of Φ); its dual, stated for P3 as (y, w), proves optimality
+   warm-started from the float ψ_max's support (moved by float pivots first), in Bellman form
+   (:func:`bellman_lp_matrix`: P's entries, no row of Φ); its dual, stated for P3 as (y, w), proves optimality
    (Aᵀ_eq y − Φ_Θᵀ w ≥ R̂, w ≥ 0, ⟨(1−γ)σ, y⟩ = ⟨ψ, R̂⟩);
 6. πD(a|s) = ψ(s,a)/Σ_a' ψ(s,a') (Eq. 6), π†'s action where ψ has no mass.
 
@@ -49,9 +49,10 @@ class ExactDefense:
     w: tuple[fmpq, ...] | None = None  # ≥ 0, one per row of Θ
     objective: fmpq | None = None
     unique: bool = False
-    pivots: int = 0
+    pivots: int = 0  # exact simplex pivots
     phase1: bool = False
     reason: str = ""
+    float_pivots: int = 0  # float pivots that chose the exact pivots' start
 
     @property
     def certified(self) -> bool:
@@ -202,6 +203,7 @@ def defend(
         unique,
         res.pivots,
         res.phase1,
+        float_pivots=res.float_pivots,
     )
 
 

@@ -1,11 +1,15 @@
 """An exact revised simplex method for max cᵀx s.t. Ax = b, x ≥ 0, warm-started.
 
-Started from a guessed basis (the float LP answer's support): if it is primal feasible, primal
-pivots; if it is dual feasible, dual pivots; otherwise an exact phase 1 (artificial variables)
-from scratch.  Primal pivots enter the largest reduced cost, and switch to Bland's rule for good
-once a basis repeats (so they cannot cycle); dual pivots use Bland's rule.  Every
-pivot is an exact rational solve, so the answer is an exactly optimal vertex with its exact dual y
-(Aᵀy ≥ c, bᵀy = cᵀx).
+Started from a guessed basis (the float LP answer's support), first moved by the same primal
+pivots in float64 on a slightly perturbed b (:func:`float_pivots`: a degenerate LP may take dozens
+or thousands of pivots at one vertex, each a fresh exact solve, where a float pivot costs
+microseconds; floats choose the basis only).  At the basis they end at (or at the guess, if that
+one is neither exactly primal nor dual feasible): if it is primal feasible, exact primal pivots;
+if it is dual feasible, exact dual pivots; otherwise an exact phase 1 (artificial variables) from
+scratch.  Primal pivots enter the largest reduced cost, and switch to Bland's rule for good once a
+basis repeats (so they cannot cycle); dual pivots use Bland's rule.  Every pivot is an exact
+rational solve, so the answer is an exactly optimal vertex with its exact dual y (Aᵀy ≥ c,
+bᵀy = cᵀx).
 """
 
 from __future__ import annotations
@@ -13,11 +17,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
 from rdverify.exact.rational import (
     ZERO,
     col_lcm,
+    combination_cleared,
     denominator_lcm,
     entries,
     independent,
@@ -36,8 +42,9 @@ class LPResult:
     y: tuple[fmpq, ...] | None
     basis: tuple[int, ...] = ()
     reduced: tuple[fmpq, ...] = ()  # c − Aᵀy, ≤ 0 at the optimum
-    pivots: int = 0
+    pivots: int = 0  # exact pivots
     phase1: bool = False
+    float_pivots: int = 0
     reason: str = ""
 
 
@@ -93,9 +100,7 @@ class _Tableau:
 
     def refresh(self) -> None:
         self.B = _columns(self.As, self.basis)  # integral
-        self.xB = entries(solve_integral(self.B, self.bs))  # x'_B, the scaled basic values
-        cB = fmpq_mat(len(self.basis), 1, [self.cs[j] for j in self.basis])
-        z = entries(solve_integral(self.B.transpose(), cB))
+        self.xB, z = _basic_solves(self.B, self.bs, [self.cs[j] for j in self.basis])
         self.y = [zi * di for zi, di in zip(z, self.D, strict=True)]
         # d' = c' − A'ᵀz with z = Z/D_z over one denominator: one canonicalisation per entry
         Dz = denominator_lcm(z)
@@ -175,14 +180,69 @@ class _Tableau:
         return "pivot"
 
 
+def _basic_solves(B: fmpq_mat, b: fmpq_mat, cB: Sequence[fmpq]) -> tuple[list[fmpq], list[fmpq]]:
+    """x_B = B⁻¹b and z = B⁻ᵀc_B for an integral basis B, with the basic columns that have one
+    nonzero entry (slacks) eliminated first: such a column j with B[r, j] its entry fixes
+    z_r = c_j/B[r, j], and x_j from the other basic values by row r.  The rest is one system on the
+    other rows and columns, [B_FF][x_F] = b_F and B_FFᵀz_F = c_F − B_QFᵀz_Q — an identity (the
+    same exact x_B and z) on a smaller system (the defense LP's basis at 50 states and tolerance
+    0.1: 300 × 300 with 143 slacks basic).  The right-hand side c_B carries R̂'s long
+    denominators, and the integer solves' cost grows quickly with n at that length."""
+    m = B.nrows()
+    single: dict[int, int] = {}  # row r → the basic position whose column is nonzero only at r
+    for k in range(m):
+        rows = [i for i in range(m) if B[i, k] != 0]
+        if len(rows) == 1:
+            single[rows[0]] = k
+    rows_f = [i for i in range(m) if i not in single]
+    pos_q = set(single.values())
+    cols_f = [k for k in range(m) if k not in pos_q]
+    x: list[fmpq] = [ZERO] * m
+    z: list[fmpq] = [ZERO] * m
+    for r, k in single.items():
+        z[r] = cB[k] / B[r, k]
+    rows_q = list(single)
+    if cols_f:
+        BFF = fmpq_mat(len(rows_f), len(cols_f), [B[i, k] for i in rows_f for k in cols_f])
+        xF = entries(solve_integral(BFF, fmpq_mat(len(rows_f), 1, [b[i, 0] for i in rows_f])))
+        # c_F − B_QFᵀz_Q over one denominator (z_Q has R̂'s long denominators)
+        num, den = combination_cleared([[B[r, k] for k in cols_f] for r in rows_q],
+                                       [z[r] for r in rows_q], len(cols_f))
+        rhs = [cB[k] - fmpq(u, den) for k, u in zip(cols_f, num, strict=True)]
+        zF = entries(solve_integral(BFF.transpose(), fmpq_mat(len(cols_f), 1, rhs)))
+        for k, v in zip(cols_f, xF, strict=True):
+            x[k] = v
+        for i, v in zip(rows_f, zF, strict=True):
+            z[i] = v
+    num, den = combination_cleared([[B[r, k] for r in rows_q] for k in cols_f],
+                                   [x[k] for k in cols_f], len(rows_q))
+    for (r, k), u in zip(single.items(), num, strict=True):
+        x[k] = (b[r, 0] - fmpq(u, den)) / B[r, k]
+    return x, z
+
+
 def solve(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq], guess: Sequence[int]) -> LPResult:
-    """max cᵀx s.t. Ax = b, x ≥ 0 (A of full row rank), warm-started from the columns ``guess``."""
+    """max cᵀx s.t. Ax = b, x ≥ 0 (A of full row rank), warm-started from the columns ``guess``
+    moved by :func:`float_pivots`."""
     m = A.nrows()
     bm = fmpq_mat(m, 1, list(b))
     basis = complete_basis(A, guess)
     if basis is None:
         return LPResult(None, None, reason="the constraint matrix does not have full row rank")
-    tab = _Tableau(A, bm, c, basis)
+    moved, floats = float_pivots(
+        np.array([[float(A[i, j]) for j in range(A.ncols())] for i in range(m)]),
+        np.array([float(v) for v in b]),
+        np.array([float(v) for v in c]),
+        basis,
+    )
+    if moved != basis and len(independent([[A[i, j] for i in range(m)] for j in moved])) < m:
+        moved, floats = basis, 0  # floats took a singular basis for a regular one: the guess
+    tab = _Tableau(A, bm, c, moved)
+    if moved != basis and not tab.primal_feasible() and not tab.dual_feasible():  # the guess
+        floats = 0
+        tab.basis = list(basis)
+        tab.visited = {frozenset(basis)}
+        tab.refresh()
     pivots, phase1 = 0, False
     if not tab.primal_feasible() and tab.dual_feasible():
         while pivots < MAX_PIVOTS:
@@ -201,11 +261,89 @@ def solve(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq], guess: Sequence[int
     while pivots < MAX_PIVOTS:
         status = tab.primal_pivot()
         if status == "optimal":
-            return LPResult(tuple(tab.x()), tuple(tab.y), tuple(tab.basis), tuple(tab.d), pivots, phase1)
+            return LPResult(
+                tuple(tab.x()), tuple(tab.y), tuple(tab.basis), tuple(tab.d), pivots, phase1, floats
+            )
         if status == "unbounded":
             return LPResult(None, None, reason="the LP is unbounded")
         pivots += 1
     return LPResult(None, None, reason=f"no optimum within {MAX_PIVOTS} exact pivots")
+
+
+FLOAT_TOLERANCE = 1e-9
+"""A float reduced cost or pivot entry counts as nonzero above this (:func:`float_pivots`)."""
+
+FLOAT_PERTURBATION = 1e-6
+""":func:`float_pivots` moves b to b + Bδ with δ of this size (relative to x_B) at the start: on a
+degenerate LP the pivots otherwise stall at one vertex (50-state defense LP with tolerance 0.1:
+5,000 pivots without reaching an optimal basis unperturbed, 108 perturbed by 10⁻⁶ — none at 10⁻⁸,
+whose steps fall below FLOAT_TOLERANCE).  The basis they end at is dual feasible whatever b is, and
+primal feasible for the unperturbed b when the perturbation leaves the optimal vertex in place."""
+
+FLOAT_REFACTOR = 50
+""":func:`float_pivots` recomputes B⁻¹ from B after this many rank-one updates."""
+
+
+def float_pivots(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, basis: Sequence[int]
+) -> tuple[list[int], int]:
+    """The primal pivots of :meth:`_Tableau.primal_pivot` (Dantzig's rule, then Bland's from the
+    first repeated basis) in float64 from ``basis``, and how many were made: the basis where they
+    stop (float optimal, float unbounded, a singular or float-infeasible basis, or
+    :data:`MAX_PIVOTS`), on the LP with b perturbed (:data:`FLOAT_PERTURBATION`).  Floats choose
+    the basis only: the exact tableau at it proves or refutes optimality, and exact pivots continue
+    from it (primal ones if it is exactly primal feasible, dual ones if dual feasible)."""
+    basis = list(basis)
+    try:
+        Binv = np.linalg.inv(A[:, basis])
+    except np.linalg.LinAlgError:
+        return basis, 0
+    xB = Binv @ b
+    if not np.isfinite(xB).all() or xB.min() < -FLOAT_TOLERANCE:
+        return basis, 0  # not float primal feasible: the exact stage decides
+    # b + Bδ for a small δ > 0 makes the start, and almost surely every vertex met, nondegenerate
+    spread = np.random.default_rng(0).uniform(1.0, 2.0, size=len(basis))
+    delta = FLOAT_PERTURBATION * max(1.0, float(np.abs(xB).max())) * spread
+    b = b + A[:, basis] @ delta
+    xB = xB + delta
+    visited, bland, pivots = {frozenset(basis)}, False, 0
+    while pivots < MAX_PIVOTS:
+        y = Binv.T @ c[basis]
+        d = c - A.T @ y
+        d[basis] = 0.0
+        improving = np.flatnonzero(d > FLOAT_TOLERANCE)
+        if improving.size == 0:
+            break
+        enter = int(improving[0] if bland else improving[np.argmax(d[improving])])
+        u = Binv @ A[:, enter]
+        rising = np.flatnonzero(u > FLOAT_TOLERANCE)
+        if rising.size == 0:
+            break
+        ratios = np.maximum(xB[rising], 0.0) / u[rising]
+        ties = rising[ratios <= ratios.min() + FLOAT_TOLERANCE]
+        indices = np.array([basis[i] for i in ties])
+        r = int(ties[np.argmin(indices)] if bland else ties[np.argmax(indices)])
+        basis[r] = enter
+        pivots += 1
+        seen = frozenset(basis)
+        bland = bland or seen in visited
+        visited.add(seen)
+        if pivots % FLOAT_REFACTOR == 0:
+            try:
+                Binv = np.linalg.inv(A[:, basis])
+            except np.linalg.LinAlgError:
+                break
+            xB = Binv @ b
+        else:  # B⁻¹ ← E B⁻¹ for the pivot on u_r
+            pivot_row = Binv[r] / u[r]
+            Binv -= np.outer(u, pivot_row)
+            Binv[r] = pivot_row
+            step = xB[r] / u[r]
+            xB -= step * u
+            xB[r] = step
+        if not np.isfinite(Binv).all():
+            break
+    return basis, pivots
 
 
 def _phase1(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq]) -> _Tableau | None:
