@@ -112,3 +112,50 @@ def test_the_attack_stage_then_the_certificate(small) -> None:
     check.attack(small["attacks"]["R_bar"])  # the genuine entry first, a different one in the certificate
     with pytest.raises(Rejected, match="attack R_bar"):
         check.check(bad)
+
+
+def test_a_checked_defense_lp_is_reused_only_for_the_same_entry_and_attack(small) -> None:
+    """check_defense_lp's result stands in the full check for an identical entry checked against
+    this very attack; an altered w, or an LP checked against another attack object, is proved
+    again (and the altered one rejected).  A repeated entry is checked once."""
+    from rdverify.exact.check import check_defense_lp, check_main_attack, prepare
+
+    prepared = prepare(small["instance"])
+    main = check_main_attack(prepared, small["attacks"]["R_bar"])
+    entries = list(small["defenses"].values())
+    lps: list = []
+    for d in entries:
+        lps.append(check_defense_lp(prepared, main, d, lps))
+    assert lps[0] is check_defense_lp(prepared, main, entries[0], lps)  # not checked again
+    assert check_certificate(copy.deepcopy(small), prepared, main, lps)["verdict"] == small["verdict"]
+    name = next(n for n, d in small["defenses"].items() if d["w"])
+    bad = copy.deepcopy(small)
+    bad["defenses"][name]["w"][0] = "7"
+    with pytest.raises(Rejected, match=f"defense {name}"):
+        check_certificate(copy.deepcopy(bad), prepared, main, lps)
+    forged = [type(lp)(lp.main, _lp_key_of(bad, name), lp.result) for lp in lps]  # right key,
+    other = check_main_attack(prepared, small["attacks"]["R_bar"])  # but another attack object
+    with pytest.raises(Rejected, match=f"defense {name}"):
+        check_certificate(copy.deepcopy(bad), prepared, other, forged)
+
+
+def _lp_key_of(cert: dict, name: str):
+    d = cert["defenses"][name]
+    return ([int(k) for k in d["theta"]], d["psi"], d["y"], d["w"])
+
+
+def test_the_defense_stage_then_the_certificate(small) -> None:
+    check = selfcheck.ConcurrentCheck(small["instance"])
+    check.attack(small["attacks"]["R_bar"])
+    for d in small["defenses"].values():
+        check.defense(d)
+    check.check(copy.deepcopy(small))
+    name = next(n for n, d in small["defenses"].items() if d["w"])
+    bad = copy.deepcopy(small)
+    bad["defenses"][name]["w"][0] = "7"
+    check = selfcheck.ConcurrentCheck(small["instance"])
+    check.attack(small["attacks"]["R_bar"])
+    for d in small["defenses"].values():  # the genuine entries first, an altered one in the certificate
+        check.defense(d)
+    with pytest.raises(Rejected, match=f"defense {name}"):
+        check.check(bad)

@@ -127,7 +127,7 @@ def test_a_score_by_one_product_is_the_exact_sum() -> None:
 def test_the_exact_simplex_on_the_scaled_lp_ends_at_a_certified_optimum() -> None:
     """Random LPs max cᵀx, [G I]x = b, x ≥ 0 whose columns have different denominators, from
     several starting bases (pivots, phase 1): x is feasible, y dual feasible (Aᵀy ≥ c), bᵀy = cᵀx,
-    and the reported reduced costs are c − Aᵀy, all exactly."""
+    and the reported reduced costs' signs are those of c − Aᵀy, all exactly."""
     from rdverify.exact.simplex import solve
 
     rnd = random.Random(11)
@@ -146,7 +146,7 @@ def test_the_exact_simplex_on_the_scaled_lp_ends_at_a_certified_optimum() -> Non
             assert all(sum((A[i, j] * x[j] for j in range(k + m)), fmpq(0)) == b[i] for i in range(m))
             Aty = [sum((A[i, j] * y[i] for i in range(m)), fmpq(0)) for j in range(k + m)]
             assert all(Aty[j] >= c[j] for j in range(k + m))
-            assert list(res.reduced) == [c[j] - Aty[j] for j in range(k + m)]
+            assert list(res.reduced_signs) == [(c[j] > Aty[j]) - (c[j] < Aty[j]) for j in range(k + m)]
             assert sum((bi * yi for bi, yi in zip(b, y, strict=True)), fmpq(0)) == \
                 sum((cj * xj for cj, xj in zip(c, x, strict=True)), fmpq(0))
 
@@ -202,7 +202,7 @@ def test_the_primal_pivots_end_on_beales_cycling_example(monkeypatch) -> None:
         value = sum((cj * xj for cj, xj in zip(c, res.x, strict=True)), q(0))
         assert value == q(5, 4)
         assert sum((bi * yi for bi, yi in zip(b, res.y, strict=True)), q(0)) == value
-        assert all(d <= 0 for d in res.reduced)
+        assert all(d <= 0 for d in res.reduced_signs)
 
 
 def test_defenses_with_the_same_tight_set_share_one_lp() -> None:

@@ -12,6 +12,7 @@ Rationals are strings ``"p/q"``; the file is written atomically (``rdverify.core
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from rdverify.core.errors import InvalidInput
 from rdverify.core.io import read_json, write_json_atomic
 from rdverify.exact import selfcheck
 from rdverify.exact.check import FORMAT, NOT_CERTIFIED, check_certificate, verdict_of
+from rdverify.exact.defense import ExactDefense
 from rdverify.exact.instance import ExactInstance, from_case
 from rdverify.exact.mdp import is_deterministic
 from rdverify.exact.quantities import Builder, NotCertified, unpoisoned_instance
@@ -81,6 +83,36 @@ def _attack_json(inst: ExactInstance, b: Builder, name: str) -> dict[str, Any]:
     }
 
 
+def _defense_json(inst: ExactInstance, d: ExactDefense) -> dict[str, Any]:
+    return {
+        "mode": d.mode,
+        "tolerance": text(d.tolerance),
+        "epsilon": text(d.epsilon),
+        "epsilon_hat": text(d.epsilon_hat),
+        "theta": list(d.theta),
+        "psi": _table(inst, d.psi),
+        "y": texts(d.y or ()),
+        "w": texts(d.w or ()),
+        "objective": text(d.objective) if d.objective is not None else None,
+        "unique": d.unique,
+        "pivots": d.pivots,
+        "float_pivots": d.float_pivots,
+        "phase1": d.phase1,
+    }
+
+
+def _hand_over(
+    checker: selfcheck.ConcurrentCheck, inst: ExactInstance, made: dict[str, dict[str, Any]]
+) -> Callable[[str, ExactDefense], None]:
+    """Builder.on_defense: a defense's certificate entry, made once, to ``made`` and the checker."""
+
+    def hand_over(name: str, d: ExactDefense) -> None:
+        made[name] = _defense_json(inst, d)
+        checker.defense(made[name])
+
+    return hand_over
+
+
 def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     """The certificate of a ``rdverify.report/1`` object (already parsed)."""
     if not isinstance(report, dict) or report.get("format") != "rdverify.report/1":
@@ -106,6 +138,8 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     }
     statement = STATEMENTS.get(prop_id)
     checker: selfcheck.ConcurrentCheck | None = None
+    defense_json: dict[str, dict[str, Any]] = {}  # certificate entries made for the checker
+
     try:
         if statement is None:
             raise NotCertified(
@@ -119,6 +153,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         b = Builder(inst, guess, psi_hints)
         if checker is not None:
             checker.attack(_attack_json(inst, b, "R_bar"))  # and the attack of R̄, meanwhile
+            b.on_defense = _hand_over(checker, inst, defense_json)  # and each defense's LP
         statement(b)
     except NotCertified as exc:
         if checker is not None:
@@ -137,22 +172,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     cert["attacks"] = {name: _attack_json(inst, b, name) for name in b.attacks}
     cert["rewards"] = {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
     cert["defenses"] = {
-        name: {
-            "mode": d.mode,
-            "tolerance": text(d.tolerance),
-            "epsilon": text(d.epsilon),
-            "epsilon_hat": text(d.epsilon_hat),
-            "theta": list(d.theta),
-            "psi": _table(inst, d.psi),
-            "y": texts(d.y or ()),
-            "w": texts(d.w or ()),
-            "objective": text(d.objective) if d.objective is not None else None,
-            "unique": d.unique,
-            "pivots": d.pivots,
-            "float_pivots": d.float_pivots,
-            "phase1": d.phase1,
-        }
-        for name, d in b.defenses.items()
+        name: defense_json.get(name) or _defense_json(inst, d) for name, d in b.defenses.items()
     }
     cert["policies"] = {name: b.policy_specs.get(name, _policy_json(pi)) for name, pi in b.policies.items()}
     cert["quantities"] = b.quantities

@@ -25,7 +25,7 @@ Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -306,16 +306,19 @@ def prepare(instance: object) -> Prepared:
 
 
 def check_certificate(
-    cert: object, prepared: Prepared | None = None, main: CheckedAttack | None = None
+    cert: object,
+    prepared: Prepared | None = None,
+    main: CheckedAttack | None = None,
+    lps: Sequence[CheckedLP] = (),
 ) -> dict[str, Any]:
     """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`.
 
     ``prepared``: :func:`prepare` of this certificate's instance, ``main``: :func:`check_main_attack`
-    of its attack of R̄, if already done (each used only if what it was computed from equals the
-    certificate's, else computed again)."""
+    of its attack of R̄, ``lps``: :func:`check_defense_lp` of defenses, if already done (each used
+    only if what it was computed from equals the certificate's, else computed again)."""
     if not isinstance(cert, dict) or cert.get("format") != FORMAT:
         raise Rejected(f"not a {FORMAT} certificate")
-    return _guarded(lambda: _check(cert, prepared, main))
+    return _guarded(lambda: _check(cert, prepared, main, lps))
 
 
 def _prepare(instance: object) -> Prepared:
@@ -349,6 +352,39 @@ def check_main_attack(prepared: Prepared, data: object) -> CheckedAttack:
     """Step 3 for the attack of R̄ alone (its certificate entry ``data``), before the rest of the
     certificate exists; :func:`check_certificate` reuses it only for an identical entry."""
     return _guarded(lambda: _check_attack(prepared, "R_bar", data, list(prepared.inst.R)))
+
+
+@dataclass(frozen=True)
+class CheckedLP:
+    """A defense's LP data (Θ, ψ, y, w: ``key``) proved feasible and optimal for P3 against the R̂
+    of ``main`` (step 4): ``result`` is (ψ, πD, whether ψ is the unique optimum)."""
+
+    main: CheckedAttack
+    key: Any
+    result: tuple[list[fmpq], list[list[fmpq]], bool]
+
+
+def _lp_key(theta: list[int], d: dict[str, Any]) -> Any:
+    return (theta, d["psi"], d["y"], d["w"])
+
+
+def check_defense_lp(
+    prepared: Prepared, main: CheckedAttack, data: Any, known: Sequence[CheckedLP] = ()
+) -> CheckedLP:
+    """Step 4 for one defense's certificate entry ``data``, on the R̂ of the checked attack of R̄,
+    before the rest of the certificate exists (not again if ``known`` holds it, against the same
+    attack); :func:`check_certificate` reuses it only for an identical entry whose Θ it has
+    derived itself, with this very attack."""
+
+    def step() -> CheckedLP:
+        theta = [int(k) for k in data["theta"]]
+        key = _lp_key(theta, data)
+        done = next((lp for lp in known if lp.main is main and lp.key == key), None)
+        if done is not None:
+            return done
+        return CheckedLP(main, key, _check_lp(prepared, "(early)", theta, data, main.poisoned))
+
+    return _guarded(step)
 
 
 def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> CheckedAttack:
@@ -444,7 +480,9 @@ def _check_lp(
     return psi, rows, _independent(zero)
 
 
-def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack | None) -> dict[str, Any]:
+def _check(
+    cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack | None, lps: Sequence[CheckedLP]
+) -> dict[str, Any]:
     if prepared is None or prepared.instance != cert["instance"]:
         prepared, main = _prepare(cert["instance"]), None
     inst, pairs, phi, deltas = prepared.inst, prepared.pairs, prepared.phi, prepared.deltas
@@ -476,6 +514,7 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         raise Rejected("no attack on R̄")
     poisoned: dict[str, list[fmpq]] = {}
     lam_main: list[fmpq] = []
+    main_checked: CheckedAttack | None = None  # ``main``, if it is this certificate's attack of R̄
     for name in ["R_bar", *(a for a in attacks if a != "R_bar")]:
         att = attacks[name]
         if name != "R_bar" and "R_hat" not in rewards:
@@ -485,11 +524,12 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         if att["rewards"] not in rewards:
             raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
         if name == "R_bar" and main is not None and main.data == att:
-            checked = main
+            checked = main  # the earlier LP checks against this R̂ stand too
         else:
             checked = _check_attack(prepared, name, att, rewards[att["rewards"]])
         poisoned[name] = checked.poisoned
         if name == "R_bar":
+            main_checked = checked if checked is main else None
             gaps, lam_main = checked.gaps, checked.duals
             unique["lambda"] = checked.unique
     if "R_hat" not in rewards:
@@ -503,7 +543,9 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         raise Rejected("π† is not the unique optimal policy of R̂")
     policies: dict[str, list[list[fmpq]]] = {}
     psis: dict[str, list[fmpq]] = {}
-    checked_lps: list[tuple[Any, tuple[list[fmpq], list[list[fmpq]], bool]]] = []
+    checked_lps = [
+        (lp.key, lp.result) for lp in lps if main_checked is not None and lp.main is main_checked
+    ]
     for name, d in cert["defenses"].items():
         tol = parse(d["tolerance"], "tolerance")
         if d["mode"] == "known":
@@ -515,7 +557,7 @@ def _check(cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack 
         theta = [k for k in range(K) if abs(gaps[k] - eps) <= tol]
         if theta != [int(k) for k in d["theta"]]:
             raise Rejected(f"defense {name}: Θ^ε is {theta}, not {d['theta']}")
-        key = (theta, d["psi"], d["y"], d["w"])  # defenses with the same LP data: checked once
+        key = _lp_key(theta, d)  # defenses with the same LP data: checked once
         done = next((v for k, v in checked_lps if k == key), None)
         if done is None:
             done = _check_lp(prepared, name, theta, d, rewards["R_hat"])

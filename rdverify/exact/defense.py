@@ -188,7 +188,7 @@ def defend(
         else:
             policy.append(tuple(fmpq(1) if a == inst.target[s] else ZERO for a in range(A)))
     objective = score(psi, poisoned)  # ⟨ψ_max, R̂⟩ by one product
-    unique = unique_optimum(M, res.reduced, n, S)
+    unique = unique_optimum(M, res.reduced_signs, n, S)
     return ExactDefense(
         mode,
         eps,
@@ -258,12 +258,12 @@ def _guess(
     return guess + values + tight
 
 
-def unique_optimum(M: fmpq_mat, reduced: Sequence[fmpq], n: int, S: int) -> bool:
+def unique_optimum(M: fmpq_mat, reduced_signs: Sequence[int], n: int, S: int) -> bool:
     """Every optimal point has x_j = 0 where the reduced cost c_j − (Mᵀy)_j ≠ 0, so the optimum is
     unique if the columns with zero reduced cost — v counted once (it is free: v⁺ − v⁻) — are
     linearly independent (sufficient, not necessary).  ψ ↦ (ψ, v, slack) is a bijection between
     P3's feasible points and the Bellman form's, so this is P3's criterion (the checker's)."""
-    zero = [j for j in range(M.ncols()) if reduced[j] == 0 and not n + S <= j < n + 2 * S]
+    zero = [j for j in range(M.ncols()) if reduced_signs[j] == 0 and not n + S <= j < n + 2 * S]
     return len(independent([[M[i, j] for i in range(M.nrows())] for j in zero])) == len(zero)
 
 

@@ -11,7 +11,7 @@ names, evaluated by the checker's own evaluator.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -106,6 +106,7 @@ class Builder:
         self._psi: dict[str, list[fmpq]] = {}
         self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
         self._lp: dict[tuple[tuple[int, ...], bool], Any] = {}  # the defenses' LP answers by Θ
+        self.on_defense: Callable[[str, exact_defense.ExactDefense], None] | None = None  # when built
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -146,6 +147,8 @@ class Builder:
             assert d.policy is not None and d.psi is not None
             self.policies[f"defense:{name}"] = d.policy
             self._psi[f"defense:{name}"] = list(d.psi)
+            if self.on_defense is not None:
+                self.on_defense(name, d)
         self.depends.add(f"defense:{name}")
         return f"defense:{name}"
 

@@ -4,7 +4,8 @@ The checker's first stage (:func:`~rdverify.exact.check.prepare`: the instance v
 exact solve per neighbour, Φ_k = −μ_kc_k proved) depends on the certificate's instance alone, so a
 forked process can run it while :func:`~rdverify.exact.certificate.certify` computes the exact
 attack; it then receives the attack of R̄'s entry (:func:`~rdverify.exact.check.check_main_attack`,
-step 3, while the defenses and the statement are computed) and finally the whole certificate (as
+step 3, while the defenses and the statement are computed), each defense's entry as it is built
+(:func:`~rdverify.exact.check.check_defense_lp`, step 4) and finally the whole certificate (as
 JSON text, the same bytes a file would hold), and runs the rest of
 :func:`~rdverify.exact.check.check_certificate`.  The
 verdict is the checker's in every case: the child's code is the checker's, on the certificate's
@@ -23,9 +24,11 @@ from typing import TYPE_CHECKING, Any
 
 from rdverify.exact.check import (
     CheckedAttack,
+    CheckedLP,
     Prepared,
     Rejected,
     check_certificate,
+    check_defense_lp,
     check_main_attack,
     prepare,
 )
@@ -40,27 +43,31 @@ CONCURRENT_MIN_PAIRS = 100
 
 def _child(conn: Connection, instance: object) -> None:
     """prepare(instance), then the parent's messages: ("attack", JSON) checks the attack of R̄,
-    ("cert", JSON) the whole certificate (answered, then the child ends), anything else ends it.
-    A stage that rejects is left to the full check, which then rejects with its own reason."""
+    ("defense", JSON) a defense's LP against its R̂, ("cert", JSON) the whole certificate
+    (answered, then the child ends), anything else ends it.  A stage that rejects is left to the
+    full check, which then rejects with its own reason."""
     prepared: Prepared | None = None
     main: CheckedAttack | None = None
+    lps: list[CheckedLP] = []
     try:
         prepared = prepare(instance)
     except Rejected:
         pass
     while True:
         kind, data = conn.recv()
-        if kind == "attack":
-            if prepared is not None:
-                try:
+        if kind in ("attack", "defense"):
+            try:
+                if kind == "attack" and prepared is not None:
                     main = check_main_attack(prepared, json.loads(data))
-                except Rejected:
-                    pass
+                elif kind == "defense" and prepared is not None and main is not None:
+                    lps.append(check_defense_lp(prepared, main, json.loads(data), lps))
+            except Rejected:
+                pass
             continue
         if kind != "cert":
             return
         try:
-            check_certificate(json.loads(data), prepared, main)
+            check_certificate(json.loads(data), prepared, main, lps)
             conn.send(("ok", ""))
         except Rejected as exc:
             conn.send(("rejected", str(exc)))
@@ -83,6 +90,13 @@ class ConcurrentCheck:
         """Hand over the certificate's entry of the attack of R̄, as soon as it is built."""
         try:
             self._conn.send(("attack", json.dumps(data)))
+        except OSError:
+            pass  # a dead child: check() finds out and checks in-process
+
+    def defense(self, data: dict[str, Any]) -> None:
+        """Hand over a defense's certificate entry, as soon as it is built."""
+        try:
+            self._conn.send(("defense", json.dumps(data)))
         except OSError:
             pass  # a dead child: check() finds out and checks in-process
 

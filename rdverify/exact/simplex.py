@@ -22,12 +22,10 @@ from flint import fmpq, fmpq_mat, fmpz, fmpz_mat
 
 from rdverify.exact.rational import (
     ZERO,
-    col_lcm,
     combination_cleared,
     denominator_lcm,
     entries,
     independent,
-    row_lcm,
     solve_integral,
 )
 
@@ -41,11 +39,15 @@ class LPResult:
     x: tuple[fmpq, ...] | None
     y: tuple[fmpq, ...] | None
     basis: tuple[int, ...] = ()
-    reduced: tuple[fmpq, ...] = ()  # c − Aᵀy, ≤ 0 at the optimum
+    reduced_signs: tuple[int, ...] = ()  # signs of c − Aᵀy, ≤ 0 at the optimum
     pivots: int = 0  # exact pivots
     phase1: bool = False
     float_pivots: int = 0
     reason: str = ""
+
+
+def _lcm(a: fmpz, b: fmpz) -> fmpz:
+    return a if b == 1 else a * b // a.gcd(b)
 
 
 def _columns(A: fmpq_mat, cols: Sequence[int]) -> fmpq_mat:
@@ -86,12 +88,20 @@ class _Tableau:
     def __init__(self, A: fmpq_mat, b: fmpq_mat, c: Sequence[fmpq], basis: list[int]) -> None:
         self.A, self.b, self.c, self.basis = A, b, list(c), list(basis)
         m, n = A.nrows(), A.ncols()
-        cols = [col_lcm(A, j) for j in range(n)]
+        nonzero = [(k, x) for k, x in enumerate(A.entries()) if x != 0]  # A is sparse
+        cols = [fmpz(1)] * n
+        for k, x in nonzero:
+            cols[k % n] = _lcm(cols[k % n], x.q)
         self.C = [q if q.bit_length() <= COLUMN_SCALE_BITS else fmpz(1) for q in cols]
-        AC = fmpq_mat(m, n, [A[i, j] * self.C[j] for i in range(m) for j in range(n)])
-        self.D = [row_lcm(AC, i) for i in range(m)]
-        self.As = fmpq_mat(m, n, [AC[i, j] * self.D[i] for i in range(m) for j in range(n)])
-        self.As_int = fmpz_mat(m, n, [self.As[i, j].p for i in range(m) for j in range(n)])
+        scaled = [(k, x * self.C[k % n]) for k, x in nonzero]  # A·D_c
+        self.D = [fmpz(1)] * m
+        for k, x in scaled:
+            self.D[k // n] = _lcm(self.D[k // n], x.q)
+        flat = [fmpz(0)] * (m * n)
+        for k, x in scaled:
+            flat[k] = (x * self.D[k // n]).p
+        self.As_int = fmpz_mat(m, n, flat)
+        self.As = fmpq_mat(self.As_int)
         self.bs = fmpq_mat(m, 1, [b[i, 0] * self.D[i] for i in range(m)])
         self.cs = [cj * Cj for cj, Cj in zip(self.c, self.C, strict=True)]
         self.bland = False  # Bland's rule for the primal pivots once a basis has repeated
@@ -105,8 +115,19 @@ class _Tableau:
         # d' = c' − A'ᵀz with z = Z/D_z over one denominator: one canonicalisation per entry
         Dz = denominator_lcm(z)
         zA = (fmpz_mat(1, len(z), [(zi * Dz).p for zi in z]) * self.As_int).entries()
-        self.ds = [fmpq(cj.p * Dz - a * cj.q, cj.q * Dz) for cj, a in zip(self.cs, zA, strict=True)]
-        self.d = [dj / Cj for dj, Cj in zip(self.ds, self.C, strict=True)]
+        # d'_j = (c'_j.p·D_z − a_j·c'_j.q)/(c'_j.q·D_z), left uncanonicalised: only signs are
+        # needed but for the few entries a pivot compares (:meth:`reduced`)
+        self.d_num = [cj.p * Dz - a * cj.q for cj, a in zip(self.cs, zA, strict=True)]
+        self.d_den = [cj.q * Dz for cj in self.cs]
+        self.signs = [(v > 0) - (v < 0) for v in self.d_num]
+
+    def scaled_reduced(self, j: int) -> fmpq:
+        """d'_j = D_c d_j, the scaled LP's reduced cost."""
+        return fmpq(self.d_num[j], self.d_den[j])
+
+    def reduced(self, j: int) -> fmpq:
+        """d_j = c_j − (Aᵀy)_j."""
+        return self.scaled_reduced(j) / self.C[j]
 
     def x(self) -> list[fmpq]:
         out = [ZERO] * self.A.ncols()
@@ -120,7 +141,7 @@ class _Tableau:
     def dual_feasible(self, allowed: set[int] | None = None) -> bool:
         basic = set(self.basis)
         return all(
-            self.d[j] <= 0
+            self.signs[j] <= 0
             for j in range(self.A.ncols())
             if j not in basic and (allowed is None or j in allowed)
         )
@@ -134,11 +155,11 @@ class _Tableau:
         improving = [
             j
             for j in range(self.A.ncols())
-            if j not in basic and self.d[j] > 0 and (allowed is None or j in allowed)
+            if j not in basic and self.signs[j] > 0 and (allowed is None or j in allowed)
         ]
         if not improving:
             return "optimal"
-        enter = improving[0] if self.bland else max(improving, key=lambda j: (self.d[j], -j))
+        enter = improving[0] if self.bland else max(improving, key=lambda j: (self.reduced(j), -j))
         u = entries(solve_integral(self.B, _columns(self.As, [enter])))
         best: tuple[fmpq, int, int] | None = None
         for i, ui in enumerate(u):
@@ -170,7 +191,7 @@ class _Tableau:
         best: tuple[fmpq, int] | None = None
         for j in range(self.A.ncols()):
             if j not in basic and alpha[j] < 0 and (allowed is None or j in allowed):
-                key = (self.ds[j] / alpha[j], j)
+                key = (self.scaled_reduced(j) / alpha[j], j)
                 if best is None or key < best:
                     best = key
         if best is None:
@@ -262,7 +283,7 @@ def solve(A: fmpq_mat, b: Sequence[fmpq], c: Sequence[fmpq], guess: Sequence[int
         status = tab.primal_pivot()
         if status == "optimal":
             return LPResult(
-                tuple(tab.x()), tuple(tab.y), tuple(tab.basis), tuple(tab.d), pivots, phase1, floats
+                tuple(tab.x()), tuple(tab.y), tuple(tab.basis), tuple(tab.signs), pivots, phase1, floats
             )
         if status == "unbounded":
             return LPResult(None, None, reason="the LP is unbounded")
