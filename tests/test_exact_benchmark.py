@@ -2,9 +2,12 @@
 
     python -m tests.test_exact_benchmark S PROPERTY …
 
-builds a random dense S-state, 5-action MDP (seeded by S), evaluates each property on it with
-``piqp+scipy``, writes its report and times ``certify`` on it (the independent checker's
-re-verification included).  Not a timed test: the numbers need a quiet machine.
+builds a random dense S-state, 5-action MDP (seeded by S) with the case extras the properties read
+(cone coefficients α, a stochastic policy), evaluates each property on it with ``piqp+scipy``,
+writes its report and times ``certify`` on it (the independent checker's re-verification
+included).  ``all`` as the property times every property with an exact statement but Theorem 7's
+(its instance is a one-state bandit by construction).  Not a timed test: the numbers need a quiet
+machine.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from rdverify.core.io import read_json
 from rdverify.core.mdp import MDP
 from rdverify.core.tolerances import DEFAULT
 from rdverify.exact.certificate import certify
+from rdverify.exact.statements import STATEMENTS
 from rdverify.suite.case import Case
 from rdverify.suite.property import get_property
 from rdverify.suite.runner import Failure, evaluate
@@ -32,7 +36,14 @@ def random_case(S: int) -> Case:
     P = rng.dirichlet(np.ones(S), size=(S, ACTIONS))
     R = rng.uniform(-1, 1, size=(S, ACTIONS))
     mdp = MDP(P, R, np.full(S, 1.0 / S), 0.9, target=rng.integers(0, ACTIONS, size=S))
-    return Case(mdp, epsilon=0.1 / S, extra={"alpha": [0.5, 1.0, 0.0, 2.0], "alpha_scale": 1.0})
+    weights = rng.integers(0, 5, size=(S, ACTIONS)).tolist()
+    extra = {
+        "alpha": [[0.5, 1.0, 0.0, 2.0][k % 4] for k in range(S * (ACTIONS - 1))],  # one per neighbour
+        "alpha_scale": 1.0,
+        "policy_weights": weights,  # Theorem 1's stochastic policy
+        "policy": {"kind": "stochastic", "data": weights},  # Lemmas 8 and 12's
+    }
+    return Case(mdp, epsilon=0.1 / S, extra=extra)
 
 
 def time_certify(S: int, prop_id: str, reports_dir: str) -> tuple[float, dict]:
@@ -52,12 +63,15 @@ def test_benchmark_runs_on_a_small_instance(tmp_path) -> None:
 
 def main(argv: list[str]) -> None:
     S = int(argv[0])
+    every = [p for p in sorted(STATEMENTS) if p != "thm7-bandit-impossibility"]
+    props = every if argv[1:] == ["all"] else argv[1:]
     with tempfile.TemporaryDirectory() as tmp:
-        for prop_id in argv[1:]:
+        for prop_id in props:
             seconds, cert = time_certify(S, prop_id, tmp)
             d = cert["defenses"].get("known") or next(iter(cert["defenses"].values()), {})
             print(f"S={S} A={ACTIONS} {prop_id}: {seconds:.2f} s, verdict {cert['verdict']}, "
-                  f"|Θ| = {len(d.get('theta', []))}, LP pivots {d.get('pivots')}", flush=True)
+                  f"|Θ| = {len(d.get('theta', []))}, LP pivots {d.get('pivots')} exact / "
+                  f"{d.get('float_pivots')} float", flush=True)
 
 
 if __name__ == "__main__":

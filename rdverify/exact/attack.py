@@ -21,6 +21,7 @@ from flint import fmpq, fmpq_mat
 from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import ExactNeighbours, mat_vec
 from rdverify.exact.rational import (
+    MANY_RIGHT_HAND_SIDES,
     ONE,
     ZERO,
     column,
@@ -91,7 +92,10 @@ def bellman_point(
     system is Mᵀu = D_Wᵀν, MV = R_π + u, D_WV + ν = R_W + ε/μ_W (rows d_k = e_s − γP(s, a, ·));
     eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with products
     of P's entries (not Φ's), solved for each of the 1 + |W| right-hand sides (the ε/μ_k have
-    large, different denominators; they enter only by one product).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
+    large, different denominators; they enter only by one product) — from MANY_RIGHT_HAND_SIDES
+    on by the inverse, as :func:`~rdverify.exact.rational.solve_exact` would, which depends on W
+    alone and is kept per instance (``ExactInstance.gram_inverses``: an attack on another reward
+    with the same active set, as Lemma 1's A(R) = R̂, reuses it).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
     slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)), which is 0 on W by construction."""
     S, A, g = inst.n_states, inst.n_actions, inst.gamma
     tgt = nb.target
@@ -110,13 +114,21 @@ def bellman_point(
         R_W = column([R[s * A + a] for s, a in (nb.pairs[k] for k in W)])
         eps_W = column([eps / occ[k] for k in W])
         Dt = D.transpose()
-        G = M.transpose() * M + Dt * D
         base = M.transpose() * R_pi + Dt * R_W
-        rhs = fmpq_mat(S, 1 + len(W), [x for t in range(S) for x in [base[t, 0], *Dt.table()[t]]])
-        X = solve_exact(G, rhs)
-        Xb = fmpq_mat(S, 1, [X[t, 0] for t in range(S)])
-        Xe = fmpq_mat(S, len(W), [X[t, 1 + i] for t in range(S) for i in range(len(W))])
-        V = Xb + Xe * eps_W
+        if len(W) + 1 < MANY_RIGHT_HAND_SIDES:  # a few right-hand sides: solved, not inverted
+            G = M.transpose() * M + Dt * D
+            rhs = fmpq_mat(S, 1 + len(W), [x for t in range(S) for x in [base[t, 0], *Dt.table()[t]]])
+            X = solve_exact(G, rhs)
+            Xb = fmpq_mat(S, 1, [X[t, 0] for t in range(S)])
+            Xe = fmpq_mat(S, len(W), [X[t, 1 + i] for t in range(S) for i in range(len(W))])
+            V = Xb + Xe * eps_W
+        else:
+            key = (tuple(tgt), tuple(W))
+            if key not in inst.gram_inverses:  # the same for every reward R (and every ε)
+                inverse: fmpq_mat = (M.transpose() * M + Dt * D).inv()
+                inst.gram_inverses[key] = (inverse, inverse * Dt)
+            inverse, Xe = inst.gram_inverses[key]
+            V = inverse * base + Xe * eps_W
         nu = R_W + eps_W - D * V
         u = M * V - R_pi
     else:
