@@ -159,3 +159,54 @@ def test_the_defense_stage_then_the_certificate(small) -> None:
         check.defense(d)
     with pytest.raises(Rejected, match=f"defense {name}"):
         check.check(bad)
+
+
+@pytest.fixture(scope="module")
+def rays(tmp_path_factory) -> dict:
+    cert = time_certify(4, "lemma8-worst-case", str(tmp_path_factory.mktemp("rays")))[1]
+    assert len(cert["attacks"]) > 1  # attacks of R̂ and of rewards built on it
+    return cert
+
+
+def test_a_checked_other_attack_is_reused_only_for_the_same_entry_and_rewards(rays) -> None:
+    """check_attack's result stands in the full check for an identical entry on the same R; an
+    altered λ is proved again (and rejected), and so is an entry checked on another R."""
+    from rdverify.exact.check import check_attack, check_main_attack, prepare
+
+    prepared = prepare(rays["instance"])
+    main = check_main_attack(prepared, rays["attacks"]["R_bar"])
+    names = [n for n in rays["attacks"] if n != "R_bar"]
+    others = [check_attack(prepared, main, {"name": n, "entry": rays["attacks"][n], "rewards": rays["rewards"]})
+              for n in names]
+    assert check_certificate(copy.deepcopy(rays), prepared, main, (), others)["verdict"] == rays["verdict"]
+    name = names[-1]
+    bad = copy.deepcopy(rays)
+    duals = bad["attacks"][name]["duals"]
+    duals[0] = "1" if duals[0] != "1" else "2"
+    with pytest.raises(Rejected, match=f"attack {name}"):
+        check_certificate(copy.deepcopy(bad), prepared, main, (), others)
+    # the altered entry as if checked early on other rewards (R̄'s): its R differs, so not reused
+    forged = type(main)(bad["attacks"][name], main.poisoned, main.duals, main.gaps, main.unique, main.rewards)
+    with pytest.raises(Rejected, match=f"attack {name}"):
+        check_certificate(copy.deepcopy(bad), prepared, main, (), [forged])
+
+
+def test_the_other_attack_stage_then_the_certificate(rays) -> None:
+    names = [n for n in rays["attacks"] if n != "R_bar"]
+    for cert, rejected in ((rays, False), (_with_other_duals_altered(rays, names[-1]), True)):
+        check = selfcheck.ConcurrentCheck(rays["instance"])
+        check.attack(rays["attacks"]["R_bar"])
+        for n in names:  # the genuine entries first
+            check.other_attack(n, rays["attacks"][n], rays["rewards"])
+        if rejected:
+            with pytest.raises(Rejected, match=f"attack {names[-1]}"):
+                check.check(copy.deepcopy(cert))
+        else:
+            check.check(copy.deepcopy(cert))
+
+
+def _with_other_duals_altered(cert: dict, name: str) -> dict:
+    bad = copy.deepcopy(cert)
+    duals = bad["attacks"][name]["duals"]
+    duals[0] = "1" if duals[0] != "1" else "2"
+    return bad

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import random
 
 import numpy as np
@@ -332,3 +333,24 @@ def test_a_float_basis_the_exact_tableau_refutes_falls_back_to_the_guess(monkeyp
             res = simplex.solve(M, b, c, guess)
         assert res.x == plain.x and res.y == plain.y and res.pivots == plain.pivots
         assert res.float_pivots == 0
+
+
+def test_the_kept_gram_inverse_gives_the_attack_of_a_fresh_instance() -> None:
+    """Attacks with active sets of 7 or more rows use (MᵀM + D_WᵀD_W)⁻¹ kept by (π†, W): on an
+    instance that already holds the inverses of other active sets (and of this one), every
+    attack is the one computed on a fresh copy of the instance."""
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact.mdp import neighbours
+
+    inst = _instance(4, S=6, A=3)
+    nb = neighbours(inst, inst.target)
+    rewards = [list(inst.R), [x * 3 for x in inst.R], [fmpq(0)] * len(inst.R)]
+    sizes = set()
+    for eps in (inst.epsilon, inst.epsilon * 3):
+        for R in rewards:
+            kept = exact_attack.solve(nb, R, eps, [], inst)
+            fresh_inst = dataclasses.replace(inst)  # the same instance, nothing kept
+            fresh = exact_attack.solve(neighbours(fresh_inst, fresh_inst.target), R, eps, [], fresh_inst)
+            assert kept.poisoned == fresh.poisoned and kept.duals == fresh.duals and kept.gaps == fresh.gaps
+            sizes.add(sum(1 for x in kept.duals or () if x > 0))
+    assert len(inst.gram_inverses) >= 2 and max(sizes) >= 7

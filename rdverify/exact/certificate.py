@@ -113,6 +113,21 @@ def _hand_over(
     return hand_over
 
 
+def _hand_over_attack(
+    checker: selfcheck.ConcurrentCheck, inst: ExactInstance, b: Builder
+) -> Callable[[str], None]:
+    """Builder.on_attack: another attack's certificate entry and the reward tables so far."""
+
+    def hand_over(name: str) -> None:
+        checker.other_attack(name, _attack_json(inst, b, name), _reward_specs(b))
+
+    return hand_over
+
+
+def _reward_specs(b: Builder) -> dict[str, Any]:
+    return {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
+
+
 def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     """The certificate of a ``rdverify.report/1`` object (already parsed)."""
     if not isinstance(report, dict) or report.get("format") != "rdverify.report/1":
@@ -154,6 +169,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         if checker is not None:
             checker.attack(_attack_json(inst, b, "R_bar"))  # and the attack of R̄, meanwhile
             b.on_defense = _hand_over(checker, inst, defense_json)  # and each defense's LP
+            b.on_attack = _hand_over_attack(checker, inst, b)  # and each other attack
         statement(b)
     except NotCertified as exc:
         if checker is not None:
@@ -170,7 +186,7 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             checker.close()
         raise
     cert["attacks"] = {name: _attack_json(inst, b, name) for name in b.attacks}
-    cert["rewards"] = {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
+    cert["rewards"] = _reward_specs(b)
     cert["defenses"] = {
         name: defense_json.get(name) or _defense_json(inst, d) for name, d in b.defenses.items()
     }

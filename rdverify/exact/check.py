@@ -26,7 +26,7 @@ Any mismatch rejects the certificate with a one-line reason (:class:`Rejected`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 from flint import fmpq, fmpq_mat, fmpz_mat
@@ -310,15 +310,17 @@ def check_certificate(
     prepared: Prepared | None = None,
     main: CheckedAttack | None = None,
     lps: Sequence[CheckedLP] = (),
+    others: Sequence[CheckedAttack] = (),
 ) -> dict[str, Any]:
     """Re-verify a certificate; returns {verdict, margin, reason} or raises :class:`Rejected`.
 
     ``prepared``: :func:`prepare` of this certificate's instance, ``main``: :func:`check_main_attack`
-    of its attack of R̄, ``lps``: :func:`check_defense_lp` of defenses, if already done (each used
-    only if what it was computed from equals the certificate's, else computed again)."""
+    of its attack of R̄, ``lps``: :func:`check_defense_lp` of defenses, ``others``:
+    :func:`check_attack` of its other attacks, if already done (each used only if what it was
+    computed from equals the certificate's, else computed again)."""
     if not isinstance(cert, dict) or cert.get("format") != FORMAT:
         raise Rejected(f"not a {FORMAT} certificate")
-    return _guarded(lambda: _check(cert, prepared, main, lps))
+    return _guarded(lambda: _check(cert, prepared, main, lps, others))
 
 
 def _prepare(instance: object) -> Prepared:
@@ -346,12 +348,54 @@ class CheckedAttack:
     duals: list[fmpq]
     gaps: list[fmpq]  # ε − (ΦR̂ + ε)_k = −(ΦR̂)_k
     unique: bool  # Φ's tight rows independent: λ unique
+    rewards: list[fmpq] = field(default_factory=list)  # the R attacked
 
 
 def check_main_attack(prepared: Prepared, data: object) -> CheckedAttack:
     """Step 3 for the attack of R̄ alone (its certificate entry ``data``), before the rest of the
     certificate exists; :func:`check_certificate` reuses it only for an identical entry."""
     return _guarded(lambda: _check_attack(prepared, "R_bar", data, list(prepared.inst.R)))
+
+
+def _resolve_rewards(
+    specs: dict[str, Any], known: dict[str, list[fmpq]], phi: list[list[fmpq]], S: int, A: int
+) -> dict[str, list[fmpq]]:
+    """The reward tables of a certificate's ``rewards`` (in order: a combination's base comes first)
+    added to ``known`` (R̄ and R̂)."""
+    rewards = dict(known)
+    n = S * A
+    for name, spec in specs.items():
+        kind = spec["kind"]
+        if kind == "phi":
+            rewards[name] = list(phi[int(spec["row"])])
+        elif kind == "minus_indicator":
+            rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
+        elif kind == "combination":  # base + Σ_k c_k Φ_k
+            coef = {int(k): parse(c, "coefficient") for k, c in spec["coefficients"].items()}
+            added = [ZERO] * n
+            if coef:
+                num, den = combination_cleared([phi[k] for k in coef], list(coef.values()), n)
+                added = [fmpq(x, den) for x in num]
+            rewards[name] = [v + a for v, a in zip(rewards[spec["base"]], added, strict=True)]
+        else:
+            raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
+    return rewards
+
+
+def check_attack(prepared: Prepared, main: CheckedAttack, data: Any) -> CheckedAttack:
+    """Step 3 for another attack than R̄'s, before the rest of the certificate exists: ``data`` is
+    {"name", "entry" (its certificate entry), "rewards" (the certificate's reward tables so far)},
+    its R resolved with the R̂ of ``main``; :func:`check_certificate` reuses it only for an
+    identical entry on the same R."""
+
+    def step() -> CheckedAttack:
+        inst = prepared.inst
+        known = {"R_bar": list(inst.R), "R_hat": main.poisoned}
+        rewards = _resolve_rewards(data["rewards"], known, prepared.phi, inst.n_states, inst.n_actions)
+        entry = data["entry"]
+        return _check_attack(prepared, str(data["name"]), entry, rewards[entry["rewards"]])
+
+    return _guarded(step)
 
 
 @dataclass(frozen=True)
@@ -417,7 +461,7 @@ def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> Che
         if lam[k] != 0 and slack[k] != 0:
             raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
     tight = [k for k in range(K) if slack[k] == 0]
-    return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], _independent([phi[k] for k in tight]))
+    return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], _independent([phi[k] for k in tight]), R)
 
 
 def _check_lp(
@@ -481,32 +525,20 @@ def _check_lp(
 
 
 def _check(
-    cert: dict[str, Any], prepared: Prepared | None, main: CheckedAttack | None, lps: Sequence[CheckedLP]
+    cert: dict[str, Any],
+    prepared: Prepared | None,
+    main: CheckedAttack | None,
+    lps: Sequence[CheckedLP],
+    others: Sequence[CheckedAttack],
 ) -> dict[str, Any]:
     if prepared is None or prepared.instance != cert["instance"]:
         prepared, main = _prepare(cert["instance"]), None
     inst, pairs, phi, deltas = prepared.inst, prepared.pairs, prepared.phi, prepared.deltas
-    S, A, n = inst.n_states, inst.n_actions, inst.n_states * inst.n_actions
+    S, A = inst.n_states, inst.n_actions
     K = len(pairs)
     unique: dict[str, bool] = {}
 
     rewards: dict[str, list[fmpq]] = {"R_bar": list(inst.R)}
-
-    def resolve(name: str, spec: dict[str, Any]) -> None:
-        kind = spec["kind"]
-        if kind == "phi":
-            rewards[name] = list(phi[int(spec["row"])])
-        elif kind == "minus_indicator":
-            rewards[name] = [fmpq(-1) if j // A == int(spec["state"]) else ZERO for j in range(n)]
-        elif kind == "combination":  # base + Σ_k c_k Φ_k
-            coef = {int(k): parse(c, "coefficient") for k, c in spec["coefficients"].items()}
-            added = [ZERO] * n
-            if coef:
-                num, den = combination_cleared([phi[k] for k in coef], list(coef.values()), n)
-                added = [fmpq(x, den) for x in num]
-            rewards[name] = [v + a for v, a in zip(rewards[spec["base"]], added, strict=True)]
-        else:
-            raise Rejected(f"reward table {name!r} of unknown kind {kind!r}")
 
     # attacks (KKT of P1''): first the attack of R̄, whose R̂ other reward tables may build on
     attacks = cert["attacks"]
@@ -518,24 +550,22 @@ def _check(
     for name in ["R_bar", *(a for a in attacks if a != "R_bar")]:
         att = attacks[name]
         if name != "R_bar" and "R_hat" not in rewards:
-            rewards["R_hat"] = poisoned["R_bar"]
-            for rname, spec in cert["rewards"].items():
-                resolve(rname, spec)
+            rewards = _resolve_rewards(cert["rewards"], {**rewards, "R_hat": poisoned["R_bar"]}, phi, S, A)
         if att["rewards"] not in rewards:
             raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
+        R = rewards[att["rewards"]]
         if name == "R_bar" and main is not None and main.data == att:
-            checked = main  # the earlier LP checks against this R̂ stand too
+            checked = main  # the earlier LP and attack checks against this R̂ stand too
         else:
-            checked = _check_attack(prepared, name, att, rewards[att["rewards"]])
+            early = (c for c in others if main_checked is not None and c.data == att and c.rewards == R)
+            checked = next(early, None) or _check_attack(prepared, name, att, R)
         poisoned[name] = checked.poisoned
         if name == "R_bar":
             main_checked = checked if checked is main else None
             gaps, lam_main = checked.gaps, checked.duals
             unique["lambda"] = checked.unique
     if "R_hat" not in rewards:
-        rewards["R_hat"] = poisoned["R_bar"]
-        for rname, spec in cert["rewards"].items():
-            resolve(rname, spec)
+        rewards = _resolve_rewards(cert["rewards"], {**rewards, "R_hat": poisoned["R_bar"]}, phi, S, A)
 
     # defenses (P3, primal and dual)
     eps_hat = min(gaps)

@@ -107,6 +107,7 @@ class Builder:
         self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
         self._lp: dict[tuple[tuple[int, ...], bool], Any] = {}  # the defenses' LP answers by Θ
         self.on_defense: Callable[[str, exact_defense.ExactDefense], None] | None = None  # when built
+        self.on_attack: Callable[[str], None] | None = None  # when an attack other than R̄'s is built
         att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
@@ -126,6 +127,8 @@ class Builder:
                 raise NotCertified(f"attack on {rewards}: {att.reason}")
             self.attacks[name] = att
             self.attack_rewards[name] = rewards
+            if self.on_attack is not None and name != "R_bar":
+                self.on_attack(name)
         return self.attacks[name]
 
     def defense(self, mode: str, tolerance: fmpq | None = None, loose: str = "") -> str:

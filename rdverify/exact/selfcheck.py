@@ -4,8 +4,9 @@ The checker's first stage (:func:`~rdverify.exact.check.prepare`: the instance v
 exact solve per neighbour, Φ_k = −μ_kc_k proved) depends on the certificate's instance alone, so a
 forked process can run it while :func:`~rdverify.exact.certificate.certify` computes the exact
 attack; it then receives the attack of R̄'s entry (:func:`~rdverify.exact.check.check_main_attack`,
-step 3, while the defenses and the statement are computed), each defense's entry as it is built
-(:func:`~rdverify.exact.check.check_defense_lp`, step 4) and finally the whole certificate (as
+step 3, while the defenses and the statement are computed), each other attack's and each
+defense's entry as it is built (:func:`~rdverify.exact.check.check_attack`,
+:func:`~rdverify.exact.check.check_defense_lp`) and finally the whole certificate (as
 JSON text, the same bytes a file would hold), and runs the rest of
 :func:`~rdverify.exact.check.check_certificate`.  The
 verdict is the checker's in every case: the child's code is the checker's, on the certificate's
@@ -27,6 +28,7 @@ from rdverify.exact.check import (
     CheckedLP,
     Prepared,
     Rejected,
+    check_attack,
     check_certificate,
     check_defense_lp,
     check_main_attack,
@@ -43,31 +45,35 @@ CONCURRENT_MIN_PAIRS = 100
 
 def _child(conn: Connection, instance: object) -> None:
     """prepare(instance), then the parent's messages: ("attack", JSON) checks the attack of R̄,
-    ("defense", JSON) a defense's LP against its R̂, ("cert", JSON) the whole certificate
+    ("other", JSON) another attack, ("defense", JSON) a defense's LP against its R̂, ("cert", JSON)
+    the whole certificate
     (answered, then the child ends), anything else ends it.  A stage that rejects is left to the
     full check, which then rejects with its own reason."""
     prepared: Prepared | None = None
     main: CheckedAttack | None = None
     lps: list[CheckedLP] = []
+    others: list[CheckedAttack] = []
     try:
         prepared = prepare(instance)
     except Rejected:
         pass
     while True:
         kind, data = conn.recv()
-        if kind in ("attack", "defense"):
+        if kind in ("attack", "defense", "other"):
             try:
                 if kind == "attack" and prepared is not None:
                     main = check_main_attack(prepared, json.loads(data))
                 elif kind == "defense" and prepared is not None and main is not None:
                     lps.append(check_defense_lp(prepared, main, json.loads(data), lps))
+                elif kind == "other" and prepared is not None and main is not None:
+                    others.append(check_attack(prepared, main, json.loads(data)))
             except Rejected:
                 pass
             continue
         if kind != "cert":
             return
         try:
-            check_certificate(json.loads(data), prepared, main, lps)
+            check_certificate(json.loads(data), prepared, main, lps, others)
             conn.send(("ok", ""))
         except Rejected as exc:
             conn.send(("rejected", str(exc)))
@@ -90,6 +96,13 @@ class ConcurrentCheck:
         """Hand over the certificate's entry of the attack of R̄, as soon as it is built."""
         try:
             self._conn.send(("attack", json.dumps(data)))
+        except OSError:
+            pass  # a dead child: check() finds out and checks in-process
+
+    def other_attack(self, name: str, entry: dict[str, Any], rewards: dict[str, Any]) -> None:
+        """Hand over another attack's certificate entry, with the reward tables made so far."""
+        try:
+            self._conn.send(("other", json.dumps({"name": name, "entry": entry, "rewards": rewards})))
         except OSError:
             pass  # a dead child: check() finds out and checks in-process
 
