@@ -354,3 +354,36 @@ def test_the_kept_gram_inverse_gives_the_attack_of_a_fresh_instance() -> None:
             assert kept.poisoned == fresh.poisoned and kept.duals == fresh.duals and kept.gaps == fresh.gaps
             sizes.add(sum(1 for x in kept.duals or () if x > 0))
     assert len(inst.gram_inverses) >= 2 and max(sizes) >= 7
+
+
+def test_a_float_phase_1_replaces_the_exact_one(monkeypatch) -> None:
+    """Without a float ψ_max (the start π† + v is not primal feasible) the float pivots find a
+    feasible basis first (max −Σ artificials): no exact phase 1 is left, and the exact optimum's
+    value is the one of the exact phase 1 and pivots."""
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact import defense as exact_defense
+    from rdverify.exact import simplex
+    from rdverify.exact.mdp import neighbours
+
+    replaced = 0
+    for seed in range(6):
+        inst = _instance(seed, S=6, A=3)
+        nb = neighbours(inst, inst.target)
+        att = exact_attack.solve(nb, inst.R, inst.epsilon, [], inst)
+        theta = exact_defense.tight_set(att.gaps, min(att.gaps), fmpq(1, 10))
+        M = exact_defense.bellman_lp_matrix(inst, nb, theta)
+        S, T = inst.n_states, len(theta)
+        b = [(1 - inst.gamma) * x for x in inst.sigma] + [fmpq(0)] * (S + T)
+        c = list(att.poisoned) + [fmpq(0)] * (2 * S + T)
+        guess = exact_defense._guess(inst, nb, theta, None)
+        fast = simplex.solve(M, b, c, guess)
+        with monkeypatch.context() as m:
+            m.setattr(simplex, "float_pivots", _no_float_pivots)
+            slow = simplex.solve(M, b, c, guess)
+        assert fast.x is not None and slow.x is not None and fast.y is not None
+        value = sum((cj * xj for cj, xj in zip(c, fast.x, strict=True)), fmpq(0))
+        assert value == sum((cj * xj for cj, xj in zip(c, slow.x, strict=True)), fmpq(0))
+        assert sum((bi * yi for bi, yi in zip(b, fast.y, strict=True)), fmpq(0)) == value
+        assert all(d <= 0 for d in fast.reduced_signs)
+        replaced += slow.phase1 and not fast.phase1 and fast.float_pivots > 0
+    assert replaced >= 4

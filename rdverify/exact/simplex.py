@@ -309,19 +309,76 @@ def float_pivots(
     A: np.ndarray, b: np.ndarray, c: np.ndarray, basis: Sequence[int]
 ) -> tuple[list[int], int]:
     """The primal pivots of :meth:`_Tableau.primal_pivot` (Dantzig's rule, then Bland's from the
-    first repeated basis) in float64 from ``basis``, and how many were made: the basis where they
-    stop (float optimal, float unbounded, a singular or float-infeasible basis, or
-    :data:`MAX_PIVOTS`), on the LP with b perturbed (:data:`FLOAT_PERTURBATION`).  Floats choose
+    first repeated basis) in float64 from ``basis`` (from a float phase 1's basis if ``basis`` is
+    not float primal feasible), and how many were made: the basis where they stop (float optimal,
+    float unbounded, a singular basis, or :data:`MAX_PIVOTS`), on the LP with b perturbed
+    (:data:`FLOAT_PERTURBATION`).  Floats choose
     the basis only: the exact tableau at it proves or refutes optimality, and exact pivots continue
     from it (primal ones if it is exactly primal feasible, dual ones if dual feasible)."""
+    basis = list(basis)
+    try:
+        xB = np.linalg.solve(A[:, basis], b)
+    except np.linalg.LinAlgError:
+        return basis, 0
+    if not np.isfinite(xB).all() or xB.min() < -FLOAT_TOLERANCE:  # a float phase 1 first
+        feasible = _float_phase1(A, b)
+        if feasible is None:
+            return basis, 0  # the exact stage decides
+        basis, first = feasible
+        moved, second = _float_primal(A, b, c, basis)
+        return moved, first + second
+    return _float_primal(A, b, c, basis)
+
+
+def _float_phase1(A: np.ndarray, b: np.ndarray) -> tuple[list[int], int] | None:
+    """A float primal feasible basis of Ax = b, x ≥ 0 (and the pivots made): max −Σ artificials
+    from the artificial basis by :func:`_float_primal`, then each artificial left in the basis (at
+    level 0) replaced by a column of A with a nonzero entry in its row; None if the artificials'
+    sum stays positive or no column replaces one."""
+    m, n = A.shape
+    signs = np.where(b < 0, -1.0, 1.0)
+    ext = np.hstack([A, np.diag(signs)])
+    cost = np.concatenate([np.zeros(n), -np.ones(m)])
+    basis, pivots = _float_primal(ext, b, cost, list(range(n, n + m)))
+    try:
+        Binv = np.linalg.inv(ext[:, basis])
+    except np.linalg.LinAlgError:
+        return None
+    xB = Binv @ b
+    if any(j >= n and v > FLOAT_PHASE1_TOLERANCE for j, v in zip(basis, xB, strict=True)):
+        return None
+    for r, j in enumerate(list(basis)):
+        if j < n:
+            continue
+        row = Binv[r] @ A
+        row[[k for k in basis if k < n]] = 0.0
+        k = int(np.argmax(np.abs(row)))
+        if abs(row[k]) <= FLOAT_TOLERANCE:
+            return None
+        u = Binv @ A[:, k]
+        pivot_row = Binv[r] / u[r]
+        Binv -= np.outer(u, pivot_row)
+        Binv[r] = pivot_row
+        basis[r] = k
+        pivots += 1
+    return basis, pivots
+
+
+FLOAT_PHASE1_TOLERANCE = 1e-7
+"""An artificial variable above this at the end of :func:`_float_phase1` means no feasible basis
+was found in floats (its sum was perturbed by about :data:`FLOAT_PERTURBATION`)."""
+
+
+def _float_primal(
+    A: np.ndarray, b: np.ndarray, c: np.ndarray, basis: list[int]
+) -> tuple[list[int], int]:
+    """The primal pivots of :func:`float_pivots` from a float primal feasible ``basis``."""
     basis = list(basis)
     try:
         Binv = np.linalg.inv(A[:, basis])
     except np.linalg.LinAlgError:
         return basis, 0
-    xB = Binv @ b
-    if not np.isfinite(xB).all() or xB.min() < -FLOAT_TOLERANCE:
-        return basis, 0  # not float primal feasible: the exact stage decides
+    xB = np.maximum(Binv @ b, 0.0)
     # b + Bδ for a small δ > 0 makes the start, and almost surely every vertex met, nondegenerate
     spread = np.random.default_rng(0).uniform(1.0, 2.0, size=len(basis))
     delta = FLOAT_PERTURBATION * max(1.0, float(np.abs(xB).max())) * spread
