@@ -176,8 +176,10 @@ def test_a_checked_other_attack_is_reused_only_for_the_same_entry_and_rewards(ra
     prepared = prepare(rays["instance"])
     main = check_main_attack(prepared, rays["attacks"]["R_bar"])
     names = [n for n in rays["attacks"] if n != "R_bar"]
-    others = [check_attack(prepared, main, {"name": n, "entry": rays["attacks"][n], "rewards": rays["rewards"]})
-              for n in names]
+    others = [
+        check_attack(prepared, main, {"name": n, "entry": rays["attacks"][n], "rewards": rays["rewards"]})
+        for n in names
+    ]
     assert check_certificate(copy.deepcopy(rays), prepared, main, (), others)["verdict"] == rays["verdict"]
     name = names[-1]
     bad = copy.deepcopy(rays)
