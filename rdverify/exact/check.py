@@ -549,8 +549,6 @@ def _check(
     main_checked: CheckedAttack | None = None  # ``main``, if it is this certificate's attack of R̄
     for name in ["R_bar", *(a for a in attacks if a != "R_bar")]:
         att = attacks[name]
-        if name != "R_bar" and "R_hat" not in rewards:
-            rewards = _resolve_rewards(cert["rewards"], {**rewards, "R_hat": poisoned["R_bar"]}, phi, S, A)
         if att["rewards"] not in rewards:
             raise Rejected(f"attack {name}: unknown rewards {att['rewards']!r}")
         R = rewards[att["rewards"]]
@@ -564,8 +562,8 @@ def _check(
             main_checked = checked if checked is main else None
             gaps, lam_main = checked.gaps, checked.duals
             unique["lambda"] = checked.unique
-    if "R_hat" not in rewards:
-        rewards = _resolve_rewards(cert["rewards"], {**rewards, "R_hat": poisoned["R_bar"]}, phi, S, A)
+            # the reward tables, which may build on this R̂, before any other attack
+            rewards = _resolve_rewards(cert["rewards"], {**rewards, "R_hat": checked.poisoned}, phi, S, A)
 
     # defenses (P3, primal and dual)
     eps_hat = min(gaps)

@@ -207,7 +207,7 @@ def _basic_solves(B: fmpq_mat, b: fmpq_mat, cB: Sequence[fmpq]) -> tuple[list[fm
     z_r = c_j/B[r, j], and x_j from the other basic values by row r.  The rest is one system on the
     other rows and columns, [B_FF][x_F] = b_F and B_FFᵀz_F = c_F − B_QFᵀz_Q — an identity (the
     same exact x_B and z) on a smaller system (the defense LP's basis at 50 states and tolerance
-    0.1: 300 × 300 with 143 slacks basic).  The right-hand side c_B carries R̂'s long
+    0.1: 300 × 300 with 135 slacks basic).  The right-hand side c_B carries R̂'s long
     denominators, and the integer solves' cost grows quickly with n at that length."""
     m = B.nrows()
     single: dict[int, int] = {}  # row r → the basic position whose column is nonzero only at r
@@ -312,9 +312,9 @@ def float_pivots(
     first repeated basis) in float64 from ``basis`` (from a float phase 1's basis if ``basis`` is
     not float primal feasible), and how many were made: the basis where they stop (float optimal,
     float unbounded, a singular basis, or :data:`MAX_PIVOTS`), on the LP with b perturbed
-    (:data:`FLOAT_PERTURBATION`).  Floats choose
-    the basis only: the exact tableau at it proves or refutes optimality, and exact pivots continue
-    from it (primal ones if it is exactly primal feasible, dual ones if dual feasible)."""
+    (:data:`FLOAT_PERTURBATION`).  Floats choose the basis only: the exact tableau at it proves or
+    refutes optimality, and exact pivots continue from it (primal ones if it is exactly primal
+    feasible, dual ones if dual feasible)."""
     basis = list(basis)
     try:
         xB = np.linalg.solve(A[:, basis], b)
@@ -355,13 +355,17 @@ def _float_phase1(A: np.ndarray, b: np.ndarray) -> tuple[list[int], int] | None:
         k = int(np.argmax(np.abs(row)))
         if abs(row[k]) <= FLOAT_TOLERANCE:
             return None
-        u = Binv @ A[:, k]
-        pivot_row = Binv[r] / u[r]
-        Binv -= np.outer(u, pivot_row)
-        Binv[r] = pivot_row
+        _eta_update(Binv, Binv @ A[:, k], r)
         basis[r] = k
         pivots += 1
     return basis, pivots
+
+
+def _eta_update(Binv: np.ndarray, u: np.ndarray, r: int) -> None:
+    """B⁻¹ ← E B⁻¹ in place, for the pivot on u_r (u = B⁻¹a of the entering column a)."""
+    pivot_row = Binv[r] / u[r]
+    Binv -= np.outer(u, pivot_row)
+    Binv[r] = pivot_row
 
 
 FLOAT_PHASE1_TOLERANCE = 1e-7
@@ -412,10 +416,8 @@ def _float_primal(
             except np.linalg.LinAlgError:
                 break
             xB = Binv @ b
-        else:  # B⁻¹ ← E B⁻¹ for the pivot on u_r
-            pivot_row = Binv[r] / u[r]
-            Binv -= np.outer(u, pivot_row)
-            Binv[r] = pivot_row
+        else:
+            _eta_update(Binv, u, r)
             step = xB[r] / u[r]
             xB -= step * u
             xB[r] = step
