@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import random
 
 import numpy as np
+import pytest
 from flint import fmpq, fmpq_mat
 
 from rdverify.exact import rational
@@ -335,25 +335,37 @@ def test_a_float_basis_the_exact_tableau_refutes_falls_back_to_the_guess(monkeyp
         assert res.float_pivots == 0
 
 
-def test_the_kept_gram_inverse_gives_the_attack_of_a_fresh_instance() -> None:
-    """Attacks with active sets of 7 or more rows use (MᵀM + D_WᵀD_W)⁻¹ kept by (π†, W): on an
-    instance that already holds the inverses of other active sets (and of this one), every
-    attack is the one computed on a fresh copy of the instance."""
+def test_the_attack_by_least_squares_is_the_gram_solve() -> None:
+    """The attack's V from the augmented system (:func:`~rdverify.exact.rational.least_squares`)
+    is the solution of (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), and its residuals are −u
+    and ν: for active sets of every size, R̂ is the Gram solve's."""
     from rdverify.exact import attack as exact_attack
     from rdverify.exact.mdp import neighbours
 
-    inst = _instance(4, S=6, A=3)
-    nb = neighbours(inst, inst.target)
-    rewards = [list(inst.R), [x * 3 for x in inst.R], [fmpq(0)] * len(inst.R)]
     sizes = set()
-    for eps in (inst.epsilon, inst.epsilon * 3):
-        for R in rewards:
-            kept = exact_attack.solve(nb, R, eps, [], inst)
-            fresh_inst = dataclasses.replace(inst)  # the same instance, nothing kept
-            fresh = exact_attack.solve(neighbours(fresh_inst, fresh_inst.target), R, eps, [], fresh_inst)
-            assert kept.poisoned == fresh.poisoned and kept.duals == fresh.duals and kept.gaps == fresh.gaps
-            sizes.add(sum(1 for x in kept.duals or () if x > 0))
-    assert len(inst.gram_inverses) >= 2 and max(sizes) >= 7
+    for seed in range(4):
+        inst = _instance(seed, S=6, A=3)
+        nb = neighbours(inst, inst.target)
+        for scale in (1, 3):
+            R = [x * scale for x in inst.R]
+            att = exact_attack.solve(nb, R, inst.epsilon * scale, [], inst)
+            assert att.poisoned is not None and att.duals is not None
+            W = [k for k, x in enumerate(att.duals) if x > 0]
+            sizes.add(len(W))
+            S, A, g = inst.n_states, inst.n_actions, inst.gamma
+            rows = [[fmpq(int(t == s)) - g * inst.row(s, a)[t] for t in range(S)] for s, a in
+                    [(s, inst.target[s]) for s in range(S)] + [nb.pairs[k] for k in W]]
+            r = [R[s * A + inst.target[s]] for s in range(S)] + [
+                R[s * A + a] + inst.epsilon * scale / nb.own_occupancy(k) for k, (s, a) in
+                ((k, nb.pairs[k]) for k in W)
+            ]
+            Am = fmpq_mat(len(rows), S, [x for row in rows for x in row])
+            V = (Am.transpose() * Am).solve(Am.transpose() * fmpq_mat(len(r), 1, r))
+            v, res = rational.least_squares(rows, r)
+            assert v == list(V.entries())
+            assert res == [ri - sum((x * vj for x, vj in zip(row, v, strict=True)), fmpq(0))
+                           for row, ri in zip(rows, r, strict=True)]
+    assert max(sizes) >= 7
 
 
 def test_a_float_phase_1_replaces_the_exact_one(monkeypatch) -> None:
@@ -387,3 +399,60 @@ def test_a_float_phase_1_replaces_the_exact_one(monkeypatch) -> None:
         assert all(d <= 0 for d in fast.reduced_signs)
         replaced += slow.phase1 and not fast.phase1 and fast.float_pivots > 0
     assert replaced >= 4
+
+
+def test_the_cone_gives_the_attack_without_a_solve() -> None:
+    """A(R̂ + Σ c_kΦ_k) = R̂ with λ = c for c ≥ 0 on R̂'s rows tight at ε (Lemma 1's cone):
+    :func:`~rdverify.exact.attack.on_cone` answers as the KKT solve does; a c < 0, a c on a row
+    not tight at ε, or an ε above R̂'s smallest gap gets no answer from it."""
+    from rdverify.exact import attack as exact_attack
+    from rdverify.exact.mdp import neighbours
+
+    done = 0
+    for seed in range(8):
+        inst = _instance(seed, S=5, A=3)
+        nb = neighbours(inst, inst.target)
+        att = exact_attack.solve(nb, inst.R, inst.epsilon, [], inst)
+        assert att.poisoned is not None
+        tight = [k for k, g in enumerate(att.gaps) if g == inst.epsilon]
+        loose = [k for k, g in enumerate(att.gaps) if g > inst.epsilon]
+        for coef in ({}, {k: fmpq(k + 1, 3) for k in tight}):
+            R = list(att.poisoned)
+            for k, c in coef.items():
+                R = [x + c * p for x, p in zip(R, nb.phi_row(k), strict=True)]
+            cone = exact_attack.on_cone(nb, att, R, inst.epsilon, coef)
+            solved = exact_attack.solve(nb, R, inst.epsilon, tight, inst)
+            assert cone is not None and solved.poisoned == att.poisoned
+            assert (cone.poisoned, cone.duals, cone.tight, cone.gaps) == (
+                solved.poisoned, solved.duals, solved.tight, solved.gaps
+            )
+            done += bool(coef)
+        if tight:
+            assert exact_attack.on_cone(nb, att, inst.R, inst.epsilon, {tight[0]: fmpq(-1)}) is None
+        if loose:
+            assert exact_attack.on_cone(nb, att, inst.R, inst.epsilon, {loose[0]: fmpq(1)}) is None
+        assert exact_attack.on_cone(nb, att, inst.R, max(att.gaps) * 2, {}) is None
+    assert done >= 3
+
+
+def test_the_checker_reuses_the_gaps_of_r_hat_and_still_rejects_a_wrong_attack(tmp_path) -> None:
+    """An attack whose R̂ is the attack of R̄'s (A(R̂) = R̂, Lemma 8's rays) is checked with that
+    attack's gaps, at its own ε: an ε above R̂'s smallest gap, or a changed λ, is still rejected."""
+    from rdverify.exact.check import Rejected, check_certificate
+    from rdverify.exact.rational import parse, text
+    from tests.test_exact_benchmark import time_certify
+
+    _, cert = time_certify(4, "lemma8-worst-case", str(tmp_path))
+    attacks = cert["attacks"]
+    assert attacks["R_hat"]["poisoned"] == attacks["R_bar"]["poisoned"] and len(attacks) >= 3
+    assert check_certificate(copy.deepcopy(cert))["verdict"] == cert["verdict"]
+    bad = copy.deepcopy(cert)
+    bad["attacks"]["R_hat"]["epsilon"] = "1000"  # above every gap of R̂
+    with pytest.raises(Rejected, match="R_hat: R̂ violates the constraint"):
+        check_certificate(bad)
+    name = next(n for n in attacks if n not in ("R_bar", "R_hat"))
+    k = next(i for i, x in enumerate(attacks[name]["duals"]) if parse(x) != 0)
+    bad = copy.deepcopy(cert)
+    bad["attacks"][name]["duals"][k] = text(parse(attacks[name]["duals"][k]) * 2)
+    with pytest.raises(Rejected, match=f"attack {name}: R̂ ≠ R − Φᵀλ"):
+        check_certificate(bad)

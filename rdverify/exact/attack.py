@@ -13,7 +13,7 @@ is decided modulo a prime, which can only under-report it: "unique" is then alwa
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 from flint import fmpq, fmpq_mat
@@ -21,12 +21,12 @@ from flint import fmpq, fmpq_mat
 from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import ExactNeighbours, mat_vec
 from rdverify.exact.rational import (
-    MANY_RIGHT_HAND_SIDES,
     ONE,
     ZERO,
     column,
     entries,
     independent,
+    least_squares,
     row_lcm,
     solve_exact,
     solve_integral,
@@ -90,12 +90,10 @@ def bellman_point(
     no row of Φ).  By the performance-difference lemma Φ_k = −μ_k c_k with μ_k = μ^{π†{s;a}}(s) and
     c_k·R = V(s) − R(s, a) − γP(s, a, ·)V, V = M⁻¹ER, M = I − γP_{π†}.  With ν_k = μ_kλ_k the KKT
     system is Mᵀu = D_Wᵀν, MV = R_π + u, D_WV + ν = R_W + ε/μ_W (rows d_k = e_s − γP(s, a, ·));
-    eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W), S × S with products
-    of P's entries (not Φ's), solved for each of the 1 + |W| right-hand sides (the ε/μ_k have
-    large, different denominators; they enter only by one product) — from MANY_RIGHT_HAND_SIDES
-    on by the inverse, as :func:`~rdverify.exact.rational.solve_exact` would, which depends on W
-    alone and is kept per instance (``ExactInstance.gram_inverses``: an attack on another reward
-    with the same active set, as Lemma 1's A(R) = R̂, reuses it).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
+    eliminating u and ν leaves (MᵀM + D_WᵀD_W)V = MᵀR_π + D_Wᵀ(R_W + ε/μ_W): the normal equations of
+    min ‖[M; D_W]V − [R_π; R_W + ε/μ_W]‖, whose residual is (−u, ν).  They are solved as the
+    augmented system with P's entries (not Φ's, not products of P's rows: :func:`~rdverify.exact.
+    rational.least_squares`).  Then R' = R + Eᵀu − Σ_W ν_k e_k and
     slack_k = (ΦR' + ε)_k = ε − μ_k(d_k·V − R'(s, a)), which is 0 on W by construction."""
     S, A, g = inst.n_states, inst.n_actions, inst.gamma
     tgt = nb.target
@@ -106,41 +104,25 @@ def bellman_point(
         row = inst.row(s, a)
         return [(ONE if t == s else ZERO) - g * row[t] for t in range(S)]
 
-    M = fmpq_mat(S, S, [x for s in range(S) for x in d_row(s, tgt[s])])
-    R_pi = column([R[s * A + tgt[s]] for s in range(S)])
+    M_rows = [d_row(s, tgt[s]) for s in range(S)]
+    R_pi = [R[s * A + tgt[s]] for s in range(S)]
     occ = [nb.own_occupancy(k) for k in range(K)]
-    if W:
-        D = fmpq_mat(len(W), S, [x for k in W for x in d_row(*nb.pairs[k])])
-        R_W = column([R[s * A + a] for s, a in (nb.pairs[k] for k in W)])
-        eps_W = column([eps / occ[k] for k in W])
-        Dt = D.transpose()
-        base = M.transpose() * R_pi + Dt * R_W
-        if len(W) + 1 < MANY_RIGHT_HAND_SIDES:  # a few right-hand sides: solved, not inverted
-            G = M.transpose() * M + Dt * D
-            rhs = fmpq_mat(S, 1 + len(W), [x for t in range(S) for x in [base[t, 0], *Dt.table()[t]]])
-            X = solve_exact(G, rhs)
-            Xb = fmpq_mat(S, 1, [X[t, 0] for t in range(S)])
-            Xe = fmpq_mat(S, len(W), [X[t, 1 + i] for t in range(S) for i in range(len(W))])
-            V = Xb + Xe * eps_W
-        else:
-            key = (tuple(tgt), tuple(W))
-            if key not in inst.gram_inverses:  # the same for every reward R (and every ε)
-                inverse: fmpq_mat = (M.transpose() * M + Dt * D).inv()
-                inst.gram_inverses[key] = (inverse, inverse * Dt)
-            inverse, Xe = inst.gram_inverses[key]
-            V = inverse * base + Xe * eps_W
-        nu = R_W + eps_W - D * V
-        u = M * V - R_pi
+    if W:  # (MᵀM + D_WᵀD_W)V = Mᵀ R_π + D_Wᵀ(R_W + ε/μ_W), with residuals −u and ν
+        r_W = [R[s * A + a] + eps / occ[k] for k, (s, a) in ((k, nb.pairs[k]) for k in W)]
+        values, res = least_squares(M_rows + [d_row(*nb.pairs[k]) for k in W], R_pi + r_W)
+        V = column(values)
+        u = [-x for x in res[:S]]
+        nu = res[S:]
     else:
-        V = solve_exact(M, R_pi)
-        u = fmpq_mat(S, 1)
+        V = solve_exact(fmpq_mat(S, S, [x for row in M_rows for x in row]), column(R_pi))
+        u, nu = [ZERO] * S, []
     R_new = list(R)
     for s in range(S):
-        R_new[s * A + tgt[s]] += u[s, 0]
+        R_new[s * A + tgt[s]] += u[s]
     for i, k in enumerate(W):
         s, a = nb.pairs[k]
-        R_new[s * A + a] -= nu[i, 0]
-        lam[k] = nu[i, 0] / occ[k]
+        R_new[s * A + a] -= nu[i]
+        lam[k] = nu[i] / occ[k]
     # on W, R'(s, a) = d_k·V − ε/μ_k by construction, so slack_k = 0 exactly; the others from V
     active = set(W)
     rest = [k for k in range(K) if k not in active]
@@ -151,6 +133,37 @@ def bellman_point(
         s, a = nb.pairs[k]
         slack[k] = eps - occ[k] * (v - R_new[s * A + a])
     return R_new, lam, slack
+
+
+def mdp_rows_independent(nb: ExactNeighbours, rows: Iterable[int]) -> bool:
+    """An MDP's rows of Φ are independent iff μ_k ≠ 0 on them: off π†, Φ_k is μ_k at (s, a) and 0
+    at every other pair (Φ_k = −μ_kc_k), and μ_k = 0 makes Φ_k the zero row."""
+    return all(nb.own_occupancy(k) != 0 for k in rows)
+
+
+def on_cone(
+    nb: ExactNeighbours,
+    point: ExactAttack,
+    rewards: Sequence[fmpq],
+    eps: fmpq,
+    coefficients: Mapping[int, fmpq],
+) -> ExactAttack | None:
+    """A(R, π†, ε) = Y for R = Y + Σ_k c_kΦ_k, Y = ``point``'s R̂, when Y is feasible at ε (every
+    gap −(ΦY)_k ≥ ε: ``point.gaps``) and c ≥ 0 vanishes off Y's rows tight at ε (Lemma 1's cone):
+    λ = c meets the KKT conditions (Y = R − Φᵀc, ΦY ≤ −ε, c_k(ΦY + ε)_k = 0), so no system is
+    solved.  None when it does not apply (then :func:`solve` finds the answer)."""
+    gaps = point.gaps
+    if point.poisoned is None or not gaps or min(gaps) < eps:
+        return None
+    if any(c < 0 or gaps[k] != eps for k, c in coefficients.items() if c != 0):
+        return None
+    lam = [ZERO] * len(gaps)
+    for k, c in coefficients.items():
+        lam[k] = c
+    tight = tuple(k for k, g in enumerate(gaps) if g == eps)
+    return ExactAttack(
+        tuple(rewards), eps, point.poisoned, tuple(lam), tight, mdp_rows_independent(nb, tight), gaps=gaps
+    )
 
 
 def solve(
@@ -189,8 +202,7 @@ def solve(
             W = independent_rows(phi, [k_add, *W]) if inst is None else [k_add, *W]
             continue
         tight = tuple(k for k in range(len(slack)) if slack[k] == 0)
-        # an MDP's rows are independent: row k alone is non-zero at (s, a) (ψ^{π†{s;a}}(s, a) > 0)
-        unique = rank_of_rows(phi, tight) == len(tight) if inst is None else True
+        unique = rank_of_rows(phi, tight) == len(tight) if inst is None else mdp_rows_independent(nb, tight)
         gaps = tuple(eps - v for v in slack)
         return ExactAttack(R, eps, tuple(R_hat), tuple(lam), tight, unique, step, gaps=gaps)
     return ExactAttack(

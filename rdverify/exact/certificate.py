@@ -160,12 +160,13 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             raise NotCertified(
                 f"property '{prop_id}' has no exact statement (float-only; docs/certificates.md)"
             )
+        feasible = None
         if derived_instance(prop_id, inst.extra):
-            inst = unpoisoned_instance(inst, guess)
+            inst, feasible = unpoisoned_instance(inst, guess)
             guess = []  # A(R̄) = R̄ for the derived R̄: λ = 0
             cert["instance"] = inst.to_dict()
         checker = selfcheck.start(cert["instance"])  # the checker's instance stage, meanwhile
-        b = Builder(inst, guess, psi_hints)
+        b = Builder(inst, guess, psi_hints, feasible)
         if checker is not None:
             checker.attack(_attack_json(inst, b, "R_bar"))  # and the attack of R̄, meanwhile
             b.on_defense = _hand_over(checker, inst, defense_json)  # and each defense's LP

@@ -393,7 +393,7 @@ def check_attack(prepared: Prepared, main: CheckedAttack, data: Any) -> CheckedA
         known = {"R_bar": list(inst.R), "R_hat": main.poisoned}
         rewards = _resolve_rewards(data["rewards"], known, prepared.phi, inst.n_states, inst.n_actions)
         entry = data["entry"]
-        return _check_attack(prepared, str(data["name"]), entry, rewards[entry["rewards"]])
+        return _check_attack(prepared, str(data["name"]), entry, rewards[entry["rewards"]], main)
 
     return _guarded(step)
 
@@ -431,8 +431,15 @@ def check_defense_lp(
     return _guarded(step)
 
 
-def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> CheckedAttack:
-    """The KKT conditions of P1'' for one attack of R: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0."""
+def _check_attack(
+    prepared: Prepared, name: str, att: Any, R: list[fmpq], main: CheckedAttack | None = None
+) -> CheckedAttack:
+    """The KKT conditions of P1'' for one attack of R: R̂ = R − Φᵀλ, λ ≥ 0, ΦR̂ ≤ −ε, λ_k(ΦR̂ + ε)_k = 0.
+
+    ΦR̂ is the checked ``main`` attack's (−gaps) when R̂ is that attack's R̂ (Lemma 1's cone:
+    A(R̂ + Σ c_kΦ_k) = R̂).  λ is unique iff the tight rows are independent, iff μ_k ≠ 0 on them:
+    off π†, Φ_k is μ_k at (s, a) and 0 elsewhere (:func:`_performance_difference`), so rows with
+    μ_k ≠ 0 are independent, and μ_k = 0 makes Φ_k = −μ_k c_k the zero row."""
     inst, pairs, phi, occ, d_rows = prepared.inst, prepared.pairs, prepared.phi, prepared.occ, prepared.d_rows
     S, A, K = inst.n_states, inst.n_actions, len(pairs)
     eps = parse(att["epsilon"], "attack epsilon")
@@ -454,14 +461,17 @@ def _check_attack(prepared: Prepared, name: str, att: Any, R: list[fmpq]) -> Che
     for t in range(S):
         if lhs[t] * rhs_den != rhs[t] * lhs_den:
             raise Rejected(f"attack {name}: R̂ ≠ R − Φᵀλ at (s={t}, a={inst.target[t]})")
-    slack = [v + eps for v in _products(phi, R_hat)]
+    if main is not None and R_hat == main.poisoned:
+        slack = [eps - g for g in main.gaps]
+    else:
+        slack = [v + eps for v in _products(phi, R_hat)]
     for k in range(K):
         if slack[k] > 0:
             raise Rejected(f"attack {name}: R̂ violates the constraint of neighbour {pairs[k]}")
         if lam[k] != 0 and slack[k] != 0:
             raise Rejected(f"attack {name}: complementarity fails at neighbour {pairs[k]}")
     tight = [k for k in range(K) if slack[k] == 0]
-    return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], _independent([phi[k] for k in tight]), R)
+    return CheckedAttack(att, R_hat, lam, [eps - v for v in slack], all(occ[k] != 0 for k in tight), R)
 
 
 def _check_lp(
@@ -547,6 +557,7 @@ def _check(
     poisoned: dict[str, list[fmpq]] = {}
     lam_main: list[fmpq] = []
     main_checked: CheckedAttack | None = None  # ``main``, if it is this certificate's attack of R̄
+    of_r_bar: CheckedAttack | None = None  # this certificate's attack of R̄, once checked
     for name in ["R_bar", *(a for a in attacks if a != "R_bar")]:
         att = attacks[name]
         if att["rewards"] not in rewards:
@@ -556,9 +567,10 @@ def _check(
             checked = main  # the earlier LP and attack checks against this R̂ stand too
         else:
             early = (c for c in others if main_checked is not None and c.data == att and c.rewards == R)
-            checked = next(early, None) or _check_attack(prepared, name, att, R)
+            checked = next(early, None) or _check_attack(prepared, name, att, R, of_r_bar)
         poisoned[name] = checked.poisoned
         if name == "R_bar":
+            of_r_bar = checked
             main_checked = checked if checked is main else None
             gaps, lam_main = checked.gaps, checked.duals
             unique["lambda"] = checked.unique

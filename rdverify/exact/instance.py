@@ -51,12 +51,6 @@ class ExactInstance:
     derived: str = ""  # how the instance was derived from the report's, if it was
 
     @cached_property
-    def gram_inverses(self) -> dict[tuple[tuple[int, ...], tuple[int, ...]], tuple[fmpq_mat, fmpq_mat]]:
-        """The exact attack's (MᵀM + D_WᵀD_W)⁻¹ and its product with D_Wᵀ by (π†, W), filled in by
-        :func:`~rdverify.exact.attack.bellman_point` (they do not depend on the reward)."""
-        return {}
-
-    @cached_property
     def P_rows(self) -> tuple[fmpz_mat, list[fmpz]]:
         """P's rows as integers over their own denominators (:func:`~rdverify.exact.rational.integer_rows`),
         computed once per instance."""

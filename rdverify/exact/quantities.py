@@ -38,14 +38,16 @@ Expr = Any
 ["max_bounded", n, e_1, …, e_m] (the checker's :func:`~rdverify.exact.check.evaluate`)."""
 
 
-def unpoisoned_instance(inst: ExactInstance, guess: Sequence[int]) -> ExactInstance:
+def unpoisoned_instance(
+    inst: ExactInstance, guess: Sequence[int]
+) -> tuple[ExactInstance, exact_attack.ExactAttack]:
     """The instance with R̄ := A(R0, π†, ε†) of its rewards R0 (the properties' unpoisoned case,
-    where the defense sees R̂ = R̄ itself)."""
+    where the defense sees R̂ = R̄ itself), and that attack (R̄ with its gaps: A(R̄) = R̄, λ = 0)."""
     att = exact_attack.solve(neighbours(inst, inst.target), inst.R, inst.epsilon, guess, inst)
     if att.poisoned is None:
         raise NotCertified(f"attack on the report's rewards: {att.reason}")
     note = "R̄ := A(R0, π†, ε†) of the report's rewards R0 (unpoisoned case: R̂ = R̄)"
-    return replace(inst, R=att.poisoned, derived=note)
+    return replace(inst, R=att.poisoned, derived=note), att
 
 
 class NotCertified(Exception):
@@ -87,7 +89,10 @@ class Builder:
         inst: ExactInstance,
         attack_guess: Sequence[int],
         psi_hints: Mapping[tuple[str, str], Sequence[float]],
+        feasible: exact_attack.ExactAttack | None = None,
     ) -> None:
+        """``feasible``: an attack whose R̂ is ``inst``'s R̄ (the unpoisoned case), so that
+        A(R̄) = R̄ with λ = 0 needs no solve (:func:`~rdverify.exact.attack.on_cone`)."""
         self.inst = inst
         self.nb: ExactNeighbours = neighbours(inst, inst.target)
         self.psi_hints = psi_hints
@@ -106,9 +111,10 @@ class Builder:
         self._psi: dict[str, list[fmpq]] = {}
         self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
         self._lp: dict[tuple[tuple[int, ...], bool], Any] = {}  # the defenses' LP answers by Θ
+        self._combinations: dict[str, tuple[str, dict[int, fmpq]]] = {}  # name: (base, c)
         self.on_defense: Callable[[str, exact_defense.ExactDefense], None] | None = None  # when built
         self.on_attack: Callable[[str], None] | None = None  # when an attack other than R̄'s is built
-        att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
+        att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess, feasible)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
         self.reward_values["R_hat"] = list(att.poisoned)
@@ -119,10 +125,28 @@ class Builder:
     def main_attack(self) -> exact_attack.ExactAttack:
         return self.attacks["R_bar"]
 
-    def attack(self, name: str, rewards: str, eps: fmpq, guess: Sequence[int]) -> exact_attack.ExactAttack:
-        """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found."""
+    def attack(
+        self,
+        name: str,
+        rewards: str,
+        eps: fmpq,
+        guess: Sequence[int],
+        point: exact_attack.ExactAttack | None = None,
+    ) -> exact_attack.ExactAttack:
+        """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found.
+        When R = Y + Σ c_kΦ_k with Y an attack's R̂ (a combination on R̂, or ``point``'s R̂ = R),
+        Lemma 1's cone is tried first (:func:`~rdverify.exact.attack.on_cone`)."""
         if name not in self.attacks:
-            att = exact_attack.solve(self.nb, self.reward_values[rewards], eps, guess, self.inst)
+            R = self.reward_values[rewards]
+            base, coef = self._combinations.get(rewards, (rewards, {}))
+            spec = self.rewards[base]
+            if spec["kind"] == "attack":
+                point = self.attacks[spec["attack"]]
+            att = None
+            if point is not None and list(point.poisoned or ()) == self.reward_values[base]:
+                att = exact_attack.on_cone(self.nb, point, R, eps, coef)
+            if att is None:
+                att = exact_attack.solve(self.nb, R, eps, guess, self.inst)
             if not att.certified:
                 raise NotCertified(f"attack on {rewards}: {att.reason}")
             self.attacks[name] = att
@@ -177,6 +201,7 @@ class Builder:
     def combination(self, name: str, base: str, coefficients: dict[int, fmpq]) -> str:
         """R = base + Σ_k c_k Φ_k (Lemma 1's cone when base = R̂ and c ≥ 0 on Θ^{ε†})."""
         coef = {k: c for k, c in coefficients.items() if c != 0}
+        self._combinations[name] = (base, coef)
         self.rewards[name] = {
             "kind": "combination",
             "base": base,

@@ -259,6 +259,29 @@ def solve_integral(M: fmpq_mat, rhs: fmpq_mat) -> fmpq_mat:
     return X / L
 
 
+def least_squares(rows: Sequence[Sequence[fmpq]], r: Sequence[fmpq]) -> tuple[list[fmpq], list[fmpq]]:
+    """(x, ρ) with AᵀAx = Aᵀr and ρ = r − Ax, for the m × n matrix A of ``rows`` (full column rank),
+    exactly: the augmented system Aᵀρ = 0, Ax + ρ = r, with row i of A scaled to integers
+    (A = diag(1/a)A', ρ = diag(a)τ: A'ᵀτ = 0, A'x + diag(a²)τ = diag(a)r), solved by
+    :func:`solve_integral`.  AᵀA itself is never formed: its entries carry the lcm of every row's
+    denominator (the attack's Gram matrix at 50 states: 14,000 bits, its inverse 9 s, where the
+    augmented system's entries have 245 bits)."""
+    m, n = len(rows), len(rows[0])
+    a = [denominator_lcm(row) for row in rows]
+    Ai = [[x * a[i] for x in row] for i, row in enumerate(rows)]
+    size = n + m  # unknowns x (n), then τ (m)
+    Z = fmpq_mat(size, size)
+    for i in range(m):
+        for j in range(n):
+            if Ai[i][j] != 0:
+                Z[j, n + i] = Ai[i][j]  # A'ᵀτ = 0
+                Z[n + i, j] = Ai[i][j]  # A'x + diag(a²)τ = diag(a)r
+        Z[n + i, n + i] = a[i] * a[i]
+    rhs = fmpq_mat(size, 1, [ZERO] * n + [r[i] * a[i] for i in range(m)])
+    X = solve_integral(Z, rhs)
+    return [X[j, 0] for j in range(n)], [X[n + i, 0] * a[i] for i in range(m)]
+
+
 INVERSE_RHS_FACTOR = 32
 """A right-hand side longer than this many times n·(M's longest entry) (a bound on det(M)'s
 length) is multiplied by M⁻¹ instead of solved in chunks.  Measured on a 50 × 50 I − γP_π with
