@@ -8,10 +8,18 @@ writes its report and times ``certify`` on it (the independent checker's re-veri
 included).  ``all`` as the property times every property with an exact statement but Theorem 7's
 (its instance is a one-state bandit by construction).  Not a timed test: the numbers need a quiet
 machine.
+
+Several properties are timed each in its own process, as ``rdverify certify`` certifies one
+report: certifying many 50-state reports one after another in one process gets slower with each
+(``thm5-case-unpoisoned-below`` took 41.8 s alone and 62.1 s as the 27th of ``all``; the same
+report four times in a row: 22.7, 23.3, 24.1, 24.9 s), while the process's Python objects stay
+the same in number and its resident memory grows (480 → 690 MB) — native memory of the big
+integers, not found yet (docs/certificates.md, "Sixth round").
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import tempfile
 import time
@@ -65,6 +73,10 @@ def main(argv: list[str]) -> None:
     S = int(argv[0])
     every = [p for p in sorted(STATEMENTS) if p != "thm7-bandit-impossibility"]
     props = every if argv[1:] == ["all"] else argv[1:]
+    if len(props) > 1:  # each in a fresh process, as `rdverify certify` runs (see the docstring)
+        for prop_id in props:
+            subprocess.run([sys.executable, "-m", "tests.test_exact_benchmark", str(S), prop_id], check=True)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         for prop_id in props:
             seconds, cert = time_certify(S, prop_id, tmp)
