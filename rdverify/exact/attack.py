@@ -8,7 +8,9 @@ guess fails (some λ < 0 or a violated row) the active set is changed one row at
 most negative λ, else add the most violated row, dropping a row it depends on), at most
 ``MAX_STEPS`` times; a repeated active set stops it.  λ is unique iff
 the rows of Φ tight at R̂ are linearly independent; otherwise the certificate says so (independence
-is decided modulo a prime, which can only under-report it: "unique" is then always right).
+is decided modulo a prime, which can only under-report it: "unique" is then always right; an
+MDP's rows: :func:`mdp_rows_independent`).  A reward on Lemma 1's cone over a known answer needs no
+solve at all (:func:`on_cone`).
 """
 
 from __future__ import annotations
