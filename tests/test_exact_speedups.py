@@ -356,8 +356,7 @@ def test_the_attack_by_least_squares_is_the_gram_solve() -> None:
             rows = [[fmpq(int(t == s)) - g * inst.row(s, a)[t] for t in range(S)] for s, a in
                     [(s, inst.target[s]) for s in range(S)] + [nb.pairs[k] for k in W]]
             r = [R[s * A + inst.target[s]] for s in range(S)] + [
-                R[s * A + a] + inst.epsilon * scale / nb.own_occupancy(k) for k, (s, a) in
-                ((k, nb.pairs[k]) for k in W)
+                R[nb.pairs[k][0] * A + nb.pairs[k][1]] + inst.epsilon * scale / nb.own_occupancy(k) for k in W
             ]
             Am = fmpq_mat(len(rows), S, [x for row in rows for x in row])
             V = (Am.transpose() * Am).solve(Am.transpose() * fmpq_mat(len(r), 1, r))

@@ -110,7 +110,7 @@ def bellman_point(
     R_pi = [R[s * A + tgt[s]] for s in range(S)]
     occ = [nb.own_occupancy(k) for k in range(K)]
     if W:  # (MᵀM + D_WᵀD_W)V = Mᵀ R_π + D_Wᵀ(R_W + ε/μ_W), with residuals −u and ν
-        r_W = [R[s * A + a] + eps / occ[k] for k, (s, a) in ((k, nb.pairs[k]) for k in W)]
+        r_W = [R[nb.pairs[k][0] * A + nb.pairs[k][1]] + eps / occ[k] for k in W]
         values, res = least_squares(M_rows + [d_row(*nb.pairs[k]) for k in W], R_pi + r_W)
         V = column(values)
         u = [-x for x in res[:S]]
