@@ -107,7 +107,7 @@ def on_degenerate(check: Callable[..., Outcome]) -> Callable[..., Outcome]:
         if case.extra.get("degenerate"):
             new = degenerate_case(case, ctx.attack(), ctx.accuracy)
             if new is not None:
-                out = check(new, Context(new, ctx.pipeline, ctx.accuracy), *args, **kwargs)
+                out = check(new, Context(new, ctx.pipeline, ctx.accuracy, ctx.solved), *args, **kwargs)
                 return replace(out, branch=f"λ = 0 pairs by construction: {out.branch}")
         return check(case, ctx, *args, **kwargs)
 

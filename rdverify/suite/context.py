@@ -3,20 +3,24 @@
 ``ctx.attack()`` and ``ctx.defense()`` run the docs/design.md arrows
 Case → Attack → Defense through the context's pipeline (or another one, for
 differential checks) and memoise them, so a property that needs R̂ twice
-solves the QP once.
+solves the QP once.  Inside one property run, a :class:`Solved` store shares the verified
+answers of the suite's own pipelines between examples whose input is the same, byte for byte
+(the same MDP, target, ε and accuracy): a property's examples often differ only in what the
+attack or defense does not read (εD, the tolerance, the claim's extras).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from rdverify.core.mdp import MDP
 from rdverify.core.tolerances import DEFAULT, Accuracy, score_tolerance
-from rdverify.pipelines import run_attack, run_defense
+from rdverify.pipelines import get_pipeline, run_attack, run_defense
 from rdverify.pipelines.attack import Attack
 from rdverify.pipelines.defense import Defense
 from rdverify.suite.case import Case
@@ -34,6 +38,82 @@ def _key(*parts: Any) -> tuple[Any, ...]:
     return tuple(out)
 
 
+def _content(mdp: MDP) -> tuple[Any, ...]:
+    """An MDP's whole input to a pipeline, by value: P, R, σ, γ and the target."""
+    target = None if mdp.target is None else mdp.target.tobytes()
+    return (mdp.P.shape, mdp.P.tobytes(), mdp.R.tobytes(), mdp.sigma.tobytes(), mdp.gamma, target)
+
+
+def defend(pipe: str, mdp: Any, known: bool, eps: float, tol: float, accuracy: Accuracy) -> Defense:
+    """πD of M̂ = ``mdp``: P2a with ε = ``eps`` = ε† (``known``), else P2b with εD = ``eps``."""
+    if known:
+        return run_defense(pipe, mdp, epsilon_known=eps, tolerance=tol, accuracy=accuracy)
+    return run_defense(pipe, mdp, epsilon_defense=eps, tolerance=tol, accuracy=accuracy)
+
+
+def _frozen(*arrays: Any) -> None:
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+
+
+@dataclass
+class Solved:
+    """The verified attacks and defenses of one property run, keyed by their exact input.
+
+    Only the suite's own (``checked``) pipelines are shared, whose answer is a function of the
+    input; an implementation under test is asked every time.  A shared answer's arrays are made
+    read-only, and it is handed out with the asking example's own MDP object.  Failures
+    (SolverError) are not kept: the same input is solved again.  At most ``kept`` answers of each
+    kind, least recently used first out.
+    """
+
+    kept: int = 512
+    attacks: OrderedDict[tuple[Any, ...], Attack] = field(default_factory=OrderedDict, repr=False)
+    defenses: OrderedDict[tuple[Any, ...], Defense] = field(default_factory=OrderedDict, repr=False)
+    hits: int = 0
+
+    def _shared(self, pipe: str, mdp: Any) -> bool:
+        return type(mdp) is MDP and get_pipeline(pipe).checked
+
+    def _get(self, store: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...]) -> Any:
+        found = store.get(key)
+        if found is not None:
+            store.move_to_end(key)
+            self.hits += 1
+        return found
+
+    def _put(self, store: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...], value: Any) -> None:
+        store[key] = value
+        if len(store) > self.kept:
+            store.popitem(last=False)
+
+    def attack(self, pipe: str, mdp: MDP, eps: float, accuracy: Accuracy) -> Attack:
+        """``run_attack(pipe, mdp, eps)``, or the answer to the same input earlier in the run."""
+        if not self._shared(pipe, mdp):
+            return run_attack(pipe, mdp, eps, accuracy=accuracy)
+        key = (pipe, _content(mdp), eps, accuracy)
+        att = self._get(self.attacks, key)
+        if att is None:
+            att = run_attack(pipe, mdp, eps, accuracy=accuracy)
+            _frozen(att.poisoned, att.duals)
+            self._put(self.attacks, key, att)
+        return att if att.mdp is mdp else replace(att, mdp=mdp)
+
+    def defense(self, pipe: str, mdp: MDP, known: bool, eps: float, tol: float,
+                accuracy: Accuracy) -> Defense:
+        """:func:`defend`, or the answer to the same input earlier in the run."""
+        if not self._shared(pipe, mdp):
+            return defend(pipe, mdp, known, eps, tol, accuracy)
+        key = (pipe, _content(mdp), known, eps, tol, accuracy)
+        dfn = self._get(self.defenses, key)
+        if dfn is None:
+            dfn = defend(pipe, mdp, known, eps, tol, accuracy)
+            _frozen(dfn.tight_rows, dfn.psi, dfn.policy)
+            self._put(self.defenses, key, dfn)
+        return dfn if dfn.mdp is mdp else replace(dfn, mdp=mdp)
+
+
 @dataclass
 class Context:
     """One example's checks on one pipeline at one solver accuracy, with memoised solves."""
@@ -41,6 +121,7 @@ class Context:
     case: Case
     pipeline: str
     accuracy: Accuracy = DEFAULT
+    solved: Solved | None = None  # the run's shared answers (None: solve every input here)
     _attacks: dict[tuple[Any, ...], Attack] = field(default_factory=dict, repr=False)
     _defenses: dict[tuple[Any, ...], Defense] = field(default_factory=dict, repr=False)
 
@@ -69,7 +150,10 @@ class Context:
         pipe = pipeline or self.pipeline
         key = (pipe, _key(mdp.R), eps)
         if key not in self._attacks:
-            self._attacks[key] = run_attack(pipe, mdp, eps, accuracy=self.accuracy)
+            if self.solved is not None:
+                self._attacks[key] = self.solved.attack(pipe, mdp, eps, self.accuracy)
+            else:
+                self._attacks[key] = run_attack(pipe, mdp, eps, accuracy=self.accuracy)
         return self._attacks[key]
 
     def defense(
@@ -87,13 +171,11 @@ class Context:
         eps_d = self.case.epsilon_defense if epsilon_defense is None else epsilon_defense
         key = (pipe, _key(mdp.R), known, eps_d if not known else self.case.epsilon, tol)
         if key not in self._defenses:
-            if known:
-                d = run_defense(pipe, mdp, epsilon_known=self.case.epsilon, tolerance=tol,
-                                accuracy=self.accuracy)
+            eps = self.case.epsilon if known else (eps_d if eps_d is not None else math.inf)
+            if self.solved is not None:
+                self._defenses[key] = self.solved.defense(pipe, mdp, known, eps, tol, self.accuracy)
             else:
-                d = run_defense(pipe, mdp, epsilon_defense=eps_d if eps_d is not None else math.inf,
-                                tolerance=tol, accuracy=self.accuracy)
-            self._defenses[key] = d
+                self._defenses[key] = defend(pipe, mdp, known, eps, tol, self.accuracy)
         return self._defenses[key]
 
     def computed_attacks(self) -> list[tuple[str, Attack]]:

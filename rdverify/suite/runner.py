@@ -41,7 +41,7 @@ from rdverify.pipelines import checked_pipelines
 from rdverify.pipelines.external import ImplementationError, MissingMethod, WrongAnswer
 from rdverify.suite.case import Case
 from rdverify.suite.compat import generated_seed, reproduce_request, set_database_key, standard_database_key
-from rdverify.suite.context import Context
+from rdverify.suite.context import Context, Solved
 from rdverify.suite.profiles import CI, current, current_settings, forced_seed
 from rdverify.suite.property import Kind, Outcome, Property, Verdict
 from rdverify.suite.subject import subject
@@ -195,14 +195,15 @@ def pipelines_for(prop: Property, case: Case, all_pipelines: bool = False) -> li
 
 def evaluate(
     prop: Property, case: Case, accuracy: Accuracy = DEFAULT, pipelines: list[str] | None = None,
-    contexts: list[Context] | None = None,
+    contexts: list[Context] | None = None, solved: Solved | None = None,
 ) -> list[Outcome]:
     """Check one case on each pipeline; a SolverError makes that outcome inconclusive.
 
-    ``contexts``, if given, receives each pipeline's Context (with its memoised solves)."""
+    ``contexts``, if given, receives each pipeline's Context (with its memoised solves);
+    ``solved`` is the run's store of answers shared between examples."""
     outs = []
     for pipe in pipelines if pipelines is not None else pipelines_for(prop, case):
-        ctx = Context(case, pipe, accuracy)
+        ctx = Context(case, pipe, accuracy, solved)
         if contexts is not None:
             contexts.append(ctx)
         try:
@@ -242,6 +243,7 @@ class _Run:
     should_stop: Callable[[], bool] | None = None
     on_example: Callable[[Stats], None] | None = None
     last: Failure | None = None  # the latest violation (Hypothesis shrinks towards the last one)
+    solved: Solved | None = None  # verified answers shared by the run's examples (run_property)
 
 
 _ACTIVE: dict[str, _Run] = {}
@@ -302,7 +304,8 @@ def _note(value: str) -> None:
 def _check(run: _Run, case: Case) -> None:
     prop, stats = run.prop, run.stats
     contexts: list[Context] = []
-    outs = evaluate(prop, case, run.accuracy, pipelines_for(prop, case, run.all_pipelines), contexts)
+    outs = evaluate(prop, case, run.accuracy, pipelines_for(prop, case, run.all_pipelines), contexts,
+                    run.solved)
     stats.examples += 1
     margins = [o.margin for o in outs if o.precondition_met and math.isfinite(o.margin)]
     if any(o.precondition_met for o in outs):
@@ -451,7 +454,7 @@ def run_property(
     """
     if prop.id in _ACTIVE:
         raise RuntimeError(f"property {prop.id} is already running in this process")
-    run = _Run(prop, Stats(prop.id), accuracy, all_pipelines, should_stop, on_example)
+    run = _Run(prop, Stats(prop.id), accuracy, all_pipelines, should_stop, on_example, solved=Solved())
     base = current_settings()
     n = max_examples or prop.max_examples or base.max_examples
     t0 = time.perf_counter()
