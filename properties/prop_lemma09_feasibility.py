@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import given
-from hypothesis import strategies as st
 from rdverify.strategies import cases
+from rdverify.strategies.params import integer_vectors
 
 from rdverify.core.neighbour import alignment, neighbours, score_gaps
 from rdverify.core.occupancy import occupancy
@@ -30,7 +30,7 @@ from rdverify.suite.runner import check_example, property_test
 def disagreeing(draw, mdp, target) -> dict:
     """Offsets 1..A−1 per state: π(s) = (π†(s) + offset) mod A never agrees with π†."""
     S, A = mdp.n_states, mdp.n_actions
-    return {"offsets": draw(st.lists(st.integers(1, A - 1), min_size=S, max_size=S))}
+    return {"offsets": draw(integer_vectors(S, 1, A - 1)).tolist()}
 
 
 def check(case, ctx):

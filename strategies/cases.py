@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 from hypothesis import strategies as st
 from rdverify.strategies.mdps import mdps
-from rdverify.strategies.params import defense_epsilon, epsilons, reused, tolerances
+from rdverify.strategies.params import defense_epsilon, epsilons, integer_vectors, reused, tolerances
 
 from rdverify.core.occupancy import optimal_policy
 from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
@@ -17,7 +17,7 @@ from rdverify.suite.case import Case
 @reused
 @st.composite
 def targets(draw, S: int, A: int) -> np.ndarray:
-    return np.array(draw(st.lists(st.integers(0, A - 1), min_size=S, max_size=S)), dtype=np.int64)
+    return draw(integer_vectors(S, 0, A - 1))
 
 
 @st.composite
@@ -34,7 +34,7 @@ def suboptimal_targets(draw, mdp) -> np.ndarray:
 @reused
 def alphas(k: int) -> st.SearchStrategy[list[float]]:
     """Non-negative cone coefficients (Lemma 1/11) on a grid of quarters."""
-    return st.lists(st.integers(0, 8).map(lambda x: x / 4.0), min_size=k, max_size=k)
+    return integer_vectors(k, 0, 8).map(lambda x: (x / 4.0).tolist())
 
 
 @st.composite

@@ -5,7 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 from hypothesis import strategies as st
-from rdverify.strategies.params import gammas, initial_distributions, normalise, reused, rewards, weights
+from rdverify.strategies.params import (
+    gammas,
+    initial_distributions,
+    integer_vectors,
+    normalise,
+    reused,
+    rewards,
+    weights,
+)
 
 from rdverify.core.mdp import MDP
 from rdverify.envs.paper import chain, gridworld, navigation
@@ -28,15 +36,15 @@ def _sizes(draw, min_states: int = 1) -> tuple[int, int]:
 @reused
 @st.composite
 def dense_transitions(draw, S: int, A: int) -> np.ndarray:
-    rows = [normalise(draw(weights(S))) for _ in range(S * A)]
-    return _mix(np.array(rows).reshape(S, A, S), draw(st.sampled_from(NOISE)))
+    rows = normalise(draw(weights(S * A * S)).reshape(S * A, S))
+    return _mix(rows.reshape(S, A, S), draw(st.sampled_from(NOISE)))
 
 
 @reused
 @st.composite
 def sparse_transitions(draw, S: int, A: int) -> np.ndarray:
     """One intended successor per (s, a) w.p. 0.9 (like the paper's environments), noise elsewhere."""
-    succ = draw(st.lists(st.integers(0, S - 1), min_size=S * A, max_size=S * A))
+    succ = draw(integer_vectors(S * A, 0, S - 1))
     P = np.zeros((S * A, S))
     P[np.arange(S * A), succ] = 1.0
     return _mix(P.reshape(S, A, S), draw(st.sampled_from(NOISE)))
@@ -46,7 +54,7 @@ def sparse_transitions(draw, S: int, A: int) -> np.ndarray:
 @st.composite
 def special_transitions(draw, S: int, A: int) -> np.ndarray:
     """P(s, a, ·) the same for all a (Eq. condition.no_action_influence)."""
-    rows = np.array([normalise(draw(weights(S))) for _ in range(S)])
+    rows = normalise(draw(weights(S * S)).reshape(S, S))
     rows = _mix(rows, draw(st.sampled_from(NOISE)))
     return np.repeat(rows[:, None, :], A, axis=1)
 

@@ -35,16 +35,48 @@ def gammas() -> st.SearchStrategy[float]:
     return st.sampled_from(GAMMAS)
 
 
+def shrink_order(low: int, high: int) -> np.ndarray:
+    """The integers of [low, high] in the order Hypothesis shrinks ``st.integers(low, high)``:
+    from the one nearest 0 outwards, positive before negative (0, 1, −1, 2, …; low, low + 1, …
+    when 0 is not in the range)."""
+    return np.array(sorted(range(low, high + 1), key=lambda v: (abs(v), v < 0)), dtype=np.int64)
+
+
+@reused
+def integer_vectors(n: int, low: int, high: int) -> st.SearchStrategy[np.ndarray]:
+    """n integers in [low, high] (at most 256 values) from one Hypothesis choice, a byte string.
+
+    As ``st.lists(st.integers(low, high), min_size=n, max_size=n)`` draws them, but that list is
+    2n choices (an element and a forced "one more" each), and Hypothesis's work per choice, and
+    in its Pareto front of ``target`` scores per choice sequence, was most of a hunt example's
+    drawing (docs/benchmarks.md).  Byte b gives the ⌊b·k/256⌋-th value of :func:`shrink_order`
+    (k values): uniform for uniform bytes, and a byte shrunk toward 0 moves its value along the
+    integers' own shrink order, so failures still shrink toward 0 and small numbers.
+    """
+    order = shrink_order(low, high)
+    if not 0 < len(order) <= 256:
+        raise ValueError(f"integer_vectors needs 1 to 256 values, got [{low}, {high}]")
+    k = len(order)
+
+    def values(b: bytes) -> np.ndarray:
+        return order[(np.frombuffer(b, dtype=np.uint8).astype(np.int64) * k) >> 8]
+
+    return st.binary(min_size=n, max_size=n).map(values)
+
+
 @reused
 def weights(n: int, low: int = 0, high: int = 4) -> st.SearchStrategy[np.ndarray]:
     """n non-negative integer weights (not all zero is the caller's job)."""
-    return st.lists(st.integers(low, high), min_size=n, max_size=n).map(np.array)
+    return integer_vectors(n, low, high)
 
 
 def normalise(w: np.ndarray) -> np.ndarray:
+    """Each row of the weights ``w`` (one vector, or one row per distribution) divided by its sum;
+    a row of zeros becomes uniform."""
     w = np.asarray(w, dtype=float)
-    total = w.sum()
-    return np.full(len(w), 1.0 / len(w)) if total <= 0 else w / total
+    total = w.sum(axis=-1, keepdims=True)
+    uniform = np.full(w.shape, 1.0 / w.shape[-1])
+    return np.where(total > 0, w / np.where(total > 0, total, 1.0), uniform)
 
 
 @reused
@@ -60,9 +92,8 @@ def initial_distributions(draw, n_states: int) -> np.ndarray:
 @st.composite
 def rewards(draw, n_states: int, n_actions: int, half_range: int = 4) -> np.ndarray:
     """R(s, a) on a grid of halves in [−half_range/2, half_range/2]."""
-    vals = draw(st.lists(st.integers(-half_range, half_range), min_size=n_states * n_actions,
-                         max_size=n_states * n_actions))
-    return np.array(vals, dtype=float).reshape(n_states, n_actions) / 2.0
+    vals = draw(integer_vectors(n_states * n_actions, -half_range, half_range))
+    return vals.astype(float).reshape(n_states, n_actions) / 2.0
 
 
 @reused

@@ -34,6 +34,7 @@ from rdverify.strategies.params import (
     epsilons,
     gammas,
     initial_distributions,
+    integer_vectors,
     normalise,
     reused,
     rewards,
@@ -68,7 +69,7 @@ def positive_alphas(k: int) -> st.SearchStrategy[list[float]]:
 
     Strictly positive, so that the attack of the cone reward is strictly complementary on the
     certified tight set; α = 0 (R = R̂, the degenerate end) is checked separately (Lemma 8)."""
-    return st.lists(st.integers(1, 8).map(lambda x: x / 4.0), min_size=k, max_size=k)
+    return integer_vectors(k, 1, 8).map(lambda x: (x / 4.0).tolist())
 
 
 def alpha_extra(draw, mdp: MDP, target: np.ndarray) -> dict:
@@ -158,9 +159,16 @@ def tolerance_tight_rows(att: Attack, epsilon: float, tolerance: float = TIGHT_S
 
 
 def near_degenerate(att: Attack, epsilon: float, tolerance: float, accuracy: Accuracy = DEFAULT) -> bool:
-    """The defense's tolerance-based Θ differs from the attack-certified one (near-tight, λ = 0)."""
+    """Strict complementarity fails, or is in doubt, at ε: the defense's tolerance-based Θ differs
+    from the attack-certified one (a near-tight pair with λ = 0), or, at the attack's own ε†, a
+    certified pair is an exact tie without a multiplier (:func:`degenerate_rows`: gap = ε† to
+    roundoff, λ = 0).  There an interior-point answer is only √(complementarity)-accurate, even
+    when the two sets agree (an action-independent MDP with half-grid rewards has such ties)."""
     certified = set(certified_tight_rows(att, epsilon, accuracy).tolist())
-    return certified != set(tolerance_tight_rows(att, epsilon, tolerance).tolist())
+    if certified != set(tolerance_tight_rows(att, epsilon, tolerance).tolist()):
+        return True
+    own = abs(epsilon - att.epsilon) <= accuracy.verify(att.mdp.scale + att.epsilon)
+    return own and degenerate_rows(att, accuracy).size > 0
 
 
 def cone_rewards(poisoned: np.ndarray, nb: Neighbours, rows: np.ndarray, alpha) -> np.ndarray:
@@ -281,9 +289,9 @@ def policy_extra(draw, mdp: MDP, target: np.ndarray, kinds: tuple[str, ...] = PO
     if kind == "deterministic":
         data = [int(a) for a in draw(targets(S, A))]
     elif kind == "stochastic":
-        data = [draw(weights(A, 0, 3)).tolist() for _ in range(S)]
+        data = draw(weights(S * A, 0, 3)).reshape(S, A).tolist()
     elif kind == "disagree":
-        data = draw(st.lists(st.integers(1, A - 1), min_size=S, max_size=S))
+        data = draw(integer_vectors(S, 1, A - 1)).tolist()
     elif kind == "neighbour":
         data = [draw(st.integers(0, S - 1)), draw(st.integers(1, A - 1))]
     else:

@@ -20,7 +20,14 @@ import numpy as np
 from hypothesis import strategies as st
 from rdverify.strategies.cases import alphas, cases
 from rdverify.strategies.mdps import dense_transitions, special_transitions
-from rdverify.strategies.params import epsilons, gammas, initial_distributions, normalise, rewards
+from rdverify.strategies.params import (
+    epsilons,
+    gammas,
+    initial_distributions,
+    integer_vectors,
+    normalise,
+    rewards,
+)
 
 from rdverify.core.mdp import MDP
 from rdverify.core.tolerances import TIGHT_SET_TOLERANCE
@@ -40,7 +47,7 @@ def cone(draw, mdp: MDP, target: np.ndarray) -> dict:
 def policy_weights(draw, mdp: MDP, target: np.ndarray) -> dict:
     """A random stochastic policy as integer weights 0..4 per (s, a); all-zero rows are uniform."""
     S, A = mdp.n_states, mdp.n_actions
-    w = draw(st.lists(st.lists(st.integers(0, 4), min_size=A, max_size=A), min_size=S, max_size=S))
+    w = draw(integer_vectors(S * A, 0, 4)).reshape(S, A).tolist()
     return {"policy_weights": w}
 
 
@@ -123,7 +130,7 @@ def bandit_impossibility_cases(draw) -> Case:
     R[0, k] = eps
     mdp = MDP(np.ones((1, k + 1, 1)), R, np.ones(1), draw(gammas()), target=[k], name="bandit-thm7")
     C = draw(st.integers(-4, 8).map(lambda x: x / 2.0))
-    weights = draw(st.lists(st.integers(0, 4), min_size=k + 1, max_size=k + 1))
+    weights = draw(integer_vectors(k + 1, 0, 4)).tolist()
     use_defense = draw(st.booleans())
     extra = {"delta": delta, "C": C, "k": k, "policy_weights": [weights], "use_defense": use_defense}
     return Case(mdp, eps, math.inf, TIGHT_SET_TOLERANCE, extra, "bandit-thm7")
@@ -135,7 +142,7 @@ def hub_mdps(draw, max_states: int = 4, max_actions: int = 3) -> MDP:
     reach a heavily visited state sooner exist, so Γ_{s,a}(π†) > 0 happens (Theorem 2's condition
     fails, Theorem 4's precondition holds, and ties Γ(πD) = Γ(π†) give the ζ = ∞ branch)."""
     S, A = draw(_sizes(max_states, max_actions, min_states=2))
-    succ = draw(st.lists(st.integers(0, S - 1), min_size=S * A, max_size=S * A))
+    succ = draw(integer_vectors(S * A, 0, S - 1))
     P = np.zeros((S * A, S))
     P[np.arange(S * A), succ] = 1.0
     eta = draw(st.sampled_from([0.05, 0.1]))

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from hypothesis import strategies as st
 from rdverify.strategies.mdps import special_transitions
-from rdverify.strategies.params import epsilons, gammas, initial_distributions
+from rdverify.strategies.params import epsilons, gammas, initial_distributions, integer_vectors
 
 from rdverify.core.mdp import MDP
 from rdverify.core.occupancy import state_occupancy
@@ -60,7 +60,7 @@ def bandit_construction_cases(draw, max_states: int = 3, defense_factors=(1.0,),
     P = np.ones((1, A, 1)) if S == 1 else draw(special_transitions(S, A))
     sigma = np.ones(1) if S == 1 else draw(initial_distributions(S))
     gamma = draw(gammas())
-    target = np.array(draw(st.lists(st.integers(0, k), min_size=S, max_size=S)), dtype=np.int64)
+    target = draw(integer_vectors(S, 0, k))
     eps = draw(epsilons())
     factor = draw(st.sampled_from(defense_factors))
     eta_factor = draw(st.sampled_from(eta_factors))

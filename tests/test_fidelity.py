@@ -217,3 +217,23 @@ def test_every_property_module_says_how_faithful_it_is() -> None:
     modules = {p.module for p in all_properties().values()}
     missing = sorted(m for m in modules if "Fidelity" not in (importlib.import_module(m).__doc__ or ""))
     assert not missing, missing
+
+
+def test_an_exact_tie_without_a_multiplier_is_not_strictly_complementary() -> None:
+    """Found by ``verify --impl`` of the paper implementation: on an action-independent MDP with
+    half-grid rewards, pair (1, 1) is tight (gap = ε† exactly) with λ = 0.  The certified and the
+    tolerance-based tight sets agree there, yet an interior-point R̂ is only √(complementarity)
+    accurate (8.6e-6 at a gap of 3.3e-11), so diff-attack-unique must not assert the distance."""
+    from rdverify.strategies.plausible import degenerate_rows, near_degenerate
+
+    from rdverify.core.mdp import MDP
+    from rdverify.pipelines import run_attack
+
+    P = np.full((2, 4, 2), 0.5)
+    R = np.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+    mdp = MDP(P, R, np.array([0.5, 0.5]), 0.9, target=[0, 0])
+    att = run_attack("active-set", mdp, 1.0)
+    assert degenerate_rows(att).tolist() == [3]  # (1, 1): gap = ε† and λ = 0
+    assert near_degenerate(att, 1.0, 1e-4)
+    strict = MDP(P, np.zeros((2, 4)), np.array([0.5, 0.5]), 0.9, target=[0, 0])
+    assert not near_degenerate(run_attack("active-set", strict, 1.0), 1.0, 1e-4)

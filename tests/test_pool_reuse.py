@@ -166,7 +166,7 @@ def test_memoised_strategy_factories_draw_what_fresh_ones_would() -> None:
     assert mdps_module.dense_transitions(3, 2) is mdps_module.dense_transitions(3, 2)
     profiles.select(profiles.HUNT)
     try:
-        for memoised, args in ((params.weights, (6,)), (params.rewards, (3, 2)),
+        for memoised, args in ((params.integer_vectors, (6, 0, 4)), (params.rewards, (3, 2)),
                                (mdps_module.dense_transitions, (4, 3)), (mdps, ()),
                                (params.epsilons, ())):
             fresh = memoised.__wrapped__(*args)  # type: ignore[attr-defined]
