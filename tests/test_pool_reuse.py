@@ -191,3 +191,22 @@ def test_a_task_already_sent_is_taken_even_during_a_stop() -> None:
     assert pool._next_task(child_end, lambda: False) is None  # told to exit
     parent_end.close()
     assert pool._next_task(child_end, lambda: False) is None  # the parent is gone
+
+
+def test_a_slice_runs_with_the_heap_at_its_start_frozen_and_hands_it_back(monkeypatch) -> None:
+    """run_slice freezes what is alive when it starts (gc.freeze after a full collection) and
+    unfreezes it when it ends, also when the slice raises."""
+    import gc
+
+    from rdverify.campaign import timeslice
+
+    seen: list[int] = []
+
+    def body(*args):
+        seen.append(gc.get_freeze_count())
+        raise RuntimeError("slice failed")
+
+    monkeypatch.setattr(timeslice, "_run_slice", body)
+    with pytest.raises(RuntimeError):
+        timeslice.run_slice(None, None, lambda: False, None)  # type: ignore[arg-type]
+    assert seen[0] > 0 and gc.get_freeze_count() == 0

@@ -110,3 +110,27 @@ def test_a_run_shares_answers_and_still_checks_every_pipeline_on_every_example(m
     for name in registry.checked_pipelines():
         assert stats.pipelines[name] == stats.examples
     assert calls == ["attack"]
+
+
+def test_a_search_gives_target_its_records_and_ties_only(monkeypatch):
+    """Inside run_property the score goes to Hypothesis's target() only when it ties or beats the
+    search's best so far (so Hypothesis's Pareto front is not fed every example); outside it,
+    every score is observed."""
+    observed: list[float] = []
+    monkeypatch.setattr(runner, "_target", lambda value, label: observed.append(value))
+    margins = [3.0, 1.0, 2.0, 1.0, 5.0, 0.5, 4.0]
+
+    def check(case, ctx):
+        return holds(case.epsilon, 0.0, {"lhs": case.epsilon, "rhs": 0.0})
+
+    prop = make_prop("records-only", Kind.CLAIM, check,
+                     strategy=lambda: st.sampled_from(margins).map(lambda m: Case(MDP4, m, 1.0)))
+    stats = runner.run_property(prop, max_examples=50)
+    assert stats.examples > len(observed) >= 1
+    assert observed == sorted(observed)  # each observation a record or a tie of the search
+    assert observed[-1] == -0.5  # the best margin is observed
+    observed.clear()
+    for m in margins:  # the property's test called by anything else (HypoFuzz): every score
+        runner.check_example(prop, Case(MDP4, m, 1.0))
+    assert observed == [-m for m in margins]
+    runner._STANDALONE.pop(prop.id, None)

@@ -10,9 +10,11 @@ its pipe, a cluster slice sends the failures back for the coordinator to write.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any, Protocol
 
 from rdverify.campaign.summary import merge_stats
@@ -63,12 +65,34 @@ def stats_from(prop: Property, d: dict[str, Any], failure: Failure | None) -> St
                  pipelines=Counter(d["pipelines"]), failure=failure, elapsed=d["time_s"])
 
 
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """The objects alive when a slice starts (modules, solver caches, strategies) left out of the
+    garbage collector's work while it runs (``gc.freeze``, after a full collection), and handed
+    back to it afterwards (``gc.unfreeze``), so that whatever of them dies later is still freed.
+
+    A kept worker's heap is mostly such long-lived objects; every collection of the oldest
+    generation traversed all of them again (docs/benchmarks.md, "Hunt speed")."""
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run_slice(task: Task, sink: Sink, external_stop: Callable[[], bool],
               database: ExampleDatabase | None) -> dict[str, Any]:
     """Run ``task`` until its deadline or ``external_stop()``; returns its final record (merged
     statistics plus ok, message, capped, reports, interrupted, failure_shrunk, and
     first_failure_at / first_failure_time: the examples this slice ran up to its first
-    violation, and when)."""
+    violation, and when).  Runs with the heap alive at its start frozen (:func:`frozen_heap`)."""
+    with frozen_heap():
+        return _run_slice(task, sink, external_stop, database)
+
+
+def _run_slice(task: Task, sink: Sink, external_stop: Callable[[], bool],
+               database: ExampleDatabase | None) -> dict[str, Any]:
     from hypothesis import Phase, Verbosity
 
     from rdverify.suite.property import get_property

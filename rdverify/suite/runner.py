@@ -244,6 +244,7 @@ class _Run:
     on_example: Callable[[Stats], None] | None = None
     last: Failure | None = None  # the latest violation (Hypothesis shrinks towards the last one)
     solved: Solved | None = None  # verified answers shared by the run's examples (run_property)
+    observed: float = math.inf  # the smallest margin given to Hypothesis's target() in this search
 
 
 _ACTIVE: dict[str, _Run] = {}
@@ -262,13 +263,18 @@ def check_example(prop: Property, case: Case) -> None:
     Counts the example in the run's statistics, emits Hypothesis ``event``s (branches, solver
     failures, near-degenerate tight sets) and the ``target`` score (negative slack), and raises
     :class:`PropertyFailed` on a violation so that Hypothesis shrinks it.  Inside
-    :func:`run_property` the run's settings apply; called by anything else (HypoFuzz, a direct
-    call of the test) it checks on the default accuracy and pipelines and hands each violation to
-    :data:`STANDALONE_HOOKS`.
+    :func:`run_property` the run's settings apply, and the score is given to ``target`` only when
+    it ties or beats the best of the search so far: Hypothesis's targeting climbs from the best
+    example of each label, and an example database makes it also keep a Pareto front of every
+    observed example (no public switch), which cost a hunt a seventh of its examples
+    (docs/benchmarks.md, "Hunt speed").  Called by anything else (HypoFuzz, a direct call of the
+    test) it checks on the default accuracy and pipelines, gives every score to ``target`` and
+    hands each violation to :data:`STANDALONE_HOOKS`.
     """
     run = _ACTIVE.get(prop.id)
     if run is None:
         run = _STANDALONE.setdefault(prop.id, _Run(prop, Stats(prop.id)))
+        run.observed = math.inf  # no search to keep a record for: every score is observed
         try:
             _check(run, case)
         except PropertyFailed:
@@ -333,7 +339,9 @@ def _check(run: _Run, case: Case) -> None:
     if margins:
         m = min(margins)
         stats.best_margin = min(stats.best_margin, m)
-        _target(-m, "negative slack")
+        if m <= run.observed:  # a record of this search, or a tie: what targeting keeps
+            run.observed = m
+            _target(-m, "negative slack")
     if any(o.verdict == Verdict.VIOLATION for o in outs):
         stats.violations += 1
         run.last = Failure(prop, case, outs, accuracy=run.accuracy, contexts=contexts)
@@ -496,6 +504,7 @@ def _run_batches(run: _Run, base: settings, n: int, kwargs: dict[str, Any], t0: 
     while True:
         test = _search(run.prop, settings(base, max_examples=n, **kwargs))
         run.last = None
+        run.observed = math.inf  # a new Hypothesis search: it has seen no score yet
         failure = None
         try:
             test()
