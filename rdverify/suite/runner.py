@@ -266,7 +266,7 @@ def check_example(prop: Property, case: Case) -> None:
     :func:`run_property` the run's settings apply, and the score is given to ``target`` only when
     it ties or beats the best of the search so far: Hypothesis's targeting climbs from the best
     example of each label, and an example database makes it also keep a Pareto front of every
-    observed example (no public switch), which cost a hunt a seventh of its examples
+    observed example (no public switch), which cost a hunt 12 % of its examples per second
     (docs/benchmarks.md, "Hunt speed").  Called by anything else (HypoFuzz, a direct call of the
     test) it checks on the default accuracy and pipelines, gives every score to ``target`` and
     hands each violation to :data:`STANDALONE_HOOKS`.
