@@ -53,7 +53,7 @@ def test_the_same_input_is_solved_once_and_handed_out_with_the_asking_mdp(monkey
         a2.poisoned[0, 0] = 1.0  # a shared answer cannot be changed by the example it is lent to
     d1, d2 = first.defense(), second.defense(epsilon_defense=0.2)
     assert calls == ["attack", "defense"]
-    assert d2.mdp is a2.poisoned_mdp or np.array_equal(d2.mdp.R, a2.poisoned)
+    assert d2.mdp is not d1.mdp and np.array_equal(d2.mdp.R, a2.poisoned)  # the asking example's M̂
     assert np.array_equal(d1.policy, d2.policy)
 
 

@@ -84,9 +84,7 @@ def run(args: argparse.Namespace) -> int:
     if args.throughput:
         if args.instances < 1:
             raise InvalidInput("--instances must be at least 1")
-        repeat = THROUGHPUT_REPEAT if args.repeat is None else args.repeat
-        if repeat < 1:
-            raise InvalidInput("--repeat must be at least 1")
+        repeat = THROUGHPUT_REPEAT if args.repeat is None else args.repeat  # throughput() checks it
         result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress,
                                                            repeat=repeat)}
         text = format_table(
