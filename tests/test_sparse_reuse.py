@@ -192,3 +192,80 @@ def test_kept_csr_goes_with_its_P() -> None:
     del mdp
     gc.collect()
     assert core_sparse._LAST_CSR[0] is None
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_from_dense_is_the_validated_sparse_mdp(seed: int) -> None:
+    """SparseMDP.from_dense (not validated again) gives what the validating constructor gives."""
+    mdp = _random_mdp(seed)
+    fast = SparseMDP.from_dense(mdp)
+    slow = SparseMDP(sp.csr_matrix(mdp.P.reshape(-1, mdp.n_states)), mdp.R, mdp.sigma, mdp.gamma,
+                     mdp.target, mdp.name)
+    assert _same_csr(fast.P, slow.P)
+    for name in ("R", "sigma", "target"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name))
+        assert not getattr(fast, name).flags.writeable
+    assert fast.gamma == slow.gamma and fast.name == slow.name
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kept_evaluation_matrix_is_the_definition(seed: int) -> None:
+    """The neighbours keep π†'s rows of P and M = I − γP_{π†} from their LU: the same matrices
+    as built from their definitions."""
+    clear_caches()
+    mdp = _random_mdp(seed)
+    nb = sparse_neighbours(mdp, mdp.target)
+    m = nb.mdp
+    P_target = csr_rows(m.P, nb.target_rows)
+    assert _same_csr(nb.P_target, P_target)
+    assert _same_csr(nb.bellman_target, bellman_rows(P_target, np.arange(m.n_states), m.gamma))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_defense_equalities_are_the_definition(seed: int) -> None:
+    """The defense LP's equality rows, built in one construction: [E − γPᵀ | 0] over
+    [−e_{(s,π†(s))}ᵀ | M], entry for entry."""
+    from rdverify.pipelines.sparse import _defense_equalities
+
+    clear_caches()
+    mdp = _random_mdp(seed, S=4 + seed % 3, A=2 + seed % 3)
+    nb = sparse_neighbours(mdp, mdp.target)
+    m = nb.mdp
+    S, A = m.n_states, m.n_actions
+    n = S * A
+    E = sp.csr_matrix((np.ones(n), (np.arange(n) // A, np.arange(n))), shape=(S, n))
+    flow = sp.hstack([E - m.gamma * m.P.T, sp.csr_matrix((S, S))])
+    target = sp.hstack([-sp.csr_matrix((np.ones(S), (np.arange(S), nb.target_rows)), shape=(S, n)),
+                        nb.bellman_target])
+    assert _same_csr(_defense_equalities(nb), sp.vstack([flow, target], format="csr"))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dense_reduced_system_is_the_sparse_one(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The polish's and the guessed basis's reduced system M, Mᵀ, D_X, K = MᵀM + D_XᵀD_X: dense
+    up to DENSE_SOLVE_MAX states, the same numbers as the sparse matrices beyond it."""
+    from rdverify.pipelines import sparse as pipeline
+
+    clear_caches()
+    mdp = _random_mdp(seed)
+    nb = sparse_neighbours(mdp, mdp.target)
+    rows = np.flatnonzero(np.random.default_rng(seed).random(len(nb.pairs)) < 0.5)
+    dense = pipeline._reduced(nb, rows)
+    assert all(isinstance(a, np.ndarray) for a in (dense.M, dense.Mt, dense.D, dense.K))
+    att_dense = run_attack("sparse", mdp, 0.1)
+    dfn_dense = run_defense("sparse", att_dense.poisoned_mdp)
+    clear_caches()
+    monkeypatch.setattr(pipeline, "DENSE_SOLVE_MAX", 0)
+    sparse = pipeline._reduced(nb, rows)
+    assert sp.issparse(sparse.K) and sp.issparse(sparse.D)
+    for name in ("M", "Mt", "D", "K"):
+        np.testing.assert_allclose(getattr(dense, name), getattr(sparse, name).toarray(),
+                                   rtol=1e-14, atol=1e-15, err_msg=name)
+    M = nb.bellman_target.toarray()
+    D = nb.bellman_pairs.toarray()[rows]
+    np.testing.assert_allclose(dense.K, M.T @ M + D.T @ D, rtol=1e-14, atol=1e-15)
+    # and the answers through either are the same to rounding
+    att_sparse = run_attack("sparse", mdp, 0.1)
+    dfn_sparse = run_defense("sparse", att_sparse.poisoned_mdp)
+    np.testing.assert_allclose(att_dense.poisoned, att_sparse.poisoned, atol=1e-12)
+    np.testing.assert_allclose(dfn_dense.psi, dfn_sparse.psi, atol=1e-12)

@@ -93,7 +93,14 @@ class SparseMDP:
 
     @classmethod
     def from_dense(cls, mdp: MDP) -> SparseMDP:
-        return cls(_csr_transitions(mdp.P), mdp.R, mdp.sigma, mdp.gamma, mdp.target, mdp.name)
+        """The same MDP with P as a CSR matrix.  Not validated again: every field of a dense
+        :class:`MDP` was validated by its constructor, as strictly as here, and is read-only (R,
+        σ and the target are shared, not copied; P's CSR arrays are read-only too)."""
+        new = object.__new__(cls)
+        for name, value in (("P", _csr_transitions(mdp.P)), ("R", mdp.R), ("sigma", mdp.sigma),
+                            ("gamma", mdp.gamma), ("target", mdp.target), ("name", mdp.name)):
+            object.__setattr__(new, name, value)
+        return new
 
     n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
     n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
@@ -153,7 +160,8 @@ def as_sparse(mdp: MDP | SparseMDP) -> SparseMDP:
 # --------------------------------------------------------------------- exact sparse MDP solves
 
 
-def _read_only(arr: np.ndarray) -> np.ndarray:
+def read_only(arr: np.ndarray) -> np.ndarray:
+    """``arr``, made read-only (for arrays kept in an instance's shared structures)."""
     arr.setflags(write=False)
     return arr
 
@@ -202,9 +210,17 @@ def bellman_rows(B: sp.csr_matrix, cols: np.ndarray, gamma: float) -> sp.csr_mat
 
 
 def _evaluation_lu(m: SparseMDP, policy: np.ndarray):
+    """(splu of I − γP_π, P_π); :func:`_evaluation` also returns I − γP_π itself."""
+    lu, P_pi, _ = _evaluation(m, policy)
+    return lu, P_pi
+
+
+def _evaluation(m: SparseMDP, policy: np.ndarray):
+    """(splu of M = I − γP_π, P_π, M): the policy's evaluation matrix, its rows of P and its LU."""
     S, A = m.n_states, m.n_actions
     P_pi = csr_rows(m.P, _target_rows(S, A, policy))
-    return spla.splu(bellman_rows(P_pi, np.arange(S), m.gamma).tocsc(), permc_spec="COLAMD"), P_pi
+    M = bellman_rows(P_pi, np.arange(S), m.gamma)
+    return spla.splu(M.tocsc(), permc_spec="COLAMD"), P_pi, M
 
 
 def sparse_values(m: SparseMDP, policy: np.ndarray, rewards: np.ndarray | None = None, lu=None):
@@ -279,23 +295,23 @@ class SparseNeighbours:
     @property
     def s_idx(self) -> np.ndarray:
         """The neighbours' states (read-only)."""
-        return self.memo("s_idx", lambda: _read_only(np.array([p[0] for p in self.pairs], dtype=np.int64)))
+        return self.memo("s_idx", lambda: read_only(np.array([p[0] for p in self.pairs], dtype=np.int64)))
 
     @property
     def a_idx(self) -> np.ndarray:
         """The neighbours' actions (read-only)."""
-        return self.memo("a_idx", lambda: _read_only(np.array([p[1] for p in self.pairs], dtype=np.int64)))
+        return self.memo("a_idx", lambda: read_only(np.array([p[1] for p in self.pairs], dtype=np.int64)))
 
     @property
     def pair_rows(self) -> np.ndarray:
         """The rows s·A + a of P (and of R.ravel()) of the neighbours (read-only)."""
-        return self.memo("pair_rows", lambda: _read_only(self.s_idx * self.mdp.n_actions + self.a_idx))
+        return self.memo("pair_rows", lambda: read_only(self.s_idx * self.mdp.n_actions + self.a_idx))
 
     @property
     def target_rows(self) -> np.ndarray:
         """The rows s·A + π†(s) of P (and of R.ravel()) (read-only)."""
         S, A = self.mdp.n_states, self.mdp.n_actions
-        return self.memo("target_rows", lambda: _read_only(_target_rows(S, A, self.target)))
+        return self.memo("target_rows", lambda: read_only(_target_rows(S, A, self.target)))
 
     @property
     def P_pairs(self) -> sp.csr_matrix:
@@ -661,7 +677,7 @@ def sparse_neighbours(
 def _sparse_neighbours(m: SparseMDP, target: np.ndarray, block: int, method: str) -> SparseNeighbours:
     A, gamma = m.n_actions, m.gamma
     pairs = tuple(neighbour_pairs(target, A))
-    lu, _ = _evaluation_lu(m, target)
+    lu, P_target, M = _evaluation(m, target)
     mu = lu.solve((1.0 - gamma) * m.sigma, trans="T")
     require_visited(mu)
     c = None
@@ -678,6 +694,8 @@ def _sparse_neighbours(m: SparseMDP, target: np.ndarray, block: int, method: str
     mu_k = mu[s_idx] / denom
     for arr in (mu, mu_k):
         arr.setflags(write=False)
-    return SparseNeighbours(m, target.copy(), pairs, mu, mu_k, lu)
+    # π†'s rows of P and M = I − γP_{π†} were built for the LU: kept as the instance's structures
+    return SparseNeighbours(m, target.copy(), pairs, mu, mu_k, lu,
+                            shared={"P_target": P_target, "bellman_target": M})
 
 

@@ -33,6 +33,7 @@ from rdverify.core.sparse import (
     SparseNeighbours,
     as_sparse,
     csr_rows,
+    read_only,
     sparse_neighbours,
     sparse_optimal_policy,
 )
@@ -82,15 +83,25 @@ def _attack_matrices(nb: SparseNeighbours) -> tuple[sp.csc_matrix, sp.csr_matrix
     K = len(nb.pairs)
     indptr = np.concatenate([np.arange(n + 1), np.full(S, n)])  # one 1 in each of the n R-columns
     return (sp.csc_matrix((np.ones(n), np.arange(n), indptr), shape=(n + S, n + S)),
-            _unit_and(nb.pair_rows, -nb.bellman_pairs, n, K),
-            _unit_and(nb.target_rows, nb.bellman_target, n, S, sign=-1.0))
+            _unit_and(nb.pair_rows, nb.bellman_pairs, n, K, b_sign=-1.0),
+            _target_unit_rows(nb))
 
 
-def _unit_and(cols: np.ndarray, B: sp.csr_matrix, n: int, rows: int, sign: float = 1.0) -> sp.csc_matrix:
-    """[sign · e_{cols[i]}ᵀ (n columns) | B] row by row: the rows of the advantage-form problems
-    (one entry of R or ψ, then a row of a Bellman operator), built in one go."""
-    B = sp.csr_matrix(B)
-    B.sum_duplicates()
+def _target_unit_rows(nb: SparseNeighbours) -> sp.csr_matrix:
+    """[−e_{(s,π†(s))}ᵀ | M] (M = I − γP_{π†}): the Bellman rows of the attack (C) and the
+    defense's ψ_{π†} − M y = 0, built once per instance."""
+    n = nb.mdp.n_states * nb.mdp.n_actions
+    return nb.memo("target_unit_rows",
+                   lambda: _unit_and(nb.target_rows, nb.bellman_target, n, nb.mdp.n_states, sign=-1.0))
+
+
+def _unit_and(cols: np.ndarray, B: sp.csr_matrix, n: int, rows: int, sign: float = 1.0,
+              b_sign: float = 1.0) -> sp.csr_matrix:
+    """[sign · e_{cols[i]}ᵀ (n columns) | b_sign · B] row by row: the rows of the advantage-form
+    problems (one entry of R or ψ, then a row of a Bellman operator), built in one go."""
+    if not (sp.issparse(B) and B.format == "csr" and B.has_canonical_format):
+        B = sp.csr_matrix(B)
+        B.sum_duplicates()
     per_row = 1 + np.diff(B.indptr)
     indptr = np.concatenate([[0], np.cumsum(per_row)]).astype(np.int64)
     first = indptr[:-1]
@@ -101,7 +112,7 @@ def _unit_and(cols: np.ndarray, B: sp.csr_matrix, n: int, rows: int, sign: float
     rest = np.ones(indices.size, dtype=bool)
     rest[first] = False
     indices[rest] = B.indices + n
-    data[rest] = B.data
+    data[rest] = b_sign * B.data if b_sign != 1.0 else B.data
     return sp.csr_matrix((data, indices, indptr), shape=(rows, n + B.shape[1]))
 
 
@@ -116,20 +127,19 @@ def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
     m = nb.mdp
     S, A = m.n_states, m.n_actions
     n = S * A
-    M = nb.bellman_target
     t_rows = nb.target_rows
 
     def solve(problem: QuadraticProgram,
               active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         R_bar = -np.asarray(problem.q[:n], dtype=float)
         active = np.asarray(active, dtype=np.int64)
-        D, K = _normal_matrix(nb, active)
+        red = _reduced(nb, active)
         rhs_a = R_bar[nb.pair_rows[active]] - np.asarray(problem.h, dtype=float)[active]
-        V = _spd_solve(K, M.T @ R_bar[t_rows] + D.T @ rhs_a)
+        V = _spd_solve(red.K, red.Mt @ R_bar[t_rows] + red.D.T @ rhs_a)
         if V is None:
             return None
-        y = M @ V - R_bar[t_rows]
-        z = rhs_a - D @ V
+        y = red.M @ V - R_bar[t_rows]
+        z = rhs_a - red.D @ V
         R = R_bar.copy()
         R[t_rows] += y
         R[nb.pair_rows[active]] -= z
@@ -138,26 +148,49 @@ def _attack_kkt(nb: SparseNeighbours) -> KKTSolve:
     return solve
 
 
-def _normal_matrix(nb: SparseNeighbours, rows: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """D_X, the rows X of D (e_s − γP(s, a, ·)), and the reduced matrix MᵀM + D_XᵀD_X of the
-    attack's polish and the defense's guessed basis (MᵀM, the instance's, built once)."""
+@dataclasses.dataclass(frozen=True)
+class _Reduced:
+    """The reduced S × S system of the attack's polish and the defense's guessed basis for the
+    rows X: M = I − γP_{π†} (and Mᵀ), D_X (the rows e_s − γP(s, a, ·) of X) and K = MᵀM + D_XᵀD_X.
+
+    Up to DENSE_SOLVE_MAX states, where :func:`_spd_solve` factorises K densely (LAPACK) anyway,
+    the four are dense arrays cut from the instance's dense copies of M, MᵀM and D (built once per
+    instance, :meth:`SparseNeighbours.memo`); beyond it, sparse matrices."""
+
+    M: Any
+    Mt: Any
+    D: Any
+    K: Any
+
+
+def _reduced(nb: SparseNeighbours, rows: np.ndarray) -> _Reduced:
+    """:class:`_Reduced` for the rows ``rows`` of D (dense or sparse by the instance's size)."""
+    if nb.mdp.n_states <= DENSE_SOLVE_MAX:
+        M = nb.memo("bellman_target_dense", lambda: read_only(nb.bellman_target.toarray()))
+        MtM = nb.memo("normal_target_dense", lambda: read_only(M.T @ M))
+        D = nb.memo("bellman_pairs_dense", lambda: read_only(nb.bellman_pairs.toarray()))[rows]
+        return _Reduced(M, M.T, D, MtM + D.T @ D)
     D = csr_rows(nb.bellman_pairs, rows)
-    MtM = nb.memo("normal_target", lambda: sp.csr_matrix(nb.bellman_target.T @ nb.bellman_target))
-    return D, sp.csr_matrix(MtM + D.T @ D)
+    M = nb.bellman_target
+    MtM = nb.memo("normal_target", lambda: sp.csr_matrix(M.T @ M))
+    return _Reduced(M, nb.memo("bellman_target_t", lambda: sp.csr_matrix(M.T)), D,
+                    sp.csr_matrix(MtM + D.T @ D))
 
 
 DENSE_SOLVE_MAX = 300
 """Up to this size the reduced S × S systems are solved densely (LAPACK), beyond it by sparse LU."""
 
 
-def _spd_solve(K: sp.csr_matrix, rhs: np.ndarray | list[np.ndarray]) -> Any:
-    """K⁻¹ rhs for a sparse symmetric positive definite K (dense LAPACK if small, else SuperLU with
-    a symmetric ordering and no pivoting); None if singular or not finite.  ``rhs`` may be a
-    list: one factorisation, every right-hand side solved."""
+def _spd_solve(K: Any, rhs: np.ndarray | list[np.ndarray]) -> Any:
+    """K⁻¹ rhs for a symmetric positive definite K (dense LAPACK if small or already dense, else
+    SuperLU with a symmetric ordering and no pivoting); None if singular or not finite.  ``rhs``
+    may be a list: one factorisation, every right-hand side solved."""
     many = isinstance(rhs, list)
     B = np.column_stack(list(rhs)) if isinstance(rhs, list) else np.asarray(rhs, dtype=float)
     try:
-        if K.shape[0] <= DENSE_SOLVE_MAX:
+        if isinstance(K, np.ndarray):
+            X = np.linalg.solve(K, B)
+        elif K.shape[0] <= DENSE_SOLVE_MAX:
             X = np.linalg.solve(K.toarray(), B)
         else:
             lu = spla.splu(K.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
@@ -238,15 +271,19 @@ def _defense_lp(nb: SparseNeighbours, rows: np.ndarray) -> LinearProgram:
 
 
 def _defense_equalities(nb: SparseNeighbours) -> sp.csr_matrix:
-    """The defense LP's equality rows (instance only): the Bellman flow of ψ, then
-    ψ_{π†} − M y = 0."""
+    """The defense LP's equality rows (instance only): the Bellman flow of ψ, E − γPᵀ with
+    E = kron(I_S, 1_Aᵀ), then ψ_{π†} − M y = 0 (:func:`_target_unit_rows`); one construction from
+    the entries of P and of those rows (an entry of E − γPᵀ sums at most one 1 and one −γP)."""
     m = nb.mdp
     S, A, gamma = m.n_states, m.n_actions, m.gamma
     n = S * A
-    E = sp.csr_matrix((np.ones(n), (np.arange(n) // A, np.arange(n))), shape=(S, n))
-    flow = sp.csr_matrix(E - gamma * m.P.T)
-    return sp.vstack([sp.csr_matrix((flow.data, flow.indices, flow.indptr), shape=(S, n + S)),
-                      _unit_and(nb.target_rows, nb.bellman_target, n, S, sign=-1.0)], format="csr")
+    P = m.P
+    T = _target_unit_rows(nb).tocoo()
+    cols_p = np.repeat(np.arange(n, dtype=np.int64), np.diff(P.indptr))
+    rows = np.concatenate([np.arange(n, dtype=np.int64) // A, P.indices.astype(np.int64), S + T.row])
+    cols = np.concatenate([np.arange(n, dtype=np.int64), cols_p, T.col.astype(np.int64)])
+    data = np.concatenate([np.ones(n), -gamma * P.data, T.data])
+    return sp.csr_matrix((data, (rows, cols)), shape=(2 * S, n + S))
 
 
 def _guessed_vertex(problem: LinearProgram, nb: SparseNeighbours, rows: np.ndarray) -> Solution | None:
@@ -265,19 +302,19 @@ def _guessed_vertex(problem: LinearProgram, nb: SparseNeighbours, rows: np.ndarr
     S, A = m.n_states, m.n_actions
     n = S * A
     rows = np.asarray(rows, dtype=np.int64)
-    M = nb.bellman_target
     t_rows = nb.target_rows
     R = m.R.ravel()
     t0 = time.perf_counter()
-    D, K = _normal_matrix(nb, rows)
-    out = _spd_solve(K, [(1.0 - m.gamma) * m.sigma, M.T @ R[t_rows] + D.T @ R[nb.pair_rows[rows]]])
+    red = _reduced(nb, rows)
+    D = red.D
+    out = _spd_solve(red.K, [(1.0 - m.gamma) * m.sigma, red.Mt @ R[t_rows] + D.T @ R[nb.pair_rows[rows]]])
     if out is None:
         return None
     y, v = out
     psi = np.zeros(n)
-    psi[t_rows] = M @ y
+    psi[t_rows] = red.M @ y
     psi[nb.pair_rows[rows]] = D @ y
-    w = M @ v - R[t_rows]
+    w = red.M @ v - R[t_rows]
     z = D @ v - R[nb.pair_rows[rows]]
     x = np.concatenate([psi, y])
     duals = np.concatenate([v, w])
