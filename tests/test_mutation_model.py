@@ -96,21 +96,34 @@ def test_reward_scale_is_one_plus_the_largest_reward() -> None:
     assert two_state_mdp().with_rewards(np.zeros((2, 2))).scale == 1.0
 
 
-def test_with_validated_rewards_shares_p_and_sigma_and_checks_r() -> None:
+def test_with_rewards_shares_p_and_sigma_and_checks_r() -> None:
     m = two_state_mdp(target=[1, 0])
     R = np.array([[0.0, 1.0], [2.0, 3.0]])
-    m2 = m._with_validated_rewards(R)
+    m2 = m.with_rewards(R)
     assert m2.P is m.P and m2.sigma is m.sigma and m2.target is m.target
     assert m2.gamma == m.gamma and m2.name == m.name and isinstance(m2, MDP)
     assert np.array_equal(m2.R, R) and m2.R.dtype == np.float64 and not m2.R.flags.writeable
     R[0, 0] = 9.0  # the MDP holds its own copy
     assert m2.R[0, 0] == 0.0
     with _raises("rewards must have shape (2, 2), got (3,)"):
-        m._with_validated_rewards(np.zeros(3))
+        m.with_rewards(np.zeros(3))
     with _raises("rewards contain NaN or infinite values"):
-        m._with_validated_rewards(np.array([[0.0, np.inf], [0.0, 0.0]]))
+        m.with_rewards(np.array([[0.0, np.inf], [0.0, 0.0]]))
     with _raises("rewards must be an array of numbers"):
-        m._with_validated_rewards([[0.0, "x"], [0.0, 0.0]])
+        m.with_rewards([[0.0, "x"], [0.0, 0.0]])
+
+
+def test_with_target_shares_p_r_and_sigma_and_checks_the_target() -> None:
+    m = two_state_mdp(target=[1, 0])
+    m2 = m.with_target([0, 1])
+    assert m2.P is m.P and m2.R is m.R and m2.sigma is m.sigma and isinstance(m2, MDP)
+    assert m2.gamma == m.gamma and m2.name == m.name
+    assert m2.target.tolist() == [0, 1] and not m2.target.flags.writeable and m.target.tolist() == [1, 0]
+    assert m.with_target(None).target is None
+    with _raises("target action 2 at state 0 is out of range 0..1"):
+        m.with_target([2, 0])
+    with _raises("target has length 1, expected one action per state (2)"):
+        m.with_target([0])
 
 
 def test_with_target_replaces_only_the_target() -> None:
@@ -268,7 +281,7 @@ def test_neighbours_is_kept_for_the_same_read_only_p_and_sigma() -> None:
     nb = neighbours(m, t)
     assert neighbours(m, t) is nb
     assert neighbours(m, np.array([1.0, 0.0])) is nb  # the same π†, given as floats
-    assert neighbours(m._with_validated_rewards(np.zeros((2, 2))), t) is nb  # Φ ignores R
+    assert neighbours(m.with_rewards(np.zeros((2, 2))), t) is nb  # Φ ignores R
     other = neighbours(m, np.array([0, 0]))
     assert other is not nb and other.target.tolist() == [0, 0]
     assert neighbours(m, np.array([0, 0])) is other

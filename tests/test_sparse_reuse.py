@@ -116,7 +116,7 @@ def test_csr_of_a_validated_P_is_kept() -> None:
     clear_caches()
     mdp = _random_mdp(5)
     kept = core_sparse._csr_transitions(mdp.P)
-    assert core_sparse._csr_transitions(mdp._with_validated_rewards(-mdp.R).P) is kept
+    assert core_sparse._csr_transitions(mdp.with_rewards(-mdp.R).P) is kept
     assert not kept.data.flags.writeable
     assert np.array_equal(SparseMDP.from_dense(mdp).P.toarray(), kept.toarray())
     writeable = np.array(mdp.P)

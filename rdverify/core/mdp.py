@@ -28,7 +28,13 @@ def _as_float_array(value: object, what: str) -> np.ndarray:
 
 
 def check_distribution(p: np.ndarray, what: str) -> None:
-    """Probabilities are finite, non-negative and sum to 1 along the last axis."""
+    """Probabilities are finite, non-negative and sum to 1 along the last axis.
+
+    The first test passes exactly when all of them hold (a NaN fails both comparisons, −∞ the
+    first, +∞ the second); only then does the check end there, otherwise the checks below name
+    the problem."""
+    if p.size and p.min() >= 0.0 and float(np.abs(p.sum(axis=-1) - 1.0).max()) <= PROBABILITY_TOLERANCE:
+        return
     if not np.all(np.isfinite(p)):
         raise InvalidInput(f"{what} contains NaN or infinite probabilities")
     if np.any(p < 0):
@@ -134,27 +140,30 @@ class MDP:
                      doc="The reward scale 1 + max|R| that verification tolerances are relative to.")
 
     def with_rewards(self, R: np.ndarray) -> MDP:
-        """The same MDP with rewards replaced (e.g. the poisoned M̂)."""
-        return MDP(self.P, R, self.sigma, self.gamma, self.target, self.name)
-
-    def _with_validated_rewards(self, R: np.ndarray) -> MDP:
-        """:meth:`with_rewards` without re-validating P and σ (already validated and frozen,
-        so they are shared, not copied); R is checked exactly as the constructor checks it."""
+        """The same MDP with rewards replaced (e.g. the poisoned M̂): P, σ and the target are
+        this MDP's, validated and read-only, so they are shared rather than copied and checked
+        again; R is checked exactly as the constructor checks it."""
         R = _as_float_array(R, "rewards")
         if R.shape != (self.n_states, self.n_actions):
             raise InvalidInput(f"rewards must have shape ({self.n_states}, {self.n_actions}), got {R.shape}")
         if not np.all(np.isfinite(R)):
             raise InvalidInput("rewards contain NaN or infinite values")
-        new = object.__new__(MDP)
-        for name, value in (("P", self.P), ("R", _frozen(R)), ("sigma", self.sigma),
-                            ("gamma", self.gamma), ("target", self.target), ("name", self.name)):
-            object.__setattr__(new, name, value)
-        return new
+        return self._sharing(_frozen(R), self.target)
 
     def with_target(self, target: object) -> MDP:
-        """The same MDP carrying another target policy π† (validated; None drops it)."""
+        """The same MDP carrying another target policy π† (validated; None drops it); P, R and σ
+        are shared, as in :meth:`with_rewards`."""
         checked = None if target is None else check_target(target, self.n_states, self.n_actions)
-        return MDP(self.P, self.R, self.sigma, self.gamma, checked, self.name)
+        return self._sharing(self.R, checked)
+
+    def _sharing(self, R: np.ndarray, target: np.ndarray | None) -> MDP:
+        """A new MDP with this one's validated, read-only P, σ, γ and name, and the given R and
+        target (already validated and read-only)."""
+        new = object.__new__(MDP)
+        for name, value in (("P", self.P), ("R", R), ("sigma", self.sigma), ("gamma", self.gamma),
+                            ("target", target), ("name", self.name)):
+            object.__setattr__(new, name, value)
+        return new
 
     def __hash__(self) -> int:  # identity hash: arrays are not hashable
         return id(self)

@@ -60,7 +60,7 @@ class Attack:
             return self.mdp.with_rewards(self.poisoned).with_target(self.target)
         same_target = self.mdp.target is not None and np.array_equal(self.mdp.target, self.target)
         if type(self.mdp) is MDP and same_target:
-            return self.mdp._with_validated_rewards(self.poisoned)  # P, σ already validated
+            return self.mdp.with_rewards(self.poisoned)  # P, σ shared, R checked
         return MDP(self.mdp.P, self.poisoned, self.mdp.sigma, self.mdp.gamma, self.target,
                    self.mdp.name)
 
