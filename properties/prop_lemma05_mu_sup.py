@@ -20,7 +20,7 @@ from rdverify.strategies.cases import cases
 from rdverify.strategies.params import weights
 from rdverify.strategies.plausible import decode_policy, policy_extras
 
-from rdverify.core.occupancy import score, state_occupancy
+from rdverify.core.occupancy import occupancy, state_occupancy
 from rdverify.core.tolerances import LINEAR_ALGEBRA_TOLERANCE
 from rdverify.suite.case import Case
 from rdverify.suite.property import Kind, Property, holds, register
@@ -45,15 +45,19 @@ def check(case, ctx):
     spec = case.extra["policy"]
     pi = decode_policy(spec, mdp, target, lambda: ctx.defense().policy)
     norm = float(np.max(np.abs(state_occupancy(mdp, pi) - state_occupancy(mdp, target))))
+    psi_pi, psi_t = occupancy(mdp, pi), occupancy(mdp, target)  # ρ^π(R) = ⟨ψ^π, R⟩ for every R below
+
+    def gain(R: np.ndarray) -> float:
+        """ρ^π(R) − ρ^{π†}(R)."""
+        return float(np.sum(psi_pi * R)) - float(np.sum(psi_t * R))
+
     best = -np.inf
     for s in range(S):
         for sign in (1.0, -1.0):
-            R = action_independent(sign * np.eye(S)[s], A)
-            best = max(best, score(mdp, pi, R) - score(mdp, target, R))
+            best = max(best, gain(action_independent(sign * np.eye(S)[s], A)))
     r = np.asarray(case.extra["r"], dtype=float)
     r = r / np.sum(np.abs(r)) if np.any(r) else r
-    R = action_independent(r, A)
-    drawn = score(mdp, pi, R) - score(mdp, target, R)
+    drawn = gain(action_independent(r, A))
     tol = LINEAR_ALGEBRA_TOLERANCE / (1.0 - mdp.gamma)
     slacks = {"max at signed unit vectors = ‖μ^π − μ^π†‖∞": tol - abs(best - norm),
               "generated R ≤ sup": norm + tol - drawn}
