@@ -269,3 +269,26 @@ def test_dense_reduced_system_is_the_sparse_one(seed: int, monkeypatch: pytest.M
     dfn_sparse = run_defense("sparse", att_sparse.poisoned_mdp)
     np.testing.assert_allclose(att_dense.poisoned, att_sparse.poisoned, atol=1e-12)
     np.testing.assert_allclose(dfn_dense.psi, dfn_sparse.psi, atol=1e-12)
+
+
+def test_recovery_reuses_the_attack_lu_only_for_its_own_matrix() -> None:
+    """The defense's policy iteration on M̂ evaluates π† with the LU the attack's neighbours kept:
+    only for that very P object, that γ and π = π†; the recovered target and the defense are
+    bitwise those of a run without it (test_reuse_gives_the_same_numbers)."""
+    clear_caches()
+    mdp = _random_mdp(7)
+    att = run_attack("sparse", mdp, 0.1)
+    m = SparseMDP.from_dense(att.poisoned_mdp)
+    target = np.asarray(mdp.target)
+    assert core_sparse._kept_lu(m, target) is att.nb.lu
+    other = target.copy()
+    other[0] = (other[0] + 1) % mdp.n_actions
+    assert core_sparse._kept_lu(m, other) is None
+    copy = SparseMDP(m.P.copy(), m.R, m.sigma, m.gamma, m.target)  # equal, not the same object
+    assert core_sparse._kept_lu(copy, target) is None
+    discounted = SparseMDP.from_dense(att.poisoned_mdp)  # the same (kept) P object ...
+    assert discounted.P is m.P
+    object.__setattr__(discounted, "gamma", 0.5)  # ... with another γ
+    assert core_sparse._kept_lu(discounted, target) is None
+    clear_caches()
+    assert core_sparse._kept_lu(m, target) is None

@@ -241,7 +241,7 @@ def sparse_optimal_policy(m: SparseMDP, rewards: np.ndarray | None = None, max_i
     scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - m.gamma)
     pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
-        _, Q = sparse_values(m, pi, R)
+        _, Q = sparse_values(m, pi, R, lu=_kept_lu(m, pi))
         current = Q[np.arange(S), pi]
         best = np.argmax(Q, axis=1)
         improve = Q[np.arange(S), best] > current + 1e-12 * scale
@@ -637,6 +637,21 @@ def _instance_key(m: SparseMDP, target: np.ndarray, block: int, method: str) -> 
     P = m.P
     return (m.R.shape, P.indptr.tobytes(), P.indices.tobytes(), P.data.tobytes(), m.sigma.tobytes(),
             m.gamma, target.tobytes(), block, method)
+
+
+def _kept_lu(m: SparseMDP, policy: np.ndarray) -> Any:
+    """The LU of I − γP_π kept with the last :func:`sparse_neighbours` result if it was computed
+    for this very transition matrix (the same object), this γ and π = its target; else None.
+
+    The defense's recovery of π† from M̂ evaluates π† last (where policy iteration stops): the
+    attack on M̄ (the same P) factorised that matrix already."""
+    last = _LAST[0]
+    if last is None:
+        return None
+    nb = last[1]
+    if nb.mdp.P is m.P and nb.mdp.gamma == m.gamma and np.array_equal(nb.target, policy):
+        return nb.lu
+    return None
 
 
 def clear_cache() -> None:
