@@ -415,3 +415,57 @@ def test_neighbours_keep_the_factor_for_the_targets_evaluation(monkeypatch: pyte
     clear_cache()
     values(mdp, target)
     assert calls == [1]
+
+
+def test_policy_iteration_from_a_start_ends_at_the_same_optimum() -> None:
+    """optimal_policy(start=π) ends at the greedy start's answer from every start (the optimum
+    of a random MDP is unique), and a start that is not an action vector is an error."""
+    mdp = _dense(6, 3, 21)
+    best = optimal_policy(mdp)
+    for start in list(all_deterministic(6, 3))[::37]:
+        assert optimal_policy(mdp, start=np.array(start)).tolist() == best.tolist()
+    for bad in (np.zeros(5, dtype=int), np.full(6, 3), np.full(6, -1)):
+        with pytest.raises(InvalidInput, match="start must be 6 actions in 0..2"):
+            optimal_policy(mdp, start=bad)
+
+
+def test_kept_policy_is_the_kept_factors_policy_for_the_same_p_and_gamma() -> None:
+    """kept_policy(M) is the action vector of the kept LU for M's very P and γ, else None."""
+    from rdverify.core.neighbour import clear_cache
+
+    mdp = _dense(5, 2, 4)
+    target = optimal_policy(mdp)
+    clear_cache()
+    assert occ.kept_policy(mdp) is None
+    neighbours(mdp, target)
+    kept = occ.kept_policy(mdp)
+    assert kept is not None and kept.tolist() == target.tolist()
+    assert occ.kept_policy(MDP(mdp.P.copy(), mdp.R, mdp.sigma, mdp.gamma)) is None  # another P
+    assert occ.kept_policy(MDP(mdp.P, mdp.R, mdp.sigma, 0.5)) is None  # another γ
+    clear_cache()
+
+
+def test_the_defense_recovers_the_target_from_the_kept_factor(monkeypatch: pytest.MonkeyPatch) -> None:
+    """recover_target starts policy iteration at the attack's π† (its LU kept with Φ): no fresh
+    solve at all, and the same π† and gaps as policy iteration from the greedy start (which on
+    the poisoned 10-state chain is not π†: it takes fresh solves)."""
+    from rdverify.core.neighbour import clear_cache
+    from rdverify.envs.paper import PAPER_EPSILON, chain
+    from rdverify.pipelines import run_attack
+    from rdverify.pipelines.defense import recover_target
+
+    mdp = chain(10)
+    clear_cache()
+    att = run_attack("active-set", mdp, PAPER_EPSILON["chain"])
+    poisoned = att.poisoned_mdp
+    assert poisoned.P is mdp.P and not np.array_equal(np.argmax(poisoned.R, axis=1), att.target)
+    calls = _count_solves(monkeypatch)
+    rec = recover_target(poisoned)
+    assert calls == []
+    assert rec.target.tolist() == att.target.tolist() == optimal_policy(poisoned).tolist()
+    assert calls == [1]  # the greedy start: one fresh evaluation before π†'s
+    clear_cache()
+    again = recover_target(poisoned)
+    assert again.target.tolist() == rec.target.tolist()
+    np.testing.assert_allclose(again.gaps, rec.gaps, rtol=1e-12, atol=1e-14)
+    clear_cache()

@@ -61,6 +61,15 @@ def _kept_factor(P: np.ndarray, gamma: float, pi: np.ndarray) -> _Factor | None:
     return None
 
 
+def kept_policy(mdp: MDP) -> np.ndarray | None:
+    """The action vector whose LU of I − γP_πᵀ is kept (:func:`lu_factor_policy`) for this MDP's
+    very (read-only) P and its γ, or None: the policy whose evaluation costs one triangular solve."""
+    kept = _KEPT_FACTOR[0]
+    if kept is None or kept[0]() is not mdp.P or kept[1] != float(mdp.gamma):
+        return None
+    return np.frombuffer(kept[2], dtype=np.int64)
+
+
 def _key(pi: np.ndarray) -> bytes:
     return np.asarray(pi, dtype=np.int64).tobytes()
 
@@ -153,14 +162,16 @@ def _values_deterministic(
 
 
 def optimal_policy(
-    mdp: MDP, rewards: np.ndarray | None = None, max_iter: int = 10_000
+    mdp: MDP, rewards: np.ndarray | None = None, max_iter: int = 10_000, start: np.ndarray | None = None
 ) -> np.ndarray:
     """An exactly optimal deterministic policy by policy iteration.
 
     Policy iteration terminates in finitely many steps with an exact optimum
     (each evaluation is a direct solve).  A switch is made only where the
     improvement exceeds a relative 1e-12, so ties never make it cycle.
-    Ties are broken towards the lowest action index.
+    Ties are broken towards the lowest action index.  It starts from ``start`` (an action
+    vector; default the greedy argmax_a R(s, a)): the start changes the path, not the answer,
+    when the optimum is unique beyond that threshold (Lemma 2: the only case the defense accepts).
     """
     R = mdp.R if rewards is None else np.asarray(rewards, dtype=float)
     S = mdp.n_states
@@ -168,7 +179,7 @@ def optimal_policy(
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
     P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
     scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
-    pi = np.argmax(R, axis=1).astype(np.int64)
+    pi = np.argmax(R, axis=1).astype(np.int64) if start is None else _start_policy(start, S, mdp.n_actions)
     for _ in range(max_iter):
         _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
@@ -178,6 +189,14 @@ def optimal_policy(
             return pi
         pi = np.where(improve, best, pi).astype(np.int64)
     raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+def _start_policy(start: np.ndarray, n_states: int, n_actions: int) -> np.ndarray:
+    """A copy of ``start`` as an action vector, or :class:`InvalidInput`."""
+    pi = np.array(start, dtype=np.int64)
+    if pi.shape != (n_states,) or pi.min() < 0 or pi.max() >= n_actions:
+        raise InvalidInput(f"start must be {n_states} actions in 0..{n_actions - 1}")
+    return pi
 
 
 BATCH_ELEMENTS = 2_000_000

@@ -21,7 +21,7 @@ import numpy as np
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
-from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
+from rdverify.core.occupancy import flow_matrix, kept_policy, optimal_policy, policy_from_occupancy
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
 from rdverify.solvers import BasisHint, LinearProgram, Solution, solve_lp
 
@@ -88,8 +88,14 @@ def check_tolerance(tolerance: object) -> float:
 
 
 def recover_target(poisoned: MDP) -> Recovered:
-    """π† = the unique optimal deterministic policy of R̂ (Section 2, 'Problem statement')."""
-    target = optimal_policy(poisoned)
+    """π† = the unique optimal deterministic policy of R̂ (Section 2, 'Problem statement').
+
+    Policy iteration starts from the policy whose LU is kept for M̂'s transitions, if any (in a
+    pipeline: the attack's π†, whose evaluation is then one triangular solve), else from the
+    greedy policy; the start changes the path only: the answer is checked to be uniquely optimal
+    (:func:`unique_target`), and a uniquely optimal policy is what every start ends at.
+    """
+    target = optimal_policy(poisoned, start=kept_policy(poisoned))
     nb = neighbours(poisoned, target)
     return unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
 
