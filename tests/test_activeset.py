@@ -4,6 +4,8 @@ and every shortcut is checked before it is used (rdverify/solvers/activeset.py).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -34,6 +36,12 @@ def _defense_lp(mdp: MDP, eps: float) -> LinearProgram:
 
 LPS = [("chain-100", chain(100), PAPER_EPSILON["chain"]), ("chain-10", chain(10), 0.1)] + [
     (f"random-{i}", _random_mdp(i), 0.1) for i in range(6)]
+
+
+def _without_choice_factor(lp: LinearProgram) -> LinearProgram:
+    """The LP without its hint's LU of π†'s flow columns (no TargetBasis: the older paths)."""
+    assert lp.hint is not None
+    return dataclasses.replace(lp, hint=dataclasses.replace(lp.hint, choice_factor=None))
 
 
 def _parts(lp: LinearProgram):
@@ -86,8 +94,9 @@ def test_schur_vertex_is_the_basis_vertex(name, mdp, eps):
 
 
 def test_lp_from_basis_solves_chain_100_by_the_schur_complement(monkeypatch):
-    """The chain's defense needs 3 vertices (two policy switches), none of them by B's own LU."""
-    lp = _defense_lp(chain(100), PAPER_EPSILON["chain"])
+    """The chain's defense needs 3 vertices (two policy switches), none of them by B's own LU
+    (without the kept LU of π†'s flow columns: tests/test_target_basis.py has the path with it)."""
+    lp = _without_choice_factor(_defense_lp(chain(100), PAPER_EPSILON["chain"]))
 
     def no_full_lu(*args, **kwargs):
         raise AssertionError("the full basis was factorised")
@@ -157,7 +166,7 @@ def test_a_schur_vertex_that_misses_the_full_systems_is_not_used(monkeypatch):
 
 
 def test_a_singular_schur_complement_falls_back_to_the_basis(monkeypatch):
-    lp = _defense_lp(chain(20), 0.1)
+    lp = _without_choice_factor(_defense_lp(chain(20), 0.1))  # the Schur complement's own path
     A_eq, G, h, tight, hint = _parts(lp)
     schur = AS._TightSchur.of(A_eq, G, lp.b_eq, h, lp.c, hint.n_states, tight, hint.extra_basic)
     zero_columns = lambda self, cols: np.zeros((self.A_eq.shape[0], cols.size))  # noqa: E731

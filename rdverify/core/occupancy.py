@@ -61,6 +61,13 @@ def _kept_factor(P: np.ndarray, gamma: float, pi: np.ndarray) -> _Factor | None:
     return None
 
 
+def kept_policy_factor(mdp: MDP, policy: np.ndarray) -> _Factor | None:
+    """The LU (lu, piv) of M = I − γP_πᵀ that :func:`lu_factor_policy` keeps, if it was made for
+    this MDP's very (read-only) P, its γ and the action vector ``policy``; else None."""
+    det = _deterministic(np.asarray(policy), mdp.n_states, mdp.n_actions)
+    return None if det is None else _kept_factor(mdp.P, float(mdp.gamma), det)
+
+
 def kept_policy(mdp: MDP) -> np.ndarray | None:
     """The action vector whose LU of I − γP_πᵀ is kept (:func:`lu_factor_policy`) for this MDP's
     very (read-only) P and its γ, or None: the policy whose evaluation costs one triangular solve."""

@@ -21,7 +21,13 @@ import numpy as np
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
-from rdverify.core.occupancy import flow_matrix, kept_policy, optimal_policy, policy_from_occupancy
+from rdverify.core.occupancy import (
+    flow_matrix,
+    kept_policy,
+    kept_policy_factor,
+    optimal_policy,
+    policy_from_occupancy,
+)
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
 from rdverify.solvers import BasisHint, LinearProgram, Solution, solve_lp
 
@@ -119,10 +125,12 @@ def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray
 
 
 def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:
-    """P3 as an LP in standard form (min −⟨ψ, R̂⟩), with the guessed optimal basis as its hint."""
+    """P3 as an LP in standard form (min −⟨ψ, R̂⟩), with the guessed optimal basis as its hint
+    (and the LU of I − γP_{π†}ᵀ kept with Φ, if there is one: the basis's flow columns at π†)."""
     A = poisoned.n_actions
     G = -np.asarray(nb.phi)[rows] if len(rows) else None
     tight_cols = np.array([s * A + a for s, a in (nb.pairs[k] for k in rows)], dtype=np.int64)
+    target = np.asarray(nb.target, dtype=np.int64)
     return LinearProgram(
         c=-poisoned.R.ravel(),
         A_eq=flow_matrix(poisoned),
@@ -130,7 +138,8 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
         G=G,
         h=np.zeros(len(rows)) if len(rows) else None,
         scale=poisoned.scale,
-        hint=BasisHint(poisoned.n_states, A, np.asarray(nb.target, dtype=np.int64), tight_cols),
+        hint=BasisHint(poisoned.n_states, A, target, tight_cols,
+                       choice_factor=kept_policy_factor(poisoned, target)),
     )
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from rdverify.solvers.problem import (
     SolverStatus,
     is_identity,
 )
+from rdverify.solvers.target_basis import TargetBasis, choice_columns
 
 MAX_ACTIVE_SET_ITERATIONS = 50
 
@@ -370,6 +372,29 @@ def _column_amax(X: np.ndarray) -> np.ndarray:
     return np.maximum(X.max(axis=0), -X.min(axis=0))
 
 
+def _primal_residual_ok(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, scale: float,
+                        basic: np.ndarray, xb: np.ndarray) -> bool:
+    """Whether x_B solves B x_B = [b_eq; h] to the relative residual 1e-12 of :class:`_BasisCache`
+    (``scale`` = max|B|): max|A_eq x − b_eq|, max|G x − h| ≤ 1e-12 · scale · (1 + max|x_B|)."""
+    if not np.isfinite(xb).all():
+        return False
+    x = np.zeros(A_eq.shape[1])
+    x[basic] = xb
+    primal = max(amax(A_eq @ x - b_eq), amax(G @ x - h))
+    return primal <= 1e-12 * scale * (1.0 + amax(xb))
+
+
+def _checked_reduced(A_eq: np.ndarray, G: np.ndarray, c: np.ndarray, scale: float, basic: np.ndarray,
+                     dual: np.ndarray) -> np.ndarray | None:
+    """The reduced costs c + A_eqᵀy + Gᵀz of the dual (y, z), if it solves Bᵀ dual = −c_B to the
+    relative residual 1e-12 (max|reduced[basic]| ≤ 1e-12 · scale · (1 + max|dual|)), else None."""
+    if not np.isfinite(dual).all():
+        return None
+    m_eq = A_eq.shape[0]
+    reduced = c + A_eq.T @ dual[:m_eq] + G.T @ dual[m_eq:]  # at the basic columns: Bᵀ dual + c_B
+    return reduced if amax(reduced[basic]) <= 1e-12 * scale * (1.0 + amax(dual)) else None
+
+
 def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
     """:func:`_basis_vertex` by :class:`_TightSchur`: (x_B, dual, reduced costs), or None if K is
     singular or the vertex does not solve the full systems B x_B = rhs and Bᵀ dual = −c_B to
@@ -383,18 +408,101 @@ def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
         if out is None:
             return None
         xb, dual, updated = out
-        if np.isfinite(xb).all() and np.isfinite(dual).all():
-            x = np.zeros(A_eq.shape[1])
-            x[basic] = xb
-            # at the basic columns: Bᵀ dual + c_B, the dual system's residual
-            reduced = schur.c + A_eq.T @ dual[:m_eq] + G.T @ dual[m_eq:]
-            primal = max(amax(A_eq @ x - schur.b_eq), amax(G @ x - schur.h))
-            if (primal <= 1e-12 * scale * (1.0 + amax(xb))
-                    and amax(reduced[basic]) <= 1e-12 * scale * (1.0 + amax(dual))):
+        if _primal_residual_ok(A_eq, G, schur.b_eq, schur.h, scale, basic, xb):
+            reduced = _checked_reduced(A_eq, G, schur.c, scale, basic, dual)
+            if reduced is not None:
                 return xb, dual, reduced
         if not updated:
             return None
     return None  # pragma: no cover - the fresh pass returns
+
+
+class _Vertex:
+    """A vertex of :func:`lp_from_basis`: its checked dual and reduced costs, and x_B, solved only
+    when it is asked for (:meth:`xb`; a vertex with a negative reduced cost is switched away from
+    without it).  ``primal`` returns a checked x_B, or None if there is none."""
+
+    def __init__(self, dual: np.ndarray, reduced: np.ndarray,
+                 primal: Callable[[], np.ndarray | None]) -> None:
+        self.dual, self.reduced, self._primal = dual, reduced, primal
+        self._xb: np.ndarray | None = None
+        self._solved = False
+
+    @staticmethod
+    def solved(out: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> _Vertex | None:
+        """The vertex of a (x_B, dual, reduced costs) already solved and checked, or None."""
+        if out is None:
+            return None
+        xb, dual, reduced = out
+        return _Vertex(dual, reduced, lambda: xb)
+
+    def xb(self) -> np.ndarray | None:
+        """x_B (checked), or None if it could not be solved to the residual of :class:`_BasisCache`."""
+        if not self._solved:
+            self._xb, self._solved = self._primal(), True
+        return self._xb
+
+
+class _DenseVertices:
+    """The dense vertices of :func:`lp_from_basis`, every one checked against the full systems
+    B x_B = [b_eq; h] and Bᵀ dual = −c_B (relative residual 1e-12) before it is used: from π†'s
+    basis (:class:`~rdverify.solvers.target_basis.TargetBasis`, when the hint comes with the LU of
+    its choice columns; the dual first, x_B only when it is needed), else by the Schur complement
+    on the Γ rows (:class:`_TightSchur`, made when first needed), else by an LU of the basis."""
+
+    def __init__(self, problem: LinearProgram, A_eq: np.ndarray, G: np.ndarray, h: np.ndarray,
+                 hint: BasisHint, tight_cols: np.ndarray, extra: np.ndarray) -> None:
+        self.problem, self.A_eq, self.G, self.h = problem, A_eq, G, h
+        self.hint, self.tight_cols, self.extra = hint, tight_cols, extra
+        self.target: TargetBasis | None = None
+        if extra.size == 0 and hint.choice_factor is not None:
+            self.target = TargetBasis.of(A_eq, G, choice_columns(hint), tight_cols, hint.choice_factor)
+        self.colmax = None if self.target is None else np.maximum(_column_amax(A_eq), _column_amax(G))
+        self.schur: _TightSchur | None = None
+        self.schur_tried = False
+        self.M: np.ndarray | None = None  # [A_eq; G], made only if the other two fail
+        self.cache = _BasisCache()
+
+    def vertex(self, basic: np.ndarray) -> _Vertex | None:
+        """The vertex at ``basic``, or None if every way fails (a singular basis)."""
+        out = self._target_vertex(basic)
+        return out if out is not None else _Vertex.solved(self._factorised(basic))
+
+    def _target_vertex(self, basic: np.ndarray) -> _Vertex | None:
+        if self.target is None or self.colmax is None:
+            return None
+        p = self.problem
+        out = self.target.dual(basic[: self.A_eq.shape[0]], p.c)
+        if out is None:
+            return None
+        dual, switched = out
+        scale = max(1.0, float(self.colmax[basic].max()))  # = max|B|
+        reduced = _checked_reduced(self.A_eq, self.G, p.c, scale, basic, dual)
+        if reduced is None:
+            return None
+
+        def primal() -> np.ndarray | None:
+            assert self.target is not None
+            xb = self.target.primal(p.b_eq, self.h, switched)
+            if _primal_residual_ok(self.A_eq, self.G, p.b_eq, self.h, scale, basic, xb):
+                return xb
+            out = self._factorised(basic)  # solved afresh (its dual checked with it)
+            return None if out is None else out[0]
+
+        return _Vertex(dual, reduced, primal)
+
+    def _factorised(self, basic: np.ndarray):
+        """(x_B, dual, reduced costs) by :class:`_TightSchur` or by an LU of B, or None."""
+        p, S = self.problem, self.hint.n_states
+        if not self.schur_tried:
+            self.schur_tried = True
+            self.schur = _TightSchur.of(self.A_eq, self.G, p.b_eq, self.h, p.c, S, self.tight_cols,
+                                        self.extra)
+        out = None if self.schur is None else _schur_vertex(self.schur, basic)
+        if out is None:
+            self.M = np.vstack([self.A_eq, self.G]) if self.M is None else self.M
+            out = _basis_vertex(self.M, np.concatenate([p.b_eq, self.h]), p.c, basic, self.cache)
+        return out
 
 
 def _slack_form(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray,
@@ -543,7 +651,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     else:
         A_eq = np.asarray(problem.A_eq, dtype=float)
         G = np.zeros((0, n)) if problem.G is None else np.asarray(problem.G, dtype=float)
-        M = None  # [A_eq; G], made only if a vertex is not solved by the Schur complement
+        M = None  # the dense vertices: _DenseVertices
     rhs = np.concatenate([problem.b_eq, h])
     m_eq, m = A_eq.shape[0], A_eq.shape[0] + G.shape[0]
     S, A = hint.n_states, hint.n_actions
@@ -555,32 +663,30 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     choice = np.array(hint.choice, dtype=np.int64)
     tol = 1e-12 * max(1.0, problem.scale)
     seen = {choice.tobytes()}
-    cache = None if sparse else _BasisCache()
-    schur = None if sparse else _TightSchur.of(A_eq, G, problem.b_eq, h, problem.c, S, tight_cols, extra)
+    dense = None if sparse else _DenseVertices(problem, A_eq, G, h, hint, tight_cols, extra)
     for attempt in range(1, MAX_BASIS_SWITCHES + 2):
         # fixed positions (ψ(s, choice(s)) at position s, then the tight and extra columns), so
         # that a policy switch changes only the switched states' columns (see _BasisCache)
         basic = np.concatenate([np.arange(S) * A + choice, tight_cols, extra])
         if basic.size != m or not _distinct(basic, n):
             return None, attempt
-        if sparse:
-            out = _sparse_vertex(M, rhs, problem.c, basic)
+        if dense is None:
+            vertex = _Vertex.solved(_sparse_vertex(M, rhs, problem.c, basic))
         else:
-            out = None if schur is None else _schur_vertex(schur, basic)
-            if out is None:
-                M = np.vstack([A_eq, G]) if M is None else M
-                out = _basis_vertex(M, rhs, problem.c, basic, cache)
-        if out is None:
+            vertex = dense.vertex(basic)
+        if vertex is None:
             return None, attempt
-        xb, dual, reduced = out
+        dual, reduced = vertex.dual, vertex.reduced
         z = dual[m_eq:]
-        feasible = min0(xb) >= -tol
-        primal_ok = feasible and min0(z) >= -tol
-        if primal_ok and min0(reduced) >= -tol:
-            x = np.zeros(n)
-            x[basic] = np.maximum(xb, 0.0)
-            sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
-            return sol, attempt
+        if min0(z) >= -tol and min0(reduced) >= -tol:  # dual feasible: optimal if x_B ≥ 0
+            xb = vertex.xb()
+            if xb is None:
+                return None, attempt
+            if min0(xb) >= -tol:
+                x = np.zeros(n)
+                x[basic] = np.maximum(xb, 0.0)
+                sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
+                return sol, attempt
         r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
         best = np.argmin(r, axis=1)
         switch = r[np.arange(S), best] < -tol
@@ -590,7 +696,10 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
             # not optimal, and no free action to switch: finish by simplex pivots from this
             # basis, primal if it is primal feasible, dual if it is dual feasible, else give up
             pivots = 10 * (m + n)
-            if feasible:
+            xb = vertex.xb()
+            if xb is None:
+                return None, attempt
+            if min0(xb) >= -tol:
                 done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
             elif min0(z) >= -tol:
                 done = _dual_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)

@@ -89,6 +89,9 @@ class BasisHint:
 
     ``extra_basic`` columns are always basic (the sparse defense's auxiliary variables).  Used
     by the ``tight-basis`` backend and to warm-start ``highspy``; ignored by the others.
+    ``choice_factor``: the LU (lu, piv) of A_eq's columns at ``choice`` (the dense defense: the LU
+    of I − γP_{π†}ᵀ kept with Φ) if the caller has it; ``tight-basis`` then solves the guessed
+    basis from it (every vertex is still checked against the full systems).
     """
 
     n_states: int
@@ -96,6 +99,7 @@ class BasisHint:
     choice: np.ndarray
     tight_cols: np.ndarray
     extra_basic: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    choice_factor: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     @property
     def basic_columns(self) -> np.ndarray:
