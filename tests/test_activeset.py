@@ -257,6 +257,31 @@ def test_inactive_schur_solves_the_active_rows():
     assert AS._InactiveSchur.of(np.zeros((3, 3)), np.ones(3)) is None  # not positive definite
 
 
+def test_inactive_schur_keeps_the_columns_it_solved(monkeypatch):
+    """Successive steps solve H⁻¹E_k only for rows not solved before, and each λ is still the
+    solution of H_AA λ_A = b_A of its own active set."""
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((8, 12))
+    H, b = G @ G.T, rng.standard_normal(8)
+    schur = AS._InactiveSchur.of(H, b)
+    assert schur is not None
+    real, solved = AS._potrs, []
+
+    def recording(c, B, **kw):
+        if B.ndim == 2:  # H⁻¹E for the new inactive rows
+            solved.append(B.shape[1])
+        return real(c, B, **kw)
+
+    monkeypatch.setattr(AS, "_potrs", recording)
+    for inactive in ([1, 4], [1, 4, 6], [0, 4, 6], [6], [0, 1, 4, 6]):
+        rows = np.array(inactive)
+        lam = schur.solve(rows)
+        active = np.setdiff1d(np.arange(8), rows)
+        assert np.all(lam[rows] == 0.0)
+        assert np.allclose(lam[active], np.linalg.solve(H[np.ix_(active, active)], b[active]), rtol=1e-12)
+    assert solved == [2, 1, 1]  # rows 1 and 4, then 6, then 0; never one twice
+
+
 def test_a_full_factor_step_that_misses_the_active_rows_is_not_used(monkeypatch):
     mdp = chain(20)
     qp = attack_problem(mdp, neighbours(mdp, mdp.target), 0.1)
@@ -275,6 +300,23 @@ def test_distinct_columns():
     assert AS._distinct(np.array([0, 3, 2]), 4)
     assert not AS._distinct(np.array([0, 3, 3]), 4)
     assert AS._distinct(np.zeros(0, dtype=np.int64), 4)
+
+
+def test_the_residuals_of_the_shared_identity_are_those_of_any_identity():
+    """qp_residuals takes P x = x only for the shared identity (is_shared_identity), with the
+    same numbers as the product; another P is multiplied."""
+    from rdverify.solvers.certification import qp_residuals
+    from rdverify.solvers.problem import QuadraticProgram, is_shared_identity
+
+    mdp = chain(10)
+    qp = attack_problem(mdp, neighbours(mdp, mdp.target), 0.1)
+    assert is_shared_identity(qp.P) and not is_shared_identity(np.eye(qp.P.shape[0]))
+    rng = np.random.default_rng(2)
+    x, z = rng.standard_normal(qp.q.size), rng.uniform(0, 1, qp.h.size)
+    plain = QuadraticProgram(np.eye(qp.P.shape[0]), qp.q, qp.G, qp.h, qp.scale)
+    assert qp_residuals(qp, x, z) == qp_residuals(plain, x, z)
+    doubled = QuadraticProgram(2.0 * np.eye(qp.P.shape[0]), qp.q, qp.G, qp.h, qp.scale)
+    assert qp_residuals(doubled, x, z) != qp_residuals(qp, x, z)
 
 
 def test_the_shared_identity_is_recognised_and_read_only():

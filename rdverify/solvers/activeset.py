@@ -75,11 +75,16 @@ while at most twice this fraction is inactive."""
 class _InactiveSchur:
     """H_AA λ_A = b_A with λ = 0 on the inactive rows I, from one Cholesky factor of the whole H:
     with Y = H⁻¹E_I and ν = (Y_I)⁻¹(H⁻¹b)_I, λ = H⁻¹b − Yν vanishes on I, and Hλ = b − E_I ν
-    gives H_AA λ_A = b_A on the active rows (exactly, in exact arithmetic)."""
+    gives H_AA λ_A = b_A on the active rows (exactly, in exact arithmetic).
+
+    The columns of H⁻¹ are kept once solved: the inactive sets of successive steps mostly
+    overlap (on the chain they only grow), so each step solves only for its new rows."""
 
     def __init__(self, factor: np.ndarray, b: np.ndarray) -> None:
         self.factor = factor
         self.full = _potrs(factor, b, lower=False)[0]  # H⁻¹b
+        self.columns = np.empty((b.size, b.size), order="F")  # H⁻¹E_k at the solved k
+        self.solved = np.zeros(b.size, dtype=bool)
 
     @staticmethod
     def of(H: np.ndarray, b: np.ndarray) -> _InactiveSchur | None:
@@ -92,9 +97,13 @@ class _InactiveSchur:
         m = inactive.size
         if m == 0:
             return self.full.copy()
-        E = np.zeros((self.full.size, m))
-        E[inactive, np.arange(m)] = 1.0
-        Y = _potrs(self.factor, E, lower=False)[0]
+        new = inactive[~self.solved[inactive]]
+        if new.size:
+            E = np.zeros((self.full.size, new.size), order="F")
+            E[new, np.arange(new.size)] = 1.0
+            self.columns[:, new] = _potrs(self.factor, E, lower=False, overwrite_b=True)[0]
+            self.solved[new] = True
+        Y = self.columns[:, inactive]
         c, info = _potrf(Y[inactive], lower=False, clean=True)
         if info != 0:
             return None
@@ -331,7 +340,9 @@ class _TightSchur:
             u, y = _lu_solve(lu, self.rhs_u), _lu_solve(lu, rhs_y, trans=1)
         else:
             u, y = out
-        v = (self.h - self.G[:, cols] @ u) / self.g
+        xc = np.zeros(self.G.shape[1])  # u at the choice columns: G_c u = G xc without gathering G_c
+        xc[cols] = u
+        v = (self.h - self.G @ xc) / self.g
         z = -(self.ct + self.At.T @ y) / self.g
         return np.concatenate([u, v]), np.concatenate([y, z]), out is not None
 
@@ -664,10 +675,11 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     tol = 1e-12 * max(1.0, problem.scale)
     seen = {choice.tobytes()}
     dense = None if sparse else _DenseVertices(problem, A_eq, G, h, hint, tight_cols, extra)
+    first_columns, fixed_columns = np.arange(S) * A, np.concatenate([tight_cols, extra])
     for attempt in range(1, MAX_BASIS_SWITCHES + 2):
         # fixed positions (ψ(s, choice(s)) at position s, then the tight and extra columns), so
         # that a policy switch changes only the switched states' columns (see _BasisCache)
-        basic = np.concatenate([np.arange(S) * A + choice, tight_cols, extra])
+        basic = np.concatenate([first_columns + choice, fixed_columns])
         if basic.size != m or not _distinct(basic, n):
             return None, attempt
         if dense is None:

@@ -18,7 +18,13 @@ import scipy.sparse as sp
 
 from rdverify.core.errors import SolverError
 from rdverify.core.tolerances import Accuracy
-from rdverify.solvers.problem import LinearProgram, QuadraticProgram, Solution, is_identity
+from rdverify.solvers.problem import (
+    LinearProgram,
+    QuadraticProgram,
+    Solution,
+    is_identity,
+    is_shared_identity,
+)
 
 
 def amax(v: np.ndarray) -> float:
@@ -71,7 +77,7 @@ def qp_residuals(
 ) -> dict[str, float]:
     """Stationarity, primal (equality and inequality) and dual feasibility, complementarity, gap."""
     slack = _mul(problem.G, x) - problem.h
-    Px = _mul(problem.P, x)
+    Px = x if is_shared_identity(problem.P) else _mul(problem.P, x)  # I x = x, the same numbers
     stat = Px + problem.q + _tmul(problem.G, z)
     res: dict[str, float] = {}
     dual_obj = -0.5 * float(x @ Px) - float(problem.h @ z)

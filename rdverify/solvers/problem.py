@@ -49,6 +49,12 @@ def identity(n: int) -> np.ndarray:
     return eye
 
 
+def is_shared_identity(P: Any) -> bool:
+    """Whether P is the very array :func:`identity` returns for its size (an O(1) test; a P that
+    is an identity but another array answers False: use :func:`is_identity`)."""
+    return isinstance(P, np.ndarray) and P.ndim == 2 and _IDENTITIES.get(P.shape[0]) is P
+
+
 def is_identity(P: Any) -> bool:
     """Whether P (a dense array or a scipy.sparse matrix) is a square identity matrix."""
     import scipy.sparse as sp
