@@ -104,3 +104,26 @@ def test_alignment_and_score_gaps(inst: Instance, data: st.DataObject) -> None:
     gaps = np.array([score(mdp, target) - score(mdp, neighbour(target, s, a)) for s, a in pairs])
     assert np.max(np.abs(alignment(nb, psi) - gam), initial=0.0) <= 1e-12
     assert np.max(np.abs(score_gaps(nb, mdp.R) - gaps), initial=0.0) <= 1e-12 * mdp.scale
+
+
+def test_pair_columns_are_the_flat_indices_of_the_pairs():
+    """Neighbours.pair_columns(): s·A + a of each pair, kept by the LU computation and computed
+    from the pairs for a Neighbours made without them (the reference's)."""
+    from rdverify.envs.paper import chain
+    from rdverify.pipelines.registry import reference_neighbours
+
+    for mdp in (chain(6), _random_for_columns()):
+        nb = neighbours(mdp, mdp.target)
+        want = np.array([s * mdp.n_actions + a for s, a in nb.pairs])
+        assert nb.columns is not None and np.array_equal(nb.pair_columns(), want)
+        ref = reference_neighbours(mdp, mdp.target)
+        assert ref.columns is None and np.array_equal(ref.pair_columns(), want)
+
+
+def _random_for_columns():
+    from rdverify.core.mdp import MDP
+
+    rng = np.random.default_rng(11)
+    S, A = 5, 3
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    return MDP(P, rng.uniform(-1, 1, (S, A)), np.full(S, 1 / S), 0.9, target=rng.integers(0, A, S))

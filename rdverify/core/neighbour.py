@@ -10,7 +10,7 @@ so Φ costs one LU plus one multi-right-hand-side solve.
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +31,8 @@ class Neighbours:
     mu_target: np.ndarray  # μ^{π†}, (S,)
     delta_mu: np.ndarray  # μ^{π†{s;a}} − μ^{π†}, (K, S)
     phi: np.ndarray  # Φ, (K, S·A)
+    columns: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """s·A + a of each pair (the flat index of ψ(s, a)), if known; :meth:`pair_columns`."""
 
     @property
     def psi_target(self) -> np.ndarray:
@@ -40,6 +42,13 @@ class Neighbours:
         psi = np.zeros((S, A))
         psi[np.arange(S), self.target] = self.mu_target
         return psi
+
+    def pair_columns(self) -> np.ndarray:
+        """The flat index s·A + a of ψ(s, a) for each pair, in Φ's row order."""
+        if self.columns is not None:
+            return self.columns
+        A = self.phi.shape[1] // self.mu_target.shape[0]
+        return np.array([s * A + a for s, a in self.pairs], dtype=np.int64)
 
     def rows(self, pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...]) -> np.ndarray:
         """The indices of the given (s, a) in Φ."""
@@ -106,10 +115,10 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
     # a single LU of M (kept for the evaluation of π† on the same P) and one solve for all
     # right-hand sides [(1−γ)σ, D]: LAPACK getrf + getrs, what gesv does
-    rhs = np.empty((S, 1 + len(pairs)))
+    rhs = np.empty((S, 1 + len(pairs)), order="F")  # LAPACK's order: solved in place
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
     rhs[:, 1:] = D
-    sol = factor_solve(lu_factor_policy(mdp, target), rhs)
+    sol = factor_solve(lu_factor_policy(mdp, target), rhs, overwrite=True)
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D
@@ -123,9 +132,10 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     phi[rows, s_idx * A + target[s_idx]] = -mu[s_idx]
     phi[rows, s_idx * A + a_idx] = mu[s_idx] + delta_mu[rows, s_idx]
     target = target.copy()
-    for arr in (target, mu, delta_mu, phi):
+    columns = s_idx * A + a_idx
+    for arr in (target, mu, delta_mu, phi, columns):
         arr.setflags(write=False)
-    return Neighbours(target, tuple(pairs), mu, delta_mu, phi)
+    return Neighbours(target, tuple(pairs), mu, delta_mu, phi, columns)
 
 
 def neighbour_matrix(mdp: MDP, target: np.ndarray) -> np.ndarray:

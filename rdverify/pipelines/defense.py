@@ -128,8 +128,10 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
     """P3 as an LP in standard form (min −⟨ψ, R̂⟩), with the guessed optimal basis as its hint
     (and the LU of I − γP_{π†}ᵀ kept with Φ, if there is one: the basis's flow columns at π†)."""
     A = poisoned.n_actions
-    G = -np.asarray(nb.phi)[rows] if len(rows) else None
-    tight_cols = np.array([s * A + a for s, a in (nb.pairs[k] for k in rows)], dtype=np.int64)
+    G = np.take(nb.phi, rows, axis=0) if len(rows) else None  # always a new array ...
+    if G is not None:
+        np.negative(G, out=G)  # ... negated in place: −Φ_Θ
+    tight_cols = nb.pair_columns()[rows]
     target = np.asarray(nb.target, dtype=np.int64)
     return LinearProgram(
         c=-poisoned.R.ravel(),
