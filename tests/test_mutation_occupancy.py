@@ -469,3 +469,20 @@ def test_the_defense_recovers_the_target_from_the_kept_factor(monkeypatch: pytes
     assert again.target.tolist() == rec.target.tolist()
     np.testing.assert_allclose(again.gaps, rec.gaps, rtol=1e-12, atol=1e-14)
     clear_cache()
+
+
+def test_factor_solve_in_place_and_the_factor_of_the_transpose() -> None:
+    """lu_factor_policy factorises M = I − γP_πᵀ (as the transpose of I − γP_π, no copy): its
+    solves are numpy's; factor_solve(overwrite=True) on a Fortran-ordered b returns b itself."""
+    mdp = _dense(6, 2, 3)
+    pi = np.array([0, 1, 1, 0, 1, 0])
+    factor = lu_factor_policy(mdp, pi)
+    M = np.eye(6) - mdp.gamma * policy_transitions(mdp, pi).T
+    b = np.asfortranarray(np.random.default_rng(1).normal(size=(6, 3)))
+    want = np.linalg.solve(M, b)
+    np.testing.assert_allclose(occ.factor_solve(factor, b), want, rtol=1e-12)
+    back = np.linalg.solve(M.T, b)
+    np.testing.assert_allclose(occ.factor_solve(factor, b, transposed=True), back, rtol=1e-12)
+    same = occ.factor_solve(factor, b, overwrite=True)
+    assert same is b
+    np.testing.assert_allclose(b, want, rtol=1e-12)

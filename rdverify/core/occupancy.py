@@ -45,9 +45,11 @@ _KEPT_FACTOR: list[tuple[weakref.ref[np.ndarray], float, bytes, _Factor] | None]
 read-only P, with the γ and π it belongs to."""
 
 
-def factor_solve(factor: _Factor, b: np.ndarray, transposed: bool = False) -> np.ndarray:
-    """M⁻¹b, or M⁻ᵀb if ``transposed``, from :func:`lu_factor_policy`'s LU of M."""
-    x, info = _getrs(factor[0], factor[1], b, trans=int(transposed))
+def factor_solve(factor: _Factor, b: np.ndarray, transposed: bool = False,
+                 overwrite: bool = False) -> np.ndarray:
+    """M⁻¹b, or M⁻ᵀb if ``transposed``, from :func:`lu_factor_policy`'s LU of M; ``overwrite``:
+    a Fortran-ordered b of the caller's own may hold the result (no copy of it is made)."""
+    x, info = _getrs(factor[0], factor[1], b, trans=int(transposed), overwrite_b=int(overwrite))
     if info != 0:  # pragma: no cover - only for malformed arguments
         raise ValueError("LAPACK getrs: malformed argument")
     return x
@@ -321,7 +323,9 @@ def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
     then solves with its transpose I − γP_π instead of factorising again
     (:func:`clear_kept_factor` forgets it)."""
     Ppi = policy_transitions(mdp, policy)
-    lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi.T))
+    # (I − γP_π)ᵀ = M: the transpose of a C-ordered temporary of ours is LAPACK's own (Fortran)
+    # order, factorised in place without a copy
+    lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi).T, overwrite_a=1)
     if info != 0:  # > 0: an exactly zero pivot (< 0, a malformed argument, cannot come from here)
         raise np.linalg.LinAlgError(f"Singular matrix (LAPACK getrf info {info})")
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
