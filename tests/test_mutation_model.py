@@ -94,6 +94,7 @@ def test_probability_tolerance_cannot_be_met_with_equality() -> None:
 def test_reward_scale_is_one_plus_the_largest_reward() -> None:
     assert two_state_mdp().scale == 4.0
     assert two_state_mdp().with_rewards(np.zeros((2, 2))).scale == 1.0
+    assert two_state_mdp().with_rewards(np.array([[-5.0, 1.0], [0.0, 2.0]])).scale == 6.0  # |R|, not R
 
 
 def test_with_validated_rewards_shares_p_and_sigma_and_checks_r() -> None:

@@ -49,8 +49,9 @@ def reward_shape(R: np.ndarray) -> tuple[int, int]:
 
 
 def reward_scale(R: np.ndarray) -> float:
-    """1 + max|R|: the scale verification tolerances are relative to."""
-    return 1.0 + float(np.max(np.abs(R)))
+    """1 + max|R|: the scale verification tolerances are relative to (the array method, without
+    numpy's Python-level reduction wrapper; the same number; NaN gives NaN)."""
+    return 1.0 + float(np.abs(R).max())
 
 
 def check_target(target: object, n_states: int, n_actions: int) -> np.ndarray:
