@@ -4,6 +4,8 @@ and every shortcut is checked before it is used (rdverify/solvers/activeset.py).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -34,6 +36,12 @@ def _defense_lp(mdp: MDP, eps: float) -> LinearProgram:
 
 LPS = [("chain-100", chain(100), PAPER_EPSILON["chain"]), ("chain-10", chain(10), 0.1)] + [
     (f"random-{i}", _random_mdp(i), 0.1) for i in range(6)]
+
+
+def _without_choice_factor(lp: LinearProgram) -> LinearProgram:
+    """The LP without its hint's LU of π†'s flow columns (no TargetBasis: the older paths)."""
+    assert lp.hint is not None
+    return dataclasses.replace(lp, hint=dataclasses.replace(lp.hint, choice_factor=None))
 
 
 def _parts(lp: LinearProgram):
@@ -86,8 +94,9 @@ def test_schur_vertex_is_the_basis_vertex(name, mdp, eps):
 
 
 def test_lp_from_basis_solves_chain_100_by_the_schur_complement(monkeypatch):
-    """The chain's defense needs 3 vertices (two policy switches), none of them by B's own LU."""
-    lp = _defense_lp(chain(100), PAPER_EPSILON["chain"])
+    """The chain's defense needs 3 vertices (two policy switches), none of them by B's own LU
+    (without the kept LU of π†'s flow columns: tests/test_target_basis.py has the path with it)."""
+    lp = _without_choice_factor(_defense_lp(chain(100), PAPER_EPSILON["chain"]))
 
     def no_full_lu(*args, **kwargs):
         raise AssertionError("the full basis was factorised")
@@ -157,7 +166,7 @@ def test_a_schur_vertex_that_misses_the_full_systems_is_not_used(monkeypatch):
 
 
 def test_a_singular_schur_complement_falls_back_to_the_basis(monkeypatch):
-    lp = _defense_lp(chain(20), 0.1)
+    lp = _without_choice_factor(_defense_lp(chain(20), 0.1))  # the Schur complement's own path
     A_eq, G, h, tight, hint = _parts(lp)
     schur = AS._TightSchur.of(A_eq, G, lp.b_eq, h, lp.c, hint.n_states, tight, hint.extra_basic)
     zero_columns = lambda self, cols: np.zeros((self.A_eq.shape[0], cols.size))  # noqa: E731
@@ -248,6 +257,31 @@ def test_inactive_schur_solves_the_active_rows():
     assert AS._InactiveSchur.of(np.zeros((3, 3)), np.ones(3)) is None  # not positive definite
 
 
+def test_inactive_schur_keeps_the_columns_it_solved(monkeypatch):
+    """Successive steps solve H⁻¹E_k only for rows not solved before, and each λ is still the
+    solution of H_AA λ_A = b_A of its own active set."""
+    rng = np.random.default_rng(5)
+    G = rng.standard_normal((8, 12))
+    H, b = G @ G.T, rng.standard_normal(8)
+    schur = AS._InactiveSchur.of(H, b)
+    assert schur is not None
+    real, solved = AS._potrs, []
+
+    def recording(c, B, **kw):
+        if B.ndim == 2:  # H⁻¹E for the new inactive rows
+            solved.append(B.shape[1])
+        return real(c, B, **kw)
+
+    monkeypatch.setattr(AS, "_potrs", recording)
+    for inactive in ([1, 4], [1, 4, 6], [0, 4, 6], [6], [0, 1, 4, 6]):
+        rows = np.array(inactive)
+        lam = schur.solve(rows)
+        active = np.setdiff1d(np.arange(8), rows)
+        assert np.all(lam[rows] == 0.0)
+        assert np.allclose(lam[active], np.linalg.solve(H[np.ix_(active, active)], b[active]), rtol=1e-12)
+    assert solved == [2, 1, 1]  # rows 1 and 4, then 6, then 0; never one twice
+
+
 def test_a_full_factor_step_that_misses_the_active_rows_is_not_used(monkeypatch):
     mdp = chain(20)
     qp = attack_problem(mdp, neighbours(mdp, mdp.target), 0.1)
@@ -266,6 +300,23 @@ def test_distinct_columns():
     assert AS._distinct(np.array([0, 3, 2]), 4)
     assert not AS._distinct(np.array([0, 3, 3]), 4)
     assert AS._distinct(np.zeros(0, dtype=np.int64), 4)
+
+
+def test_the_residuals_of_the_shared_identity_are_those_of_any_identity():
+    """qp_residuals takes P x = x only for the shared identity (is_shared_identity), with the
+    same numbers as the product; another P is multiplied."""
+    from rdverify.solvers.certification import qp_residuals
+    from rdverify.solvers.problem import QuadraticProgram, is_shared_identity
+
+    mdp = chain(10)
+    qp = attack_problem(mdp, neighbours(mdp, mdp.target), 0.1)
+    assert is_shared_identity(qp.P) and not is_shared_identity(np.eye(qp.P.shape[0]))
+    rng = np.random.default_rng(2)
+    x, z = rng.standard_normal(qp.q.size), rng.uniform(0, 1, qp.h.size)
+    plain = QuadraticProgram(np.eye(qp.P.shape[0]), qp.q, qp.G, qp.h, qp.scale)
+    assert qp_residuals(qp, x, z) == qp_residuals(plain, x, z)
+    doubled = QuadraticProgram(2.0 * np.eye(qp.P.shape[0]), qp.q, qp.G, qp.h, qp.scale)
+    assert qp_residuals(doubled, x, z) != qp_residuals(qp, x, z)
 
 
 def test_the_shared_identity_is_recognised_and_read_only():

@@ -49,6 +49,12 @@ def identity(n: int) -> np.ndarray:
     return eye
 
 
+def is_shared_identity(P: Any) -> bool:
+    """Whether P is the very array :func:`identity` returns for its size (an O(1) test; a P that
+    is an identity but another array answers False: use :func:`is_identity`)."""
+    return isinstance(P, np.ndarray) and P.ndim == 2 and _IDENTITIES.get(P.shape[0]) is P
+
+
 def is_identity(P: Any) -> bool:
     """Whether P (a dense array or a scipy.sparse matrix) is a square identity matrix."""
     import scipy.sparse as sp
@@ -89,6 +95,9 @@ class BasisHint:
 
     ``extra_basic`` columns are always basic (the sparse defense's auxiliary variables).  Used
     by the ``tight-basis`` backend and to warm-start ``highspy``; ignored by the others.
+    ``choice_factor``: the LU (lu, piv) of A_eq's columns at ``choice`` (the dense defense: the LU
+    of I − γP_{π†}ᵀ kept with Φ) if the caller has it; ``tight-basis`` then solves the guessed
+    basis from it (every vertex is still checked against the full systems).
     """
 
     n_states: int
@@ -96,6 +105,7 @@ class BasisHint:
     choice: np.ndarray
     tight_cols: np.ndarray
     extra_basic: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    choice_factor: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     @property
     def basic_columns(self) -> np.ndarray:
