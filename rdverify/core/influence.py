@@ -9,12 +9,21 @@ MDP solve (policy iteration), never a sample.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours
-from rdverify.core.occupancy import optimal_policies, optimal_score, score, state_occupancies
+from rdverify.core.occupancy import (
+    MDPStack,
+    optimal_policies,
+    optimal_score,
+    policy_iteration_stacked,
+    score,
+    state_occupancies,
+    state_occupancies_stacked,
+)
 
 
 def influence(mdp_true: MDP, policy: np.ndarray) -> float:
@@ -52,7 +61,14 @@ def zeta(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) ->
     N_k ≥ 0 (Lemma lm.zeta_ge_0); a rounding-level negative N_k is taken as 0."""
     if len(rows) == 0:
         return 0.0
-    N, D = zeta_terms(mdp, nb, rows, psi_defense)
+    return zeta_of_terms(*zeta_terms(mdp, nb, rows, psi_defense))
+
+
+def zeta_of_terms(N: np.ndarray, D: np.ndarray) -> float:
+    """ζ = max_k max(N_k, 0)/D_k from the terms of :func:`zeta_terms` (at least one k ∈ Θ):
+    the one rule of :func:`zeta` and of the batched :func:`bound_quantities_stacked`; +∞ if some
+    D_k ≤ 0 (Remark zeta_infinity); N_k ≥ 0 (Lemma lm.zeta_ge_0), so a rounding-level negative
+    N_k is taken as 0."""
     if np.any(D <= 0):
         return math.inf
     return float(np.max(np.maximum(N, 0.0) / D))
@@ -79,3 +95,47 @@ def mu_min(mdp: MDP) -> float:
     pis = optimal_policies(mdp, rewards)  # the same policy iteration, all S problems at once
     mus = state_occupancies(mdp, pis)
     return float(np.min(mus[np.arange(S), np.arange(S)]))
+
+
+def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray, psi: np.ndarray,
+                             psi_target: np.ndarray, nbs: Sequence[Neighbours]
+                             ) -> list[tuple[float, float, float]]:
+    """(ζ, β^μ, μ_min) of every instance of ``stack`` at once, as :func:`zeta`, :func:`beta_mu`
+    and :func:`mu_min` compute them one by one.
+
+    Instance b has Φ's rows ``phi[b]`` (K, S·A padded, zero beyond its own), Θ's rows
+    ``tight[b]`` (K,), ψ_D ``psi[b]`` and ψ^{π†} ``psi_target[b]`` (S·A, padded) and its
+    μ^{π†{s;a}} − μ^{π†} ``delta_mu[b]``.  The policy iterations behind every max_π Γ_k(π) of ζ
+    (reward Φ_k, :func:`max_alignment`) and every min_π μ^π(s) of μ_min (reward −1{state = s})
+    are one :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one
+    stacked solve; ζ of each instance is :func:`zeta_of_terms` of its N_k, D_k (0 if Θ = ∅).
+    """
+    B, S, A = stack.valid.shape
+    zi, zk = np.nonzero(tight)
+    Rz = phi.reshape(B, -1, S, A)[zi, zk]  # ζ: one problem per tight row k, rewards Φ_k
+    n_s = stack.n_states
+    mi = np.repeat(np.arange(B), n_s)  # μ_min: one problem per real state s, rewards −1{state = s}
+    first = np.cumsum(n_s) - n_s
+    ms = np.arange(mi.size) - np.repeat(first, n_s)
+    Rm = np.zeros((mi.size, S, A))
+    Rm[np.arange(mi.size), ms] = np.where(stack.real[mi, ms], -1.0, 0.0)
+    owner = np.concatenate([zi, mi])
+    R = np.concatenate([Rz, Rm])
+    P, gamma = stack.P[owner], stack.gamma[owner]
+    pis = policy_iteration_stacked(P, gamma, R, stack.valid[owner])
+    mus = state_occupancies_stacked(P, gamma, stack.sigma[owner], pis)
+    nz = zi.size
+    # zeta_terms: N = max_π Γ(π) − Γ(πD), D = Γ(πD) − Γ(π†)
+    best = np.sum(mus[:nz] * Rz[np.arange(nz)[:, None], np.arange(S)[None, :], pis[:nz]], axis=1)
+    flat = Rz.reshape(nz, -1)
+    gamma_d = np.einsum("ni,ni->n", flat, psi[zi])
+    gamma_t = np.einsum("ni,ni->n", flat, psi_target[zi])
+    num, den = best - gamma_d, gamma_d - gamma_t
+    ends = np.cumsum(tight.sum(axis=1))
+    mu_mins = np.minimum.reduceat(mus[nz + np.arange(mi.size), ms], first)  # min_{π, s} μ^π(s)
+    out = []
+    for b in range(B):
+        lo, hi = (int(ends[b - 1]) if b else 0), int(ends[b])  # instance b's rows of Θ
+        z = zeta_of_terms(num[lo:hi], den[lo:hi]) if hi > lo else 0.0  # zeta(): 0 if Θ = ∅
+        out.append((z, beta_mu(nbs[b]), float(mu_mins[b])))
+    return out

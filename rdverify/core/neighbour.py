@@ -16,7 +16,7 @@ import numpy as np
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
-from rdverify.core.occupancy import clear_kept_factor, factor_solve, lu_factor_policy
+from rdverify.core.occupancy import MDPStack, clear_kept_factor, factor_solve, lu_factor_policy
 
 UNVISITED_STATE = 1e-12
 """μ^{π†}(s) at or below this counts as 'never visited' (the attack is then infeasible)."""
@@ -98,6 +98,12 @@ def clear_cache() -> None:
     clear_kept_factor()
 
 
+def sherman_morrison(gamma, mu_s: np.ndarray, w_s: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """γ μ^{π†}(s) / (1 − γ w_s) for each neighbour π†{s;a} (w = M⁻¹d, module docstring):
+    μ^{π†{s;a}} − μ^{π†} = this · w.  Elementwise, for one instance or a batch (γ per row)."""
+    return gamma * mu_s / (1.0 - gamma * w_s)
+
+
 def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     S, A, gamma = mdp.n_states, mdp.n_actions, mdp.gamma
     # the (s, a) with a ≠ π†(s) by s then a, as neighbour_pairs orders them (vectorised)
@@ -113,9 +119,7 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D
-    w_s = W[s_idx, np.arange(len(pairs))]
-    coef = gamma * mu[s_idx] / (1.0 - gamma * w_s)
-    delta_mu = (W * coef).T  # (K, S)
+    delta_mu = (W * sherman_morrison(gamma, mu[s_idx], W[s_idx, np.arange(len(pairs))])).T  # (K, S)
     K = len(pairs)
     phi = np.zeros((K, S * A))
     phi[:, np.arange(S) * A + target] = delta_mu
@@ -141,3 +145,82 @@ def alignment(nb: Neighbours, psi: np.ndarray) -> np.ndarray:
 def score_gaps(nb: Neighbours, rewards: np.ndarray) -> np.ndarray:
     """ρ^{π†} − ρ^{π†{s;a}} under the given rewards, one per neighbour (P1'' asks for ≥ ε†)."""
     return -(nb.phi @ np.asarray(rewards, dtype=float).ravel())
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourStack:
+    """:func:`neighbours` for every instance of an :class:`~rdverify.core.occupancy.MDPStack` at
+    once (one stacked LU + Sherman–Morrison solve), in a padded layout.
+
+    With S, A the stack's padded sizes, pair k = s·(A−1) + j is the j-th action ≠ π†(s) of state
+    s; it is real for instance b iff s < S_b and j < A_b − 1, and the real pairs of instance b in
+    increasing k are its neighbours in Φ's row order (by s, then a).  ``phi`` has columns s·A + a
+    and is zero on unreal pairs and on padded (s, a); :meth:`instance` gives instance b's own
+    :class:`Neighbours` (the same arrays :func:`neighbours` computes, up to rounding).
+    """
+
+    targets: np.ndarray  # (B, S), 0 on padded states
+    pair_mask: np.ndarray  # (B, K) real pairs
+    pair_action: np.ndarray  # (B, K)
+    mu: np.ndarray  # (B, S) μ^{π†}, 0 on padded states
+    delta_mu: np.ndarray  # (B, K, S)
+    phi: np.ndarray  # (B, K, S·A)
+    n_states: np.ndarray  # (B,)
+    n_actions: np.ndarray  # (B,)
+
+    def instance(self, b: int) -> Neighbours:
+        """Instance b's :class:`Neighbours` (read-only); :class:`InvalidInput` if π† misses a state."""
+        S, A = int(self.n_states[b]), int(self.n_actions[b])
+        Sp = self.mu.shape[1]
+        J = self.phi.shape[1] // Sp  # padded actions − 1
+        mu = self.mu[b, :S].copy()
+        require_visited(mu)
+        K = S * (A - 1)  # the real pairs: states s < S, their first A − 1 other actions
+        phi = self.phi[b].reshape(Sp, J, Sp, J + 1)[:S, :A - 1, :S, :A].reshape(K, S * A)
+        delta_mu = self.delta_mu[b].reshape(Sp, J, Sp)[:S, :A - 1, :S].reshape(K, S)
+        if np.may_share_memory(phi, self.phi):  # a view (instance b is as large as the stack): copy
+            phi = phi.copy()
+        if np.may_share_memory(delta_mu, self.delta_mu):
+            delta_mu = delta_mu.copy()
+        target = self.targets[b, :S].copy()
+        a = self.pair_action[b].reshape(Sp, J)[:S, :A - 1].ravel().tolist()
+        pairs = tuple(zip([s for s in range(S) for _ in range(A - 1)], a, strict=True))
+        for arr in (target, mu, delta_mu, phi):
+            arr.setflags(write=False)
+        return Neighbours(target, pairs, mu, delta_mu, phi)
+
+
+def neighbours_stacked(stack: MDPStack, targets: list[np.ndarray] | tuple[np.ndarray, ...]) -> NeighbourStack:
+    """Φ for every instance of ``stack`` with its target π† (validated action vectors)."""
+    P, gamma = stack.P, stack.gamma
+    B, S, A, _ = P.shape
+    tg = np.zeros((B, S), dtype=np.int64)
+    for b, t in enumerate(targets):
+        tg[b, :t.shape[0]] = t
+    J = A - 1
+    K = S * J
+    s_of = np.repeat(np.arange(S), J)
+    j_of = np.tile(np.arange(J), S)
+    a_of = j_of[None, :] + (j_of[None, :] >= tg[:, s_of])  # (B, K)
+    pair_mask = (s_of[None, :] < stack.n_states[:, None]) & (j_of[None, :] < stack.n_actions[:, None] - 1)
+    rb = np.arange(B)[:, None]
+    P_pi = P[rb, np.arange(S)[None, :], tg]  # (B, S, S)
+    rhs = np.empty((B, S, 1 + K))
+    rhs[:, :, 0] = (1.0 - gamma)[:, None] * stack.sigma
+    D = (P[rb, s_of[None, :], a_of] - P_pi[:, s_of]) * pair_mask[:, :, None]  # (B, K, S)
+    rhs[:, :, 1:] = np.swapaxes(D, 1, 2)
+    M = np.eye(S) - gamma[:, None, None] * np.swapaxes(P_pi, 1, 2)
+    sol = np.linalg.solve(M, rhs)
+    mu = sol[:, :, 0]
+    W = sol[:, :, 1:]  # (B, S, K) = M⁻¹D
+    ks = np.arange(K)[None, :]
+    mu_s = mu[:, s_of]  # (B, K)
+    coef = sherman_morrison(gamma[:, None], mu_s, W[rb, s_of[None, :], ks])
+    delta_mu = np.swapaxes(W, 1, 2) * coef[:, :, None]  # (B, K, S)
+    phi = np.zeros((B, K, S * A))
+    target_cols = (np.arange(S) * A + tg)[:, None, :]  # (B, 1, S)
+    phi[np.arange(B)[:, None, None], np.arange(K)[None, :, None], target_cols] = delta_mu
+    phi[rb, ks, s_of * A + tg[:, s_of]] = -mu_s
+    phi[rb, ks, s_of * A + a_of] = mu_s + delta_mu[rb, ks, s_of]
+    phi *= pair_mask[:, :, None]
+    return NeighbourStack(tg, pair_mask, a_of, mu, delta_mu, phi, stack.n_states, stack.n_actions)

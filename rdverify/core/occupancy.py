@@ -7,7 +7,9 @@ All of them come from direct linear solves, never from value iteration.
 
 from __future__ import annotations
 
+import dataclasses
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
@@ -152,6 +154,19 @@ def _values_deterministic(
     return V, Q
 
 
+SWITCH_TOLERANCE = 1e-12
+"""Policy iteration switches the action of a state only where Q improves by more than this,
+relative to 1 + max|R|/(1 − γ) (:func:`switch_threshold`), so that ties never make it cycle."""
+
+
+def switch_threshold(max_abs_reward, gamma):  # type: ignore[no-untyped-def]
+    """The improvement every policy iteration here requires before switching an action:
+    SWITCH_TOLERANCE · (1 + max|R|/(1 − γ)), for a float or elementwise for arrays (one per
+    problem of a batch) — the one switching rule of :func:`optimal_policy`,
+    :func:`optimal_policies` and :func:`policy_iteration_stacked`."""
+    return SWITCH_TOLERANCE * (1.0 + max_abs_reward / np.maximum(1e-300, 1.0 - gamma))
+
+
 def optimal_policy(
     mdp: MDP, rewards: np.ndarray | None = None, max_iter: int = 10_000
 ) -> np.ndarray:
@@ -167,13 +182,13 @@ def optimal_policy(
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
     P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
-    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
+    thresh = switch_threshold(float(np.max(np.abs(R))), gamma)
     pi = np.argmax(R, axis=1).astype(np.int64)
     for _ in range(max_iter):
         _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
         best = np.argmax(Q, axis=1)
-        improve = Q[rows, best] > current + 1e-12 * scale
+        improve = Q[rows, best] > current + thresh
         if not improve.any():
             return pi
         pi = np.where(improve, best, pi).astype(np.int64)
@@ -212,7 +227,7 @@ def _policy_iteration_batch(mdp: MDP, Rs: np.ndarray, max_iter: int) -> np.ndarr
     B = Rs.shape[0]
     eye = np.eye(S)
     P2 = P.reshape(S * A, S)
-    thresh = (1e-12 * (1.0 + np.max(np.abs(Rs), axis=(1, 2)) / max(1e-300, 1.0 - gamma)))[:, None]
+    thresh = switch_threshold(np.max(np.abs(Rs), axis=(1, 2)), gamma)[:, None]
     pi = np.argmax(Rs, axis=2)
     flat = Rs.reshape(B, S * A)
     offsets = np.arange(S) * A
@@ -248,6 +263,145 @@ def state_occupancies(mdp: MDP, policies: np.ndarray) -> np.ndarray:
         b = np.broadcast_to(rhs, (M.shape[0], S))[..., None]
         out[start:start + chunk] = np.linalg.solve(M, b)[..., 0]
     return out
+
+
+STACK_MAX_STATES = 16
+STACK_MAX_ACTIONS = 8
+STACK_MAX_PAIRS = 32
+"""The batched computations stack a dense MDP only if S ≤ 16, A ≤ 8 and S·A ≤ 32 (every instance
+is padded to the largest, so one large instance would make every other cost as much; at larger
+sizes the linear algebra, not Python's per-call overhead, dominates and stacking gains nothing)."""
+
+
+def stackable(mdp: object) -> bool:
+    """Whether ``mdp`` joins an :class:`MDPStack` in the batched computations (a small dense MDP)."""
+    return (type(mdp) is MDP and mdp.n_states <= STACK_MAX_STATES and mdp.n_actions <= STACK_MAX_ACTIONS
+            and mdp.n_states * mdp.n_actions <= STACK_MAX_PAIRS)
+
+
+_LAST_STACK: list[tuple[tuple[tuple[np.ndarray, np.ndarray, float], ...], MDPStack] | None] = [None]
+"""The last :meth:`MDPStack.of` result with the (P, σ, γ) it was made from."""
+
+
+@dataclass(frozen=True, eq=False)
+class MDPStack:
+    """Dense MDPs of possibly different sizes in one zero-padded (B, S, A, S) array, for
+    computations run on many instances at once (the batched path of the throughput benchmark).
+
+    The padding is inert: a padded state s ≥ S_b or action a ≥ A_b of instance b has P = 0 (no
+    transition into or out of it) and σ = 0.  ``valid[b, s, a]`` marks the real pairs and, for
+    a padded state, its action 0 only, so that a padded state is a reward-free dead end whose
+    value and occupancy are 0: its row of I − γP_π (and column of I − γP_πᵀ) is the identity's.
+    Every stacked solve thus has a block-diagonal matrix whose real block is the instance's own
+    (partial pivoting never picks a row of the identity block for a real column), and the real
+    part of each solution is the instance's solution.  ``real`` marks the real pairs only.
+    """
+
+    P: np.ndarray  # (B, S, A, S)
+    sigma: np.ndarray  # (B, S)
+    gamma: np.ndarray  # (B,)
+    n_states: np.ndarray  # (B,)
+    n_actions: np.ndarray  # (B,)
+    valid: np.ndarray  # (B, S, A) bool
+    real: np.ndarray  # (B, S, A) bool
+
+    @staticmethod
+    def of(mdps: list[MDP] | tuple[MDP, ...]) -> MDPStack:
+        """The stack of ``mdps`` (padded to their largest S and A).  A stack depends on P, σ and γ
+        only, so the last one is kept and returned again for MDPs with the very same read-only P
+        and σ arrays and the same γ (e.g. the poisoned MDPs of the instances just attacked)."""
+        sources = tuple((m.P, m.sigma, float(m.gamma)) for m in mdps)
+        last = _LAST_STACK[0]
+        if last is not None and len(last[0]) == len(sources) and all(
+                p is q and s is t and g == h for (p, s, g), (q, t, h) in zip(last[0], sources, strict=True)):
+            return last[1]
+        B = len(sources)
+        n_states = np.array([P.shape[0] for P, _, _ in sources], dtype=np.int64)
+        n_actions = np.array([P.shape[1] for P, _, _ in sources], dtype=np.int64)
+        S, A = int(n_states.max()), int(n_actions.max())
+        P = np.zeros((B, S, A, S))
+        sigma = np.zeros((B, S))
+        for b, (Pb, sb, _) in enumerate(sources):
+            Sb, Ab = Pb.shape[0], Pb.shape[1]
+            P[b, :Sb, :Ab, :Sb] = Pb
+            sigma[b, :Sb] = sb
+        real_s = np.arange(S)[None, :] < n_states[:, None]
+        real = real_s[:, :, None] & (np.arange(A)[None, None, :] < n_actions[:, None, None])
+        valid = real.copy()
+        valid[:, :, 0] |= ~real_s
+        gamma = np.array([g for _, _, g in sources], dtype=float)
+        for arr in (P, sigma, gamma, n_states, n_actions, valid, real):
+            arr.setflags(write=False)
+        stack = MDPStack(P, sigma, gamma, n_states, n_actions, valid, real)
+        frozen = all(not (p.flags.writeable or s.flags.writeable) for p, s, _ in sources)
+        _LAST_STACK[0] = (sources, stack) if frozen else None
+        return stack
+
+    def take(self, rows: np.ndarray) -> MDPStack:
+        """The stack of the instances at ``rows`` only, with the same padded sizes."""
+        return MDPStack(*(np.take(getattr(self, f.name), rows, axis=0)
+                          for f in dataclasses.fields(self)))
+
+    def pad(self, arrays: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
+        """Per-instance (S_b, A_b) arrays (e.g. rewards) zero-padded to (B, S, A)."""
+        out = np.zeros(self.valid.shape)
+        for b, arr in enumerate(arrays):
+            out[b, :arr.shape[0], :arr.shape[1]] = arr
+        return out
+
+
+def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
+                             max_iter: int = 10_000) -> np.ndarray:
+    """:func:`optimal_policy` for N problems at once, each with its own transitions, (N, S) actions.
+
+    ``P`` (N, S, A, S), ``gamma`` (N,), ``rewards`` (N, S, A); only the actions ``valid``
+    (N, S, A) are available (every state has one; see :class:`MDPStack` for padded instances,
+    whose padded entries must be inert).  The same policy iteration as :func:`optimal_policy`
+    (start at the best immediate reward, switch only where Q improves by more than
+    :func:`switch_threshold` of max|R| over the available pairs, ties to the lowest action); a
+    problem leaves the stack as soon as a step improves none of its states.
+    """
+    N, S, A = rewards.shape
+    R = np.where(valid, rewards, -np.inf)
+    largest = np.abs(np.where(valid, rewards, 0.0)).max(axis=(1, 2), initial=0.0)
+    thresh = switch_threshold(largest, gamma)[:, None]
+    out = R.argmax(axis=2)
+    eye = np.eye(S)
+    offsets = np.arange(S)[None, :] * A
+    P2 = P.reshape(N, S * A, S)
+    R2 = R.reshape(N, S * A)
+    live = np.arange(N)  # the problems whose last step improved some state
+    P2l, R2l, gl, tl, pi = P2, R2, gamma[:, None, None], thresh, out
+    for _ in range(max_iter):
+        rn = np.arange(live.size)[:, None]
+        cols = offsets + pi  # (n, S): the (s, π(s)) rows
+        V = np.linalg.solve(eye - gl * P2l[rn, cols], R2l[rn, cols][:, :, None])  # (n, S, 1)
+        Q = R2l + gl[:, :, 0] * (P2l @ V)[:, :, 0]
+        best = Q.reshape(live.size, S, A).argmax(axis=2)
+        improve = Q[rn, offsets + best] > Q[rn, cols] + tl
+        more = improve.any(axis=1)
+        new = np.where(improve, best, pi)
+        if not more.any():
+            out[live] = new
+            return out.astype(np.int64)
+        if 2 * int(np.count_nonzero(more)) <= live.size:  # most are done: the others go on alone
+            out[live] = new
+            live, P2l, R2l, gl, tl = live[more], P2l[more], R2l[more], gl[more], tl[more]
+            pi = new[more]
+        else:  # keep evaluating them all (a done problem keeps its policy)
+            pi = new
+    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+def state_occupancies_stacked(P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray,
+                              policies: np.ndarray) -> np.ndarray:
+    """μ^π of N problems with their own transitions at once (``P`` (N, S, A, S), ``gamma`` (N,),
+    ``sigma`` (N, S), deterministic ``policies`` (N, S)), by stacked direct solves, (N, S)."""
+    N, S = policies.shape
+    Ppi = P[np.arange(N)[:, None], np.arange(S)[None, :], policies]  # (N, S, S)
+    M = np.eye(S) - gamma[:, None, None] * np.swapaxes(Ppi, 1, 2)
+    rhs = ((1.0 - gamma)[:, None] * sigma)[..., None]
+    return np.linalg.solve(M, rhs)[..., 0]
 
 
 def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from rdverify.core.errors import InvalidInput
+from rdverify.core.errors import InvalidInput, RdverifyError
 from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.neighbour import Neighbours, neighbours
 from rdverify.core.tolerances import DEFAULT, Accuracy
@@ -125,3 +125,116 @@ def attack(
     nb = neighbours(mdp, tgt) if nb is None else nb
     sol = solve_qp(attack_problem(mdp, nb, eps), backend, accuracy, **options)
     return build_attack(mdp, tgt, eps, nb, sol)
+
+
+@dataclass(frozen=True)
+class AttackBatch:
+    """:func:`attack_stacked`'s results, and which of them were solved alone (by :func:`attack`:
+    not stackable, or not settled or not certified in the batch)."""
+
+    results: list[Attack | RdverifyError]
+    alone: tuple[int, ...]
+
+
+def attack_many(
+    mdps: list[MDP] | tuple[MDP, ...],
+    epsilons: list[float] | tuple[float, ...],
+    accuracy: Accuracy = DEFAULT,
+) -> list[Attack | RdverifyError]:
+    """:func:`attack_stacked`'s results alone."""
+    return attack_stacked(mdps, epsilons, accuracy).results
+
+
+def attack_stacked(
+    mdps: list[MDP] | tuple[MDP, ...],
+    epsilons: list[float] | tuple[float, ...],
+    accuracy: Accuracy = DEFAULT,
+) -> AttackBatch:
+    """The ``active-set`` pipeline's attack on many MDPs at once (each with the target it carries):
+    for each, its :class:`Attack` or the :class:`RdverifyError` that :func:`attack` raises for it.
+
+    The instances are solved together (:class:`~rdverify.core.occupancy.MDPStack`, one stacked
+    Φ, :func:`~rdverify.solvers.activeset.projection_active_set_stacked`) and every answer is
+    certified exactly as :func:`~rdverify.solvers.solve_qp` certifies the single one: the same
+    residuals (:func:`~rdverify.solvers.certification.qp_residual_terms`), the same check and
+    tolerance (:func:`~rdverify.solvers.certification.verified_stacked`).  An instance whose
+    stacked answer is not settled or not certified, or one that is not a small dense
+    :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`), goes through :func:`attack`
+    alone (its fallback, its SolverError included): its backend says so as a single run's
+    does.  ``solve_time`` is the stacked solve's time shared equally.
+    """
+    import time
+
+    from rdverify.core.neighbour import neighbours_stacked
+    from rdverify.core.occupancy import MDPStack, stackable
+    from rdverify.solvers import SolverStatus
+    from rdverify.solvers.activeset import projection_active_set_stacked
+    from rdverify.solvers.certification import projection_residuals_stacked, verified_stacked
+
+    out: list[Attack | RdverifyError | None] = [None] * len(mdps)
+    alone: list[int] = []
+    idx: list[int] = []
+    eps_l: list[float] = []
+    targets: list[np.ndarray] = []
+    for i, (m, e) in enumerate(zip(mdps, epsilons, strict=True)):
+        try:
+            eps = check_epsilon(e)
+            tgt = resolve_target(m, None)
+        except RdverifyError as exc:
+            out[i] = exc
+            continue
+        if stackable(m):
+            idx.append(i)
+            eps_l.append(eps)
+            targets.append(tgt)
+        else:
+            out[i] = _attack_alone(m, eps, tgt, accuracy)
+            alone.append(i)
+    if idx:
+        stack = MDPStack.of([mdps[i] for i in idx])
+        nbs = neighbours_stacked(stack, targets)
+        B, S, A = stack.valid.shape
+        eps_a = np.array(eps_l)
+        x0 = stack.pad([mdps[i].R for i in idx]).reshape(B, S * A)
+        q = -x0
+        h = -eps_a[:, None] * nbs.pair_mask
+        scale = np.array([mdps[i].scale for i in idx]) + eps_a  # attack_problem's scale
+        t0 = time.perf_counter()
+        x, lam, iterations, settled = projection_active_set_stacked(x0, nbs.phi, h, scale, nbs.pair_mask)
+        finite = settled & np.isfinite(x).all(axis=1) & np.isfinite(lam).all(axis=1)
+        residuals_all = projection_residuals_stacked(x, q, nbs.phi, h, lam)
+        certified = verified_stacked("active-set", residuals_all, finite,
+                                     np.array([accuracy.verify(s) for s in scale]))
+        share = (time.perf_counter() - t0) / B
+        objective = 0.5 * np.einsum("bi,bi->b", x, x) + np.einsum("bi,bi->b", q, x)
+        for b, i in enumerate(idx):
+            m, eps, tgt = mdps[i], eps_l[b], targets[b]
+            try:
+                nb = nbs.instance(b)  # InvalidInput if π† misses a state, as neighbours() raises
+            except RdverifyError as exc:
+                out[i] = exc
+                continue
+            residuals = certified[b]
+            if residuals is None:  # not settled or not certified in the batch: alone, as a single run
+                out[i] = _attack_alone(m, eps, tgt, accuracy, nb)
+                alone.append(i)
+                continue
+            Sb, Ab = m.n_states, m.n_actions
+            sol = Solution(
+                backend="active-set", status=SolverStatus.OPTIMAL, success=True,
+                x=x[b].reshape(S, A)[:Sb, :Ab].ravel(), z=lam[b].reshape(S, A - 1)[:Sb, :Ab - 1].ravel(),
+                objective=float(objective[b]), solve_time=share, residuals=residuals,
+                info={"iterations": int(iterations[b]), "interior_point": False},
+            )
+            out[i] = build_attack(m, tgt, eps, nb, sol)
+    assert all(o is not None for o in out)
+    return AttackBatch(out, tuple(sorted(alone)))  # type: ignore[arg-type]
+
+
+def _attack_alone(mdp: Any, eps: float, tgt: np.ndarray, accuracy: Accuracy,
+                  nb: Neighbours | None = None) -> Attack | RdverifyError:
+    """:func:`attack` with the ``active-set`` backend for one instance, its error as a value."""
+    try:
+        return attack(mdp, eps, tgt, backend="active-set", accuracy=accuracy, nb=nb)
+    except RdverifyError as exc:
+        return exc

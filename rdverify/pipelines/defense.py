@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rdverify.core.errors import InvalidInput
+from rdverify.core.errors import InvalidInput, RdverifyError
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
 from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
@@ -226,3 +226,196 @@ def _check_defense_parameter(value: object) -> float:
     if math.isnan(eps) or eps <= 0:
         raise InvalidInput(f"defense parameter εD must be positive (inf allowed), got {value}")
     return eps
+
+
+@dataclass(frozen=True, eq=False)
+class DefenseBatch:
+    """:func:`defend_stacked`'s results with the stacked data they were computed from, for
+    computations that follow on all instances at once (the benchmark's bound quantities).
+
+    ``index[i]`` is result i's position in ``stack`` (−1: not stacked, defended alone).
+    At position b: ``phi[b, k]`` (columns s·A + a of the padded S×A) is row k of the instance's Φ
+    (its rows first, zero beyond), ``tight[b]`` marks Θ^ε's rows, ``psi[b]`` is ψ_max and
+    ``psi_target[b]`` ψ^{π†}, for every instance whose result is a :class:`Defense`.
+    """
+
+    results: list[Defense | RdverifyError]
+    stack: Any  # MDPStack of the dense instances (None if there are none)
+    index: np.ndarray
+    phi: np.ndarray  # (B, K, S·A)
+    tight: np.ndarray  # (B, K)
+    psi: np.ndarray  # (B, S·A)
+    psi_target: np.ndarray  # (B, S·A)
+    alone: tuple[int, ...] = ()  # the results solved alone (whole, or step 5), by :func:`defend`
+
+
+def defend_many(
+    poisoned: list[MDP] | tuple[MDP, ...],
+    epsilon_defense: float | None = math.inf,
+    epsilon_known: float | None = None,
+    tolerance: float = TIGHT_SET_TOLERANCE,
+    accuracy: Accuracy = DEFAULT,
+    attacks: list[Any] | tuple[Any, ...] | None = None,
+) -> list[Defense | RdverifyError]:
+    """The ``active-set`` pipeline's defense (backend ``tight-basis``) of many poisoned MDPs at
+    once: for each, its :class:`Defense` or the :class:`RdverifyError` :func:`defend` raises.
+
+    The same steps as :func:`defend`, with π† recovered by one stacked policy iteration
+    (:func:`~rdverify.core.occupancy.policy_iteration_stacked`) and all defense LPs solved
+    together from their guessed bases (:func:`~rdverify.solvers.activeset.tight_basis_stacked`);
+    every answer is certified exactly as :func:`~rdverify.solvers.solve_lp` certifies the single
+    one (the same residuals, :func:`~rdverify.solvers.certification.lp_residual_terms`; the same
+    check and tolerance, :func:`~rdverify.solvers.certification.verified_stacked`) and πD comes
+    from ψ_max by :func:`build_defense` (Eq. 6).  An LP the stacked method does not settle (a
+    guess finished by simplex pivots or by the fallback in a single run, a failed check) is
+    solved alone by :func:`~rdverify.solvers.solve_lp`, as :func:`defend` would (its backend
+    says so, ``tight-basis+simplex`` or ``tight-basis->scipy``); so is every instance that is
+    not a small dense :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`).
+    ``attacks[i]`` (optional) is the attack that made ``poisoned[i]``: its Φ is reused when
+    :func:`neighbours` would return it (same read-only P and σ, same γ, the recovered π† its
+    target), as after that attack in a single run.
+    """
+    return defend_stacked(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, attacks).results
+
+
+def defend_stacked(
+    poisoned: list[MDP] | tuple[MDP, ...],
+    epsilon_defense: float | None = math.inf,
+    epsilon_known: float | None = None,
+    tolerance: float = TIGHT_SET_TOLERANCE,
+    accuracy: Accuracy = DEFAULT,
+    attacks: list[Any] | tuple[Any, ...] | None = None,
+) -> DefenseBatch:
+    """:func:`defend_many` with the stacked data (:class:`DefenseBatch`)."""
+    import time
+
+    from rdverify.core.occupancy import MDPStack, policy_iteration_stacked, stackable
+    from rdverify.solvers import SolverStatus
+    from rdverify.solvers.activeset import tight_basis_stacked
+    from rdverify.solvers.certification import flow_lp_residuals_stacked, verified_stacked
+
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)  # fail early
+    out: list[Defense | RdverifyError | None] = [None] * len(poisoned)
+    index = np.full(len(poisoned), -1, dtype=np.int64)
+    dense = [i for i, m in enumerate(poisoned) if stackable(m)]
+    alone = sorted(set(range(len(poisoned))) - set(dense))
+    for i in alone:
+        out[i] = _defend_alone(poisoned[i], epsilon_defense, epsilon_known, tolerance, accuracy,
+                               None if attacks is None else attacks[i])
+    if not dense:
+        e = np.zeros((0, 1, 1))
+        return DefenseBatch(out, None, index, e, np.zeros((0, 1), dtype=bool), e[:, 0], e[:, 0],  # type: ignore[arg-type]
+                            tuple(alone))
+    index[dense] = np.arange(len(dense))
+    stack = MDPStack.of([poisoned[i] for i in dense])
+    B, S, A = stack.valid.shape
+    n = S * A
+    R = stack.pad([poisoned[i].R for i in dense])
+    pis = policy_iteration_stacked(stack.P, stack.gamma, R, stack.valid)
+    # steps 1–4 for each instance: π†, its neighbours, ε̂, ε and Θ^ε
+    Kp = max(1, int(np.max(stack.n_states * (stack.n_actions - 1))))
+    phi4 = np.zeros((B, Kp, S, A))
+    tight = np.zeros((B, Kp), dtype=bool)
+    psi_target = np.zeros((B, S, A))
+    ready: list[tuple[int, int, Recovered, DefenseSetup]] = []  # (b, i, recovered, setup)
+    for b, i in enumerate(dense):
+        m = poisoned[i]
+        Sb, Ab = m.n_states, m.n_actions
+        try:
+            target = pis[b, :Sb].copy()
+            att = None if attacks is None else attacks[i]
+            nb = att.nb if att is not None and _kept_neighbours(att, m, target) else neighbours(m, target)
+            rec = unique_target(target, nb, score_gaps(nb, m.R), m.scale)
+            epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
+        except RdverifyError as exc:
+            out[i] = exc
+            continue
+        k = len(nb.pairs)
+        phi4[b, :k, :Sb, :Ab] = np.asarray(nb.phi).reshape(k, Sb, Ab)
+        tight[b, rows] = True
+        psi_target[b, np.arange(Sb), target] = nb.mu_target
+        ready.append((b, i, rec, DefenseSetup(mode, epsilon, eps_d, tol, rows)))
+    # step 5: the LPs, the rows of each instance's Φ in their order (by s, then a ≠ π†(s))
+    phi = phi4.reshape(B, Kp, n)
+    kk = np.arange(Kp)[None, :]
+    J = np.maximum(stack.n_actions - 1, 1)[:, None]
+    ps = np.minimum(kk // J, S - 1)
+    pj = kk % J
+    pair_col = ps * A + pj + (pj >= pis[np.arange(B)[:, None], ps])
+    c = -R.reshape(B, n)
+    columns = stack.real.reshape(B, n)
+    scale = np.array([poisoned[i].scale for i in dense])
+    t0 = time.perf_counter()
+    x, y, z, vertices, solved = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c, columns, phi,
+                                                     pair_col, tight, pis, scale)
+    res = flow_lp_residuals_stacked(stack.P, stack.gamma, (1.0 - stack.gamma)[:, None] * stack.sigma, c,
+                                    -phi, tight, x, y, z, columns)
+    # finite x, y and z on Θ, as verify_lp requires of x and y (and its duality gap, through h·z, of z)
+    finite = (solved & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+              & np.isfinite(np.where(tight, z, 0.0)).all(axis=1))
+    certified = verified_stacked("tight-basis", res, finite, np.array([accuracy.verify(s) for s in scale]))
+    share = (time.perf_counter() - t0) / B
+    psi = np.maximum(x, 0.0).reshape(B, S, A)
+    objective = np.einsum("bi,bi->b", c, x)
+    for b, i, rec, setup in ready:
+        m = poisoned[i]
+        Sb, Ab = m.n_states, m.n_actions
+        residuals = certified[b]
+        if residuals is None:  # not settled or not certified in the batch: step 5 alone
+            d = _defend_lp_alone(m, rec, setup, accuracy)
+            out[i] = d
+            alone.append(i)
+            psi[b] = 0.0
+            if isinstance(d, Defense):
+                psi[b, :Sb, :Ab] = d.psi
+            continue
+        xb = x[b].reshape(S, A)[:Sb, :Ab].ravel()
+        sol = Solution(
+            backend="tight-basis", status=SolverStatus.OPTIMAL, success=True, x=xb,
+            z=z[b, setup.rows], y=y[b, :Sb], objective=float(objective[b]), solve_time=share,
+            residuals=residuals,
+            info={"vertices": int(vertices[b]), "interior_point": False},
+        )
+        out[i] = build_defense(m, rec, setup, xb, sol)  # πD by Eq. (6), as in a single run
+    assert all(o is not None for o in out)
+    return DefenseBatch(out, stack, index, phi, tight, psi.reshape(B, n),  # type: ignore[arg-type]
+                        psi_target.reshape(B, n), tuple(sorted(alone)))
+
+
+def _kept_neighbours(att: Any, poisoned: MDP, target: np.ndarray) -> bool:
+    """Whether :func:`neighbours` (its kept result) would return ``att.nb`` for ``poisoned``."""
+    src = att.mdp
+    P, sigma = poisoned.P, poisoned.sigma
+    return bool(
+        isinstance(src, MDP) and src.P is P and src.sigma is sigma
+        and not (P.flags.writeable or sigma.flags.writeable)
+        and float(src.gamma) == float(poisoned.gamma)
+        and att.nb.target.shape == target.shape and bool((att.nb.target == target).all())
+    )
+
+
+def _defend_alone(poisoned: Any, epsilon_defense: float | None, epsilon_known: float | None,
+                  tolerance: float, accuracy: Accuracy, att: Any = None) -> Defense | RdverifyError:
+    """:func:`defend` for one instance; after its attack ``att``, as in a single run, whose
+    recovery finds the attack's Φ kept by :func:`neighbours`."""
+    try:
+        rec = None
+        if isinstance(poisoned, MDP) and att is not None:
+            target = optimal_policy(poisoned)
+            nb = att.nb if _kept_neighbours(att, poisoned, target) else neighbours(poisoned, target)
+            rec = unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
+        return defend(poisoned, epsilon_defense, epsilon_known, tolerance, backend="tight-basis",
+                      accuracy=accuracy, recovered=rec)
+    except RdverifyError as exc:
+        return exc
+
+
+def _defend_lp_alone(poisoned: MDP, rec: Recovered, setup: DefenseSetup,
+                     accuracy: Accuracy) -> Defense | RdverifyError:
+    """Step 5 of :func:`defend` for one instance (the ``tight-basis`` backend with its fallback)."""
+    try:
+        sol = solve_lp(defense_problem(poisoned, rec.nb, setup.rows), "tight-basis", accuracy)
+        assert sol.x is not None
+        return build_defense(poisoned, rec, setup, sol.x, sol)
+    except RdverifyError as exc:
+        return exc

@@ -163,6 +163,74 @@ def projection_active_set(
     return None
 
 
+def projection_active_set_stacked(
+    x0: np.ndarray, G: np.ndarray, h: np.ndarray, scale: np.ndarray, rows: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`projection_active_set` for B problems at once (x0 (B, n), G (B, K, n), h (B, K),
+    ``scale`` (B,)); only the ``rows`` (B, K) are constraints (the others, zero rows of G with
+    h = 0, are padding and stay inactive).  Returns (x, λ, iterations, settled) per problem.
+
+    The same primal–dual active-set steps from the same start: each step solves every unsettled
+    problem's H_AA λ_A = b_A together, as the block-diagonal system H_m λ = b_m with H_m = H on
+    A × A and the identity on the other rows (λ = 0 there), by one stacked LU solve.  A problem
+    is not settled (the caller solves it alone, as :func:`solve_qp_active_set` would) if its
+    H_AA is singular, λ is not finite, the active sets cycle or MAX_ACTIVE_SET_ITERATIONS pass;
+    a settled answer is certified by the caller, who solves it alone if it fails (an H_AA that
+    is singular to working precision, where the Cholesky factorisation of the single method
+    stops, shows there).
+    """
+    B, K = h.shape
+    H = G @ np.swapaxes(G, 1, 2)
+    b = (G @ x0[:, :, None])[:, :, 0] - h
+    hmax = np.abs(np.where(rows, h, 0.0)).max(axis=1, initial=0.0)
+    slack_tol = (1e-13 * np.maximum(1.0, scale) * (1.0 + hmax))[:, None]
+    active = (b > slack_tol) & rows
+    lam_out = np.zeros((B, K))
+    iterations = np.zeros(B, dtype=np.int64)
+    settled = np.zeros(B, dtype=bool)
+    live = np.arange(B)
+    history: list[tuple[np.ndarray, np.ndarray]] = []  # (problem indices, their active sets)
+    eye = np.eye(K)
+    for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
+        act = active[live]
+        for idx, past in history:  # cycling: an active set seen before for the same problem
+            pos = np.searchsorted(idx, live)
+            found = (pos < idx.size) & (idx[np.minimum(pos, idx.size - 1)] == live)
+            same = found & np.all(past[np.minimum(pos, idx.size - 1)] == act, axis=1)
+            if same.any():
+                live, act = live[~same], act[~same]
+        history.append((live, act))
+        if live.size == 0:
+            break
+        Hm = np.where(act[:, :, None] & act[:, None, :], H[live], 0.0) + eye * ~act[:, None, :]
+        rhs = np.where(act, b[live], 0.0)
+        try:
+            lam = np.where(act, np.linalg.solve(Hm, rhs[:, :, None])[:, :, 0], 0.0)
+            good = np.ones(live.size, dtype=bool)
+        except np.linalg.LinAlgError:  # an exactly singular H_AA: solve one by one, drop those
+            lam, good = np.zeros_like(rhs), np.zeros(live.size, dtype=bool)
+            for j in range(live.size):
+                try:
+                    lam[j] = np.where(act[j], np.linalg.solve(Hm[j], rhs[j]), 0.0)
+                    good[j] = True
+                except np.linalg.LinAlgError:
+                    pass
+        good &= np.all(np.isfinite(lam), axis=1)
+        live, act, lam = live[good], act[good], lam[good]
+        slack = b[live] - (H[live] @ lam[:, :, None])[:, :, 0]
+        new = np.where(act, lam > 0.0, slack > slack_tol[live]) & rows[live]
+        done = np.all(new == act, axis=1)
+        lam_out[live[done]] = lam[done]
+        iterations[live[done]] = it
+        settled[live[done]] = True
+        active[live] = new
+        live = live[~done]
+        if live.size == 0:
+            break
+    x = x0 - (np.swapaxes(G, 1, 2) @ lam_out[:, :, None])[:, :, 0]
+    return x, lam_out, iterations, settled
+
+
 def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Solution:
     """The attack QP (P = I, no equalities) by the dual active-set method; piqp if it does not settle."""
     t0 = time.perf_counter()
@@ -606,6 +674,134 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
             return None, attempt  # cycling
         seen.add(key)
     return None, MAX_BASIS_SWITCHES + 1
+
+
+def tight_basis_stacked(
+    P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray, c: np.ndarray, columns: np.ndarray,
+    phi: np.ndarray, pair_col: np.ndarray, tight: np.ndarray, choice: np.ndarray, scale: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`lp_from_basis` for B defense LPs at once, by the Schur complement of
+    :class:`_TightSchur`: min cᵀψ s.t. the Bellman flow of (P (B, S, A, S), γ (B,)) with
+    b_eq = (1 − γ)σ, Φ_k ψ ≥ 0 (G = −Φ, h = 0) for the ``tight`` (B, K) rows of ``phi``
+    (B, K, n = S·A), ψ ≥ 0; the guessed basis: ψ(s, ``choice``(s)) for every s, ψ at ``pair_col``
+    (B, K) for every tight row.  ``columns`` (B, n) marks each LP's own (s, a); padding must be
+    inert (see :class:`~rdverify.core.occupancy.MDPStack`).
+
+    The same vertices as :func:`lp_from_basis` (the same switching of free actions, at most
+    MAX_BASIS_SWITCHES times, the same 1e-12 sign checks relative to ``scale``), each used only
+    if it solves the full basis systems to the relative residual 1e-12 of :func:`_schur_vertex`.
+    Returns (ψ, y, z, vertices, solved).  A problem not solved here is left to the caller, who
+    solves it alone by :func:`solve_lp_tight_basis`, exactly as a single run would: a tight row
+    with a zero diagonal entry (no Schur complement), a singular K, a vertex that fails the
+    residual check (alone: a full LU of the basis), and every problem that :func:`lp_from_basis`
+    finishes by simplex pivots or gives up on (no free action improves a vertex that is not
+    optimal, the choices cycle, the switches run out).
+    """
+    B, S, A, _ = P.shape
+    n = S * A
+    K = phi.shape[1]
+    P2 = P.reshape(B, n, S)
+    rb, rs, rk = np.arange(B)[:, None], np.arange(S)[None, :], np.arange(K)[None, :]
+    g = -phi[rb, rk, pair_col]  # G's diagonal entry of each row (G = −Φ)
+    structured = np.all((g != 0.0) | ~tight, axis=1)
+    w = np.where(tight, 1.0 / np.where(tight, g, 1.0), 0.0)  # 1/g on the tight rows, 0 elsewhere
+    pair_state, pair_action = np.divmod(pair_col, A)
+    # A_t: the flow columns of the tight pairs, e_s − γ P(s, a, ·), (B, S, K)
+    At = (pair_state[:, None, :] == np.arange(S)[None, :, None]) - gamma[:, None, None] * np.swapaxes(
+        P[rb, pair_state, pair_action], 1, 2)
+    Atw = At * w[:, None, :]
+    b_eq = (1.0 - gamma)[:, None] * sigma
+    c_t = c[rb, pair_col]
+    fixed = np.zeros((B, n), dtype=bool)
+    tb, tk = np.nonzero(tight)
+    fixed[tb, pair_col[tb, tk]] = True  # the tight columns
+    Gm = -phi * tight[:, :, None]  # the inequality rows (zero rows off the tight set)
+    colmax = np.maximum(np.abs((np.arange(S)[None, None, :] == (np.arange(n) // A)[None, :, None])
+                               - gamma[:, None, None] * P2).max(axis=2), np.abs(Gm).max(axis=1))
+    tol = 1e-12 * np.maximum(1.0, scale)
+    x_out, y_out, z_out = np.zeros((B, n)), np.zeros((B, S)), np.zeros((B, K))
+    vertices = np.zeros(B, dtype=np.int64)
+    solved = np.zeros(B, dtype=bool)
+    choice = np.array(choice, dtype=np.int64)
+    live = np.flatnonzero(structured)
+    history: list[tuple[np.ndarray, np.ndarray]] = [(live, choice[live])]
+    eye = np.eye(S)
+    for attempt in range(1, MAX_BASIS_SWITCHES + 2):
+        if live.size == 0:
+            break
+        L, ch = live, choice[live]
+        nL = L.size
+        ri = np.arange(nL)[:, None]
+        ccol = rs * A + ch  # the choice columns
+        Ac = eye - gamma[L, None, None] * np.swapaxes(P[L[:, None], rs, ch], 1, 2)
+        Gc = Gm[L[:, None, None], rk[:, :, None], ccol[:, None, :]]  # (nL, K, S): G's choice columns
+        Kmat = Ac - Atw[L] @ Gc
+        rhs_y = Gc.transpose(0, 2, 1) @ (w[L] * c_t[L])[:, :, None] - c[L[:, None], ccol][:, :, None]
+        try:
+            u = np.linalg.solve(Kmat, b_eq[L][:, :, None])[:, :, 0]
+            y = np.linalg.solve(np.swapaxes(Kmat, 1, 2), rhs_y)[:, :, 0]
+            ok = np.ones(nL, dtype=bool)
+        except np.linalg.LinAlgError:  # some K singular: solve one by one, drop the singular ones
+            u, y, ok = np.zeros((nL, S)), np.zeros((nL, S)), np.zeros(nL, dtype=bool)
+            for i in range(nL):
+                try:
+                    u[i] = np.linalg.solve(Kmat[i], b_eq[L[i]])
+                    y[i] = np.linalg.solve(Kmat[i].T, rhs_y[i, :, 0])
+                    ok[i] = True
+                except np.linalg.LinAlgError:
+                    pass
+        tl = tight[L]
+        v = -(Gc @ u[:, :, None])[:, :, 0] * w[L]  # (h − G_c u)/g on the tight rows, 0 elsewhere
+        z = -(c_t[L] + (np.swapaxes(At[L], 1, 2) @ y[:, :, None])[:, :, 0]) * w[L]
+        x = np.zeros((nL, n))
+        x[ri, ccol] = u
+        li, lk = np.nonzero(tl)
+        x[li, pair_col[L][li, lk]] = v[li, lk]  # tight columns are never choice columns
+        basic = np.zeros((nL, n), dtype=bool)
+        basic[ri, ccol] = True
+        basic |= fixed[L]
+        # the full systems' residuals, as _schur_vertex checks them
+        flow = x.reshape(nL, S, A).sum(axis=2) - gamma[L, None] * (x[:, None, :] @ P2[L])[:, 0]
+        r_primal = np.maximum(np.abs(flow - b_eq[L]).max(axis=1),
+                              np.abs((Gm[L] @ x[:, :, None])[:, :, 0]).max(axis=1))
+        reduced = (c[L] + np.repeat(y, A, axis=1) - gamma[L, None] * (P2[L] @ y[:, :, None])[:, :, 0]
+                   + (z[:, None, :] @ Gm[L])[:, 0])
+        r_dual = np.abs(np.where(basic, reduced, 0.0)).max(axis=1)
+        scale_B = np.maximum(1.0, np.where(basic, colmax[L], 0.0).max(axis=1))
+        xb_max = np.maximum(np.abs(u).max(axis=1), np.abs(v).max(axis=1))
+        dual_max = np.maximum(np.abs(y).max(axis=1), np.abs(z).max(axis=1))
+        ok &= np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & np.isfinite(z).all(axis=1)
+        ok &= (r_primal <= 1e-12 * scale_B * (1.0 + xb_max)) & (r_dual <= 1e-12 * scale_B * (1.0 + dual_max))
+        # the sign checks of lp_from_basis
+        tolL = tol[L]
+        xb_min = np.minimum(u.min(axis=1, initial=0.0), np.where(tl, v, 0.0).min(axis=1, initial=0.0))
+        feasible = xb_min >= -tolL
+        dual_ok = np.where(tl, z, 0.0).min(axis=1, initial=0.0) >= -tolL
+        primal_ok = feasible & dual_ok
+        optimal = ok & primal_ok & (np.where(columns[L], reduced, 0.0).min(axis=1, initial=0.0) >= -tolL)
+        done = L[optimal]
+        x_out[done] = np.where(basic[optimal], np.maximum(x[optimal], 0.0), 0.0)
+        y_out[done] = y[optimal]
+        z_out[done] = np.maximum(z[optimal], 0.0) * tl[optimal]
+        vertices[done] = attempt
+        solved[done] = True
+        # switch the free actions with a negative reduced cost (a policy-iteration step)
+        rest = ok & ~optimal
+        r = np.where(fixed[L] | ~columns[L], np.inf, reduced).reshape(nL, S, A)
+        best = r.argmin(axis=2)
+        switch = r.min(axis=2) < -tolL[:, None]  # r at best
+        rest &= switch.any(axis=1)  # no switch: lp_from_basis pivots or gives up (alone)
+        live = L[rest]
+        choice[live] = np.where(switch[rest], best[rest], ch[rest])
+        new = choice[live]
+        keep = np.ones(live.size, dtype=bool)
+        for idx, past in history:  # cycling: a choice seen before for the same problem
+            pos = np.minimum(np.searchsorted(idx, live), max(idx.size - 1, 0))
+            if idx.size:
+                keep &= ~((idx[pos] == live) & np.all(past[pos] == new, axis=1))
+        live = live[keep]
+        history.append((live, choice[live]))
+    return x_out, y_out, z_out, vertices, solved  # the rest ran out of switches (alone)
 
 
 def _vertex_solution(name: str, problem: LinearProgram, x: np.ndarray, y: np.ndarray, z: np.ndarray,

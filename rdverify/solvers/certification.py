@@ -66,6 +66,28 @@ def check_residuals(backend: str, status: str, residuals: dict[str, float], tol:
         )
 
 
+def verified_stacked(backend: str, residuals: dict[str, np.ndarray], finite: np.ndarray,
+                     tolerances: np.ndarray) -> list[dict[str, float] | None]:
+    """The certification of :func:`verify_qp` / :func:`verify_lp` for each answer of a batch:
+    problem b's residuals (``residuals[name][b]``, from :func:`projection_residuals_stacked` or
+    :func:`flow_lp_residuals_stacked`) as floats if its answer is finite (``finite[b]``: x, the
+    multipliers) and :func:`check_residuals` accepts them at ``tolerances[b]``, else None (the
+    caller then solves that problem alone, through :func:`~rdverify.solvers.solve_qp` /
+    :func:`~rdverify.solvers.solve_lp`)."""
+    out: list[dict[str, float] | None] = []
+    for b in range(len(finite)):
+        res = {name: float(value[b]) for name, value in residuals.items()}
+        try:
+            if not finite[b]:
+                raise SolverError(backend, "optimal", "non-finite values")
+            check_residuals(backend, "optimal", res, float(tolerances[b]))
+        except SolverError:
+            out.append(None)
+            continue
+        out.append(res)
+    return out
+
+
 def qp_residuals(
     problem: QuadraticProgram, x: np.ndarray, z: np.ndarray, y: np.ndarray | None = None
 ) -> dict[str, float]:
@@ -82,15 +104,48 @@ def qp_residuals(
         res["equality"] = amax(_mul(problem.A, x) - problem.b)
         dual_obj -= float(problem.b @ yy)
     primal_obj = 0.5 * float(x @ Px) + float(problem.q @ x)
-    zscale = 1.0 + amax(z)
-    res.update({
-        "stationarity": amax(stat),
-        "primal": max0(slack),
-        "dual": max(0.0, -min0(z)),
-        "complementarity": amax(z * slack) / zscale,
-        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
-    })
+    for name, value in qp_residual_terms(stat, slack, z, primal_obj, dual_obj).items():
+        res[name] = float(value)
     return res
+
+
+def _amax_last(v: np.ndarray) -> Any:
+    """max|v| along the last axis (0 for none)."""
+    return np.abs(v).max(axis=-1, initial=0.0)
+
+
+def _dual_sign(v: np.ndarray) -> Any:
+    """max(0, −min(0, min v)) along the last axis (NaN gives 0, as Python's max(0.0, nan))."""
+    return np.fmax(0.0, -v.min(axis=-1, initial=0.0))
+
+
+def qp_residual_terms(stat: np.ndarray, slack: np.ndarray, z: np.ndarray, primal_obj: Any,
+                      dual_obj: Any) -> dict[str, Any]:
+    """The QP residuals from the KKT quantities: stationarity Px + q + Gᵀz (+ Aᵀy), primal slack
+    Gx − h, multipliers z, the primal and dual objectives.  The one definition of each residual
+    of :func:`qp_residuals`, reduced along the last axis: for one problem (1-D arrays, floats)
+    or a batch with a leading axis (:func:`projection_residuals_stacked`)."""
+    return {
+        "stationarity": _amax_last(stat),
+        "primal": slack.max(axis=-1, initial=0.0),
+        "dual": _dual_sign(z),
+        "complementarity": _amax_last(z * slack) / (1.0 + _amax_last(z)),
+        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
+    }
+
+
+def projection_residuals_stacked(x: np.ndarray, q: np.ndarray, G: np.ndarray, h: np.ndarray,
+                                 z: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`qp_residuals` of B problems with P = I and no equalities (the attack) at once:
+    x, q (B, n), G (B, K, n), h, z (B, K); each entry (B,) is that residual of each problem, by
+    :func:`qp_residual_terms` (P x is x exactly for P = I).  Zero padding (zero columns of G
+    with zero x and q, zero rows with h = 0 and z = 0) changes none of them."""
+    slack = (G @ x[:, :, None])[:, :, 0] - h
+    stat = x + q + (np.swapaxes(G, 1, 2) @ z[:, :, None])[:, :, 0]
+    xPx = np.einsum("bi,bi->b", x, x)
+    dual_obj = -0.5 * xPx - np.einsum("bk,bk->b", h, z)
+    primal_obj = 0.5 * xPx + np.einsum("bi,bi->b", q, x)
+    return qp_residual_terms(stat, slack, z, primal_obj, dual_obj)
 
 
 def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy) -> Solution:
@@ -227,14 +282,48 @@ def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]
         ineq = _mul(problem.G, x) - problem.h
     primal_obj = float(c @ x)
     dual_obj = -float(problem.b_eq @ y) - (float(problem.h @ z) if len(z) and problem.h is not None else 0.0)
+    terms = lp_residual_terms(eq, ineq, x, z, reduced, primal_obj, dual_obj)
+    return {name: float(value) for name, value in terms.items()}
+
+
+def lp_residual_terms(eq: np.ndarray, ineq: np.ndarray, x: np.ndarray, z: np.ndarray, reduced: np.ndarray,
+                      primal_obj: Any, dual_obj: Any) -> dict[str, Any]:
+    """The LP residuals from A_eq x − b_eq, G x − h, x, z, the reduced costs c + A_eqᵀy + Gᵀz and
+    the two objectives: the one definition of each residual of :func:`lp_residuals`, reduced
+    along the last axis, for one LP or a batch (:func:`flow_lp_residuals_stacked`)."""
     return {
-        "equality": amax(eq),
-        "inequality": max0(ineq),
-        "bounds": max(0.0, -min0(x)),
-        "dual": max(0.0, -min0(z)),
-        "reduced_cost": max(0.0, -min0(reduced)),
-        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),
+        "equality": _amax_last(eq),
+        "inequality": ineq.max(axis=-1, initial=0.0),
+        "bounds": _dual_sign(x),
+        "dual": _dual_sign(z),
+        "reduced_cost": _dual_sign(reduced),
+        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
     }
+
+
+def flow_lp_residuals_stacked(P: np.ndarray, gamma: np.ndarray, b_eq: np.ndarray, c: np.ndarray,
+                              G: np.ndarray, rows: np.ndarray, x: np.ndarray, y: np.ndarray,
+                              z: np.ndarray, columns: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`lp_residuals` of B LPs at once whose equalities are Bellman flow constraints, as
+    the defense's (A_eq ψ = Σ_a ψ(·, a) − γ Σ_{s,a} P(s, a, ·) ψ(s, a) = b_eq,
+    :func:`~rdverify.core.occupancy.flow_matrix`) and whose inequality rows are the ``rows``
+    (B, K) of G (B, K, n) with h = 0, by :func:`lp_residual_terms`.
+
+    ``P`` (B, S, A, S), ``gamma`` (B,), ``b_eq`` (B, S), ``c``, ``x`` (B, n = S·A), ``y`` (B, S),
+    ``z`` (B, K); ``columns`` (B, n) marks each LP's own columns.  Padding (states or columns not
+    an LP's own, with zero data and zero x, y; rows not in ``rows``) enters none of the residuals.
+    """
+    B, S, A, _ = P.shape
+    P2 = P.reshape(B, S * A, S)
+    eq = x.reshape(B, S, A).sum(axis=2) - gamma[:, None] * (x[:, None, :] @ P2)[:, 0] - b_eq
+    zr = np.where(rows, z, 0.0)
+    reduced = (c + np.repeat(y, A, axis=1) - gamma[:, None] * (P2 @ y[:, :, None])[:, :, 0]
+               + (zr[:, None, :] @ G)[:, 0])
+    reduced = np.where(columns, reduced, 0.0)
+    ineq = np.where(rows, (G @ x[:, :, None])[:, :, 0], 0.0)
+    primal_obj = np.einsum("bi,bi->b", c, x)
+    dual_obj = -np.einsum("bs,bs->b", b_eq, y)
+    return lp_residual_terms(eq, ineq, x, zr, reduced, primal_obj, dual_obj)
 
 
 def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:

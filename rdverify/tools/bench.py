@@ -300,6 +300,72 @@ def property_pipeline(pipeline: str, mdp: MDP, eps: float) -> None:
     mu_min(mdp)
 
 
+@dataclass(frozen=True)
+class BatchCount:
+    """What :func:`property_batch` did with a block of instances: how many failed (an
+    :class:`RdverifyError`, as :func:`property_pipeline` raises) and how many of the attacks and
+    defenses the batch did not settle itself and solved alone, through the single-instance path."""
+
+    failures: int
+    attacks_alone: int
+    defenses_alone: int
+
+
+def property_batch(cases: Sequence[tuple[MDP, float]]) -> BatchCount:
+    """:func:`property_pipeline` of the ``active-set`` pipeline for many instances at once.
+
+    The attacks and defenses by the batched entry points
+    (:func:`~rdverify.pipelines.attack.attack_stacked`,
+    :func:`~rdverify.pipelines.defense.defend_stacked`: the same methods on all instances
+    together, every answer certified as in a single run, any instance they do not settle solved
+    alone), then the bound quantities by :func:`bound_quantities_batch`.
+    """
+    from rdverify.core.neighbour import clear_cache
+    from rdverify.pipelines.attack import Attack, attack_stacked
+    from rdverify.pipelines.defense import defend_stacked
+
+    clear_cache()  # nothing carried over from a previous run on the same instances
+    atts = attack_stacked([m for m, _ in cases], [e for _, e in cases])
+    attacks = [a for a in atts.results if isinstance(a, Attack)]
+    batch = defend_stacked([a.poisoned_mdp for a in attacks], attacks=attacks)
+    done = len(bound_quantities_batch(batch))
+    return BatchCount(len(cases) - done, len(atts.alone), len(batch.alone))
+
+
+def bound_quantities_batch(batch: Any) -> list[tuple[float, float, float]]:
+    """(ζ, β^μ, μ_min) for each :class:`~rdverify.pipelines.defense.Defense` of a
+    :class:`~rdverify.pipelines.defense.DefenseBatch`, as :func:`property_pipeline` computes them
+    (:func:`~rdverify.core.influence.zeta` on the defense, ``beta_mu`` on its Φ, ``mu_min`` on
+    the MDP: it has the poisoned MDP's P, σ and γ, all ``mu_min`` uses); the stacked instances
+    at once by :func:`~rdverify.core.influence.bound_quantities_stacked`, the others one by one.
+    """
+    from rdverify.core.influence import beta_mu, bound_quantities_stacked, mu_min, zeta
+    from rdverify.pipelines.defense import Defense
+
+    out: dict[int, tuple[float, float, float]] = {}
+    stacked: list[tuple[int, Defense]] = []
+    for i, d in enumerate(batch.results):
+        if not isinstance(d, Defense):
+            continue
+        if batch.index[i] < 0:  # not stacked: one by one
+            out[i] = (zeta(d.mdp, d.nb, d.tight_rows, d.psi), beta_mu(d.nb), mu_min(d.mdp))
+        else:
+            stacked.append((i, d))
+    if stacked:
+        sel = batch.index[[i for i, _ in stacked]]
+        sub = batch.stack if sel.size == batch.stack.valid.shape[0] else batch.stack.take(sel)
+        values = bound_quantities_stacked(sub, batch.phi[sel], batch.tight[sel], batch.psi[sel],
+                                          batch.psi_target[sel], [d.nb for _, d in stacked])
+        out.update({i: v for (i, _), v in zip(stacked, values, strict=True)})
+    return [out[i] for i in sorted(out)]
+
+
+BATCHED_PIPELINES: dict[str, Callable[[Sequence[tuple[MDP, float]]], BatchCount]] = {
+    "active-set": property_batch}
+"""Pipelines whose throughput is measured through a batched property pipeline (all instances of a
+block at once, every answer certified as in a single run; the others run instance by instance)."""
+
+
 THROUGHPUT_INSTANCES = 200
 """Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
 WARMUP_INSTANCES = 10
@@ -335,6 +401,9 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
     warm_rng = np.random.default_rng(seed + 1)
     warm = [random_instance(warm_rng) for _ in range(WARMUP_INSTANCES)]
     for p in pipelines:
+        if p in BATCHED_PIPELINES:
+            BATCHED_PIPELINES[p](warm)
+            continue
         for mdp, eps in warm:
             try:
                 property_pipeline(p, mdp, eps)
@@ -342,24 +411,36 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
                 pass
     elapsed = dict.fromkeys(pipelines, 0.0)
     failures = dict.fromkeys(pipelines, 0)
+    alone = {p: [0, 0] for p in pipelines if p in BATCHED_PIPELINES}
     blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
     bounds = np.linspace(0, instances, blocks + 1).astype(int)
     for b in range(blocks):
         block = cases[bounds[b]:bounds[b + 1]]
         for p in pipelines:
             t0 = time.perf_counter()
-            for mdp, eps in block:
-                try:
-                    property_pipeline(p, mdp, eps)
-                except RdverifyError:
-                    failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            if p in BATCHED_PIPELINES:  # the block's instances at once
+                count = BATCHED_PIPELINES[p](block)
+                failures[p] += count.failures
+                alone[p][0] += count.attacks_alone
+                alone[p][1] += count.defenses_alone
+            else:
+                for mdp, eps in block:
+                    try:
+                        property_pipeline(p, mdp, eps)
+                    except RdverifyError:
+                        failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
             elapsed[p] += time.perf_counter() - t0
     out: list[dict[str, Any]] = []
     for p in pipelines:
-        out.append({"pipeline": p, "instances": instances, "seconds": elapsed[p],
-                    "per_second": instances / elapsed[p], "errors": failures[p]})
+        row = {"pipeline": p, "instances": instances, "seconds": elapsed[p],
+               "per_second": instances / elapsed[p], "errors": failures[p]}
+        note = ""
+        if p in alone:  # batched: how many answers the batch left to the single-instance path
+            row.update(batched=True, attacks_alone=alone[p][0], defenses_alone=alone[p][1])
+            note = f", batched; alone: {alone[p][0]} attacks, {alone[p][1]} defenses"
+        out.append(row)
         if progress:
-            progress(f"throughput {p}: {instances / elapsed[p]:.1f} instances/s ({failures[p]} errors)")
+            progress(f"throughput {p}: {instances / elapsed[p]:.1f} instances/s ({failures[p]} errors{note})")
     base = next((r for r in out if r["pipeline"] == BASELINE), None)
     for r in out:
         r["ratio_to_cvxpy"] = r["per_second"] / base["per_second"] if base else None
