@@ -111,13 +111,18 @@ def test_batched_attack_rejects_an_inaccurate_answer(monkeypatch: pytest.MonkeyP
 def test_batched_defense_rejects_an_inaccurate_answer(monkeypatch: pytest.MonkeyPatch) -> None:
     import rdverify.solvers.activeset as AS
 
-    real = AS.tight_basis_stacked
+    real, real_finish = AS.tight_basis_stacked, AS.finish_stacked
 
     def sloppy(*args):  # type: ignore[no-untyped-def]
         x, *rest = real(*args)
         return (x * (1 + 1e-4), *rest)
 
+    def sloppy_finish(*args):  # type: ignore[no-untyped-def]
+        x, *rest = real_finish(*args)
+        return (x * (1 + 1e-4), *rest)
+
     monkeypatch.setattr(AS, "tight_basis_stacked", sloppy)
+    monkeypatch.setattr(AS, "finish_stacked", sloppy_finish)
     mdps = [chain(6), chain(7), ENVIRONMENTS["navigation"]()]
     atts = attack_many(mdps, [0.1, 0.1, PAPER_EPSILON["navigation"]])
     dfns = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)  # type: ignore[union-attr]
@@ -159,23 +164,23 @@ def test_batched_defense_rejects_non_finite_multipliers(monkeypatch: pytest.Monk
         assert abs(d.objective - ref.objective) <= AGREE
 
 
-def test_guesses_a_single_run_finishes_by_simplex_go_alone() -> None:
-    """Guesses that need simplex pivots (navigation, and about 1 in 12 random instances) are not
-    settled by the batch: they go alone, through the single-instance path, and end as there
-    (the same backend, ``tight-basis+simplex``, and optimum); every other stacked LP is settled
-    in the batch."""
+def test_batched_simplex_finish_equals_the_single_one() -> None:
+    """Guesses that need simplex pivots (navigation, and about 1 in 12 random instances) are
+    finished in the batch by the same pivots: the same backend and optimum as a single run; only
+    an LP a single run hands to its fallback goes alone."""
     cases = [c for c in instances(120, seed=11) if stackable_case(c)]
     atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)
-    pivoted = []
+    pivoted, fallback = 0, []
     for i, (a, d) in enumerate(zip(atts, batch.results, strict=True)):
         clear_cache()
         ref = run_defense("active-set", a.poisoned_mdp)
         assert isinstance(d, Defense) and d.backend == ref.backend
         assert abs(d.objective - ref.objective) <= AGREE * a.poisoned_mdp.scale
-        if ref.backend != "tight-basis":
-            pivoted.append(i)
-    assert len(pivoted) >= 5 and batch.alone == tuple(pivoted)
+        pivoted += d.backend == "tight-basis+simplex"
+        if ref.backend not in ("tight-basis", "tight-basis+simplex"):
+            fallback.append(i)
+    assert pivoted >= 5 and batch.alone == tuple(fallback)
 
 
 def stackable_case(case: tuple[MDP, float]) -> bool:
@@ -198,7 +203,7 @@ def test_bound_quantities_batch_equals_influence() -> None:
     count = property_batch(cases)
     unstacked = sum(not stackable_case(c) for c in cases)
     assert unstacked >= 1 and count.failures == 0 and count.attacks_alone == unstacked
-    assert count.defenses_alone >= unstacked + 1  # and at least one simplex finish, alone
+    assert count.defenses_alone >= unstacked
 
 
 def test_zeta_of_terms_is_the_one_rule_of_zeta() -> None:

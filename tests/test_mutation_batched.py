@@ -89,10 +89,10 @@ def test_stacked_defense_settles_its_instances_and_equals_single_runs(
     dense = [stackable(a.poisoned_mdp) for a in atts]  # type: ignore[union-attr]
     assert 0 < sum(dense) < len(atts)
     # only what is not stackable goes alone whole; only a stacked LP the single run does not solve
-    # at its guessed basis (a simplex finish or a fallback) goes alone for step 5
+    # at its guessed basis or by simplex pivots from it (a fallback) goes alone for step 5
     assert len(alone) == len(atts) - sum(dense)
     fallbacks = sum(1 for r, s in zip(refs, dense, strict=True)
-                    if s and r.backend != "tight-basis")  # a simplex finish or the fallback
+                    if s and r.backend not in ("tight-basis", "tight-basis+simplex"))
     assert len(lp_alone) == fallbacks
     assert np.array_equal(batch.index >= 0, np.array(dense))
     assert np.array_equal(batch.index[np.array(dense)], np.arange(sum(dense)))
@@ -513,7 +513,7 @@ def test_stacked_random_instances_settle_in_the_batch(monkeypatch: pytest.Monkey
         refs.append(run_defense("active-set", a.poisoned_mdp))  # type: ignore[union-attr]
     lp_alone = _count(monkeypatch, PD, "_defend_lp_alone")
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)  # type: ignore[union-attr]
-    assert len(lp_alone) == sum(r.backend != "tight-basis" for r in refs)
+    assert len(lp_alone) == sum(r.backend not in ("tight-basis", "tight-basis+simplex") for r in refs)
     S = batch.stack.valid.shape[1]
     last_tight = [d for d in batch.results if isinstance(d, Defense) and d.psi.shape[0] == S
                   and d.tight_set and max(s for s, _ in d.tight_set) == S - 1]

@@ -120,10 +120,8 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     Rm = np.zeros((mi.size, S, A))
     Rm[np.arange(mi.size), ms] = np.where(stack.real[mi, ms], -1.0, 0.0)
     owner = np.concatenate([zi, mi])
-    R = np.concatenate([Rz, Rm])
-    P, gamma = stack.P[owner], stack.gamma[owner]
-    pis = policy_iteration_stacked(P, gamma, R, stack.valid[owner])
-    mus = state_occupancies_stacked(P, gamma, stack.sigma[owner], pis)
+    pis = policy_iteration_stacked(stack.P, stack.gamma, np.concatenate([Rz, Rm]), stack.valid, owner=owner)
+    mus = state_occupancies_stacked(stack.P, stack.gamma, stack.sigma, pis, owner)
     nz = zi.size
     # zeta_terms: N = max_π Γ(π) − Γ(πD), D = Γ(πD) − Γ(π†)
     best = np.sum(mus[:nz] * Rz[np.arange(nz)[:, None], np.arange(S)[None, :], pis[:nz]], axis=1)

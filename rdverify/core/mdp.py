@@ -50,7 +50,7 @@ def reward_shape(R: np.ndarray) -> tuple[int, int]:
 
 def reward_scale(R: np.ndarray) -> float:
     """1 + max|R|: the scale verification tolerances are relative to."""
-    return 1.0 + float(np.max(np.abs(R)))
+    return 1.0 + float(np.abs(R).max())
 
 
 def check_target(target: object, n_states: int, n_actions: int) -> np.ndarray:
@@ -130,8 +130,17 @@ class MDP:
 
     n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
     n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
-    scale = property(lambda self: reward_scale(self.R),
-                     doc="The reward scale 1 + max|R| that verification tolerances are relative to.")
+
+    @property
+    def scale(self) -> float:
+        """The reward scale 1 + max|R| that verification tolerances are relative to (kept with the
+        very R array it was computed from: R is read-only)."""
+        kept = self.__dict__.get("_scale")
+        if kept is not None and kept[0] is self.R:
+            return kept[1]
+        value = reward_scale(self.R)
+        object.__setattr__(self, "_scale", (self.R, value))
+        return value
 
     def with_rewards(self, R: np.ndarray) -> MDP:
         """The same MDP with rewards replaced (e.g. the poisoned M̂)."""

@@ -184,7 +184,7 @@ class NeighbourStack:
             delta_mu = delta_mu.copy()
         target = self.targets[b, :S].copy()
         a = self.pair_action[b].reshape(Sp, J)[:S, :A - 1].ravel().tolist()
-        pairs = tuple(zip([s for s in range(S) for _ in range(A - 1)], a, strict=True))
+        pairs = tuple(zip(np.repeat(np.arange(S), A - 1).tolist(), a, strict=True))
         for arr in (target, mu, delta_mu, phi):
             arr.setflags(write=False)
         return Neighbours(target, pairs, mu, delta_mu, phi)

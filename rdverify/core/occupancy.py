@@ -351,56 +351,57 @@ class MDPStack:
 
 
 def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
-                             max_iter: int = 10_000) -> np.ndarray:
+                             max_iter: int = 10_000, owner: np.ndarray | None = None) -> np.ndarray:
     """:func:`optimal_policy` for N problems at once, each with its own transitions, (N, S) actions.
 
-    ``P`` (N, S, A, S), ``gamma`` (N,), ``rewards`` (N, S, A); only the actions ``valid``
-    (N, S, A) are available (every state has one; see :class:`MDPStack` for padded instances,
-    whose padded entries must be inert).  The same policy iteration as :func:`optimal_policy`
-    (start at the best immediate reward, switch only where Q improves by more than
-    :func:`switch_threshold` of max|R| over the available pairs, ties to the lowest action); a
-    problem leaves the stack as soon as a step improves none of its states.
+    ``P`` (B, S, A, S), ``gamma`` (B,) and ``valid`` (B, S, A) are those of B MDPs, ``rewards``
+    (N, S, A) those of the N problems, problem k on MDP ``owner[k]`` (default: N = B, problem k
+    on MDP k); only the ``valid`` actions are available (every state has one; see
+    :class:`MDPStack` for padded instances, whose padded entries must be inert).  The same
+    policy iteration as :func:`optimal_policy` (start at the best immediate reward, switch only
+    where Q improves by more than :func:`switch_threshold` of max|R| over the available pairs,
+    ties to the lowest action); a problem leaves as soon as a step improves none of its states.
     """
     N, S, A = rewards.shape
-    R = np.where(valid, rewards, -np.inf)
-    largest = np.abs(np.where(valid, rewards, 0.0)).max(axis=(1, 2), initial=0.0)
-    thresh = switch_threshold(largest, gamma)[:, None]
+    own = np.arange(N) if owner is None else np.asarray(owner, dtype=np.int64)
+    ok = valid[own]
+    R = np.where(ok, rewards, -np.inf)
+    g = gamma[own]
+    thresh = switch_threshold(np.abs(np.where(ok, rewards, 0.0)).max(axis=(1, 2), initial=0.0), g)
     out = R.argmax(axis=2)
     eye = np.eye(S)
     offsets = np.arange(S)[None, :] * A
-    P2 = P.reshape(N, S * A, S)
+    P2 = P.reshape(P.shape[0], S * A, S)
     R2 = R.reshape(N, S * A)
-    live = np.arange(N)  # the problems whose last step improved some state
-    P2l, R2l, gl, tl, pi = P2, R2, gamma[:, None, None], thresh, out
+    live, pi = np.arange(N), out  # the problems whose last step improved some state, their policies
     for _ in range(max_iter):
+        o, gl = own[live], g[live]
         rn = np.arange(live.size)[:, None]
         cols = offsets + pi  # (n, S): the (s, π(s)) rows
-        V = np.linalg.solve(eye - gl * P2l[rn, cols], R2l[rn, cols][:, :, None])  # (n, S, 1)
-        Q = R2l + gl[:, :, 0] * (P2l @ V)[:, :, 0]
+        Rl = R2[live]
+        V = np.linalg.solve(eye - gl[:, None, None] * P2[o[:, None], cols], Rl[rn, cols][:, :, None])
+        Q = Rl + gl[:, None] * (P2[o] @ V)[:, :, 0]
         best = Q.reshape(live.size, S, A).argmax(axis=2)
-        improve = Q[rn, offsets + best] > Q[rn, cols] + tl
+        improve = Q[rn, offsets + best] > Q[rn, cols] + thresh[live, None]
         more = improve.any(axis=1)
-        new = np.where(improve, best, pi)
+        out[live[~more]] = pi[~more]
         if not more.any():
-            out[live] = new
             return out.astype(np.int64)
-        if 2 * int(np.count_nonzero(more)) <= live.size:  # most are done: the others go on alone
-            out[live] = new
-            live, P2l, R2l, gl, tl = live[more], P2l[more], R2l[more], gl[more], tl[more]
-            pi = new[more]
-        else:  # keep evaluating them all (a done problem keeps its policy)
-            pi = new
+        live, pi = live[more], np.where(improve, best, pi)[more]
     raise RuntimeError("policy iteration did not converge")  # pragma: no cover
 
 
 def state_occupancies_stacked(P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray,
-                              policies: np.ndarray) -> np.ndarray:
-    """μ^π of N problems with their own transitions at once (``P`` (N, S, A, S), ``gamma`` (N,),
-    ``sigma`` (N, S), deterministic ``policies`` (N, S)), by stacked direct solves, (N, S)."""
+                              policies: np.ndarray, owner: np.ndarray | None = None) -> np.ndarray:
+    """μ^π of N deterministic ``policies`` (N, S) at once, policy k on the MDP ``owner[k]``
+    (default k) of ``P`` (B, S, A, S), ``gamma`` (B,), ``sigma`` (B, S), by stacked direct
+    solves of μ = (1 − γ)σ + γP_πᵀμ (:func:`state_occupancy`), (N, S)."""
     N, S = policies.shape
-    Ppi = P[np.arange(N)[:, None], np.arange(S)[None, :], policies]  # (N, S, S)
-    M = np.eye(S) - gamma[:, None, None] * np.swapaxes(Ppi, 1, 2)
-    rhs = ((1.0 - gamma)[:, None] * sigma)[..., None]
+    own = np.arange(N) if owner is None else np.asarray(owner, dtype=np.int64)
+    g = gamma[own]
+    Ppi = P[own[:, None], np.arange(S)[None, :], policies]  # (N, S, S)
+    M = np.eye(S) - g[:, None, None] * np.swapaxes(Ppi, 1, 2)
+    rhs = ((1.0 - g)[:, None] * sigma[own])[..., None]
     return np.linalg.solve(M, rhs)[..., 0]
 
 
@@ -420,11 +421,12 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
     psi = np.asarray(psi, dtype=float)
     mass = psi.sum(axis=1)
     empty = mass <= 0
-    if np.any(empty) and fallback is None:
+    some_empty = bool(empty.any())
+    if some_empty and fallback is None:
         s = int(np.argmin(mass))
         raise InvalidInput(f"occupancy has no mass at state {s}: the policy there is undefined")
     pi = psi / np.where(empty, 1.0, mass)[:, None]
-    if np.any(empty):
+    if some_empty:
         assert fallback is not None
         pi[empty] = as_stochastic(fallback, psi.shape[0], psi.shape[1])[empty]
     return pi

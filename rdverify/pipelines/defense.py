@@ -147,7 +147,7 @@ def build_defense(poisoned: Any, rec: Recovered, setup: DefenseSetup, psi: np.nd
         tight_rows=setup.rows,
         psi=psi,
         policy=policy_from_occupancy(psi, fallback=rec.target) if policy is None else policy,
-        objective=float(np.sum(psi * poisoned.R)),
+        objective=float((psi * poisoned.R).sum()),
         backend=solution.backend if backend is None else backend,
         status=str(solution.status),
         residuals=dict(solution.residuals if residuals is None else residuals),
@@ -266,10 +266,12 @@ def defend_many(
     every answer is certified exactly as :func:`~rdverify.solvers.solve_lp` certifies the single
     one (the same residuals, :func:`~rdverify.solvers.certification.lp_residual_terms`; the same
     check and tolerance, :func:`~rdverify.solvers.certification.verified_stacked`) and πD comes
-    from ψ_max by :func:`build_defense` (Eq. 6).  An LP the stacked method does not settle (a
-    guess finished by simplex pivots or by the fallback in a single run, a failed check) is
-    solved alone by :func:`~rdverify.solvers.solve_lp`, as :func:`defend` would (its backend
-    says so, ``tight-basis+simplex`` or ``tight-basis->scipy``); so is every instance that is
+    from ψ_max by :func:`build_defense` (Eq. 6).  A guess that is not optimal is finished by the
+    same simplex pivots, for all such LPs together
+    (:func:`~rdverify.solvers.activeset.finish_stacked`).  An LP the stacked methods do not
+    settle (the fallback in a single run, a failed check) is solved alone by
+    :func:`~rdverify.solvers.solve_lp`, as :func:`defend` would (its backend says so,
+    ``tight-basis->scipy``); so is every instance that is
     not a small dense :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`).
     ``attacks[i]`` (optional) is the attack that made ``poisoned[i]``: its Φ is reused when
     :func:`neighbours` would return it (same read-only P and σ, same γ, the recovered π† its
@@ -291,7 +293,7 @@ def defend_stacked(
 
     from rdverify.core.occupancy import MDPStack, policy_iteration_stacked, stackable
     from rdverify.solvers import SolverStatus
-    from rdverify.solvers.activeset import tight_basis_stacked
+    from rdverify.solvers.activeset import finish_stacked, tight_basis_stacked
     from rdverify.solvers.certification import flow_lp_residuals_stacked, verified_stacked
 
     mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)  # fail early
@@ -346,8 +348,14 @@ def defend_stacked(
     columns = stack.real.reshape(B, n)
     scale = np.array([poisoned[i].scale for i in dense])
     t0 = time.perf_counter()
-    x, y, z, vertices, solved = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c, columns, phi,
-                                                     pair_col, tight, pis, scale)
+    x, y, z, vertices, solved, finish, start = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c,
+                                                                   columns, phi, pair_col, tight, pis, scale)
+    pivoted = np.zeros(B, dtype=bool)
+    if finish.any():  # where lp_from_basis finishes by simplex pivots, all such LPs at once
+        fx, fy, fz, pivoted = finish_stacked(stack.P, stack.gamma, stack.sigma, c, columns, phi, pair_col,
+                                             tight, start, finish, scale)
+        x[pivoted], y[pivoted], z[pivoted] = fx[pivoted], fy[pivoted], fz[pivoted]
+        solved |= pivoted
     res = flow_lp_residuals_stacked(stack.P, stack.gamma, (1.0 - stack.gamma)[:, None] * stack.sigma, c,
                                     -phi, tight, x, y, z, columns)
     # finite x, y and z on Θ, as verify_lp requires of x and y (and its duality gap, through h·z, of z)
@@ -371,7 +379,8 @@ def defend_stacked(
             continue
         xb = x[b].reshape(S, A)[:Sb, :Ab].ravel()
         sol = Solution(
-            backend="tight-basis", status=SolverStatus.OPTIMAL, success=True, x=xb,
+            backend="tight-basis+simplex" if pivoted[b] else "tight-basis", status=SolverStatus.OPTIMAL,
+            success=True, x=xb,
             z=z[b, setup.rows], y=y[b, :Sb], objective=float(objective[b]), solve_time=share,
             residuals=residuals,
             info={"vertices": int(vertices[b]), "interior_point": False},

@@ -484,6 +484,46 @@ def _simplex_step(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.nd
     return lu, xb, y, cost - M.T @ y
 
 
+PIVOT_TOLERANCE = 1e-12
+"""A pivot column entry counts as positive (primal ratio test) or negative (dual ratio test)
+beyond this; ratios within RATIO_TIES of the smallest tie (Bland's rule breaks the tie)."""
+RATIO_TIES = 1e-15
+
+
+def _bland_entering(reduced: np.ndarray, eligible: np.ndarray, tol: Any) -> tuple[Any, Any]:
+    """Primal simplex, Bland's rule: (some column enters, the lowest eligible index with a
+    reduced cost below −tol), along the last axis (one problem, or a batch)."""
+    enter = eligible & (reduced < -tol)
+    return enter.any(axis=-1), enter.argmax(axis=-1)
+
+
+def _primal_ratio_leaving(xb: np.ndarray, u: np.ndarray, basic: np.ndarray) -> tuple[Any, Any]:
+    """The primal ratio test on the entering column's B⁻¹M_j = u: (bounded: some u >
+    PIVOT_TOLERANCE, the position that leaves: the smallest max(x_B, 0)/u among them, ties
+    within RATIO_TIES to the lowest basic index, Bland), along the last axis."""
+    rising = u > PIVOT_TOLERANCE
+    ratios = np.where(rising, np.maximum(xb, 0.0) / np.where(rising, u, 1.0), np.inf)
+    ties = rising & (ratios <= ratios.min(axis=-1, keepdims=True) + RATIO_TIES)
+    return rising.any(axis=-1), np.where(ties, basic, np.iinfo(np.int64).max).argmin(axis=-1)
+
+
+def _dual_leaving(xb: np.ndarray, basic: np.ndarray, tol: Any) -> tuple[Any, Any]:
+    """Dual simplex, Bland's rule: (some basic variable is below −tol, the position of the
+    one with the lowest index), along the last axis."""
+    negative = xb < -tol
+    return negative.any(axis=-1), np.where(negative, basic, np.iinfo(np.int64).max).argmin(axis=-1)
+
+
+def _dual_ratio_entering(reduced: np.ndarray, alpha: np.ndarray, nonbasic: np.ndarray) -> tuple[Any, Any]:
+    """The dual ratio test on the leaving row α of B⁻¹M: (some nonbasic α < −PIVOT_TOLERANCE,
+    the column that enters: the smallest max(reduced, 0)/(−α) among them, ties within
+    RATIO_TIES to the lowest index), along the last axis."""
+    cand = nonbasic & (alpha < -PIVOT_TOLERANCE)
+    ratios = np.where(cand, np.maximum(reduced, 0.0) / np.where(cand, -alpha, 1.0), np.inf)
+    ties = cand & (ratios <= ratios.min(axis=-1, keepdims=True) + RATIO_TIES)
+    return cand.any(axis=-1), ties.argmax(axis=-1)
+
+
 def _primal_simplex(
     A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
     basic: np.ndarray, tol: float, max_pivots: int,
@@ -493,30 +533,27 @@ def _primal_simplex(
 
     Returns (x, y, z) at an optimal vertex (duals in the convention of
     :mod:`rdverify.solvers.problem`: c + A_eqᵀy + Gᵀz ≥ 0, z ≥ 0), or None (singular
-    basis, unbounded, or more than ``max_pivots`` pivots).
+    basis, unbounded, or more than ``max_pivots`` pivots).  The pivot rules are those of
+    :func:`simplex_stacked` (:func:`_bland_entering`, :func:`_primal_ratio_leaving`).
     """
     m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
     M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
     basic = np.array(basic, dtype=np.int64)
+    every = np.ones(n + m_in, dtype=bool)
     for _ in range(max_pivots + 1):
         step = _simplex_step(M, rhs, cost, basic)
         if step is None:
             return None
         lu, xb, y, reduced = step
         reduced[basic] = 0.0
-        entering = np.flatnonzero(reduced < -tol)
-        if entering.size == 0:
+        enters, j = _bland_entering(reduced, every, tol)
+        if not enters:
             w = np.zeros(n + m_in)
             w[basic] = np.maximum(xb, 0.0)
             return w[:n], -y[:m_eq], -y[m_eq:]
-        j = int(entering[0])  # Bland: the lowest index enters
-        u = _lu_solve(lu, M[:, j])
-        rising = np.flatnonzero(u > 1e-12)
-        if rising.size == 0:
+        bounded, leave = _primal_ratio_leaving(xb, _lu_solve(lu, M[:, j]), basic)
+        if not bounded:
             return None  # unbounded direction (P3 is bounded: numerical trouble)
-        ratios = np.maximum(xb[rising], 0.0) / u[rising]
-        ties = rising[ratios <= ratios.min() + 1e-15]
-        leave = int(ties[np.argmin(basic[ties])])  # Bland: the lowest index leaves among ties
         basic[leave] = j
     return None
 
@@ -529,7 +566,8 @@ def _dual_simplex(
     feasible basis (no negative reduced cost, z ≥ 0) that is primal infeasible.
 
     Returns (x, y, z) at an optimal vertex, or None (singular basis, primal infeasible, or
-    more than ``max_pivots`` pivots).
+    more than ``max_pivots`` pivots).  The pivot rules are those of :func:`simplex_stacked`
+    (:func:`_dual_leaving`, :func:`_dual_ratio_entering`).
     """
     m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
     M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
@@ -540,24 +578,20 @@ def _dual_simplex(
         if step is None:
             return None
         lu, xb, y, reduced = step
-        negative = np.flatnonzero(xb < -tol)
-        if negative.size == 0:
-            if np.min(np.delete(reduced, basic), initial=0.0) < -tol:
+        nonbasic[:] = True
+        nonbasic[basic] = False
+        leaves, r = _dual_leaving(xb, basic, tol)
+        if not leaves:
+            if min0(reduced[nonbasic]) < -tol:
                 return None  # lost dual feasibility numerically
             w = np.zeros(n + m_in)
             w[basic] = np.maximum(xb, 0.0)
             return w[:n], -y[:m_eq], -y[m_eq:]
-        r = int(negative[np.argmin(basic[negative])])  # Bland: the lowest-index variable leaves
         e = np.zeros(basic.size)
         e[r] = 1.0
-        alpha = _lu_solve(lu, e, trans=1) @ M  # row r of B⁻¹M
-        nonbasic[:] = True
-        nonbasic[basic] = False
-        cand = np.flatnonzero(nonbasic & (alpha < -1e-12))
-        if cand.size == 0:
+        enters, j = _dual_ratio_entering(reduced, _lu_solve(lu, e, trans=1) @ M, nonbasic)  # row r of B⁻¹M
+        if not enters:
             return None  # primal infeasible (P3 never is: numerical trouble)
-        ratios = np.maximum(reduced[cand], 0.0) / -alpha[cand]
-        j = int(cand[np.flatnonzero(ratios <= ratios.min() + 1e-15)[0]])  # lowest index among ties
         basic[r] = j
     return None
 
@@ -679,7 +713,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
 def tight_basis_stacked(
     P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray, c: np.ndarray, columns: np.ndarray,
     phi: np.ndarray, pair_col: np.ndarray, tight: np.ndarray, choice: np.ndarray, scale: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`lp_from_basis` for B defense LPs at once, by the Schur complement of
     :class:`_TightSchur`: min cᵀψ s.t. the Bellman flow of (P (B, S, A, S), γ (B,)) with
     b_eq = (1 − γ)σ, Φ_k ψ ≥ 0 (G = −Φ, h = 0) for the ``tight`` (B, K) rows of ``phi``
@@ -690,12 +724,15 @@ def tight_basis_stacked(
     The same vertices as :func:`lp_from_basis` (the same switching of free actions, at most
     MAX_BASIS_SWITCHES times, the same 1e-12 sign checks relative to ``scale``), each used only
     if it solves the full basis systems to the relative residual 1e-12 of :func:`_schur_vertex`.
-    Returns (ψ, y, z, vertices, solved).  A problem not solved here is left to the caller, who
-    solves it alone by :func:`solve_lp_tight_basis`, exactly as a single run would: a tight row
-    with a zero diagonal entry (no Schur complement), a singular K, a vertex that fails the
-    residual check (alone: a full LU of the basis), and every problem that :func:`lp_from_basis`
-    finishes by simplex pivots or gives up on (no free action improves a vertex that is not
-    optimal, the choices cycle, the switches run out).
+    Returns (ψ, y, z, vertices, solved, finish, finish_choice).  Where :func:`lp_from_basis`
+    finishes by simplex pivots (a vertex that is not optimal and admits no switch: primal
+    feasible, or else dual feasible), ``finish`` says which (PRIMAL, DUAL) and
+    ``finish_choice`` is the choice of that vertex (:func:`finish_stacked` pivots from there).
+    Any other problem not solved here is left to the caller, who solves it alone by
+    :func:`solve_lp_tight_basis`, as a single run would: a tight row with a zero diagonal entry
+    (no Schur complement), a singular K, a vertex that fails the residual check (alone: a full
+    LU of the basis), a stuck vertex that is neither primal nor dual feasible, choices that
+    cycle, switches that run out (alone: the fallback).
     """
     B, S, A, _ = P.shape
     n = S * A
@@ -723,6 +760,8 @@ def tight_basis_stacked(
     vertices = np.zeros(B, dtype=np.int64)
     solved = np.zeros(B, dtype=bool)
     choice = np.array(choice, dtype=np.int64)
+    finish = np.zeros(B, dtype=np.int64)
+    finish_choice = np.zeros((B, S), dtype=np.int64)
     live = np.flatnonzero(structured)
     history: list[tuple[np.ndarray, np.ndarray]] = [(live, choice[live])]
     eye = np.eye(S)
@@ -790,7 +829,10 @@ def tight_basis_stacked(
         r = np.where(fixed[L] | ~columns[L], np.inf, reduced).reshape(nL, S, A)
         best = r.argmin(axis=2)
         switch = r.min(axis=2) < -tolL[:, None]  # r at best
-        rest &= switch.any(axis=1)  # no switch: lp_from_basis pivots or gives up (alone)
+        stuck = rest & ~switch.any(axis=1)  # no switch: lp_from_basis finishes by pivots, or gives up
+        kind = np.where(feasible, PRIMAL, np.where(dual_ok, DUAL, 0))
+        finish[L[stuck]], finish_choice[L[stuck]], vertices[L[stuck]] = kind[stuck], ch[stuck], attempt
+        rest &= ~stuck
         live = L[rest]
         choice[live] = np.where(switch[rest], best[rest], ch[rest])
         new = choice[live]
@@ -801,7 +843,133 @@ def tight_basis_stacked(
                 keep &= ~((idx[pos] == live) & np.all(past[pos] == new, axis=1))
         live = live[keep]
         history.append((live, choice[live]))
-    return x_out, y_out, z_out, vertices, solved  # the rest ran out of switches (alone)
+    return x_out, y_out, z_out, vertices, solved, finish, finish_choice  # the rest: out of switches
+
+
+def finish_stacked(
+    P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray, c: np.ndarray, columns: np.ndarray,
+    phi: np.ndarray, pair_col: np.ndarray, tight: np.ndarray, choice: np.ndarray, kind: np.ndarray,
+    scale: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The simplex finish of :func:`lp_from_basis` for the LPs of :func:`tight_basis_stacked`
+    (the same data) with ``kind`` > 0, all at once: :func:`simplex_stacked` from the basis of
+    ``choice`` and the tight columns (every slack nonbasic), on the slack form [A_eq 0; G I]
+    padded inertly (a padded state's row and an untight row are identity rows of a basic
+    column), with the single method's pivot limit 10·(rows + columns) and tolerance 1e-12
+    relative to ``scale``.  Returns (ψ, y, z, solved), the duals as :func:`lp_from_basis`
+    returns them."""
+    Ball, S, A, _ = P.shape
+    n = S * A
+    K = phi.shape[1]
+    x_all, y_all, z_all = np.zeros((Ball, n)), np.zeros((Ball, S)), np.zeros((Ball, K))
+    solved_all = np.zeros(Ball, dtype=bool)
+    which = np.flatnonzero(kind > 0)  # only these problems are set up
+    if which.size == 0:
+        return x_all, y_all, z_all, solved_all
+    P, gamma, sigma, c, columns = P[which], gamma[which], sigma[which], c[which], columns[which]
+    phi, pair_col, tight, choice = phi[which], pair_col[which], tight[which], choice[which]
+    B = which.size
+    M = np.zeros((B, S + K, n + K))
+    M[:, :S, :n] = ((np.arange(S)[None, :, None] == (np.arange(n) // A)[None, None, :])
+                    - gamma[:, None, None] * np.swapaxes(P.reshape(B, n, S), 1, 2))  # flow_matrix
+    M[:, S:, :n] = -phi * tight[:, :, None]  # G = −Φ on Θ, zero rows elsewhere
+    M[:, S:, n:] = np.eye(K)
+    rhs = np.zeros((B, S + K))
+    rhs[:, :S] = (1.0 - gamma)[:, None] * sigma
+    cost = np.zeros((B, n + K))
+    cost[:, :n] = c
+    allowed = np.concatenate([columns, tight], axis=1)  # the LPs' own columns
+    basic = np.concatenate([np.arange(S)[None, :] * A + choice, np.where(tight, pair_col, n + np.arange(K))],
+                           axis=1)
+    n_s = columns.reshape(B, S, A).any(axis=2).sum(axis=1)
+    pivots = 10 * (n_s + tight.sum(axis=1) + columns.sum(axis=1))  # 10·(rows + columns), as alone
+    w, y, solved = simplex_stacked(M, rhs, cost, basic, kind[which], allowed,
+                                   1e-12 * np.maximum(1.0, scale[which]), pivots)
+    x_all[which], y_all[which], z_all[which] = w[:, :n], -y[:, :S], -y[:, S:] * tight
+    solved_all[which] = solved
+    return x_all, y_all, z_all, solved_all
+
+
+PRIMAL, DUAL = 1, 2
+"""How :func:`lp_from_basis` finishes a vertex that is not optimal and admits no switch: the
+primal simplex method from a primal feasible one, the dual from a dual feasible one
+(:func:`tight_basis_stacked`'s ``finish``; 0: not finished, the LP is solved alone)."""
+
+
+def simplex_stacked(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.ndarray, kind: np.ndarray,
+                    allowed: np.ndarray, tol: np.ndarray, max_pivots: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_primal_simplex` (``kind`` PRIMAL) or :func:`_dual_simplex` (``kind`` DUAL) for B
+    problems in slack form at once: ``M`` (B, m, N) = [A_eq 0; G I], ``rhs`` (B, m), ``cost``
+    (B, N), the starting ``basic`` (B, m) positions, ``allowed`` (B, N) the columns of each
+    problem's own (padding never enters), ``tol`` and ``max_pivots`` (B,).  Returns (w, y,
+    solved): the optimal vertex w (B, N), the simplex multipliers y (B, m) (the duals are −y,
+    as the single methods return them) and which problems were solved.
+
+    The same pivots as the single methods, by the same rules (:func:`_bland_entering`,
+    :func:`_primal_ratio_leaving`, :func:`_dual_leaving`, :func:`_dual_ratio_entering`) and
+    thresholds, each step one stacked solve for every problem still pivoting.  Padding must be
+    inert: a padded row is an identity row of a basic column with zero right-hand side, which
+    no ratio test picks.  A problem is not solved (the caller solves it alone) where the single
+    method returns None: a singular basis (here: an exactly singular one; a nearly singular
+    basis shows in the caller's residual check), unbounded, infeasible, dual feasibility lost
+    at the end, more than ``max_pivots`` pivots.
+    """
+    B, m, N = M.shape
+    basic = np.array(basic, dtype=np.int64)
+    w_out, y_out = np.zeros((B, N)), np.zeros((B, m))
+    solved = np.zeros(B, dtype=bool)
+    live = np.flatnonzero(kind > 0)
+    rows = np.arange(m)[None, :, None]
+    for step in range(int(max_pivots.max(initial=0)) + 1):
+        live = live[step <= max_pivots[live]]
+        if live.size == 0:
+            break
+        L = live
+        ri = np.arange(L.size)[:, None]
+        ML, bL = M[L], basic[L]
+        Bm = ML[ri[:, :, None], rows, bL[:, None, :]]  # the basis columns, (nL, m, m)
+        try:
+            xb = np.linalg.solve(Bm, rhs[L][:, :, None])[:, :, 0]
+            y = np.linalg.solve(np.swapaxes(Bm, 1, 2), cost[L][ri, bL][:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:  # an exactly singular basis: not solved, as alone
+            regular = np.array([np.linalg.matrix_rank(b) == m for b in Bm])
+            live = L[regular]
+            continue
+        reduced = cost[L] - (y[:, None, :] @ ML)[:, 0]
+        reduced[ri, bL] = 0.0
+        nonbasic = allowed[L].copy()
+        nonbasic[ri, bL] = False
+        tolL = tol[L][:, None]
+        primal = kind[L] == PRIMAL
+        enters, j_in = _bland_entering(reduced, nonbasic, tolL)
+        leaves, r_out = _dual_leaving(xb, bL, tolL)
+        done = np.where(primal, ~enters, ~leaves)
+        lost = done & ~primal & (np.where(nonbasic, reduced, 0.0).min(axis=1, initial=0.0) < -tol[L])
+        fin = done & ~lost
+        w = np.zeros((L.size, N))
+        w[ri, bL] = np.maximum(xb, 0.0)
+        w_out[L[fin]], y_out[L[fin]], solved[L[fin]] = w[fin], y[fin], True
+        go = ~done
+        fail = np.zeros(L.size, dtype=bool)
+        pp = np.flatnonzero(go & primal)
+        if pp.size:
+            j = j_in[pp]
+            u = np.linalg.solve(Bm[pp], ML[pp, :, j][:, :, None])[:, :, 0]
+            bounded, leave = _primal_ratio_leaving(xb[pp], u, bL[pp])
+            fail[pp] = ~bounded
+            basic[L[pp], leave] = j
+        dp = np.flatnonzero(go & ~primal)
+        if dp.size:
+            r = r_out[dp]
+            e = np.zeros((dp.size, m))
+            e[np.arange(dp.size), r] = 1.0
+            row = np.linalg.solve(np.swapaxes(Bm[dp], 1, 2), e[:, :, None])[:, :, 0]  # row r of B⁻¹
+            found, j = _dual_ratio_entering(reduced[dp], (row[:, None, :] @ ML[dp])[:, 0], nonbasic[dp])
+            fail[dp] = ~found
+            basic[L[dp], r] = j
+        live = L[go & ~fail]
+    return w_out, y_out, solved
 
 
 def _vertex_solution(name: str, problem: LinearProgram, x: np.ndarray, y: np.ndarray, z: np.ndarray,
