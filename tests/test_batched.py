@@ -206,6 +206,19 @@ def test_bound_quantities_batch_equals_influence() -> None:
     assert count.defenses_alone >= unstacked
 
 
+def test_bound_quantities_batch_with_empty_tight_sets() -> None:
+    """Known ε† far below every gap: Θ = ∅ for every instance, and ζ is 0, as zeta() says."""
+    cases = instances(10, seed=4)
+    atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
+    batch = defend_stacked([a.poisoned_mdp for a in atts], epsilon_known=1e-3, attacks=atts)
+    defended = [d for d in batch.results if isinstance(d, Defense)]
+    assert len(defended) == len(cases) and all(len(d.tight_rows) == 0 for d in defended)
+    got = bound_quantities_batch(batch)
+    assert [z for z, _, _ in got] == [0.0] * len(cases)
+    for (_, beta, mu), d in zip(got, defended, strict=True):
+        assert beta == beta_mu(d.nb) and abs(mu - mu_min(d.mdp)) <= 1e-12
+
+
 def test_zeta_of_terms_is_the_one_rule_of_zeta() -> None:
     """ζ's rule, used by zeta() and the batch alike: a rounding-level negative N_k counts as 0
     (Lemma lm.zeta_ge_0), any D_k ≤ 0 gives +∞ (Remark zeta_infinity)."""

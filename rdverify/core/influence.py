@@ -69,9 +69,9 @@ def zeta_of_terms(N: np.ndarray, D: np.ndarray) -> float:
     the one rule of :func:`zeta` and of the batched :func:`bound_quantities_stacked`; +∞ if some
     D_k ≤ 0 (Remark zeta_infinity); N_k ≥ 0 (Lemma lm.zeta_ge_0), so a rounding-level negative
     N_k is taken as 0."""
-    if np.any(D <= 0):
+    if (D <= 0).any():
         return math.inf
-    return float(np.max(np.maximum(N, 0.0) / D))
+    return float((np.maximum(N, 0.0) / D).max())
 
 
 def zeta_factor(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) -> float:
@@ -84,7 +84,7 @@ def zeta_factor(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndar
 
 def beta_mu(nb: Neighbours) -> float:
     """β^μ = max_{s,a} ‖μ^{π†} − μ^{π†{s;a}}‖∞ (Section 4, before Theorem 3)."""
-    return float(np.max(np.abs(nb.delta_mu), initial=0.0))
+    return float(np.abs(nb.delta_mu).max(initial=0.0))
 
 
 def mu_min(mdp: MDP) -> float:
@@ -105,10 +105,11 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
 
     Instance b has Φ's rows ``phi[b]`` (K, S·A padded, zero beyond its own), Θ's rows
     ``tight[b]`` (K,), ψ_D ``psi[b]`` and ψ^{π†} ``psi_target[b]`` (S·A, padded) and its
-    μ^{π†{s;a}} − μ^{π†} ``delta_mu[b]``.  The policy iterations behind every max_π Γ_k(π) of ζ
-    (reward Φ_k, :func:`max_alignment`) and every min_π μ^π(s) of μ_min (reward −1{state = s})
-    are one :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one
-    stacked solve; ζ of each instance is :func:`zeta_of_terms` of its N_k, D_k (0 if Θ = ∅).
+    :class:`Neighbours` ``nbs[b]`` (β^μ by :func:`beta_mu`).  The policy iterations behind
+    every max_π Γ_k(π) of ζ (reward Φ_k, :func:`max_alignment`) and every min_π μ^π(s) of
+    μ_min (reward −1{state = s}) are one
+    :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one stacked
+    solve; ζ of each instance is :func:`zeta_of_terms` of its N_k, D_k (0 if Θ = ∅).
     """
     B, S, A = stack.valid.shape
     zi, zk = np.nonzero(tight)
@@ -125,7 +126,7 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     nz = zi.size
     # zeta_terms: N = max_π Γ(π) − Γ(πD), D = Γ(πD) − Γ(π†)
     best = np.sum(mus[:nz] * Rz[np.arange(nz)[:, None], np.arange(S)[None, :], pis[:nz]], axis=1)
-    flat = Rz.reshape(nz, -1)
+    flat = Rz.reshape(nz, S * A)
     gamma_d = np.einsum("ni,ni->n", flat, psi[zi])
     gamma_t = np.einsum("ni,ni->n", flat, psi_target[zi])
     num, den = best - gamma_d, gamma_d - gamma_t

@@ -49,8 +49,8 @@ class Neighbours:
 
 def unvisited_state(mu: np.ndarray) -> int | None:
     """The first state π† never visits (μ(s) ≤ UNVISITED_STATE), or None."""
-    bad = np.flatnonzero(mu <= UNVISITED_STATE)
-    return int(bad[0]) if bad.size else None
+    bad = mu <= UNVISITED_STATE
+    return int(bad.argmax()) if bad.any() else None
 
 
 def require_visited(mu: np.ndarray) -> None:

@@ -81,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
             raise InvalidInput("--instances must be at least 1")
         result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress)}
         text = format_table(
-            ["pipeline", "instances/s", "ratio to cvxpy", "errors"],
-            [[r["pipeline"], f"{r['per_second']:.1f}", _fmt(r["ratio_to_cvxpy"], 1), r["errors"]]
+            ["pipeline", "instances/s", "ratio to cvxpy", "errors", "solved alone (attack / defense)"],
+            [[r["pipeline"], f"{r['per_second']:.1f}", _fmt(r["ratio_to_cvxpy"], 1), r["errors"],
+              f"{r['attacks_alone']} / {r['defenses_alone']} (batched)" if r.get("batched") else "-"]
              for r in result["throughput"]],
         )
     else:
