@@ -219,6 +219,38 @@ def test_bound_quantities_batch_with_empty_tight_sets() -> None:
         assert beta == beta_mu(d.nb) and abs(mu - mu_min(d.mdp)) <= 1e-12
 
 
+def test_bound_quantities_batch_after_a_failed_stacked_defense() -> None:
+    """A stacked instance whose defense fails (no uniquely optimal policy) is left out; the others'
+    bound quantities come from the rows of the stack that are theirs (MDPStack.take)."""
+    from rdverify.core.occupancy import state_occupancies, state_occupancies_stacked
+
+    cases = instances(6, seed=8)[:6]
+    atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
+    good = [a.poisoned_mdp for a in atts]
+    flat = MDP(good[2].P, np.zeros_like(good[2].R), good[2].sigma, good[2].gamma)
+    batch = defend_stacked([*good[:2], flat, *good[2:]])
+    assert isinstance(batch.results[2], InvalidInput) and batch.index[2] == 2
+    got = bound_quantities_batch(batch)
+    defended = [d for d in batch.results if isinstance(d, Defense)]
+    assert len(got) == len(defended) == len(good)
+    for (z, beta, mu), d in zip(got, defended, strict=True):
+        ref = zeta(d.mdp, d.nb, d.tight_rows, d.psi)
+        assert (z == ref) if math.isinf(ref) else abs(z - ref) <= 1e-12 * (1 + abs(ref))
+        assert beta == beta_mu(d.nb) and abs(mu - mu_min(d.mdp)) <= 1e-12
+    sub = batch.stack.take(np.array([0, 3]))
+    assert sub.valid.shape[1:] == batch.stack.valid.shape[1:] and sub.n_states.tolist() == [
+        good[0].n_states, good[2].n_states]
+    np.testing.assert_array_equal(sub.P[1], batch.stack.P[3])
+    # the occupancies of each stacked MDP's own policies (owner k = k by default)
+    stack = MDPStack.of(good)
+    pis = np.zeros((len(good), stack.valid.shape[1]), dtype=np.int64)
+    mus = state_occupancies_stacked(stack.P, stack.gamma, stack.sigma, pis)
+    for b, m in enumerate(good):
+        np.testing.assert_allclose(mus[b, :m.n_states], state_occupancies(m, pis[b:b + 1, :m.n_states])[0],
+                                   rtol=0, atol=1e-14)
+        assert not mus[b, m.n_states:].any()
+
+
 def test_zeta_of_terms_is_the_one_rule_of_zeta() -> None:
     """ζ's rule, used by zeta() and the batch alike: a rounding-level negative N_k counts as 0
     (Lemma lm.zeta_ge_0), any D_k ≤ 0 gives +∞ (Remark zeta_infinity)."""

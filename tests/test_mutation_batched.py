@@ -133,6 +133,7 @@ def test_a_batch_without_stackable_instances() -> None:
     atts = attack_many(mdps, [0.1, 0.1])
     batch = defend_stacked([a.poisoned_mdp for a in atts], epsilon_defense=0.05, attacks=atts)  # type: ignore[union-attr]
     assert batch.stack is None and np.array_equal(batch.index, [-1, -1]) and batch.index.dtype == np.int64
+    assert batch.alone == (0, 1)  # both through the single path, and the batch says so
     assert batch.phi.shape == (0, 1, 1) and batch.tight.shape == (0, 1) and batch.tight.dtype == bool
     assert batch.psi.shape == batch.psi_target.shape == (0, 1)
     for a, d in zip(atts, batch.results, strict=True):

@@ -87,11 +87,16 @@ def beta_mu(nb: Neighbours) -> float:
     return float(np.abs(nb.delta_mu).max(initial=0.0))
 
 
+STATE_PENALTY = -1.0
+"""μ_min's problem for state s has reward STATE_PENALTY · 1{state = s}: its optimum is the
+policy of least μ^π(s) (the reward of :func:`mu_min` and of :func:`bound_quantities_stacked`)."""
+
+
 def mu_min(mdp: MDP) -> float:
     """μ_min = min_{π, s} μ^π(s): per state, an MDP solve with reward −1{state = s}."""
     S, A = mdp.n_states, mdp.n_actions
     rewards = np.zeros((S, S, A))
-    rewards[np.arange(S), np.arange(S), :] = -1.0
+    rewards[np.arange(S), np.arange(S), :] = STATE_PENALTY
     pis = optimal_policies(mdp, rewards)  # the same policy iteration, all S problems at once
     mus = state_occupancies(mdp, pis)
     return float(np.min(mus[np.arange(S), np.arange(S)]))
@@ -119,7 +124,7 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     first = np.cumsum(n_s) - n_s
     ms = np.arange(mi.size) - np.repeat(first, n_s)
     Rm = np.zeros((mi.size, S, A))
-    Rm[np.arange(mi.size), ms] = np.where(stack.real[mi, ms], -1.0, 0.0)
+    Rm[np.arange(mi.size), ms] = STATE_PENALTY  # on padded actions too: never available (valid)
     owner = np.concatenate([zi, mi])
     pis = policy_iteration_stacked(stack.P, stack.gamma, np.concatenate([Rz, Rm]), stack.valid, owner=owner)
     mus = state_occupancies_stacked(stack.P, stack.gamma, stack.sigma, pis, owner)
