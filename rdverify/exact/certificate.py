@@ -12,12 +12,15 @@ Rationals are strings ``"p/q"``; the file is written atomically (``rdverify.core
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.io import read_json, write_json_atomic
+from rdverify.exact import selfcheck
 from rdverify.exact.check import FORMAT, NOT_CERTIFIED, check_certificate, verdict_of
+from rdverify.exact.defense import ExactDefense
 from rdverify.exact.instance import ExactInstance, from_case
 from rdverify.exact.mdp import is_deterministic
 from rdverify.exact.quantities import Builder, NotCertified, unpoisoned_instance
@@ -67,6 +70,64 @@ def _table(inst: ExactInstance, flat: Any) -> list[list[str]]:
     return [texts(flat[s * A : (s + 1) * A]) for s in range(inst.n_states)]
 
 
+def _attack_json(inst: ExactInstance, b: Builder, name: str) -> dict[str, Any]:
+    a = b.attacks[name]
+    return {
+        "rewards": b.attack_rewards[name],
+        "epsilon": text(a.epsilon),
+        "poisoned": _table(inst, a.poisoned),
+        "duals": texts(a.duals or ()),
+        "active_set_steps": a.steps,
+        "tight": list(a.tight),
+        "unique_duals": a.unique_duals,
+    }
+
+
+def _defense_json(inst: ExactInstance, d: ExactDefense) -> dict[str, Any]:
+    return {
+        "mode": d.mode,
+        "tolerance": text(d.tolerance),
+        "epsilon": text(d.epsilon),
+        "epsilon_hat": text(d.epsilon_hat),
+        "theta": list(d.theta),
+        "psi": _table(inst, d.psi),
+        "y": texts(d.y or ()),
+        "w": texts(d.w or ()),
+        "objective": text(d.objective) if d.objective is not None else None,
+        "unique": d.unique,
+        "pivots": d.pivots,
+        "float_pivots": d.float_pivots,
+        "phase1": d.phase1,
+    }
+
+
+def _hand_over(
+    checker: selfcheck.ConcurrentCheck, inst: ExactInstance, made: dict[str, dict[str, Any]]
+) -> Callable[[str, ExactDefense], None]:
+    """Builder.on_defense: a defense's certificate entry, made once, to ``made`` and the checker."""
+
+    def hand_over(name: str, d: ExactDefense) -> None:
+        made[name] = _defense_json(inst, d)
+        checker.defense(made[name])
+
+    return hand_over
+
+
+def _hand_over_attack(
+    checker: selfcheck.ConcurrentCheck, inst: ExactInstance, b: Builder
+) -> Callable[[str], None]:
+    """Builder.on_attack: another attack's certificate entry and the reward tables so far."""
+
+    def hand_over(name: str) -> None:
+        checker.other_attack(name, _attack_json(inst, b, name), _reward_specs(b))
+
+    return hand_over
+
+
+def _reward_specs(b: Builder) -> dict[str, Any]:
+    return {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
+
+
 def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
     """The certificate of a ``rdverify.report/1`` object (already parsed)."""
     if not isinstance(report, dict) or report.get("format") != "rdverify.report/1":
@@ -91,18 +152,29 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
         "unique": {},
     }
     statement = STATEMENTS.get(prop_id)
+    checker: selfcheck.ConcurrentCheck | None = None
+    defense_json: dict[str, dict[str, Any]] = {}  # certificate entries made for the checker
+
     try:
         if statement is None:
             raise NotCertified(
                 f"property '{prop_id}' has no exact statement (float-only; docs/certificates.md)"
             )
+        feasible = None
         if derived_instance(prop_id, inst.extra):
-            inst = unpoisoned_instance(inst, guess)
+            inst, feasible = unpoisoned_instance(inst, guess)
             guess = []  # A(R̄) = R̄ for the derived R̄: λ = 0
             cert["instance"] = inst.to_dict()
-        b = Builder(inst, guess, psi_hints)
+        checker = selfcheck.start(cert["instance"])  # the checker's instance stage, meanwhile
+        b = Builder(inst, guess, psi_hints, feasible)
+        if checker is not None:
+            checker.attack(_attack_json(inst, b, "R_bar"))  # and the attack of R̄, meanwhile
+            b.on_defense = _hand_over(checker, inst, defense_json)  # and each defense's LP
+            b.on_attack = _hand_over_attack(checker, inst, b)  # and each other attack
         statement(b)
     except NotCertified as exc:
+        if checker is not None:
+            checker.close()
         cert.update(
             verdict=NOT_CERTIFIED,
             reason=str(exc),
@@ -110,35 +182,14 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             seconds=round(time.perf_counter() - start, 3),
         )
         return cert
-    cert["attacks"] = {
-        name: {
-            "rewards": b.attack_rewards[name],
-            "epsilon": text(a.epsilon),
-            "poisoned": _table(inst, a.poisoned),
-            "duals": texts(a.duals or ()),
-            "active_set_steps": a.steps,
-            "tight": list(a.tight),
-            "unique_duals": a.unique_duals,
-        }
-        for name, a in b.attacks.items()
-    }
-    cert["rewards"] = {k: v for k, v in b.rewards.items() if k not in ("R_bar", "R_hat")}
+    except BaseException:
+        if checker is not None:
+            checker.close()
+        raise
+    cert["attacks"] = {name: _attack_json(inst, b, name) for name in b.attacks}
+    cert["rewards"] = _reward_specs(b)
     cert["defenses"] = {
-        name: {
-            "mode": d.mode,
-            "tolerance": text(d.tolerance),
-            "epsilon": text(d.epsilon),
-            "epsilon_hat": text(d.epsilon_hat),
-            "theta": list(d.theta),
-            "psi": _table(inst, d.psi),
-            "y": texts(d.y or ()),
-            "w": texts(d.w or ()),
-            "objective": text(d.objective) if d.objective is not None else None,
-            "unique": d.unique,
-            "pivots": d.pivots,
-            "phase1": d.phase1,
-        }
-        for name, d in b.defenses.items()
+        name: defense_json.get(name) or _defense_json(inst, d) for name, d in b.defenses.items()
     }
     cert["policies"] = {name: b.policy_specs.get(name, _policy_json(pi)) for name, pi in b.policies.items()}
     cert["quantities"] = b.quantities
@@ -161,7 +212,11 @@ def certify(report: object, pipeline: str | None = None) -> dict[str, Any]:
             "decimal": None if margin is None else decimal(margin),
         },
     )
-    check_certificate(cert)  # the independent checker must agree before anyone sees the verdict
+    # the independent checker must agree before anyone sees the verdict
+    if checker is not None:
+        checker.check(cert)
+    else:
+        check_certificate(cert)
     cert["seconds"] = round(time.perf_counter() - start, 3)
     return cert
 

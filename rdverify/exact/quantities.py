@@ -11,7 +11,7 @@ names, evaluated by the checker's own evaluator.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -24,26 +24,30 @@ from rdverify.exact.instance import ExactInstance
 from rdverify.exact.mdp import (
     ExactNeighbours,
     Policy,
+    bellman_upper,
     float_policy,
     neighbours,
     occupancy,
     policy_iteration,
     score,
 )
-from rdverify.exact.rational import ZERO, combination_cleared, exact, text
+from rdverify.exact.rational import ZERO, combination_cleared, exact, text, texts
 
 Expr = Any
-"""A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg."""
+"""A quantity name, {"q": "p/q"}, or [op, operand …] with op in + - * / max min neg, or
+["max_bounded", n, e_1, …, e_m] (the checker's :func:`~rdverify.exact.check.evaluate`)."""
 
 
-def unpoisoned_instance(inst: ExactInstance, guess: Sequence[int]) -> ExactInstance:
+def unpoisoned_instance(
+    inst: ExactInstance, guess: Sequence[int]
+) -> tuple[ExactInstance, exact_attack.ExactAttack]:
     """The instance with R̄ := A(R0, π†, ε†) of its rewards R0 (the properties' unpoisoned case,
-    where the defense sees R̂ = R̄ itself)."""
+    where the defense sees R̂ = R̄ itself), and that attack (R̄ with its gaps: A(R̄) = R̄, λ = 0)."""
     att = exact_attack.solve(neighbours(inst, inst.target), inst.R, inst.epsilon, guess, inst)
     if att.poisoned is None:
         raise NotCertified(f"attack on the report's rewards: {att.reason}")
     note = "R̄ := A(R0, π†, ε†) of the report's rewards R0 (unpoisoned case: R̂ = R̄)"
-    return replace(inst, R=att.poisoned, derived=note)
+    return replace(inst, R=att.poisoned, derived=note), att
 
 
 class NotCertified(Exception):
@@ -70,6 +74,13 @@ def emax(*xs: Expr) -> Expr:
     return ["max", *xs]
 
 
+def emax_bounded(exact_terms: Sequence[Expr], bounds: Sequence[Expr]) -> Expr:
+    """max of ``exact_terms`` and of further terms of which only upper bounds ``bounds`` are given,
+    each at most that max (the checker rejects the certificate otherwise), so the value is the
+    max of all the terms exactly."""
+    return ["max_bounded", len(exact_terms), *exact_terms, *bounds]
+
+
 class Builder:
     """Exact attack, defenses and named quantities of one instance, with their witnesses."""
 
@@ -78,7 +89,10 @@ class Builder:
         inst: ExactInstance,
         attack_guess: Sequence[int],
         psi_hints: Mapping[tuple[str, str], Sequence[float]],
+        feasible: exact_attack.ExactAttack | None = None,
     ) -> None:
+        """``feasible``: an attack whose R̂ is ``inst``'s R̄ (the unpoisoned case), so that
+        A(R̄) = R̄ with λ = 0 needs no solve (:func:`~rdverify.exact.attack.on_cone`)."""
         self.inst = inst
         self.nb: ExactNeighbours = neighbours(inst, inst.target)
         self.psi_hints = psi_hints
@@ -95,7 +109,12 @@ class Builder:
         self.checks: list[dict[str, Any]] = []
         self.depends: set[str] = set()
         self._psi: dict[str, list[fmpq]] = {}
-        att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess)
+        self._bounds: dict[str, tuple[list[fmpq], fmpq]] = {}
+        self._lp: dict[tuple[tuple[int, ...], bool], Any] = {}  # the defenses' LP answers by Θ
+        self._combinations: dict[str, tuple[str, dict[int, fmpq]]] = {}  # name: (base, c)
+        self.on_defense: Callable[[str, exact_defense.ExactDefense], None] | None = None  # when built
+        self.on_attack: Callable[[str], None] | None = None  # when an attack other than R̄'s is built
+        att = self.attack("R_bar", "R_bar", inst.epsilon, self.attack_guess, feasible)
         assert att.poisoned is not None
         self.rewards["R_hat"] = {"kind": "attack", "attack": "R_bar"}
         self.reward_values["R_hat"] = list(att.poisoned)
@@ -106,14 +125,34 @@ class Builder:
     def main_attack(self) -> exact_attack.ExactAttack:
         return self.attacks["R_bar"]
 
-    def attack(self, name: str, rewards: str, eps: fmpq, guess: Sequence[int]) -> exact_attack.ExactAttack:
-        """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found."""
+    def attack(
+        self,
+        name: str,
+        rewards: str,
+        eps: fmpq,
+        guess: Sequence[int],
+        point: exact_attack.ExactAttack | None = None,
+    ) -> exact_attack.ExactAttack:
+        """A(R, π†, ε) exactly for the named reward table; NotCertified if no KKT point is found.
+        When R = Y + Σ c_kΦ_k with Y an attack's R̂ (a combination on R̂, or ``point``'s R̂ = R),
+        Lemma 1's cone is tried first (:func:`~rdverify.exact.attack.on_cone`)."""
         if name not in self.attacks:
-            att = exact_attack.solve(self.nb, self.reward_values[rewards], eps, guess, self.inst)
+            R = self.reward_values[rewards]
+            base, coef = self._combinations.get(rewards, (rewards, {}))
+            spec = self.rewards[base]
+            if spec["kind"] == "attack":
+                point = self.attacks[spec["attack"]]
+            att = None
+            if point is not None and list(point.poisoned or ()) == self.reward_values[base]:
+                att = exact_attack.on_cone(self.nb, point, R, eps, coef)
+            if att is None:
+                att = exact_attack.solve(self.nb, R, eps, guess, self.inst)
             if not att.certified:
                 raise NotCertified(f"attack on {rewards}: {att.reason}")
             self.attacks[name] = att
             self.attack_rewards[name] = rewards
+            if self.on_attack is not None and name != "R_bar":
+                self.on_attack(name)
         return self.attacks[name]
 
     def defense(self, mode: str, tolerance: fmpq | None = None, loose: str = "") -> str:
@@ -123,8 +162,11 @@ class Builder:
         if name not in self.defenses:
             param = self.inst.epsilon if mode == "known" else self.inst.epsilon_defense
             hint = self.psi_hints.get((mode, loose))
+            main = self.main_attack
+            assert main.duals is not None
             d = exact_defense.defend(
-                self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, self.main_attack.gaps
+                self.inst, self.nb, self.reward_values["R_hat"], mode, param, tol, hint, main.gaps,
+                (main.rewards, main.duals), self._lp,
             )
             if not d.certified:
                 raise NotCertified(f"{mode} defense: {d.reason}")
@@ -132,6 +174,8 @@ class Builder:
             assert d.policy is not None and d.psi is not None
             self.policies[f"defense:{name}"] = d.policy
             self._psi[f"defense:{name}"] = list(d.psi)
+            if self.on_defense is not None:
+                self.on_defense(name, d)
         self.depends.add(f"defense:{name}")
         return f"defense:{name}"
 
@@ -157,6 +201,7 @@ class Builder:
     def combination(self, name: str, base: str, coefficients: dict[int, fmpq]) -> str:
         """R = base + Σ_k c_k Φ_k (Lemma 1's cone when base = R̂ and c ≥ 0 on Θ^{ε†})."""
         coef = {k: c for k, c in coefficients.items() if c != 0}
+        self._combinations[name] = (base, coef)
         self.rewards[name] = {
             "kind": "combination",
             "base": base,
@@ -238,12 +283,34 @@ class Builder:
             self._quantity(name, {"kind": "optimum", "rewards": rewards, "policy": f"opt[{rewards}]"}, value)
         return name
 
+    def optimum_bound(self, rewards: str) -> str:
+        """An upper bound of max_π ρ^π: (1−γ)⟨σ, V⟩ for a V with V ≥ R + γPV exactly
+        (:func:`~rdverify.exact.mdp.bellman_upper`; LP weak duality).  The certificate states V
+        (short dyadic rationals); the checker proves the inequality by products."""
+        name = f"max_rho_bound[{rewards}]"
+        if name not in self.values:
+            V, value = self.bound_value(rewards)
+            spec = {"kind": "optimum_bound", "rewards": rewards, "values": texts(V)}
+            self._quantity(name, spec, value)
+        return name
+
+    def bound_value(self, rewards: str) -> tuple[list[fmpq], fmpq]:
+        """(V, (1−γ)⟨σ, V⟩) of :meth:`optimum_bound`, without recording it."""
+        if rewards not in self._bounds:
+            V = bellman_upper(self.inst, self.reward_values[rewards])
+            self._bounds[rewards] = (V, (1 - self.inst.gamma) * score(list(self.inst.sigma), V))
+        return self._bounds[rewards]
+
     def alignment(self, k: int, policy: str) -> str:
         """Γ_k(π) = ⟨Φ_k, ψ^π⟩."""
         return self.score(self.phi_reward(k), policy)
 
     def max_alignment(self, k: int) -> str:
         return self.optimum(self.phi_reward(k))
+
+    def max_alignment_bound(self, k: int) -> str:
+        """An upper bound of max_π Γ_k(π) (:meth:`optimum_bound`)."""
+        return self.optimum_bound(self.phi_reward(k))
 
     def mu_min(self) -> Expr:
         """μ_min = min_{π,s} μ^π(s) = min_s −max_π ⟨ψ^π, −1{s}⟩."""
