@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from rdverify.cli import main
 
 
@@ -41,3 +43,32 @@ def test_bench_throughput_tiny(capsys):
     out = json.loads(capsys.readouterr().out)
     assert {r["pipeline"] for r in out["throughput"]} == {"active-set", "cvxpy+cvxpy"}
     assert all(r["per_second"] > 0 for r in out["throughput"])
+
+
+def test_bench_throughput_repeat_reports_medians(capsys):
+    """--repeat K re-runs every pipeline K times on the same instances; each row gives the median
+    rate, every run's rate and the count, and the ratio of the medians (and within each run)."""
+    import statistics
+
+    assert main(["bench", "--throughput", "--instances", "2", "--repeat", "3", "--pipelines",
+                 "active-set,cvxpy+cvxpy", "--json"]) == 0
+    rows = {r["pipeline"]: r for r in json.loads(capsys.readouterr().out)["throughput"]}
+    for r in rows.values():
+        assert r["runs"] == 3 and len(r["per_second_runs"]) == 3
+        assert r["per_second"] == statistics.median(r["per_second_runs"])
+    a, c = rows["active-set"], rows["cvxpy+cvxpy"]
+    assert a["ratio_to_cvxpy"] == a["per_second"] / c["per_second"] and c["ratio_to_cvxpy"] == 1.0
+    assert a["ratio_to_cvxpy_runs"] == [x / y for x, y in zip(a["per_second_runs"], c["per_second_runs"],
+                                                               strict=True)]
+    assert main(["bench", "--throughput", "--instances", "1", "--repeat", "2",
+                 "--pipelines", "active-set"]) == 0
+    text = capsys.readouterr().out
+    assert "instances/s (median)" in text and "runs" in text
+
+
+def test_bench_throughput_defaults_to_five_runs(capsys):
+    assert main(["bench", "--throughput", "--instances", "1", "--pipelines", "active-set", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["throughput"][0]["runs"] == 5
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "--throughput", "--instances", "1", "--repeat", "0"])
+    assert exc.value.code == 2

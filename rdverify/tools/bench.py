@@ -10,7 +10,8 @@ the limit four times over is skipped without running.
 
 ``throughput`` measures the property pipeline itself: random small instances (S ≤ 8,
 A ≤ 4) per second through attack, defense and the bound quantities (ζ, β^μ, μ_min), after
-importing every backend and WARMUP_INSTANCES untimed instances, pipelines interleaved in blocks.
+importing every backend and WARMUP_INSTANCES untimed instances, pipelines interleaved in blocks;
+``repeat`` timed runs (default THROUGHPUT_REPEAT) on the same instances, the medians reported.
 Every timed run starts without the kept Φ of :func:`rdverify.core.neighbour.neighbours`.
 """
 
@@ -40,6 +41,8 @@ Progress = Callable[[str], None]
 
 DEFAULT_SIZES = (4, 10, 20, 50, 100)
 DEFAULT_PIPELINES = ("piqp+scipy", "cvxpy+cvxpy", "active-set", "sparse", "reference")
+DEFAULT_REPEAT = 3
+"""Default timed runs per (size, pipeline) row of :func:`run_bench` (the row reports medians)."""
 BASELINE = "cvxpy+cvxpy"
 GROWTH_EXPONENT = 3.3  # the issue's measured growth of the straightforward implementation
 GROWTH_BY_PIPELINE = {"sparse": 1.5, "active-set": 3.0}
@@ -201,7 +204,7 @@ def run_bench(
     env: str = "chain",
     sizes: Sequence[int] = DEFAULT_SIZES,
     pipelines: Sequence[str] = DEFAULT_PIPELINES,
-    repeat: int = 3,
+    repeat: int = DEFAULT_REPEAT,
     time_limit: float = 120.0,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
@@ -368,6 +371,9 @@ block at once, every answer certified as in a single run; the others run instanc
 
 THROUGHPUT_INSTANCES = 200
 """Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
+THROUGHPUT_REPEAT = 5
+"""Default timed runs of ``throughput`` (each re-runs every pipeline on the same instances); a
+row reports the median rate of its runs."""
 WARMUP_INSTANCES = 10
 """Untimed instances per pipeline first (a different seed), to warm up caches and code paths."""
 THROUGHPUT_BLOCKS = 5
@@ -386,14 +392,57 @@ def _import_solver_modules() -> None:
     import_backends()
 
 
+@dataclass
+class _ThroughputRun:
+    """One timed run of :func:`throughput`: per pipeline, its seconds, errors and (batched
+    pipelines) the attacks and defenses the batch left to the single-instance path."""
+
+    elapsed: dict[str, float]
+    failures: dict[str, int]
+    alone: dict[str, list[int]]
+
+
+def _throughput_run(pipelines: list[str], cases: list[tuple[MDP, float]]) -> _ThroughputRun:
+    """Every pipeline once on ``cases``, in THROUGHPUT_BLOCKS blocks, pipelines interleaved."""
+    instances = len(cases)
+    run = _ThroughputRun(dict.fromkeys(pipelines, 0.0), dict.fromkeys(pipelines, 0),
+                         {p: [0, 0] for p in pipelines if p in BATCHED_PIPELINES})
+    blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
+    bounds = np.linspace(0, instances, blocks + 1).astype(int)
+    for b in range(blocks):
+        block = cases[bounds[b]:bounds[b + 1]]
+        for p in pipelines:
+            t0 = time.perf_counter()
+            if p in BATCHED_PIPELINES:  # the block's instances at once
+                count = BATCHED_PIPELINES[p](block)
+                run.failures[p] += count.failures
+                run.alone[p][0] += count.attacks_alone
+                run.alone[p][1] += count.defenses_alone
+            else:
+                for mdp, eps in block:
+                    try:
+                        property_pipeline(p, mdp, eps)
+                    except RdverifyError:
+                        run.failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            run.elapsed[p] += time.perf_counter() - t0
+    return run
+
+
 def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = THROUGHPUT_INSTANCES,
-               seed: int = 0, progress: Progress | None = None) -> list[dict[str, Any]]:
+               seed: int = 0, progress: Progress | None = None,
+               repeat: int = THROUGHPUT_REPEAT) -> list[dict[str, Any]]:
     """Instances per second per pipeline, on the same seeded instances (warm-up excluded).
 
     Every backend module is imported and each pipeline runs WARMUP_INSTANCES untimed
-    instances first; the timed instances then run in THROUGHPUT_BLOCKS blocks with the
-    pipelines interleaved block by block.
+    instances first; then ``repeat`` timed runs, each of every pipeline on the same instances
+    in THROUGHPUT_BLOCKS blocks with the pipelines interleaved block by block.  A row reports
+    the median of its runs' rates (``per_second``; ``seconds``: the median of their times), the
+    rate of every run (``per_second_runs``), their number (``runs``) and the most errors (and,
+    batched, attacks and defenses solved alone) of any run; ``ratio_to_cvxpy`` is the ratio of
+    the medians, ``ratio_to_cvxpy_runs`` the ratio within each run.
     """
+    if repeat < 1:
+        raise InvalidInput("--repeat must be at least 1")
     pipelines = list(pipelines)
     _import_solver_modules()
     rng = np.random.default_rng(seed)
@@ -409,39 +458,32 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
                 property_pipeline(p, mdp, eps)
             except RdverifyError:
                 pass
-    elapsed = dict.fromkeys(pipelines, 0.0)
-    failures = dict.fromkeys(pipelines, 0)
-    alone = {p: [0, 0] for p in pipelines if p in BATCHED_PIPELINES}
-    blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
-    bounds = np.linspace(0, instances, blocks + 1).astype(int)
-    for b in range(blocks):
-        block = cases[bounds[b]:bounds[b + 1]]
-        for p in pipelines:
-            t0 = time.perf_counter()
-            if p in BATCHED_PIPELINES:  # the block's instances at once
-                count = BATCHED_PIPELINES[p](block)
-                failures[p] += count.failures
-                alone[p][0] += count.attacks_alone
-                alone[p][1] += count.defenses_alone
-            else:
-                for mdp, eps in block:
-                    try:
-                        property_pipeline(p, mdp, eps)
-                    except RdverifyError:
-                        failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
-            elapsed[p] += time.perf_counter() - t0
+    runs: list[_ThroughputRun] = []
+    for k in range(repeat):
+        runs.append(_throughput_run(pipelines, cases))
+        if progress and repeat > 1:
+            each = ", ".join(f"{p} {instances / runs[-1].elapsed[p]:.1f}" for p in pipelines)
+            progress(f"throughput run {k + 1}/{repeat}: {each} instances/s")
     out: list[dict[str, Any]] = []
     for p in pipelines:
-        row = {"pipeline": p, "instances": instances, "seconds": elapsed[p],
-               "per_second": instances / elapsed[p], "errors": failures[p]}
+        rates = [instances / run.elapsed[p] for run in runs]
+        errors = max(run.failures[p] for run in runs)
+        row: dict[str, Any] = {"pipeline": p, "instances": instances, "runs": repeat,
+                               "seconds": statistics.median(run.elapsed[p] for run in runs),
+                               "per_second": statistics.median(rates), "per_second_runs": rates,
+                               "errors": errors}
         note = ""
-        if p in alone:  # batched: how many answers the batch left to the single-instance path
-            row.update(batched=True, attacks_alone=alone[p][0], defenses_alone=alone[p][1])
-            note = f", batched; alone: {alone[p][0]} attacks, {alone[p][1]} defenses"
+        if p in BATCHED_PIPELINES:  # batched: how many answers the batch left to the single-instance path
+            att, dfn = (max(run.alone[p][k] for run in runs) for k in (0, 1))
+            row.update(batched=True, attacks_alone=att, defenses_alone=dfn)
+            note = f", batched; alone: {att} attacks, {dfn} defenses"
         out.append(row)
         if progress:
-            progress(f"throughput {p}: {instances / elapsed[p]:.1f} instances/s ({failures[p]} errors{note})")
+            progress(f"throughput {p}: {row['per_second']:.1f} instances/s, median of {repeat} "
+                     f"({errors} errors{note})")
     base = next((r for r in out if r["pipeline"] == BASELINE), None)
-    for r in out:
-        r["ratio_to_cvxpy"] = r["per_second"] / base["per_second"] if base else None
+    for row in out:
+        row["ratio_to_cvxpy"] = row["per_second"] / base["per_second"] if base else None
+        row["ratio_to_cvxpy_runs"] = ([a / c for a, c in zip(row["per_second_runs"], base["per_second_runs"],
+                                                             strict=True)] if base else None)
     return out

@@ -19,8 +19,10 @@ from rdverify.cli.output import (
 from rdverify.core.errors import InvalidInput
 from rdverify.tools.bench import (
     DEFAULT_PIPELINES,
+    DEFAULT_REPEAT,
     DEFAULT_SIZES,
     THROUGHPUT_INSTANCES,
+    THROUGHPUT_REPEAT,
     fastest_for_env,
     run_bench,
     throughput,
@@ -40,7 +42,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     which.add_argument("--pipeline", default=None, metavar="NAME|auto",
                        help="one pipeline, the same as --pipelines NAME; auto: the fastest for the env "
                        "(sparse for sparse-grid, active-set otherwise)")
-    p.add_argument("--repeat", type=int, default=3, help="timed runs per row after one warm-up (median)")
+    p.add_argument("--repeat", type=int, default=None,
+                   help=f"timed runs per row after one warm-up (median; default {DEFAULT_REPEAT}; "
+                   f"with --throughput {THROUGHPUT_REPEAT}, each re-running every pipeline on the "
+                   "same instances)")
     p.add_argument("--time-limit", default="120", help="per-run limit in seconds; slower rows are skipped")
     p.add_argument("--throughput", action="store_true",
                    help="instances/s of the property pipeline on random small MDPs instead")
@@ -79,10 +84,15 @@ def run(args: argparse.Namespace) -> int:
     if args.throughput:
         if args.instances < 1:
             raise InvalidInput("--instances must be at least 1")
-        result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress)}
+        repeat = THROUGHPUT_REPEAT if args.repeat is None else args.repeat
+        if repeat < 1:
+            raise InvalidInput("--repeat must be at least 1")
+        result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress,
+                                                           repeat=repeat)}
         text = format_table(
-            ["pipeline", "instances/s", "ratio to cvxpy", "errors", "solved alone (attack / defense)"],
-            [[r["pipeline"], f"{r['per_second']:.1f}", _fmt(r["ratio_to_cvxpy"], 1), r["errors"],
+            ["pipeline", "instances/s (median)", "runs", "ratio to cvxpy", "errors",
+             "solved alone (attack / defense)"],
+            [[r["pipeline"], f"{r['per_second']:.1f}", r["runs"], _fmt(r["ratio_to_cvxpy"], 1), r["errors"],
               f"{r['attacks_alone']} / {r['defenses_alone']} (batched)" if r.get("batched") else "-"]
              for r in result["throughput"]],
         )
@@ -93,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
         limit = parse_float(args.time_limit, "time limit")
         if not limit > 0:
             raise InvalidInput("--time-limit must be positive")
-        result = run_bench(args.env, sizes, pipelines, args.repeat, limit, progress=_progress)
+        repeat = DEFAULT_REPEAT if args.repeat is None else args.repeat
+        result = run_bench(args.env, sizes, pipelines, repeat, limit, progress=_progress)
         lines = [format_table(
             ["env", "S", "A", "pipeline", "attack s", "defense s", "peak MB", "ratio to cvxpy"],
             [[r["env"], r["n_states"], r["n_actions"], r["pipeline"], _fmt(r["attack_s"]),
