@@ -20,7 +20,7 @@ import pytest
 import rdverify.pipelines.attack as PA
 import rdverify.pipelines.defense as PD
 from rdverify.core.mdp import MDP
-from rdverify.core.neighbour import clear_cache
+from rdverify.core.neighbour import clear_cache, kept_for
 from rdverify.core.occupancy import stackable
 from rdverify.envs.paper import ENVIRONMENTS, PAPER_EPSILON, chain
 from rdverify.pipelines import run_attack, run_defense
@@ -144,13 +144,14 @@ def test_a_batch_without_stackable_instances() -> None:
 
 
 def test_the_attack_phi_is_reused_only_where_neighbours_would_return_it() -> None:
-    """_kept_neighbours: the same read-only P and σ objects, the same γ and π†; anything else
-    gets its own Φ (equal values, another object), as neighbours() would compute it."""
+    """kept_for (the rule by which the batched defense reuses the attack's Φ): the same
+    read-only P and σ objects, the same γ and π†; anything else gets its own Φ (equal values,
+    another object), as neighbours() would compute it."""
     mdp = chain(6)
     att = run_attack("active-set", mdp, 0.1)
     pm = att.poisoned_mdp
     target = PD.optimal_policy(pm)
-    assert PD._kept_neighbours(att, pm, target)
+    assert kept_for(att.mdp, att.nb, pm, target)
     P2 = pm.P.copy()
     P2.setflags(write=False)
     other_P = MDP(P2, pm.R, pm.sigma, pm.gamma, target=pm.target)
@@ -159,24 +160,24 @@ def test_the_attack_phi_is_reused_only_where_neighbours_would_return_it() -> Non
     other_sigma = MDP(pm.P, pm.R, sigma2, pm.gamma, target=pm.target)
     other_gamma = MDP(pm.P, pm.R, pm.sigma, 0.5, target=pm.target)
     for m in (other_P, other_sigma, other_gamma):
-        assert not PD._kept_neighbours(att, m, target)
+        assert not kept_for(att.mdp, att.nb, m, target)
     flipped = target.copy()
     flipped[0] = 1 - flipped[0]
-    assert not PD._kept_neighbours(att, pm, flipped)
-    assert not PD._kept_neighbours(att, pm, target[:-1])
+    assert not kept_for(att.mdp, att.nb, pm, flipped)
+    assert not kept_for(att.mdp, att.nb, pm, target[:-1])
     writable = MDP(pm.P.copy(), pm.R, pm.sigma, pm.gamma)
     object.__setattr__(writable, "P", np.array(pm.P))  # a writeable P, the same values
-    assert not PD._kept_neighbours(att, writable, target)
+    assert not kept_for(att.mdp, att.nb, writable, target)
     # P shared with the attack's MDP but writeable: it could have changed since, never reused
     shared = chain(6)
     object.__setattr__(shared, "P", np.array(shared.P))
     att_w = run_attack("active-set", shared, 0.1)
     pm_w = att_w.poisoned_mdp
     assert pm_w.P is shared.P and pm_w.P.flags.writeable and not pm_w.sigma.flags.writeable
-    assert not PD._kept_neighbours(att_w, pm_w, PD.optimal_policy(pm_w))
+    assert not kept_for(att_w.mdp, att_w.nb, pm_w, PD.optimal_policy(pm_w))
     sparse_src = PA.Attack(mdp=object(), target=att.target, epsilon=0.1, poisoned=att.poisoned,  # type: ignore[arg-type]
                            duals=att.duals, nb=att.nb, backend="x", status="optimal")
-    assert not PD._kept_neighbours(sparse_src, pm, target)
+    assert not kept_for(sparse_src.mdp, sparse_src.nb, pm, target)
     # through the batch: a copy of the poisoned MDP with its own P gets its own Φ
     copy = MDP(P2, pm.R, pm.sigma, pm.gamma)
     big = run_attack("active-set", chain(20), 0.1).poisoned_mdp  # not stackable: defended alone

@@ -104,3 +104,45 @@ def test_alignment_and_score_gaps(inst: Instance, data: st.DataObject) -> None:
     gaps = np.array([score(mdp, target) - score(mdp, neighbour(target, s, a)) for s, a in pairs])
     assert np.max(np.abs(alignment(nb, psi) - gam), initial=0.0) <= 1e-12
     assert np.max(np.abs(score_gaps(nb, mdp.R) - gaps), initial=0.0) <= 1e-12 * mdp.scale
+
+
+
+def _sharing(mdp: MDP, **fields: object) -> MDP:
+    """A copy of ``mdp`` that shares its P and σ objects, with ``fields`` set as given."""
+    import copy
+
+    out = copy.copy(mdp)
+    for name, value in fields.items():
+        object.__setattr__(out, name, value)
+    return out
+
+
+def test_kept_for_is_the_rule_neighbours_keeps_its_result_by() -> None:
+    """kept_for(source, nb, mdp, target) holds exactly when neighbours(mdp, target) returns the
+    kept nb = neighbours(source, nb.target): same read-only P and σ objects, same γ and π†."""
+    from rdverify.core.neighbour import clear_cache, kept_for
+
+    src = ENVIRONMENTS["gridworld"]()
+    other = src.target.copy()
+    other[0] = (other[0] + 1) % src.n_actions
+    writable_P = src.P.copy()
+    P2, sigma2 = src.P.copy(), src.sigma.copy()
+    P2.setflags(write=False)
+    sigma2.setflags(write=False)
+    cases = [
+        (src._with_validated_rewards(src.R + 1.0), src.target, True),  # the poisoned MDP
+        (src._with_validated_rewards(src.R + 1.0), other, False),  # another π†
+        (_sharing(src, gamma=src.gamma * 0.5), src.target, False),  # another γ
+        (_sharing(src, P=P2), src.target, False),  # an equal read-only P, not the same object
+        (_sharing(src, sigma=sigma2), src.target, False),  # an equal read-only σ, not the same
+    ]
+    for m, t, expected in cases:
+        clear_cache()
+        nb = neighbours(src, src.target)
+        assert kept_for(src, nb, m, t) is expected
+        assert (neighbours(m, t) is nb) is expected
+    clear_cache()
+    writable = _sharing(src, P=writable_P)  # writeable P: never kept
+    nb = neighbours(writable, src.target)
+    assert not kept_for(writable, nb, writable, src.target)
+    assert neighbours(writable, src.target) is not nb

@@ -79,8 +79,8 @@ def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     """
     target = np.asarray(target, dtype=np.int64)
     P, sigma = mdp.P, mdp.sigma
-    frozen = not (P.flags.writeable or sigma.flags.writeable)
-    key = (float(mdp.gamma), target.shape, target.tobytes())
+    frozen = _frozen(mdp)
+    key = _key(mdp, target)
     last = _LAST[0]
     if frozen and last is not None and last[0]() is P and last[1]() is sigma and last[2] == key:
         return last[3]
@@ -88,6 +88,26 @@ def neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     if frozen:
         _LAST[0] = (weakref.ref(P), weakref.ref(sigma), key, nb)
     return nb
+
+
+def _frozen(mdp: MDP) -> bool:
+    """Whether :func:`neighbours` keeps its result for ``mdp``: P and σ are read-only."""
+    return not (mdp.P.flags.writeable or mdp.sigma.flags.writeable)
+
+
+def _key(mdp: MDP, target: np.ndarray) -> tuple[float, tuple[int, ...], bytes]:
+    """What besides the P and σ objects a kept :func:`neighbours` result is keyed by: γ and π†."""
+    target = np.asarray(target, dtype=np.int64)
+    return float(mdp.gamma), target.shape, target.tobytes()
+
+
+def kept_for(source: object, nb: Neighbours, mdp: MDP, target: np.ndarray) -> bool:
+    """Whether ``nb`` = ``neighbours(source, nb.target)`` is what :func:`neighbours` returns
+    for ``mdp`` and ``target`` when it has kept ``nb``: by the rule it keeps its result by (the
+    very same read-only P and σ objects, the same γ and π†).  The batched defense asks this
+    for each instance after its attack, as a single run finds the attack's Φ kept."""
+    return (isinstance(source, MDP) and source.P is mdp.P and source.sigma is mdp.sigma and _frozen(mdp)
+            and _key(source, nb.target) == _key(mdp, target))
 
 
 def clear_cache() -> None:

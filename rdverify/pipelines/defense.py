@@ -20,7 +20,7 @@ import numpy as np
 
 from rdverify.core.errors import InvalidInput, RdverifyError
 from rdverify.core.mdp import MDP
-from rdverify.core.neighbour import Neighbours, neighbours, score_gaps
+from rdverify.core.neighbour import Neighbours, kept_for, neighbours, score_gaps
 from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
 from rdverify.solvers import BasisHint, LinearProgram, Solution, solve_lp
@@ -326,7 +326,7 @@ def defend_stacked(
         try:
             target = pis[b, :Sb].copy()
             att = None if attacks is None else attacks[i]
-            nb = att.nb if att is not None and _kept_neighbours(att, m, target) else neighbours(m, target)
+            nb = att.nb if att is not None and kept_for(att.mdp, att.nb, m, target) else neighbours(m, target)
             rec = unique_target(target, nb, score_gaps(nb, m.R), m.scale)
             epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
         except RdverifyError as exc:
@@ -391,18 +391,6 @@ def defend_stacked(
                         psi_target.reshape(B, n), tuple(sorted(alone)))
 
 
-def _kept_neighbours(att: Any, poisoned: MDP, target: np.ndarray) -> bool:
-    """Whether :func:`neighbours` (its kept result) would return ``att.nb`` for ``poisoned``."""
-    src = att.mdp
-    P, sigma = poisoned.P, poisoned.sigma
-    return bool(
-        isinstance(src, MDP) and src.P is P and src.sigma is sigma
-        and not (P.flags.writeable or sigma.flags.writeable)
-        and float(src.gamma) == float(poisoned.gamma)
-        and att.nb.target.shape == target.shape and bool((att.nb.target == target).all())
-    )
-
-
 def _defend_alone(poisoned: Any, epsilon_defense: float | None, epsilon_known: float | None,
                   tolerance: float, accuracy: Accuracy, att: Any = None) -> Defense | RdverifyError:
     """:func:`defend` for one instance; after its attack ``att``, as in a single run, whose
@@ -411,7 +399,7 @@ def _defend_alone(poisoned: Any, epsilon_defense: float | None, epsilon_known: f
         rec = None
         if isinstance(poisoned, MDP) and att is not None:
             target = optimal_policy(poisoned)
-            nb = att.nb if _kept_neighbours(att, poisoned, target) else neighbours(poisoned, target)
+            nb = att.nb if kept_for(att.mdp, att.nb, poisoned, target) else neighbours(poisoned, target)
             rec = unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
         return defend(poisoned, epsilon_defense, epsilon_known, tolerance, backend="tight-basis",
                       accuracy=accuracy, recovered=rec)
