@@ -118,7 +118,7 @@ def clear_cache() -> None:
     clear_kept_factor()
 
 
-def sherman_morrison(gamma, mu_s: np.ndarray, w_s: np.ndarray) -> np.ndarray:  # type: ignore[no-untyped-def]
+def sherman_morrison(gamma: float | np.ndarray, mu_s: np.ndarray, w_s: np.ndarray) -> np.ndarray:
     """γ μ^{π†}(s) / (1 − γ w_s) for each neighbour π†{s;a} (w = M⁻¹d, module docstring):
     μ^{π†{s;a}} − μ^{π†} = this · w.  Elementwise, for one instance or a batch (γ per row)."""
     return gamma * mu_s / (1.0 - gamma * w_s)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import weakref
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 import scipy.linalg as sla
@@ -159,7 +160,11 @@ SWITCH_TOLERANCE = 1e-12
 relative to 1 + max|R|/(1 − γ) (:func:`switch_threshold`), so that ties never make it cycle."""
 
 
-def switch_threshold(max_abs_reward, gamma):  # type: ignore[no-untyped-def]
+@overload
+def switch_threshold(max_abs_reward: float, gamma: float) -> float: ...
+@overload
+def switch_threshold(max_abs_reward: np.ndarray, gamma: float | np.ndarray) -> np.ndarray: ...
+def switch_threshold(max_abs_reward: float | np.ndarray, gamma: float | np.ndarray) -> float | np.ndarray:
     """The improvement every policy iteration here requires before switching an action:
     SWITCH_TOLERANCE · (1 + max|R|/(1 − γ)), for a float or elementwise for arrays (one per
     problem of a batch) — the one switching rule of :func:`optimal_policy`,
