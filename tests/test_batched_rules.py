@@ -141,40 +141,12 @@ def test_simplex_stacked_pivots_as_the_single_methods() -> None:
     lps = _stuck_defense_lps()
     kinds = {k for _, _, k in lps}
     assert len(lps) >= 8 and kinds == {"primal", "dual"}
-    starts = []
-    for problem, hint, kind in lps:  # the basis the single method pivots from
-        real_p, real_d = AS._primal_simplex, AS._dual_simplex
-        seen: list[np.ndarray] = []
-
-        def grab(*a, real=real_p if kind == "primal" else real_d, seen=seen):  # type: ignore[no-untyped-def]
-            seen.append(np.array(a[5]))
-            return real(*a)
-
-        setattr(AS, "_primal_simplex" if kind == "primal" else "_dual_simplex", grab)
-        try:
-            AS.lp_from_basis(problem, hint)
-        finally:
-            AS._primal_simplex, AS._dual_simplex = real_p, real_d
-        starts.append(seen[0])
-    rows_of = [p.A_eq.shape[0] + (0 if p.G is None else p.G.shape[0]) for p, _, _ in lps]
-    m = max(rows_of)
-    N = max(p.A_eq.shape[1] + r + (m - r) for (p, _, _), r in zip(lps, rows_of, strict=True))
+    M, rhs, cost, basic, allowed, tol, pivots, starts = _stacked_slack_forms(lps)
     B = len(lps)
-    M, rhs, cost = np.zeros((B, m, N)), np.zeros((B, m)), np.zeros((B, N))
-    basic, allowed = np.zeros((B, m), dtype=np.int64), np.zeros((B, N), dtype=bool)
     kind = np.array([AS.PRIMAL if k == "primal" else AS.DUAL for _, _, k in lps])
-    tol, pivots = np.zeros(B), np.zeros(B, dtype=np.int64)
     refs = []
     for b, ((problem, _, k), start) in enumerate(zip(lps, starts, strict=True)):
-        G = np.zeros((0, problem.A_eq.shape[1])) if problem.G is None else problem.G
-        h = np.zeros(0) if problem.h is None else problem.h
-        Mb, rb, cb = AS._slack_form(problem.A_eq, G, problem.b_eq, h, problem.c)
-        mb, Nb = Mb.shape
-        M[b, :mb, :Nb], rhs[b, :mb], cost[b, :Nb], allowed[b, :Nb] = Mb, rb, cb, True
-        M[b, mb:, Nb:Nb + m - mb] = np.eye(m - mb)  # padding: identity rows of basic columns
-        basic[b, :mb], basic[b, mb:] = start, Nb + np.arange(m - mb)
-        tol[b] = 1e-12 * max(1.0, problem.scale)
-        pivots[b] = 10 * (mb + problem.A_eq.shape[1])
+        G, h = _inequalities(problem)
         single = AS._primal_simplex if k == "primal" else AS._dual_simplex
         refs.append(single(problem.A_eq, G, problem.b_eq, h, problem.c, start, tol[b], int(pivots[b])))
     w, y, solved = AS.simplex_stacked(M, rhs, cost, basic, kind, allowed, tol, pivots)
@@ -239,25 +211,35 @@ def test_simplex_stacked_respects_each_problems_own_limits_and_dual_feasibility(
     assert not AS.simplex_stacked(M, rhs, cost, basic, dual, allowed, tol, pivots)[2].any()
 
 
+def _inequalities(problem):  # type: ignore[no-untyped-def]
+    """The LP's (G, h), empty when it has no inequality rows."""
+    if problem.G is None:
+        return np.zeros((0, problem.A_eq.shape[1])), np.zeros(0)
+    return problem.G, problem.h
+
+
+def _pivot_start(problem, hint, kind: str) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The basis lp_from_basis starts its ``kind`` ("primal" or "dual") simplex pivots at."""
+    real_p, real_d = AS._primal_simplex, AS._dual_simplex
+    seen: list[np.ndarray] = []
+
+    def grab(*a, real=real_p if kind == "primal" else real_d):  # type: ignore[no-untyped-def]
+        seen.append(np.array(a[5]))
+        return real(*a)
+
+    setattr(AS, "_primal_simplex" if kind == "primal" else "_dual_simplex", grab)
+    try:
+        AS.lp_from_basis(problem, hint)
+    finally:
+        AS._primal_simplex, AS._dual_simplex = real_p, real_d
+    return seen[0]
+
+
 def _stacked_slack_forms(lps):  # type: ignore[no-untyped-def]
     """The slack forms of the LPs (padded with identity rows of basic slack columns) and the
     bases lp_from_basis starts its pivots at."""
-    starts = []
-    for problem, hint, kind in lps:
-        real_p, real_d = AS._primal_simplex, AS._dual_simplex
-        seen: list[np.ndarray] = []
-
-        def grab(*a, real=real_p if kind == "primal" else real_d, seen=seen):  # type: ignore[no-untyped-def]
-            seen.append(np.array(a[5]))
-            return real(*a)
-
-        setattr(AS, "_primal_simplex" if kind == "primal" else "_dual_simplex", grab)
-        try:
-            AS.lp_from_basis(problem, hint)
-        finally:
-            AS._primal_simplex, AS._dual_simplex = real_p, real_d
-        starts.append(seen[0])
-    rows_of = [p.A_eq.shape[0] + p.G.shape[0] for p, _, _ in lps]
+    starts = [_pivot_start(problem, hint, kind) for problem, hint, kind in lps]
+    rows_of = [p.A_eq.shape[0] + _inequalities(p)[0].shape[0] for p, _, _ in lps]
     m = max(rows_of)
     N = max(p.A_eq.shape[1] + m for p, _, _ in lps)
     B = len(lps)
@@ -265,10 +247,11 @@ def _stacked_slack_forms(lps):  # type: ignore[no-untyped-def]
     basic, allowed = np.zeros((B, m), dtype=np.int64), np.zeros((B, N), dtype=bool)
     tol, pivots = np.zeros(B), np.zeros(B, dtype=np.int64)
     for b, ((problem, _, _), start) in enumerate(zip(lps, starts, strict=True)):
-        Mb, rb, cb = AS._slack_form(problem.A_eq, problem.G, problem.b_eq, problem.h, problem.c)
+        G, h = _inequalities(problem)
+        Mb, rb, cb = AS._slack_form(problem.A_eq, G, problem.b_eq, h, problem.c)
         mb, Nb = Mb.shape
         M[b, :mb, :Nb], rhs[b, :mb], cost[b, :Nb], allowed[b, :Nb] = Mb, rb, cb, True
-        M[b, mb:, Nb:Nb + m - mb] = np.eye(m - mb)
+        M[b, mb:, Nb:Nb + m - mb] = np.eye(m - mb)  # padding: identity rows of basic columns
         basic[b, :mb], basic[b, mb:] = start, Nb + np.arange(m - mb)
         tol[b] = 1e-12 * max(1.0, problem.scale)
         pivots[b] = 10 * (mb + problem.A_eq.shape[1])
