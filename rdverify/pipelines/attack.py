@@ -94,6 +94,11 @@ def build_attack(mdp: Any, target: np.ndarray, epsilon: float, nb: Any, solution
     )
 
 
+def attack_scale(mdp: MDP, epsilon: float) -> float:
+    """The scale the attack QP's verification tolerance is relative to: 1 + max|R̄| + ε."""
+    return mdp.scale + epsilon
+
+
 def attack_problem(mdp: MDP, nb: Neighbours, epsilon: float) -> QuadraticProgram:
     """P1'' with the dense Φ: min ½‖R‖² − ⟨R̄, R⟩ s.t. Φ R ≤ −ε."""
     n = mdp.n_states * mdp.n_actions
@@ -102,7 +107,7 @@ def attack_problem(mdp: MDP, nb: Neighbours, epsilon: float) -> QuadraticProgram
         q=-mdp.R.ravel(),
         G=np.asarray(nb.phi),
         h=-epsilon * np.ones(len(nb.pairs)),
-        scale=mdp.scale + epsilon,
+        scale=attack_scale(mdp, epsilon),
     )
 
 
@@ -198,7 +203,7 @@ def attack_stacked(
         x0 = stack.pad([mdps[i].R for i in idx]).reshape(B, S * A)
         q = -x0
         h = -eps_a[:, None] * nbs.pair_mask
-        scale = np.array([mdps[i].scale for i in idx]) + eps_a  # attack_problem's scale
+        scale = np.array([attack_scale(mdps[i], e) for i, e in zip(idx, eps_l, strict=True)])
         t0 = time.perf_counter()
         x, lam, iterations, settled = projection_active_set_stacked(x0, nbs.phi, h, scale, nbs.pair_mask)
         finite = settled & np.isfinite(x).all(axis=1) & np.isfinite(lam).all(axis=1)
