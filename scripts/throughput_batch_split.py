@@ -4,7 +4,7 @@
 python scripts/throughput_batch_split.py
 
 The bench's 200 seeded instances (seed 0) in its 5 blocks of 40, each block through
-`property_batch`'s steps (attack_stacked, the poisoned MDPs, defend_stacked, bound_quantities_batch),
+`property_batch`'s steps (attack_stacked, defend_attacked, bound_quantities_batch),
 single-threaded BLAS, Φ's cache cleared before each block; one untimed pass, then five timed
 passes: prints the mean process CPU time per instance of each step, in ms.
 """
@@ -14,8 +14,8 @@ import numpy as np
 
 from rdverify.core.blas import limit_blas_threads
 from rdverify.core.neighbour import clear_cache
-from rdverify.pipelines.attack import Attack, attack_stacked
-from rdverify.pipelines.defense import defend_stacked
+from rdverify.pipelines.attack import attack_stacked
+from rdverify.pipelines.defense import defend_attacked
 from rdverify.tools.bench import (
     THROUGHPUT_BLOCKS,
     THROUGHPUT_INSTANCES,
@@ -28,7 +28,7 @@ rng = np.random.default_rng(0)
 cases = [random_instance(rng) for _ in range(THROUGHPUT_INSTANCES)]
 bounds = np.linspace(0, len(cases), THROUGHPUT_BLOCKS + 1).astype(int)
 blocks = [cases[bounds[b]:bounds[b + 1]] for b in range(THROUGHPUT_BLOCKS)]
-steps = dict.fromkeys(("attack", "poisoned MDPs", "defense", "zeta, beta_mu, mu_min"), 0.0)
+steps = dict.fromkeys(("attack", "defense", "zeta, beta_mu, mu_min"), 0.0)
 PASSES = 5
 for timed in (False, *([True] * PASSES)):
     for block in blocks:
@@ -36,10 +36,7 @@ for timed in (False, *([True] * PASSES)):
         t = [time.process_time()]
         atts = attack_stacked([m for m, _ in block], [e for _, e in block])
         t.append(time.process_time())
-        attacks = [a for a in atts.results if isinstance(a, Attack)]
-        poisoned = [a.poisoned_mdp for a in attacks]
-        t.append(time.process_time())
-        batch = defend_stacked(poisoned, attacks=attacks)
+        batch = defend_attacked(atts)
         t.append(time.process_time())
         bound_quantities_batch(batch)
         t.append(time.process_time())

@@ -9,7 +9,6 @@ MDP solve (policy iteration), never a sample.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -87,6 +86,13 @@ def beta_mu(nb: Neighbours) -> float:
     return float(np.abs(nb.delta_mu).max(initial=0.0))
 
 
+def beta_mu_stacked(delta_mu: np.ndarray) -> np.ndarray:
+    """β^μ of every instance of a stack, (B,), from its μ^{π†{s;a}} − μ^{π†} (B, K, S) zero on
+    padded pairs and states (:class:`~rdverify.core.neighbour.NeighbourStack`): the max of
+    :func:`beta_mu` over the same entries and zeros, so the same number."""
+    return np.abs(delta_mu).max(axis=(1, 2), initial=0.0)
+
+
 STATE_PENALTY = -1.0
 """μ_min's problem for state s has reward STATE_PENALTY · 1{state = s}: its optimum is the
 policy of least μ^π(s) (the reward of :func:`mu_min` and of :func:`bound_quantities_stacked`)."""
@@ -103,14 +109,14 @@ def mu_min(mdp: MDP) -> float:
 
 
 def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray, psi: np.ndarray,
-                             psi_target: np.ndarray, nbs: Sequence[Neighbours]
+                             psi_target: np.ndarray, beta: np.ndarray
                              ) -> list[tuple[float, float, float]]:
     """(ζ, β^μ, μ_min) of every instance of ``stack`` at once, as :func:`zeta`, :func:`beta_mu`
     and :func:`mu_min` compute them one by one.
 
     Instance b has Φ's rows ``phi[b]`` (K, S·A padded, zero beyond its own), Θ's rows
-    ``tight[b]`` (K,), ψ_D ``psi[b]`` and ψ^{π†} ``psi_target[b]`` (S·A, padded) and its
-    :class:`Neighbours` ``nbs[b]`` (β^μ by :func:`beta_mu`).  The policy iterations behind
+    ``tight[b]`` (K,), ψ_D ``psi[b]`` and ψ^{π†} ``psi_target[b]`` (S·A, padded) and β^μ
+    ``beta[b]`` (:func:`beta_mu` of its Φ, or :func:`beta_mu_stacked`).  The policy iterations behind
     every max_π Γ_k(π) of ζ (reward Φ_k, :func:`max_alignment`) and every min_π μ^π(s) of
     μ_min (reward −1{state = s}) are one
     :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one stacked
@@ -141,5 +147,5 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     for b in range(B):
         lo, hi = (int(ends[b - 1]) if b else 0), int(ends[b])  # instance b's rows of Θ
         z = zeta_of_terms(num[lo:hi], den[lo:hi]) if hi > lo else 0.0  # zeta(): 0 if Θ = ∅
-        out.append((z, beta_mu(nbs[b]), float(mu_mins[b])))
+        out.append((z, float(beta[b]), float(mu_mins[b])))
     return out

@@ -188,6 +188,12 @@ class NeighbourStack:
     n_states: np.ndarray  # (B,)
     n_actions: np.ndarray  # (B,)
 
+    def unvisited(self) -> np.ndarray:
+        """(B,) whether instance b's π† never visits one of its states (μ^{π†}(s) ≤
+        UNVISITED_STATE: :func:`unvisited_state`, where :meth:`instance` raises)."""
+        real = np.arange(self.mu.shape[1])[None, :] < self.n_states[:, None]
+        return np.any((self.mu <= UNVISITED_STATE) & real, axis=1)
+
     def instance(self, b: int) -> Neighbours:
         """Instance b's :class:`Neighbours` (read-only); :class:`InvalidInput` if π† misses a state."""
         S, A = int(self.n_states[b]), int(self.n_actions[b])

@@ -9,6 +9,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,7 +20,9 @@ import numpy as np
 from rdverify.core.errors import InvalidInput, RdverifyError
 from rdverify.core.mdp import MDP, resolve_target
 from rdverify.core.neighbour import Neighbours, neighbours
+from rdverify.core.occupancy import stackable
 from rdverify.core.tolerances import DEFAULT, Accuracy
+from rdverify.pipelines.lazy import LazyResults
 from rdverify.solvers import QuadraticProgram, Solution, solve_qp
 from rdverify.solvers.problem import identity
 
@@ -132,13 +137,36 @@ def attack(
     return build_attack(mdp, tgt, eps, nb, sol)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
+class StackedAttacks:
+    """The stacked data :func:`attack_stacked` certified its answers on: ``index[i]`` is
+    instance i's position b in ``stack`` (−1: not stacked); at b, the projection's x (R̂ padded
+    to S·A) and λ (B, K) in ``nbs``' padded pair layout, its objective, its iterations, its
+    residuals, and ``certified[b]``: the answer passed the single run's check there (its
+    :class:`Attack` is made from these arrays)."""
+
+    stack: Any  # MDPStack
+    nbs: Any  # NeighbourStack
+    index: np.ndarray
+    x: np.ndarray
+    lam: np.ndarray
+    objective: np.ndarray
+    iterations: np.ndarray
+    residuals: dict[str, np.ndarray]
+    certified: np.ndarray
+    share: float
+
+
+@dataclass(frozen=True, eq=False)
 class AttackBatch:
     """:func:`attack_stacked`'s results, and which of them were solved alone (by :func:`attack`:
-    not stackable, or not settled or not certified in the batch)."""
+    not stackable, or not settled or not certified in the batch).  ``results`` makes each
+    certified stacked :class:`Attack` on first access; ``stacked`` holds the arrays."""
 
-    results: list[Attack | RdverifyError]
+    results: Sequence[Attack | RdverifyError]
     alone: tuple[int, ...]
+    stacked: StackedAttacks | None = None
+    mdps: tuple[Any, ...] = ()
 
 
 def attack_many(
@@ -147,7 +175,7 @@ def attack_many(
     accuracy: Accuracy = DEFAULT,
 ) -> list[Attack | RdverifyError]:
     """:func:`attack_stacked`'s results alone."""
-    return attack_stacked(mdps, epsilons, accuracy).results
+    return list(attack_stacked(mdps, epsilons, accuracy).results)
 
 
 def attack_stacked(
@@ -162,78 +190,104 @@ def attack_stacked(
     Φ, :func:`~rdverify.solvers.activeset.projection_active_set_stacked`) and every answer is
     certified exactly as :func:`~rdverify.solvers.solve_qp` certifies the single one: the same
     residuals (:func:`~rdverify.solvers.certification.qp_residual_terms`), the same check and
-    tolerance (:func:`~rdverify.solvers.certification.verified_stacked`).  An instance whose
+    tolerance (:func:`~rdverify.solvers.certification.certified_stacked`).  An instance whose
     stacked answer is not settled or not certified, or one that is not a small dense
     :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`), goes through :func:`attack`
     alone (its fallback, its SolverError included): its backend says so as a single run's
-    does.  ``solve_time`` is the stacked solve's time shared equally.
+    does.  An instance whose π† never visits some state gets the :class:`InvalidInput` of
+    :func:`~rdverify.core.neighbour.neighbours`.  ``solve_time`` is the stacked solve's time
+    shared equally.  The certified answers' :class:`Attack` objects are made on first access of
+    ``results`` (:func:`build_attack`, as a single run makes them).
     """
-    import time
-
-    from rdverify.core.neighbour import neighbours_stacked
-    from rdverify.core.occupancy import MDPStack, stackable
-    from rdverify.solvers import SolverStatus
-    from rdverify.solvers.activeset import projection_active_set_stacked
-    from rdverify.solvers.certification import projection_residuals_stacked, verified_stacked
-
     out: list[Attack | RdverifyError | None] = [None] * len(mdps)
     alone: list[int] = []
     idx: list[int] = []
-    eps_l: list[float] = []
-    targets: list[np.ndarray] = []
+    eps_all: list[float] = [math.nan] * len(mdps)
+    tgt_all: list[np.ndarray | None] = [None] * len(mdps)
     for i, (m, e) in enumerate(zip(mdps, epsilons, strict=True)):
         try:
-            eps = check_epsilon(e)
-            tgt = resolve_target(m, None)
+            eps_all[i] = check_epsilon(e)
+            tgt_all[i] = resolve_target(m, None)
         except RdverifyError as exc:
             out[i] = exc
             continue
         if stackable(m):
             idx.append(i)
-            eps_l.append(eps)
-            targets.append(tgt)
         else:
-            out[i] = _attack_alone(m, eps, tgt, accuracy)
+            out[i] = _attack_alone(m, eps_all[i], tgt_all[i], accuracy)  # type: ignore[arg-type]
             alone.append(i)
-    if idx:
-        stack = MDPStack.of([mdps[i] for i in idx])
-        nbs = neighbours_stacked(stack, targets)
-        B, S, A = stack.valid.shape
-        eps_a = np.array(eps_l)
-        x0 = stack.pad([mdps[i].R for i in idx]).reshape(B, S * A)
-        q = -x0
-        h = -eps_a[:, None] * nbs.pair_mask
-        scale = np.array([attack_scale(mdps[i], e) for i, e in zip(idx, eps_l, strict=True)])
-        t0 = time.perf_counter()
-        x, lam, iterations, settled = projection_active_set_stacked(x0, nbs.phi, h, scale, nbs.pair_mask)
-        finite = settled & np.isfinite(x).all(axis=1) & np.isfinite(lam).all(axis=1)
-        residuals_all = projection_residuals_stacked(x, q, nbs.phi, h, lam)
-        certified = verified_stacked("active-set", residuals_all, finite,
-                                     np.array([accuracy.verify(s) for s in scale]))
-        share = (time.perf_counter() - t0) / B
-        objective = 0.5 * np.einsum("bi,bi->b", x, x) + np.einsum("bi,bi->b", q, x)
+    data = _solve_stacked(mdps, idx, eps_all, tgt_all, accuracy) if idx else None
+    if data is not None:
+        unvisited = data.nbs.unvisited()
         for b, i in enumerate(idx):
-            m, eps, tgt = mdps[i], eps_l[b], targets[b]
-            try:
-                nb = nbs.instance(b)  # InvalidInput if π† misses a state, as neighbours() raises
-            except RdverifyError as exc:
-                out[i] = exc
-                continue
-            residuals = certified[b]
-            if residuals is None:  # not settled or not certified in the batch: alone, as a single run
-                out[i] = _attack_alone(m, eps, tgt, accuracy, nb)
+            if unvisited[b] or not data.certified[b]:
+                try:
+                    nb = data.nbs.instance(b)  # InvalidInput if π† misses a state, as neighbours() raises
+                except RdverifyError as exc:
+                    out[i] = exc
+                    continue
+                out[i] = _attack_alone(mdps[i], eps_all[i], tgt_all[i], accuracy, nb)  # type: ignore[arg-type]
                 alone.append(i)
-                continue
-            Sb, Ab = m.n_states, m.n_actions
-            sol = Solution(
-                backend="active-set", status=SolverStatus.OPTIMAL, success=True,
-                x=x[b].reshape(S, A)[:Sb, :Ab].ravel(), z=lam[b].reshape(S, A - 1)[:Sb, :Ab - 1].ravel(),
-                objective=float(objective[b]), solve_time=share, residuals=residuals,
-                info={"iterations": int(iterations[b]), "interior_point": False},
-            )
-            out[i] = build_attack(m, tgt, eps, nb, sol)
-    assert all(o is not None for o in out)
-    return AttackBatch(out, tuple(sorted(alone)))  # type: ignore[arg-type]
+        data = dataclasses.replace(data, certified=data.certified & ~unvisited)
+
+    def build(i: int) -> Attack:
+        assert data is not None
+        return _stacked_attack(mdps[i], tgt_all[i], eps_all[i], data, int(data.index[i]))  # type: ignore[arg-type]
+
+    return AttackBatch(LazyResults(out, build), tuple(sorted(alone)), data, tuple(mdps))
+
+
+def _solve_stacked(mdps: list[MDP] | tuple[MDP, ...], idx: list[int], eps_all: list[float],
+                   tgt_all: list[np.ndarray | None], accuracy: Accuracy) -> StackedAttacks:
+    """P1'' for the instances ``idx`` together: the stacked Φ, the projection's active-set steps,
+    the residuals of :func:`~rdverify.solvers.certification.projection_residuals_stacked` and
+    the single run's check of them (:func:`~rdverify.solvers.certification.certified_stacked`)."""
+    import time
+
+    from rdverify.core.neighbour import neighbours_stacked
+    from rdverify.core.occupancy import MDPStack
+    from rdverify.solvers.activeset import projection_active_set_stacked
+    from rdverify.solvers.certification import certified_stacked, projection_residuals_stacked
+
+    stack = MDPStack.of([mdps[i] for i in idx])
+    nbs = neighbours_stacked(stack, [tgt_all[i] for i in idx])  # type: ignore[misc]
+    B, S, A = stack.valid.shape
+    eps_a = np.array([eps_all[i] for i in idx])
+    x0 = stack.pad([mdps[i].R for i in idx]).reshape(B, S * A)
+    q = -x0
+    h = -eps_a[:, None] * nbs.pair_mask
+    scale = np.array([attack_scale(mdps[i], eps_all[i]) for i in idx])
+    t0 = time.perf_counter()
+    x, lam, iterations, settled = projection_active_set_stacked(x0, nbs.phi, h, scale, nbs.pair_mask)
+    finite = settled & np.isfinite(x).all(axis=1) & np.isfinite(lam).all(axis=1)
+    residuals = projection_residuals_stacked(x, q, nbs.phi, h, lam)
+    tolerances = np.array([accuracy.verify(s) for s in scale])
+    certified = certified_stacked("active-set", residuals, finite, tolerances)
+    share = (time.perf_counter() - t0) / B
+    objective = 0.5 * np.einsum("bi,bi->b", x, x) + np.einsum("bi,bi->b", q, x)
+    index = np.full(len(mdps), -1, dtype=np.int64)
+    index[idx] = np.arange(len(idx))
+    for arr in (x, lam):
+        arr.setflags(write=False)
+    return StackedAttacks(stack, nbs, index, x, lam, objective, iterations, residuals, certified, share)
+
+
+def _stacked_attack(m: MDP, tgt: np.ndarray, eps: float, data: StackedAttacks, b: int) -> Attack:
+    """The :class:`Attack` of the certified stacked answer at position b, as a single run makes it
+    (:func:`build_attack` on a :class:`Solution` of the instance's own x and λ)."""
+    from rdverify.solvers import SolverStatus
+    from rdverify.solvers.certification import residuals_of
+
+    _, S, A = data.stack.valid.shape
+    Sb, Ab = m.n_states, m.n_actions
+    sol = Solution(
+        backend="active-set", status=SolverStatus.OPTIMAL, success=True,
+        x=data.x[b].reshape(S, A)[:Sb, :Ab].ravel(),
+        z=data.lam[b].reshape(S, A - 1)[:Sb, :Ab - 1].ravel(),
+        objective=float(data.objective[b]), solve_time=data.share, residuals=residuals_of(data.residuals, b),
+        info={"iterations": int(data.iterations[b]), "interior_point": False},
+    )
+    return build_attack(m, tgt, eps, data.nbs.instance(b), sol)
 
 
 def _attack_alone(mdp: Any, eps: float, tgt: np.ndarray, accuracy: Accuracy,

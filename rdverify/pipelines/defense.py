@@ -13,16 +13,19 @@ Given only the poisoned MDP M̂:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from rdverify.core.errors import InvalidInput, RdverifyError
+from rdverify.core.influence import beta_mu_stacked
 from rdverify.core.mdp import MDP
 from rdverify.core.neighbour import Neighbours, kept_for, neighbours, score_gaps
 from rdverify.core.occupancy import flow_matrix, optimal_policy, policy_from_occupancy
 from rdverify.core.tolerances import DEFAULT, TIGHT_SET_TOLERANCE, UNIQUE_OPTIMUM_TOLERANCE, Accuracy
+from rdverify.pipelines.lazy import LazyResults
 from rdverify.solvers import BasisHint, LinearProgram, Solution, solve_lp
 
 
@@ -233,13 +236,16 @@ class DefenseBatch:
     """:func:`defend_stacked`'s results with the stacked data they were computed from, for
     computations that follow on all instances at once (the benchmark's bound quantities).
 
-    ``index[i]`` is result i's position in ``stack`` (−1: not stacked, defended alone).
-    At position b: ``phi[b, k]`` (columns s·A + a of the padded S×A) is row k of the instance's Φ
-    (its rows first, zero beyond), ``tight[b]`` marks Θ^ε's rows, ``psi[b]`` is ψ_max and
-    ``psi_target[b]`` ψ^{π†}, for every instance whose result is a :class:`Defense`.
+    ``index[i]`` is result i's position in ``stack`` (−1: not stacked, defended alone) and
+    ``defended[i]`` whether result i is a :class:`Defense` (known without making it: ``results``
+    makes each stacked :class:`Defense` on first access).  At position b: ``phi[b, k]`` (columns
+    s·A + a of the padded S×A) is row k of the instance's Φ (its rows first, zero beyond),
+    ``tight[b]`` marks Θ^ε's rows, ``psi[b]`` is ψ_max, ``psi_target[b]`` ψ^{π†} and ``beta[b]``
+    β^μ of its Φ (:func:`~rdverify.core.influence.beta_mu`), for every instance whose result is
+    a :class:`Defense`.
     """
 
-    results: list[Defense | RdverifyError]
+    results: Sequence[Defense | RdverifyError]
     stack: Any  # MDPStack of the dense instances (None if there are none)
     index: np.ndarray
     phi: np.ndarray  # (B, K, S·A)
@@ -247,6 +253,8 @@ class DefenseBatch:
     psi: np.ndarray  # (B, S·A)
     psi_target: np.ndarray  # (B, S·A)
     alone: tuple[int, ...] = ()  # the results solved alone (whole, or step 5), by :func:`defend`
+    defended: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    beta: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def defend_many(
@@ -265,7 +273,7 @@ def defend_many(
     together from their guessed bases (:func:`~rdverify.solvers.activeset.tight_basis_stacked`);
     every answer is certified exactly as :func:`~rdverify.solvers.solve_lp` certifies the single
     one (the same residuals, :func:`~rdverify.solvers.certification.lp_residual_terms`; the same
-    check and tolerance, :func:`~rdverify.solvers.certification.verified_stacked`) and πD comes
+    check and tolerance, :func:`~rdverify.solvers.certification.certified_stacked`) and πD comes
     from ψ_max by :func:`build_defense` (Eq. 6).  A guess that is not optimal is finished by the
     same simplex pivots, for all such LPs together
     (:func:`~rdverify.solvers.activeset.finish_stacked`).  An LP the stacked methods do not
@@ -277,7 +285,8 @@ def defend_many(
     :func:`neighbours` would return it (same read-only P and σ, same γ, the recovered π† its
     target), as after that attack in a single run.
     """
-    return defend_stacked(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, attacks).results
+    batch = defend_stacked(poisoned, epsilon_defense, epsilon_known, tolerance, accuracy, attacks)
+    return list(batch.results)
 
 
 def defend_stacked(
@@ -289,12 +298,8 @@ def defend_stacked(
     attacks: list[Any] | tuple[Any, ...] | None = None,
 ) -> DefenseBatch:
     """:func:`defend_many` with the stacked data (:class:`DefenseBatch`)."""
-    import time
-
+    from rdverify.core.influence import beta_mu
     from rdverify.core.occupancy import MDPStack, policy_iteration_stacked, stackable
-    from rdverify.solvers import SolverStatus
-    from rdverify.solvers.activeset import finish_stacked, tight_basis_stacked
-    from rdverify.solvers.certification import flow_lp_residuals_stacked, verified_stacked
 
     mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)  # fail early
     out: list[Defense | RdverifyError | None] = [None] * len(poisoned)
@@ -307,11 +312,11 @@ def defend_stacked(
     if not dense:
         e = np.zeros((0, 1, 1))
         return DefenseBatch(out, None, index, e, np.zeros((0, 1), dtype=bool), e[:, 0], e[:, 0],  # type: ignore[arg-type]
-                            tuple(alone))
+                            tuple(alone), np.array([isinstance(o, Defense) for o in out], dtype=bool),
+                            np.zeros(0))
     index[dense] = np.arange(len(dense))
     stack = MDPStack.of([poisoned[i] for i in dense])
     B, S, A = stack.valid.shape
-    n = S * A
     R = stack.pad([poisoned[i].R for i in dense])
     pis = policy_iteration_stacked(stack.P, stack.gamma, R, stack.valid)
     # steps 1–4 for each instance: π†, its neighbours, ε̂, ε and Θ^ε
@@ -319,6 +324,7 @@ def defend_stacked(
     phi4 = np.zeros((B, Kp, S, A))
     tight = np.zeros((B, Kp), dtype=bool)
     psi_target = np.zeros((B, S, A))
+    beta = np.zeros(B)
     ready: list[tuple[int, int, Recovered, DefenseSetup]] = []  # (b, i, recovered, setup)
     for b, i in enumerate(dense):
         m = poisoned[i]
@@ -336,9 +342,195 @@ def defend_stacked(
         phi4[b, :k, :Sb, :Ab] = np.asarray(nb.phi).reshape(k, Sb, Ab)
         tight[b, rows] = True
         psi_target[b, np.arange(Sb), target] = nb.mu_target
+        beta[b] = beta_mu(nb)
         ready.append((b, i, rec, DefenseSetup(mode, epsilon, eps_d, tol, rows)))
-    # step 5: the LPs, the rows of each instance's Φ in their order (by s, then a ≠ π†(s))
-    phi = phi4.reshape(B, Kp, n)
+    phi = phi4.reshape(B, Kp, S * A)
+    scale = np.array([poisoned[i].scale for i in dense])
+    lps = _solve_lps_stacked(stack, R, pis, phi, tight, scale, accuracy)
+    built: dict[int, tuple[int, Recovered, DefenseSetup]] = {}
+    for b, i, rec, setup in ready:
+        if not lps.certified[b]:  # not settled or not certified in the batch: step 5 alone
+            out[i] = _lp_alone(poisoned[i], rec, setup, accuracy, lps, b)
+            alone.append(i)
+        else:
+            built[i] = (b, rec, setup)
+
+    def build(i: int) -> Defense:
+        b, rec, setup = built[i]
+        return _stacked_defense(poisoned[i], rec, setup, lps, b)
+
+    defended = np.array([isinstance(out[i], Defense) or i in built for i in range(len(poisoned))], dtype=bool)
+    return DefenseBatch(LazyResults(out, build), stack, index, phi, tight, lps.psi,
+                        psi_target.reshape(B, S * A), tuple(sorted(alone)), defended, beta)
+
+
+def defend_attacked(
+    atts: Any,
+    epsilon_defense: float | None = math.inf,
+    epsilon_known: float | None = None,
+    tolerance: float = TIGHT_SET_TOLERANCE,
+    accuracy: Accuracy = DEFAULT,
+) -> DefenseBatch:
+    """:func:`defend_stacked` of the poisoned MDPs of an
+    :class:`~rdverify.pipelines.attack.AttackBatch`'s attacks (result i: the defense after
+    the i-th :class:`~rdverify.pipelines.attack.Attack` of ``atts.results``), on the attacks'
+    stacked arrays when every attack is a certified stacked one.
+
+    Then M̂ is the stack with rewards R̂ (the attacks' x, exactly the rewards of each
+    ``poisoned_mdp``), π† is recovered by the same stacked policy iteration, and where it is
+    every attack's target, Φ is the attack's (as :func:`neighbours` returns it kept in a single
+    run: the same read-only P and σ, γ and π†); the gaps ρ̂^{π†} − ρ̂^{π†{s;a}} = −Φ R̂
+    (:func:`score_gaps`), ε̂ and its uniqueness check (:func:`unique_target`), ε and Θ^ε
+    (:func:`tight_set_for`) are then computed for all instances at once, by the same
+    comparisons; an instance they reject gets :func:`unique_target`'s own error.  Otherwise
+    (an attack alone or failed, a recovered π† that is not the target) the poisoned MDPs go
+    through :func:`defend_stacked`.  Each :class:`Defense` is made on first access of
+    ``results``, from the same numbers (:func:`unique_target`, :func:`tight_set_for`,
+    :func:`build_defense` on the instance's own gaps and vertex).
+    """
+    from rdverify.core.occupancy import policy_iteration_stacked
+
+    mode, eps_d, eps_known, tol = defense_mode(epsilon_defense, epsilon_known, tolerance)  # fail early
+    data = atts.stacked
+    if not _all_stacked(atts):
+        return _defend_attacks(atts, epsilon_defense, epsilon_known, tolerance, accuracy)
+    stack, nbs = data.stack, data.nbs
+    B, S, A = stack.valid.shape
+    R = np.where(stack.real, data.x.reshape(B, S, A), 0.0)
+    pis = policy_iteration_stacked(stack.P, stack.gamma, R, stack.valid)
+    if not np.all((pis == nbs.targets) | ~stack.real[:, :, 0]):  # a π† not the attack's: Φ anew
+        return _defend_attacks(atts, epsilon_defense, epsilon_known, tolerance, accuracy)
+    recovered = _recovered_stacked(nbs, R, mode, eps_d, eps_known, tol)
+    scale = recovered.scale
+    lps = _solve_lps_stacked(stack, R, pis, recovered.phi, recovered.tight, scale, accuracy)
+    out: list[Defense | RdverifyError | None] = [None] * B
+    alone: list[int] = []
+
+    def steps_1_to_4(b: int) -> tuple[MDP, Recovered, DefenseSetup]:
+        att = atts.results[b]
+        m = att.poisoned_mdp
+        K = m.n_states * (m.n_actions - 1)  # its rows come first, in Φ's order
+        rec = unique_target(pis[b, :m.n_states].copy(), att.nb, recovered.gaps[b, :K].copy(), m.scale)
+        epsilon, rows = tight_set_for(rec, mode, eps_d, eps_known, tol)
+        return m, rec, DefenseSetup(mode, epsilon, eps_d, tol, rows)
+
+    for b in np.flatnonzero(~recovered.unique | ~lps.certified).tolist():
+        try:
+            m, rec, setup = steps_1_to_4(b)  # InvalidInput where ε̂ is not unique, as in a single run
+        except RdverifyError as exc:
+            out[b] = exc
+            lps.psi[b] = 0.0
+            continue
+        out[b] = _lp_alone(m, rec, setup, accuracy, lps, b)  # not settled or certified: step 5 alone
+        alone.append(b)
+
+    def build(b: int) -> Defense:
+        m, rec, setup = steps_1_to_4(b)
+        return _stacked_defense(m, rec, setup, lps, b)
+
+    defended = np.array([o is None or isinstance(o, Defense) for o in out], dtype=bool)
+    return DefenseBatch(LazyResults(out, build), stack, np.arange(B), recovered.phi, recovered.tight, lps.psi,
+                        recovered.psi_target, tuple(alone), defended, beta_mu_stacked(nbs.delta_mu))
+
+
+def _all_stacked(atts: Any) -> bool:
+    """Whether every attack of ``atts`` is a certified stacked answer on a read-only P and σ
+    (so that its M̂ shares them and :func:`neighbours` would return its Φ kept)."""
+    data = atts.stacked
+    return (data is not None and len(atts.mdps) == data.index.size and bool(np.all(data.index >= 0))
+            and bool(np.all(data.certified))
+            and not any(m.P.flags.writeable or m.sigma.flags.writeable for m in atts.mdps))
+
+
+def _defend_attacks(atts: Any, epsilon_defense: float | None, epsilon_known: float | None,
+                    tolerance: float, accuracy: Accuracy) -> DefenseBatch:
+    """:func:`defend_stacked` of the attacks' poisoned MDPs, after those attacks."""
+    from rdverify.pipelines.attack import Attack
+
+    attacks = [a for a in atts.results if isinstance(a, Attack)]
+    return defend_stacked([a.poisoned_mdp for a in attacks], epsilon_defense, epsilon_known, tolerance,
+                          accuracy, attacks=attacks)
+
+
+@dataclass(frozen=True, eq=False)
+class RecoveredStack:
+    """Steps 2–4 of :func:`defend` for a stack whose π† is every attack's target, Φ's rows of
+    each instance first (in their order, zero rows beyond): ``phi`` (B, K, S·A), the gaps
+    (B, K), the rows that are real, ψ^{π†} (B, S·A), the scale 1 + max|R̂| (B,), whether ε̂ is
+    unique (B,) and Θ^ε (B, K; empty where ε̂ is not unique)."""
+
+    phi: np.ndarray
+    gaps: np.ndarray
+    real: np.ndarray
+    psi_target: np.ndarray
+    scale: np.ndarray
+    unique: np.ndarray
+    tight: np.ndarray
+
+
+def _recovered_stacked(nbs: Any, R: np.ndarray, mode: str, eps_d: float | None, eps_known: float | None,
+                       tol: float) -> RecoveredStack:
+    """:func:`score_gaps` (ρ̂^{π†} − ρ̂^{π†{s;a}} = −Φ R̂), :func:`unique_target`'s test
+    (ε̂ = min gap > UNIQUE_OPTIMUM_TOLERANCE·(1 + max|R̂|), Lemma 2) and :func:`tight_set_for`
+    (ε = ε† (Theorem 1) or min{εD, ε̂} (Theorem 5); Θ^ε: |gap − ε| ≤ tol) for every instance
+    of the :class:`~rdverify.core.neighbour.NeighbourStack` ``nbs`` at once, by the same
+    comparisons."""
+    B, S, A = R.shape
+    rb = np.arange(B)[:, None]
+    order = np.argsort(~nbs.pair_mask, axis=1, kind="stable")  # each instance's rows first, in order
+    Kp = max(1, int(np.max(nbs.pair_mask.sum(axis=1))))
+    order = order[:, :Kp]
+    phi = nbs.phi[rb, order]
+    real = nbs.pair_mask[rb, order]
+    gaps = -(phi @ R.reshape(B, S * A, 1))[:, :, 0]
+    eps_hat = np.where(real, gaps, np.inf).min(axis=1)
+    scale = 1.0 + np.abs(R).max(axis=(1, 2))  # reward_scale(R̂), as MDP.scale
+    unique = eps_hat > UNIQUE_OPTIMUM_TOLERANCE * scale
+    if mode == "known":
+        assert eps_known is not None
+        epsilon = np.full(B, float(eps_known))
+    else:
+        epsilon = np.minimum(math.inf if eps_d is None else eps_d, eps_hat)
+    tight = (np.abs(gaps - epsilon[:, None]) <= tol) & real & unique[:, None]
+    psi_target = np.zeros((B, S, A))
+    psi_target[rb, np.arange(S)[None, :], nbs.targets] = nbs.mu  # 0 on padded states
+    return RecoveredStack(phi, gaps, real, psi_target.reshape(B, S * A), scale, unique, tight)
+
+
+@dataclass(frozen=True, eq=False)
+class StackedLPs:
+    """Step 5 of :func:`defend` for a stack of instances: the vertices (ψ, y, z), how they were
+    found (``vertices``, ``pivoted``: by the simplex finish), their residuals and whether the
+    single run's check accepted them (``certified``); ``psi`` = max(ψ, 0), (B, S·A), which the
+    caller overwrites with an LP solved alone."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    vertices: np.ndarray
+    pivoted: np.ndarray
+    residuals: dict[str, np.ndarray]
+    certified: np.ndarray
+    objective: np.ndarray
+    share: float
+    psi: np.ndarray
+
+
+def _solve_lps_stacked(stack: Any, R: np.ndarray, pis: np.ndarray, phi: np.ndarray, tight: np.ndarray,
+                       scale: np.ndarray, accuracy: Accuracy) -> StackedLPs:
+    """The LPs of step 5, Φ's rows of each instance in their order (by s, then a ≠ π†(s)):
+    the guessed bases (:func:`~rdverify.solvers.activeset.tight_basis_stacked`), the simplex
+    finish of the stuck ones (:func:`~rdverify.solvers.activeset.finish_stacked`), the
+    residuals (:func:`~rdverify.solvers.certification.flow_lp_residuals_stacked`) and the single
+    run's check (:func:`~rdverify.solvers.certification.certified_stacked`)."""
+    import time
+
+    from rdverify.solvers.activeset import finish_stacked, tight_basis_stacked
+    from rdverify.solvers.certification import certified_stacked, flow_lp_residuals_stacked
+
+    B, S, A = stack.valid.shape
+    n = S * A
+    Kp = phi.shape[1]
     kk = np.arange(Kp)[None, :]
     J = np.maximum(stack.n_actions - 1, 1)[:, None]
     ps = np.minimum(kk // J, S - 1)
@@ -346,7 +538,6 @@ def defend_stacked(
     pair_col = ps * A + pj + (pj >= pis[np.arange(B)[:, None], ps])
     c = -R.reshape(B, n)
     columns = stack.real.reshape(B, n)
-    scale = np.array([poisoned[i].scale for i in dense])
     t0 = time.perf_counter()
     x, y, z, vertices, solved, finish, start = tight_basis_stacked(stack.P, stack.gamma, stack.sigma, c,
                                                                    columns, phi, pair_col, tight, pis, scale)
@@ -361,34 +552,47 @@ def defend_stacked(
     # finite x, y and z on Θ, as verify_lp requires of x and y (and its duality gap, through h·z, of z)
     finite = (solved & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
               & np.isfinite(np.where(tight, z, 0.0)).all(axis=1))
-    certified = verified_stacked("tight-basis", res, finite, np.array([accuracy.verify(s) for s in scale]))
+    certified = certified_stacked("tight-basis", res, finite, np.array([accuracy.verify(s) for s in scale]))
     share = (time.perf_counter() - t0) / B
-    psi = np.maximum(x, 0.0).reshape(B, S, A)
     objective = np.einsum("bi,bi->b", c, x)
-    for b, i, rec, setup in ready:
-        m = poisoned[i]
-        Sb, Ab = m.n_states, m.n_actions
-        residuals = certified[b]
-        if residuals is None:  # not settled or not certified in the batch: step 5 alone
-            d = _defend_lp_alone(m, rec, setup, accuracy)
-            out[i] = d
-            alone.append(i)
-            psi[b] = 0.0
-            if isinstance(d, Defense):
-                psi[b, :Sb, :Ab] = d.psi
-            continue
-        xb = x[b].reshape(S, A)[:Sb, :Ab].ravel()
-        sol = Solution(
-            backend="tight-basis+simplex" if pivoted[b] else "tight-basis", status=SolverStatus.OPTIMAL,
-            success=True, x=xb,
-            z=z[b, setup.rows], y=y[b, :Sb], objective=float(objective[b]), solve_time=share,
-            residuals=residuals,
-            info={"vertices": int(vertices[b]), "interior_point": False},
-        )
-        out[i] = build_defense(m, rec, setup, xb, sol)  # πD by Eq. (6), as in a single run
-    assert all(o is not None for o in out)
-    return DefenseBatch(out, stack, index, phi, tight, psi.reshape(B, n),  # type: ignore[arg-type]
-                        psi_target.reshape(B, n), tuple(sorted(alone)))
+    return StackedLPs(x, y, z, vertices, pivoted, res, certified, objective, share, np.maximum(x, 0.0))
+
+
+def _lp_alone(m: MDP, rec: Recovered, setup: DefenseSetup, accuracy: Accuracy, lps: StackedLPs,
+              b: int) -> Defense | RdverifyError:
+    """Step 5 of instance b alone (:func:`_defend_lp_alone`); its ψ_max replaces the stacked one
+    in ``lps.psi`` (zero if it failed)."""
+    d = _defend_lp_alone(m, rec, setup, accuracy)
+    S, A = _padded(lps)
+    psi = lps.psi[b].reshape(S, A)
+    psi[:] = 0.0
+    if isinstance(d, Defense):
+        psi[:m.n_states, :m.n_actions] = d.psi
+    return d
+
+
+def _padded(lps: StackedLPs) -> tuple[int, int]:
+    """The padded (S, A) of the stack ``lps`` was solved on (S·A columns, y of length S)."""
+    S = lps.y.shape[1]
+    return S, lps.x.shape[1] // S
+
+
+def _stacked_defense(m: MDP, rec: Recovered, setup: DefenseSetup, lps: StackedLPs, b: int) -> Defense:
+    """The :class:`Defense` of the certified stacked LP at position b, as a single run makes it
+    (:func:`build_defense`, πD by Eq. 6, on a :class:`Solution` of the instance's own ψ, y, z)."""
+    from rdverify.solvers import SolverStatus
+    from rdverify.solvers.certification import residuals_of
+
+    S, A = _padded(lps)
+    Sb, Ab = m.n_states, m.n_actions
+    xb = lps.x[b].reshape(S, A)[:Sb, :Ab].ravel()
+    sol = Solution(
+        backend="tight-basis+simplex" if lps.pivoted[b] else "tight-basis", status=SolverStatus.OPTIMAL,
+        success=True, x=xb, z=lps.z[b, setup.rows], y=lps.y[b, :Sb], objective=float(lps.objective[b]),
+        solve_time=lps.share, residuals=residuals_of(lps.residuals, b),
+        info={"vertices": int(lps.vertices[b]), "interior_point": False},
+    )
+    return build_defense(m, rec, setup, xb, sol)
 
 
 def _defend_alone(poisoned: Any, epsilon_defense: float | None, epsilon_known: float | None,

@@ -74,18 +74,36 @@ def verified_stacked(backend: str, residuals: dict[str, np.ndarray], finite: np.
     multipliers) and :func:`check_residuals` accepts them at ``tolerances[b]``, else None (the
     caller then solves that problem alone, through :func:`~rdverify.solvers.solve_qp` /
     :func:`~rdverify.solvers.solve_lp`)."""
-    out: list[dict[str, float] | None] = []
-    for b in range(len(finite)):
-        res = {name: float(value[b]) for name, value in residuals.items()}
+    ok = certified_stacked(backend, residuals, finite, tolerances)
+    return [residuals_of(residuals, b) if ok[b] else None for b in range(len(finite))]
+
+
+def residuals_of(residuals: dict[str, np.ndarray], b: int) -> dict[str, float]:
+    """Problem b's residuals of a batch as floats (the ``residuals`` of its single answer)."""
+    return {name: float(value[b]) for name, value in residuals.items()}
+
+
+def certified_stacked(backend: str, residuals: dict[str, np.ndarray], finite: np.ndarray,
+                      tolerances: np.ndarray) -> np.ndarray:
+    """:func:`verified_stacked`'s decision alone, (B,) bool: answer b is certified iff it is
+    finite and :func:`check_residuals` accepts its residuals at ``tolerances[b]``.
+
+    Every residual ≤ its tolerance is decided for all answers at once (there
+    :func:`check_residuals` accepts: its worst residual is ≤ the tolerance); a finite answer
+    that comparison rejects is given to :func:`check_residuals` itself, so that the decision is
+    its own in every case."""
+    finite = np.asarray(finite, dtype=bool)
+    if not residuals:
+        return finite.copy()
+    values = np.stack([np.asarray(v, dtype=float) for v in residuals.values()])  # (names, B)
+    ok = finite & np.all(values <= np.asarray(tolerances, dtype=float)[None, :], axis=0)
+    for b in np.flatnonzero(finite & ~ok):
         try:
-            if not finite[b]:
-                raise SolverError(backend, "optimal", "non-finite values")
-            check_residuals(backend, "optimal", res, float(tolerances[b]))
+            check_residuals(backend, "optimal", residuals_of(residuals, int(b)), float(tolerances[b]))
         except SolverError:
-            out.append(None)
-            continue
-        out.append(res)
-    return out
+            continue  # not certified: the caller solves it alone
+        ok[b] = True
+    return ok
 
 
 def qp_residuals(

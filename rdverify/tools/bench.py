@@ -319,18 +319,17 @@ def property_batch(cases: Sequence[tuple[MDP, float]]) -> BatchCount:
 
     The attacks and defenses by the batched entry points
     (:func:`~rdverify.pipelines.attack.attack_stacked`,
-    :func:`~rdverify.pipelines.defense.defend_stacked`: the same methods on all instances
+    :func:`~rdverify.pipelines.defense.defend_attacked`: the same methods on all instances
     together, every answer certified as in a single run, any instance they do not settle solved
     alone), then the bound quantities by :func:`bound_quantities_batch`.
     """
     from rdverify.core.neighbour import clear_cache
-    from rdverify.pipelines.attack import Attack, attack_stacked
-    from rdverify.pipelines.defense import defend_stacked
+    from rdverify.pipelines.attack import attack_stacked
+    from rdverify.pipelines.defense import defend_attacked
 
     clear_cache()  # nothing carried over from a previous run on the same instances
     atts = attack_stacked([m for m, _ in cases], [e for _, e in cases])
-    attacks = [a for a in atts.results if isinstance(a, Attack)]
-    batch = defend_stacked([a.poisoned_mdp for a in attacks], attacks=attacks)
+    batch = defend_attacked(atts)
     done = len(bound_quantities_batch(batch))
     return BatchCount(len(cases) - done, len(atts.alone), len(batch.alone))
 
@@ -340,26 +339,25 @@ def bound_quantities_batch(batch: Any) -> list[tuple[float, float, float]]:
     :class:`~rdverify.pipelines.defense.DefenseBatch`, as :func:`property_pipeline` computes them
     (:func:`~rdverify.core.influence.zeta` on the defense, ``beta_mu`` on its Φ, ``mu_min`` on
     the MDP: it has the poisoned MDP's P, σ and γ, all ``mu_min`` uses); the stacked instances
-    at once by :func:`~rdverify.core.influence.bound_quantities_stacked`, the others one by one.
+    at once by :func:`~rdverify.core.influence.bound_quantities_stacked` (from the batch's
+    arrays: their :class:`Defense` objects are not made), the others one by one.
     """
     from rdverify.core.influence import beta_mu, bound_quantities_stacked, mu_min, zeta
-    from rdverify.pipelines.defense import Defense
 
     out: dict[int, tuple[float, float, float]] = {}
-    stacked: list[tuple[int, Defense]] = []
-    for i, d in enumerate(batch.results):
-        if not isinstance(d, Defense):
-            continue
+    stacked: list[int] = []
+    for i in np.flatnonzero(batch.defended).tolist():
         if batch.index[i] < 0:  # not stacked: one by one
+            d = batch.results[i]
             out[i] = (zeta(d.mdp, d.nb, d.tight_rows, d.psi), beta_mu(d.nb), mu_min(d.mdp))
         else:
-            stacked.append((i, d))
+            stacked.append(i)
     if stacked:
-        sel = batch.index[[i for i, _ in stacked]]
+        sel = batch.index[stacked]
         sub = batch.stack if sel.size == batch.stack.valid.shape[0] else batch.stack.take(sel)
         values = bound_quantities_stacked(sub, batch.phi[sel], batch.tight[sel], batch.psi[sel],
-                                          batch.psi_target[sel], [d.nb for _, d in stacked])
-        out.update({i: v for (i, _), v in zip(stacked, values, strict=True)})
+                                          batch.psi_target[sel], batch.beta[sel])
+        out.update(zip(stacked, values, strict=True))
     return [out[i] for i in sorted(out)]
 
 
