@@ -163,3 +163,31 @@ def test_beta_mu_stacked_is_beta_mu() -> None:
     nbs = neighbours_stacked(stack, [np.asarray(m.target) for m, _ in cases])
     got = beta_mu_stacked(nbs.delta_mu)
     assert got.tolist() == [beta_mu(nbs.instance(b)) for b in range(len(cases))]
+
+
+def test_values_give_the_scores_of_the_occupancies() -> None:
+    """ρ^π = (1 − γ)σᵀV^π (optimal_scores, from policy_iteration_values' last evaluation) is
+    Σ_s μ^π(s) r(s, π(s)) with μ^π by state_occupancies_stacked, for ζ's and μ_min's rewards."""
+    from rdverify.core.influence import STATE_PENALTY, optimal_scores
+    from rdverify.core.occupancy import (
+        policy_iteration_stacked,
+        policy_iteration_values,
+        state_occupancies_stacked,
+    )
+
+    cases = small(12, seed=7)
+    stack = MDPStack.of([m for m, _ in cases])
+    B, S, A = stack.valid.shape
+    rng = np.random.default_rng(1)
+    owner = np.repeat(np.arange(B), 3)
+    rewards = rng.normal(size=(owner.size, S, A))
+    rewards[2::3] = 0.0
+    rewards[2::3, 0, :] = STATE_PENALTY  # μ_min's reward for state 0
+    pis, V = policy_iteration_values(stack.P, stack.gamma, rewards, stack.valid, owner=owner)
+    ref = policy_iteration_stacked(stack.P, stack.gamma, rewards, stack.valid, owner=owner)
+    assert np.array_equal(pis, ref)
+    mus = state_occupancies_stacked(stack.P, stack.gamma, stack.sigma, pis, owner)
+    picked = rewards[np.arange(owner.size)[:, None], np.arange(S)[None, :], pis]
+    got = optimal_scores(stack, V, owner)
+    np.testing.assert_allclose(got, np.sum(mus * picked, axis=1), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(-got[2::3], mus[2::3, 0], rtol=0, atol=1e-13)

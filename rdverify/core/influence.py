@@ -18,10 +18,9 @@ from rdverify.core.occupancy import (
     MDPStack,
     optimal_policies,
     optimal_score,
-    policy_iteration_stacked,
+    policy_iteration_values,
     score,
     state_occupancies,
-    state_occupancies_stacked,
 )
 
 
@@ -108,6 +107,12 @@ def mu_min(mdp: MDP) -> float:
     return float(np.min(mus[np.arange(S), np.arange(S)]))
 
 
+def optimal_scores(stack: MDPStack, values: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """ρ^π = (1 − γ) σᵀV^π of each problem k (values (N, S), on MDP ``owner[k]`` of ``stack``):
+    Σ_s μ^π(s) r(s, π(s)) with μ^π = (1 − γ)(I − γP_πᵀ)⁻¹σ and V^π = (I − γP_π)⁻¹r_π."""
+    return (1.0 - stack.gamma[owner]) * np.einsum("ns,ns->n", stack.sigma[owner], values)
+
+
 def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray, psi: np.ndarray,
                              psi_target: np.ndarray, beta: np.ndarray
                              ) -> list[tuple[float, float, float]]:
@@ -119,8 +124,11 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     ``beta[b]`` (:func:`beta_mu` of its Φ, or :func:`beta_mu_stacked`).  The policy iterations behind
     every max_π Γ_k(π) of ζ (reward Φ_k, :func:`max_alignment`) and every min_π μ^π(s) of
     μ_min (reward −1{state = s}) are one
-    :func:`~rdverify.core.occupancy.policy_iteration_stacked` run, their occupancies one stacked
-    solve; ζ of each instance is :func:`zeta_of_terms` of its N_k, D_k (0 if Θ = ∅).
+    :func:`~rdverify.core.occupancy.policy_iteration_values` run, and each optimum is read off
+    its last evaluation: ρ^π = Σ_s μ^π(s) r(s, π(s)) = (1 − γ) σᵀV^π (μ^π = (1 − γ)(I − γP_πᵀ)⁻¹σ,
+    V^π = (I − γP_π)⁻¹r_π), so max_π Γ_k(π) = (1 − γ)σᵀV^{π_k} and, with r_π = −e_s,
+    min_π μ^π(s) = −(1 − γ)σᵀV^{π_s}; ζ of each instance is :func:`zeta_of_terms` of its N_k,
+    D_k (0 if Θ = ∅).
     """
     B, S, A = stack.valid.shape
     zi, zk = np.nonzero(tight)
@@ -132,17 +140,17 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     Rm = np.zeros((mi.size, S, A))
     Rm[np.arange(mi.size), ms] = STATE_PENALTY  # on padded actions too: never available (valid)
     owner = np.concatenate([zi, mi])
-    pis = policy_iteration_stacked(stack.P, stack.gamma, np.concatenate([Rz, Rm]), stack.valid, owner=owner)
-    mus = state_occupancies_stacked(stack.P, stack.gamma, stack.sigma, pis, owner)
+    _, V = policy_iteration_values(stack.P, stack.gamma, np.concatenate([Rz, Rm]), stack.valid, owner=owner)
+    rho = optimal_scores(stack, V, owner)
     nz = zi.size
     # zeta_terms: N = max_π Γ(π) − Γ(πD), D = Γ(πD) − Γ(π†)
-    best = np.sum(mus[:nz] * Rz[np.arange(nz)[:, None], np.arange(S)[None, :], pis[:nz]], axis=1)
+    best = rho[:nz]
     flat = Rz.reshape(nz, S * A)
     gamma_d = np.einsum("ni,ni->n", flat, psi[zi])
     gamma_t = np.einsum("ni,ni->n", flat, psi_target[zi])
     num, den = best - gamma_d, gamma_d - gamma_t
     ends = np.cumsum(tight.sum(axis=1))
-    mu_mins = np.minimum.reduceat(mus[nz + np.arange(mi.size), ms], first)  # min_{π, s} μ^π(s)
+    mu_mins = np.minimum.reduceat(-rho[nz:], first)  # min_{π, s} μ^π(s) = −max_π ρ^π(−1{state = s})
     out = []
     for b in range(B):
         lo, hi = (int(ends[b - 1]) if b else 0), int(ends[b])  # instance b's rows of Θ

@@ -367,6 +367,14 @@ def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarr
     where Q improves by more than :func:`switch_threshold` of max|R| over the available pairs,
     ties to the lowest action); a problem leaves as soon as a step improves none of its states.
     """
+    return policy_iteration_values(P, gamma, rewards, valid, max_iter, owner)[0]
+
+
+def policy_iteration_values(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
+                            max_iter: int = 10_000, owner: np.ndarray | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`policy_iteration_stacked`'s policies and their values V^π = (I − γP_π)⁻¹ r_π,
+    (N, S): the evaluation of the last step of each problem, the one that improved no state."""
     N, S, A = rewards.shape
     own = np.arange(N) if owner is None else np.asarray(owner, dtype=np.int64)
     ok = valid[own]
@@ -374,6 +382,7 @@ def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarr
     g = gamma[own]
     thresh = switch_threshold(np.abs(np.where(ok, rewards, 0.0)).max(axis=(1, 2), initial=0.0), g)
     out = R.argmax(axis=2)
+    values = np.zeros((N, S))
     eye = np.eye(S)
     offsets = np.arange(S)[None, :] * A
     P2 = P.reshape(P.shape[0], S * A, S)
@@ -390,8 +399,9 @@ def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarr
         improve = Q[rn, offsets + best] > Q[rn, cols] + thresh[live, None]
         more = improve.any(axis=1)
         out[live[~more]] = pi[~more]
+        values[live[~more]] = V[~more, :, 0]
         if not more.any():
-            return out.astype(np.int64)
+            return out.astype(np.int64), values
         live, pi = live[more], np.where(improve, best, pi)[more]
     raise RuntimeError("policy iteration did not converge")  # pragma: no cover
 
