@@ -262,24 +262,30 @@ def test_zeta_of_terms_is_the_one_rule_of_zeta() -> None:
     assert zeta_of_terms(np.array([0.25]), np.array([-1e-300])) == math.inf
 
 
-def test_batch_zeta_goes_through_zeta_of_terms(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The batch computes ζ with the same rule as zeta(): for every instance with Θ ≠ ∅ it calls
-    zeta_of_terms on that instance's own (N_k, D_k) and uses its value."""
+def test_batch_zeta_goes_through_zeta_of_segments(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The batch computes ζ with the same rule as zeta(): zeta_of_segments, given each
+    instance's own (N_k, D_k) as one segment (zeta() gives it one segment), its values used."""
     import rdverify.core.influence as inf
 
     cases = instances(12, seed=3)
     atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)
     seen: list[tuple[np.ndarray, np.ndarray]] = []
+    rule = inf.zeta_of_segments
 
-    def spy(N: np.ndarray, D: np.ndarray) -> float:
-        seen.append((N.copy(), D.copy()))
-        return -1.0 - len(seen)  # a value zeta() never returns: the batch must pass it on
+    def spy(N: np.ndarray, D: np.ndarray, counts: np.ndarray) -> np.ndarray:
+        ends = np.cumsum(counts)
+        for lo, hi in zip(ends - counts, ends, strict=True):
+            if hi > lo:
+                seen.append((N[lo:hi].copy(), D[lo:hi].copy()))
+        out = rule(N, D, counts)
+        # a value zeta() never returns where Θ ≠ ∅: the batch must pass it on
+        return np.where(np.asarray(counts) > 0, -1.0 - np.cumsum(np.asarray(counts) > 0), out)
 
-    monkeypatch.setattr(inf, "zeta_of_terms", spy)
+    monkeypatch.setattr(inf, "zeta_of_segments", spy)
     got = bound_quantities_batch(batch)
     defended = [(i, d) for i, d in enumerate(batch.results) if isinstance(d, Defense) and len(d.tight_rows)]
-    # the instances not stacked go through zeta() (and so zeta_of_terms) first, then the stacked ones
+    # the instances not stacked go through zeta() (one segment each) first, then the stacked ones
     with_rows = ([d for i, d in defended if batch.index[i] < 0]
                  + [d for i, d in defended if batch.index[i] >= 0])
     assert len(seen) == len(with_rows) >= 5
@@ -288,7 +294,35 @@ def test_batch_zeta_goes_through_zeta_of_terms(monkeypatch: pytest.MonkeyPatch) 
         assert N.shape == ref_N.shape
         np.testing.assert_allclose(N, ref_N, rtol=0, atol=1e-12)
         np.testing.assert_allclose(D, ref_D, rtol=0, atol=1e-12)
-    assert sorted(z for z, _, _ in got if z < 0) == sorted(-1.0 - k for k in range(1, len(seen) + 1))
+    assert all(z < 0 for (z, _, _), (_, d) in zip(got, [(i, d) for i, d in enumerate(batch.results)
+                                                       if isinstance(d, Defense)], strict=True)
+               if len(d.tight_rows))
+
+
+def test_zeta_of_segments_is_zeta_of_terms_per_segment() -> None:
+    N = np.array([0.1, -1e-17, 0.3, 0.2, 0.5, np.nan, 0.1, 0.4])
+    D = np.array([0.5, 0.5, 0.0, 0.4, 0.5, 0.5, -1.0, 0.2])
+    counts = np.array([2, 0, 2, 1, 2, 1])
+    got = inf_zeta_of_segments(N, D, counts)
+    ends = np.cumsum(counts)
+    for j, (lo, hi) in enumerate(zip(ends - counts, ends, strict=True)):
+        ref = 0.0 if hi == lo else _zeta_rule(N[lo:hi], D[lo:hi])
+        assert (math.isnan(ref) and math.isnan(got[j])) or got[j] == ref, j
+    assert got.tolist() == [0.2, 0.0, math.inf, 1.0, math.inf, 2.0]  # a D ≤ 0 beats a NaN, as before
+    assert math.isnan(inf_zeta_of_segments(np.array([np.nan]), np.array([0.5]), np.array([1]))[0])
+
+
+def _zeta_rule(N: np.ndarray, D: np.ndarray) -> float:
+    """The rule as zeta() stated it before the segments: +∞ if some D ≤ 0, else max max(N, 0)/D."""
+    if (D <= 0).any():
+        return math.inf
+    return float((np.maximum(N, 0.0) / D).max())
+
+
+def inf_zeta_of_segments(N: np.ndarray, D: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    from rdverify.core.influence import zeta_of_segments
+
+    return zeta_of_segments(N, D, counts)
 
 
 def test_property_batch_counts_failures() -> None:

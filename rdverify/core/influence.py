@@ -64,12 +64,29 @@ def zeta(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) ->
 
 def zeta_of_terms(N: np.ndarray, D: np.ndarray) -> float:
     """ζ = max_k max(N_k, 0)/D_k from the terms of :func:`zeta_terms` (at least one k ∈ Θ):
-    the one rule of :func:`zeta` and of the batched :func:`bound_quantities_stacked`; +∞ if some
-    D_k ≤ 0 (Remark zeta_infinity); N_k ≥ 0 (Lemma lm.zeta_ge_0), so a rounding-level negative
-    N_k is taken as 0."""
-    if (D <= 0).any():
-        return math.inf
-    return float((np.maximum(N, 0.0) / D).max())
+    :func:`zeta_of_segments` of one segment, the rule :func:`zeta` shares with the batched
+    :func:`bound_quantities_stacked`."""
+    return float(zeta_of_segments(N, D, np.array([N.size]))[0])
+
+
+def zeta_of_segments(N: np.ndarray, D: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """ζ of consecutive segments of terms (``counts[j]`` terms of :func:`zeta_terms` each, in
+    order): the one rule of :func:`zeta` and of :func:`bound_quantities_stacked`.  Per segment,
+    max_k max(N_k, 0)/D_k; +∞ if some D_k ≤ 0 (Remark zeta_infinity); N_k ≥ 0 (Lemma
+    lm.zeta_ge_0), so a rounding-level negative N_k is taken as 0; 0 for an empty segment
+    (Θ = ∅, as :func:`zeta` says); NaN terms give NaN, unless some D_k ≤ 0."""
+    counts = np.asarray(counts, dtype=np.int64)
+    out = np.zeros(counts.size)
+    some = counts > 0
+    if not some.any():
+        return out
+    starts = (np.cumsum(counts) - counts)[some]
+    nonpositive = D <= 0
+    ratio = np.full(D.shape, math.inf)
+    np.divide(np.maximum(N, 0.0), D, out=ratio, where=~nonpositive)
+    out[some] = np.maximum.reduceat(ratio, starts)
+    out[np.flatnonzero(some)[np.logical_or.reduceat(nonpositive, starts)]] = math.inf
+    return out
 
 
 def zeta_factor(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) -> float:
@@ -127,8 +144,8 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     :func:`~rdverify.core.occupancy.policy_iteration_values` run, and each optimum is read off
     its last evaluation: ρ^π = Σ_s μ^π(s) r(s, π(s)) = (1 − γ) σᵀV^π (μ^π = (1 − γ)(I − γP_πᵀ)⁻¹σ,
     V^π = (I − γP_π)⁻¹r_π), so max_π Γ_k(π) = (1 − γ)σᵀV^{π_k} and, with r_π = −e_s,
-    min_π μ^π(s) = −(1 − γ)σᵀV^{π_s}; ζ of each instance is :func:`zeta_of_terms` of its N_k,
-    D_k (0 if Θ = ∅).
+    min_π μ^π(s) = −(1 − γ)σᵀV^{π_s}; ζ of every instance is :func:`zeta_of_segments` of
+    their N_k, D_k (0 if Θ = ∅).
     """
     B, S, A = stack.valid.shape
     zi, zk = np.nonzero(tight)
@@ -149,11 +166,6 @@ def bound_quantities_stacked(stack: MDPStack, phi: np.ndarray, tight: np.ndarray
     gamma_d = np.einsum("ni,ni->n", flat, psi[zi])
     gamma_t = np.einsum("ni,ni->n", flat, psi_target[zi])
     num, den = best - gamma_d, gamma_d - gamma_t
-    ends = np.cumsum(tight.sum(axis=1))
+    zetas = zeta_of_segments(num, den, tight.sum(axis=1))  # instance b's rows of Θ in order
     mu_mins = np.minimum.reduceat(-rho[nz:], first)  # min_{π, s} μ^π(s) = −max_π ρ^π(−1{state = s})
-    out = []
-    for b in range(B):
-        lo, hi = (int(ends[b - 1]) if b else 0), int(ends[b])  # instance b's rows of Θ
-        z = zeta_of_terms(num[lo:hi], den[lo:hi]) if hi > lo else 0.0  # zeta(): 0 if Θ = ∅
-        out.append((z, float(beta[b]), float(mu_mins[b])))
-    return out
+    return list(zip(zetas.tolist(), beta.tolist(), mu_mins.tolist(), strict=True))

@@ -190,7 +190,7 @@ def projection_active_set_stacked(
     settled = np.zeros(B, dtype=bool)
     live = np.arange(B)
     history: list[tuple[np.ndarray, np.ndarray]] = []  # (problem indices, their active sets)
-    eye = np.eye(K)
+    diag = np.arange(K)
     for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
         act = active[live]
         for idx, past in history:  # cycling: an active set seen before for the same problem
@@ -202,7 +202,8 @@ def projection_active_set_stacked(
         history.append((live, act))
         if live.size == 0:
             break
-        Hm = np.where(act[:, :, None] & act[:, None, :], H[live], 0.0) + eye * ~act[:, None, :]
+        Hm = np.where(act[:, :, None] & act[:, None, :], H[live], 0.0)
+        Hm[:, diag, diag] += ~act  # H_AA on A × A, the identity on the other rows and columns
         rhs = np.where(act, b[live], 0.0)
         try:
             lam = np.where(act, np.linalg.solve(Hm, rhs[:, :, None])[:, :, 0], 0.0)
