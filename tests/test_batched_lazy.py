@@ -191,3 +191,12 @@ def test_values_give_the_scores_of_the_occupancies() -> None:
     got = optimal_scores(stack, V, owner)
     np.testing.assert_allclose(got, np.sum(mus * picked, axis=1), rtol=0, atol=1e-13)
     np.testing.assert_allclose(-got[2::3], mus[2::3, 0], rtol=0, atol=1e-13)
+
+
+def test_rows_is_fancy_indexing_without_the_copy_of_all_rows() -> None:
+    from rdverify.solvers.activeset import _rows
+
+    a = np.arange(12.0).reshape(4, 3)
+    assert _rows(a, np.arange(4)) is a
+    np.testing.assert_array_equal(_rows(a, np.array([0, 2, 3])), a[[0, 2, 3]])
+    assert _rows(a, np.array([1])).shape == (1, 3)

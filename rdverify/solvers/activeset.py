@@ -202,9 +202,9 @@ def projection_active_set_stacked(
         history.append((live, act))
         if live.size == 0:
             break
-        Hm = np.where(act[:, :, None] & act[:, None, :], H[live], 0.0)
+        Hm = np.where(act[:, :, None] & act[:, None, :], _rows(H, live), 0.0)
         Hm[:, diag, diag] += ~act  # H_AA on A × A, the identity on the other rows and columns
-        rhs = np.where(act, b[live], 0.0)
+        rhs = np.where(act, _rows(b, live), 0.0)
         try:
             lam = np.where(act, np.linalg.solve(Hm, rhs[:, :, None])[:, :, 0], 0.0)
             good = np.ones(live.size, dtype=bool)
@@ -218,8 +218,8 @@ def projection_active_set_stacked(
                     pass
         good &= np.all(np.isfinite(lam), axis=1)
         live, act, lam = live[good], act[good], lam[good]
-        slack = b[live] - (H[live] @ lam[:, :, None])[:, :, 0]
-        new = np.where(act, lam > 0.0, slack > slack_tol[live]) & rows[live]
+        slack = _rows(b, live) - (_rows(H, live) @ lam[:, :, None])[:, :, 0]
+        new = np.where(act, lam > 0.0, slack > _rows(slack_tol, live)) & _rows(rows, live)
         done = np.all(new == act, axis=1)
         lam_out[live[done]] = lam[done]
         iterations[live[done]] = it
@@ -773,12 +773,13 @@ def tight_basis_stacked(
         nL = L.size
         ri = np.arange(nL)[:, None]
         ccol = rs * A + ch  # the choice columns
-        Ac = eye - gamma[L, None, None] * np.swapaxes(P[L[:, None], rs, ch], 1, 2)
+        Ac = eye - _rows(gamma, L)[:, None, None] * np.swapaxes(P[L[:, None], rs, ch], 1, 2)
         Gc = Gm[L[:, None, None], rk[:, :, None], ccol[:, None, :]]  # (nL, K, S): G's choice columns
-        Kmat = Ac - Atw[L] @ Gc
-        rhs_y = Gc.transpose(0, 2, 1) @ (w[L] * c_t[L])[:, :, None] - c[L[:, None], ccol][:, :, None]
+        Kmat = Ac - _rows(Atw, L) @ Gc
+        wL, ctL = _rows(w, L), _rows(c_t, L)
+        rhs_y = Gc.transpose(0, 2, 1) @ (wL * ctL)[:, :, None] - c[L[:, None], ccol][:, :, None]
         try:
-            u = np.linalg.solve(Kmat, b_eq[L][:, :, None])[:, :, 0]
+            u = np.linalg.solve(Kmat, _rows(b_eq, L)[:, :, None])[:, :, 0]
             y = np.linalg.solve(np.swapaxes(Kmat, 1, 2), rhs_y)[:, :, 0]
             ok = np.ones(nL, dtype=bool)
         except np.linalg.LinAlgError:  # some K singular: solve one by one, drop the singular ones
@@ -790,35 +791,37 @@ def tight_basis_stacked(
                     ok[i] = True
                 except np.linalg.LinAlgError:
                     pass
-        tl = tight[L]
-        v = -(Gc @ u[:, :, None])[:, :, 0] * w[L]  # (h − G_c u)/g on the tight rows, 0 elsewhere
-        z = -(c_t[L] + (np.swapaxes(At[L], 1, 2) @ y[:, :, None])[:, :, 0]) * w[L]
+        tl = _rows(tight, L)
+        v = -(Gc @ u[:, :, None])[:, :, 0] * wL  # (h − G_c u)/g on the tight rows, 0 elsewhere
+        z = -(ctL + (np.swapaxes(_rows(At, L), 1, 2) @ y[:, :, None])[:, :, 0]) * wL
         x = np.zeros((nL, n))
         x[ri, ccol] = u
         li, lk = np.nonzero(tl)
-        x[li, pair_col[L][li, lk]] = v[li, lk]  # tight columns are never choice columns
+        x[li, _rows(pair_col, L)[li, lk]] = v[li, lk]  # tight columns are never choice columns
         basic = np.zeros((nL, n), dtype=bool)
         basic[ri, ccol] = True
-        basic |= fixed[L]
+        basic |= _rows(fixed, L)
         # the full systems' residuals, as _schur_vertex checks them
-        flow = x.reshape(nL, S, A).sum(axis=2) - gamma[L, None] * (x[:, None, :] @ P2[L])[:, 0]
-        r_primal = np.maximum(np.abs(flow - b_eq[L]).max(axis=1),
-                              np.abs((Gm[L] @ x[:, :, None])[:, :, 0]).max(axis=1))
-        reduced = (c[L] + np.repeat(y, A, axis=1) - gamma[L, None] * (P2[L] @ y[:, :, None])[:, :, 0]
-                   + (z[:, None, :] @ Gm[L])[:, 0])
+        P2L, GmL, gL = _rows(P2, L), _rows(Gm, L), _rows(gamma, L)
+        flow = x.reshape(nL, S, A).sum(axis=2) - gL[:, None] * (x[:, None, :] @ P2L)[:, 0]
+        r_primal = np.maximum(np.abs(flow - _rows(b_eq, L)).max(axis=1),
+                              np.abs((GmL @ x[:, :, None])[:, :, 0]).max(axis=1))
+        reduced = (_rows(c, L) + np.repeat(y, A, axis=1) - gL[:, None] * (P2L @ y[:, :, None])[:, :, 0]
+                   + (z[:, None, :] @ GmL)[:, 0])
         r_dual = np.abs(np.where(basic, reduced, 0.0)).max(axis=1)
-        scale_B = np.maximum(1.0, np.where(basic, colmax[L], 0.0).max(axis=1))
+        scale_B = np.maximum(1.0, np.where(basic, _rows(colmax, L), 0.0).max(axis=1))
         xb_max = np.maximum(np.abs(u).max(axis=1), np.abs(v).max(axis=1))
         dual_max = np.maximum(np.abs(y).max(axis=1), np.abs(z).max(axis=1))
         ok &= np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1) & np.isfinite(z).all(axis=1)
         ok &= (r_primal <= 1e-12 * scale_B * (1.0 + xb_max)) & (r_dual <= 1e-12 * scale_B * (1.0 + dual_max))
         # the sign checks of lp_from_basis
-        tolL = tol[L]
+        tolL = _rows(tol, L)
         xb_min = np.minimum(u.min(axis=1, initial=0.0), np.where(tl, v, 0.0).min(axis=1, initial=0.0))
         feasible = xb_min >= -tolL
         dual_ok = np.where(tl, z, 0.0).min(axis=1, initial=0.0) >= -tolL
         primal_ok = feasible & dual_ok
-        optimal = ok & primal_ok & (np.where(columns[L], reduced, 0.0).min(axis=1, initial=0.0) >= -tolL)
+        colsL = _rows(columns, L)
+        optimal = ok & primal_ok & (np.where(colsL, reduced, 0.0).min(axis=1, initial=0.0) >= -tolL)
         done = L[optimal]
         x_out[done] = np.where(basic[optimal], np.maximum(x[optimal], 0.0), 0.0)
         y_out[done] = y[optimal]
@@ -827,7 +830,7 @@ def tight_basis_stacked(
         solved[done] = True
         # switch the free actions with a negative reduced cost (a policy-iteration step)
         rest = ok & ~optimal
-        r = np.where(fixed[L] | ~columns[L], np.inf, reduced).reshape(nL, S, A)
+        r = np.where(_rows(fixed, L) | ~colsL, np.inf, reduced).reshape(nL, S, A)
         best = r.argmin(axis=2)
         switch = r.min(axis=2) < -tolL[:, None]  # r at best
         stuck = rest & ~switch.any(axis=1)  # no switch: lp_from_basis finishes by pivots, or gives up
@@ -845,6 +848,12 @@ def tight_basis_stacked(
         live = live[keep]
         history.append((live, choice[live]))
     return x_out, y_out, z_out, vertices, solved, finish, finish_choice  # the rest: out of switches
+
+
+def _rows(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``a[rows]`` for increasing distinct ``rows``: ``a`` itself (no copy) when they are all of
+    its rows."""
+    return a if rows.size == a.shape[0] else a[rows]
 
 
 def finish_stacked(

@@ -354,9 +354,14 @@ def bound_quantities_batch(batch: Any) -> list[tuple[float, float, float]]:
             stacked.append(i)
     if stacked:
         sel = batch.index[stacked]
-        sub = batch.stack if sel.size == batch.stack.valid.shape[0] else batch.stack.take(sel)
-        values = bound_quantities_stacked(sub, batch.phi[sel], batch.tight[sel], batch.psi[sel],
-                                          batch.psi_target[sel], batch.beta[sel])
+        every = sel.size == batch.stack.valid.shape[0]  # then sel is every position, in order
+
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a if every else a[sel]
+
+        sub = batch.stack if every else batch.stack.take(sel)
+        values = bound_quantities_stacked(sub, rows(batch.phi), rows(batch.tight), rows(batch.psi),
+                                          rows(batch.psi_target), rows(batch.beta))
         out.update(zip(stacked, values, strict=True))
     return [out[i] for i in sorted(out)]
 
