@@ -263,8 +263,9 @@ def test_zeta_of_terms_is_the_one_rule_of_zeta() -> None:
 
 
 def test_batch_zeta_goes_through_zeta_of_segments(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The batch computes ζ with the same rule as zeta(): zeta_of_segments, given each
-    instance's own (N_k, D_k) as one segment (zeta() gives it one segment), its values used."""
+    """The batch computes ζ with zeta()'s rule: zeta_of_segments (zeta_of_terms for each
+    segment, test_zeta_of_segments_is_zeta_of_terms_per_segment), given each stacked instance's
+    own (N_k, D_k) as one segment, its values used (the others go through zeta() itself)."""
     import rdverify.core.influence as inf
 
     cases = instances(12, seed=3)
@@ -278,51 +279,38 @@ def test_batch_zeta_goes_through_zeta_of_segments(monkeypatch: pytest.MonkeyPatc
         for lo, hi in zip(ends - counts, ends, strict=True):
             if hi > lo:
                 seen.append((N[lo:hi].copy(), D[lo:hi].copy()))
-        out = rule(N, D, counts)
-        # a value zeta() never returns where Θ ≠ ∅: the batch must pass it on
-        return np.where(np.asarray(counts) > 0, -1.0 - np.cumsum(np.asarray(counts) > 0), out)
+        some = np.asarray(counts) > 0  # a value zeta() never returns where Θ ≠ ∅: passed on?
+        return np.where(some, -1.0 - np.cumsum(some), rule(N, D, counts))
 
     monkeypatch.setattr(inf, "zeta_of_segments", spy)
     got = bound_quantities_batch(batch)
-    defended = [(i, d) for i, d in enumerate(batch.results) if isinstance(d, Defense) and len(d.tight_rows)]
-    # the instances not stacked go through zeta() (one segment each) first, then the stacked ones
-    with_rows = ([d for i, d in defended if batch.index[i] < 0]
-                 + [d for i, d in defended if batch.index[i] >= 0])
-    assert len(seen) == len(with_rows) >= 5
-    for (N, D), d in zip(seen, with_rows, strict=True):
+    defended = [(i, d) for i, d in enumerate(batch.results) if isinstance(d, Defense)]
+    stacked = [d for i, d in defended if batch.index[i] >= 0 and len(d.tight_rows)]
+    assert len(seen) == len(stacked) >= 5
+    for (N, D), d in zip(seen, stacked, strict=True):
         ref_N, ref_D = inf.zeta_terms(d.mdp, d.nb, d.tight_rows, d.psi)
         assert N.shape == ref_N.shape
         np.testing.assert_allclose(N, ref_N, rtol=0, atol=1e-12)
         np.testing.assert_allclose(D, ref_D, rtol=0, atol=1e-12)
-    assert all(z < 0 for (z, _, _), (_, d) in zip(got, [(i, d) for i, d in enumerate(batch.results)
-                                                       if isinstance(d, Defense)], strict=True)
-               if len(d.tight_rows))
+    spied = [z for (z, _, _), (i, d) in zip(got, defended, strict=True)
+             if batch.index[i] >= 0 and len(d.tight_rows)]
+    assert spied == [-1.0 - k for k in range(1, len(stacked) + 1)]
 
 
 def test_zeta_of_segments_is_zeta_of_terms_per_segment() -> None:
-    N = np.array([0.1, -1e-17, 0.3, 0.2, 0.5, np.nan, 0.1, 0.4])
-    D = np.array([0.5, 0.5, 0.0, 0.4, 0.5, 0.5, -1.0, 0.2])
-    counts = np.array([2, 0, 2, 1, 2, 1])
-    got = inf_zeta_of_segments(N, D, counts)
+    from rdverify.core.influence import zeta_of_segments, zeta_of_terms
+
+    N = np.array([0.1, -1e-17, 0.3, 0.2, 0.5, np.nan, 0.1, 0.4, 0.2])
+    D = np.array([0.5, 0.5, 0.0, 0.4, 0.5, 0.5, -1.0, 0.2, 0.5])
+    counts = np.array([2, 0, 2, 1, 2, 1, 1])
+    N[8] = np.nan  # a segment of a NaN term alone
+    got = zeta_of_segments(N, D, counts)
     ends = np.cumsum(counts)
     for j, (lo, hi) in enumerate(zip(ends - counts, ends, strict=True)):
-        ref = 0.0 if hi == lo else _zeta_rule(N[lo:hi], D[lo:hi])
+        ref = 0.0 if hi == lo else zeta_of_terms(N[lo:hi], D[lo:hi])
         assert (math.isnan(ref) and math.isnan(got[j])) or got[j] == ref, j
-    assert got.tolist() == [0.2, 0.0, math.inf, 1.0, math.inf, 2.0]  # a D ≤ 0 beats a NaN, as before
-    assert math.isnan(inf_zeta_of_segments(np.array([np.nan]), np.array([0.5]), np.array([1]))[0])
-
-
-def _zeta_rule(N: np.ndarray, D: np.ndarray) -> float:
-    """The rule as zeta() stated it before the segments: +∞ if some D ≤ 0, else max max(N, 0)/D."""
-    if (D <= 0).any():
-        return math.inf
-    return float((np.maximum(N, 0.0) / D).max())
-
-
-def inf_zeta_of_segments(N: np.ndarray, D: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    from rdverify.core.influence import zeta_of_segments
-
-    return zeta_of_segments(N, D, counts)
+    assert got.tolist()[:6] == [0.2, 0.0, math.inf, 1.0, math.inf, 2.0] and math.isnan(got[6])
+    assert zeta_of_segments(N[:0], D[:0], np.array([0, 0])).tolist() == [0.0, 0.0]
 
 
 def test_property_batch_counts_failures() -> None:

@@ -64,17 +64,19 @@ def zeta(mdp: MDP, nb: Neighbours, rows: np.ndarray, psi_defense: np.ndarray) ->
 
 def zeta_of_terms(N: np.ndarray, D: np.ndarray) -> float:
     """ζ = max_k max(N_k, 0)/D_k from the terms of :func:`zeta_terms` (at least one k ∈ Θ):
-    :func:`zeta_of_segments` of one segment, the rule :func:`zeta` shares with the batched
-    :func:`bound_quantities_stacked`."""
-    return float(zeta_of_segments(N, D, np.array([N.size]))[0])
+    the rule of :func:`zeta`, which :func:`zeta_of_segments` evaluates for many instances at
+    once for the batched :func:`bound_quantities_stacked`; +∞ if some D_k ≤ 0 (Remark
+    zeta_infinity); N_k ≥ 0 (Lemma lm.zeta_ge_0), so a rounding-level negative N_k is taken as 0."""
+    if (D <= 0).any():
+        return math.inf
+    return float((np.maximum(N, 0.0) / D).max())
 
 
 def zeta_of_segments(N: np.ndarray, D: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """ζ of consecutive segments of terms (``counts[j]`` terms of :func:`zeta_terms` each, in
-    order): the one rule of :func:`zeta` and of :func:`bound_quantities_stacked`.  Per segment,
-    max_k max(N_k, 0)/D_k; +∞ if some D_k ≤ 0 (Remark zeta_infinity); N_k ≥ 0 (Lemma
-    lm.zeta_ge_0), so a rounding-level negative N_k is taken as 0; 0 for an empty segment
-    (Θ = ∅, as :func:`zeta` says); NaN terms give NaN, unless some D_k ≤ 0."""
+    """:func:`zeta_of_terms` of consecutive segments of terms at once (``counts[j]`` terms of
+    :func:`zeta_terms` each, in order), the same number for each: per segment, +∞ if some
+    D_k ≤ 0, else max_k max(N_k, 0)/D_k (NaN terms give NaN, as there); 0 for an empty segment
+    (Θ = ∅, as :func:`zeta` says)."""
     counts = np.asarray(counts, dtype=np.int64)
     out = np.zeros(counts.size)
     some = counts > 0
