@@ -280,8 +280,10 @@ sizes the linear algebra, not Python's per-call overhead, dominates and stacking
 
 def stackable(mdp: object) -> bool:
     """Whether ``mdp`` joins an :class:`MDPStack` in the batched computations (a small dense MDP)."""
-    return (type(mdp) is MDP and mdp.n_states <= STACK_MAX_STATES and mdp.n_actions <= STACK_MAX_ACTIONS
-            and mdp.n_states * mdp.n_actions <= STACK_MAX_PAIRS)
+    if type(mdp) is not MDP:
+        return False
+    S, A = mdp.R.shape  # (n_states, n_actions), without the properties' calls
+    return S <= STACK_MAX_STATES and A <= STACK_MAX_ACTIONS and S * A <= STACK_MAX_PAIRS
 
 
 _LAST_STACK: list[tuple[tuple[tuple[np.ndarray, np.ndarray, float], ...], MDPStack] | None] = [None]

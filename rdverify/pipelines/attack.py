@@ -33,7 +33,7 @@ def check_epsilon(epsilon: object, what: str = "epsilon") -> float:
         eps = float(epsilon)  # type: ignore[arg-type]
     except (TypeError, ValueError) as exc:
         raise InvalidInput(f"{what} must be a number, got {epsilon!r}") from exc
-    if not np.isfinite(eps) or eps <= 0:
+    if not math.isfinite(eps) or eps <= 0:
         raise InvalidInput(f"{what} must be positive and finite, got {epsilon}")
     return eps
 
