@@ -261,7 +261,7 @@ def _solve_stacked(mdps: list[MDP] | tuple[MDP, ...], idx: list[int], eps_all: l
     x, lam, iterations, settled = projection_active_set_stacked(x0, nbs.phi, h, scale, nbs.pair_mask)
     finite = settled & np.isfinite(x).all(axis=1) & np.isfinite(lam).all(axis=1)
     residuals = projection_residuals_stacked(x, q, nbs.phi, h, lam)
-    tolerances = np.array([accuracy.verify(s) for s in scale])
+    tolerances = np.array([accuracy.verify(s) for s in scale.tolist()])
     certified = certified_stacked("active-set", residuals, finite, tolerances)
     share = (time.perf_counter() - t0) / B
     objective = 0.5 * np.einsum("bi,bi->b", x, x) + np.einsum("bi,bi->b", q, x)

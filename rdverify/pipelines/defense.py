@@ -552,7 +552,8 @@ def _solve_lps_stacked(stack: Any, R: np.ndarray, pis: np.ndarray, phi: np.ndarr
     # finite x, y and z on Θ, as verify_lp requires of x and y (and its duality gap, through h·z, of z)
     finite = (solved & np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
               & np.isfinite(np.where(tight, z, 0.0)).all(axis=1))
-    certified = certified_stacked("tight-basis", res, finite, np.array([accuracy.verify(s) for s in scale]))
+    tolerances = np.array([accuracy.verify(s) for s in scale.tolist()])  # as floats, as a single run
+    certified = certified_stacked("tight-basis", res, finite, tolerances)
     share = (time.perf_counter() - t0) / B
     objective = np.einsum("bi,bi->b", c, x)
     return StackedLPs(x, y, z, vertices, pivoted, res, certified, objective, share, np.maximum(x, 0.0))
