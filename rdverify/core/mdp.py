@@ -137,8 +137,17 @@ class MDP:
 
     n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
     n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
-    scale = property(lambda self: reward_scale(self.R),
-                     doc="The reward scale 1 + max|R| that verification tolerances are relative to.")
+
+    @property
+    def scale(self) -> float:
+        """The reward scale 1 + max|R| that verification tolerances are relative to (kept with the
+        very R array it was computed from: R is read-only)."""
+        kept = self.__dict__.get("_scale")
+        if kept is not None and kept[0] is self.R:
+            return kept[1]
+        value = reward_scale(self.R)
+        object.__setattr__(self, "_scale", (self.R, value))
+        return value
 
     def with_rewards(self, R: np.ndarray) -> MDP:
         """The same MDP with rewards replaced (e.g. the poisoned M̂): P, σ and the target are

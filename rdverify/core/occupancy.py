@@ -7,7 +7,10 @@ All of them come from direct linear solves, never from value iteration.
 
 from __future__ import annotations
 
+import dataclasses
 import weakref
+from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 import scipy.linalg as sla
@@ -170,6 +173,23 @@ def _values_deterministic(
     return V, Q
 
 
+SWITCH_TOLERANCE = 1e-12
+"""Policy iteration switches the action of a state only where Q improves by more than this,
+relative to 1 + max|R|/(1 − γ) (:func:`switch_threshold`), so that ties never make it cycle."""
+
+
+@overload
+def switch_threshold(max_abs_reward: float, gamma: float) -> float: ...
+@overload
+def switch_threshold(max_abs_reward: np.ndarray, gamma: float | np.ndarray) -> np.ndarray: ...
+def switch_threshold(max_abs_reward: float | np.ndarray, gamma: float | np.ndarray) -> float | np.ndarray:
+    """The improvement every policy iteration here requires before switching an action:
+    SWITCH_TOLERANCE · (1 + max|R|/(1 − γ)), for a float or elementwise for arrays (one per
+    problem of a batch) — the one switching rule of :func:`optimal_policy`,
+    :func:`optimal_policies` and :func:`policy_iteration_stacked`."""
+    return SWITCH_TOLERANCE * (1.0 + max_abs_reward / np.maximum(1e-300, 1.0 - gamma))
+
+
 def optimal_policy(
     mdp: MDP, rewards: np.ndarray | None = None, max_iter: int = 10_000, start: np.ndarray | None = None
 ) -> np.ndarray:
@@ -187,13 +207,13 @@ def optimal_policy(
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
     P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
-    scale = 1.0 + float(np.max(np.abs(R))) / max(1e-300, 1.0 - gamma)
+    thresh = switch_threshold(float(np.max(np.abs(R))), gamma)
     pi = np.argmax(R, axis=1).astype(np.int64) if start is None else _start_policy(start, S, mdp.n_actions)
     for _ in range(max_iter):
         _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
         best = np.argmax(Q, axis=1)
-        improve = Q[rows, best] > current + 1e-12 * scale
+        improve = Q[rows, best] > current + thresh
         if not improve.any():
             return pi
         pi = np.where(improve, best, pi).astype(np.int64)
@@ -240,7 +260,7 @@ def _policy_iteration_batch(mdp: MDP, Rs: np.ndarray, max_iter: int) -> np.ndarr
     B = Rs.shape[0]
     eye = np.eye(S)
     P2 = P.reshape(S * A, S)
-    thresh = (1e-12 * (1.0 + np.max(np.abs(Rs), axis=(1, 2)) / max(1e-300, 1.0 - gamma)))[:, None]
+    thresh = switch_threshold(np.max(np.abs(Rs), axis=(1, 2)), gamma)[:, None]
     pi = np.argmax(Rs, axis=2)
     flat = Rs.reshape(B, S * A)
     offsets = np.arange(S) * A
@@ -278,6 +298,158 @@ def state_occupancies(mdp: MDP, policies: np.ndarray) -> np.ndarray:
     return out
 
 
+STACK_MAX_STATES = 16
+STACK_MAX_ACTIONS = 8
+STACK_MAX_PAIRS = 32
+"""The batched computations stack a dense MDP only if S ≤ 16, A ≤ 8 and S·A ≤ 32 (every instance
+is padded to the largest, so one large instance would make every other cost as much; at larger
+sizes the linear algebra, not Python's per-call overhead, dominates and stacking gains nothing)."""
+
+
+def stackable(mdp: object) -> bool:
+    """Whether ``mdp`` joins an :class:`MDPStack` in the batched computations (a small dense MDP)."""
+    if type(mdp) is not MDP:
+        return False
+    S, A = mdp.R.shape  # (n_states, n_actions), without the properties' calls
+    return S <= STACK_MAX_STATES and A <= STACK_MAX_ACTIONS and S * A <= STACK_MAX_PAIRS
+
+
+_LAST_STACK: list[tuple[tuple[tuple[np.ndarray, np.ndarray, float], ...], MDPStack] | None] = [None]
+"""The last :meth:`MDPStack.of` result with the (P, σ, γ) it was made from."""
+
+
+@dataclass(frozen=True, eq=False)
+class MDPStack:
+    """Dense MDPs of possibly different sizes in one zero-padded (B, S, A, S) array, for
+    computations run on many instances at once (the batched path of the throughput benchmark).
+
+    The padding is inert: a padded state s ≥ S_b or action a ≥ A_b of instance b has P = 0 (no
+    transition into or out of it) and σ = 0.  ``valid[b, s, a]`` marks the real pairs and, for
+    a padded state, its action 0 only, so that a padded state is a reward-free dead end whose
+    value and occupancy are 0: its row of I − γP_π (and column of I − γP_πᵀ) is the identity's.
+    Every stacked solve thus has a block-diagonal matrix whose real block is the instance's own
+    (partial pivoting never picks a row of the identity block for a real column), and the real
+    part of each solution is the instance's solution.  ``real`` marks the real pairs only.
+    """
+
+    P: np.ndarray  # (B, S, A, S)
+    sigma: np.ndarray  # (B, S)
+    gamma: np.ndarray  # (B,)
+    n_states: np.ndarray  # (B,)
+    n_actions: np.ndarray  # (B,)
+    valid: np.ndarray  # (B, S, A) bool
+    real: np.ndarray  # (B, S, A) bool
+
+    @staticmethod
+    def of(mdps: list[MDP] | tuple[MDP, ...]) -> MDPStack:
+        """The stack of ``mdps`` (padded to their largest S and A).  A stack depends on P, σ and γ
+        only, so the last one is kept and returned again for MDPs with the very same read-only P
+        and σ arrays and the same γ (e.g. the poisoned MDPs of the instances just attacked)."""
+        sources = tuple((m.P, m.sigma, float(m.gamma)) for m in mdps)
+        last = _LAST_STACK[0]
+        if last is not None and len(last[0]) == len(sources) and all(
+                p is q and s is t and g == h for (p, s, g), (q, t, h) in zip(last[0], sources, strict=True)):
+            return last[1]
+        B = len(sources)
+        n_states = np.array([P.shape[0] for P, _, _ in sources], dtype=np.int64)
+        n_actions = np.array([P.shape[1] for P, _, _ in sources], dtype=np.int64)
+        S, A = int(n_states.max()), int(n_actions.max())
+        P = np.zeros((B, S, A, S))
+        sigma = np.zeros((B, S))
+        for b, (Pb, sb, _) in enumerate(sources):
+            Sb, Ab = Pb.shape[0], Pb.shape[1]
+            P[b, :Sb, :Ab, :Sb] = Pb
+            sigma[b, :Sb] = sb
+        real_s = np.arange(S)[None, :] < n_states[:, None]
+        real = real_s[:, :, None] & (np.arange(A)[None, None, :] < n_actions[:, None, None])
+        valid = real.copy()
+        valid[:, :, 0] |= ~real_s
+        gamma = np.array([g for _, _, g in sources], dtype=float)
+        for arr in (P, sigma, gamma, n_states, n_actions, valid, real):
+            arr.setflags(write=False)
+        stack = MDPStack(P, sigma, gamma, n_states, n_actions, valid, real)
+        frozen = all(not (p.flags.writeable or s.flags.writeable) for p, s, _ in sources)
+        _LAST_STACK[0] = (sources, stack) if frozen else None
+        return stack
+
+    def take(self, rows: np.ndarray) -> MDPStack:
+        """The stack of the instances at ``rows`` only, with the same padded sizes."""
+        return MDPStack(*(np.take(getattr(self, f.name), rows, axis=0)
+                          for f in dataclasses.fields(self)))
+
+    def pad(self, arrays: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
+        """Per-instance (S_b, A_b) arrays (e.g. rewards) zero-padded to (B, S, A)."""
+        out = np.zeros(self.valid.shape)
+        for b, arr in enumerate(arrays):
+            out[b, :arr.shape[0], :arr.shape[1]] = arr
+        return out
+
+
+def policy_iteration_stacked(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
+                             max_iter: int = 10_000, owner: np.ndarray | None = None) -> np.ndarray:
+    """:func:`optimal_policy` for N problems at once, each with its own transitions, (N, S) actions.
+
+    ``P`` (B, S, A, S), ``gamma`` (B,) and ``valid`` (B, S, A) are those of B MDPs, ``rewards``
+    (N, S, A) those of the N problems, problem k on MDP ``owner[k]`` (default: N = B, problem k
+    on MDP k); only the ``valid`` actions are available (every state has one; see
+    :class:`MDPStack` for padded instances, whose padded entries must be inert).  The same
+    policy iteration as :func:`optimal_policy` (start at the best immediate reward, switch only
+    where Q improves by more than :func:`switch_threshold` of max|R| over the available pairs,
+    ties to the lowest action); a problem leaves as soon as a step improves none of its states.
+    """
+    return policy_iteration_values(P, gamma, rewards, valid, max_iter, owner)[0]
+
+
+def policy_iteration_values(P: np.ndarray, gamma: np.ndarray, rewards: np.ndarray, valid: np.ndarray,
+                            max_iter: int = 10_000, owner: np.ndarray | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`policy_iteration_stacked`'s policies and their values V^π = (I − γP_π)⁻¹ r_π,
+    (N, S): the evaluation of the last step of each problem, the one that improved no state."""
+    N, S, A = rewards.shape
+    own = np.arange(N) if owner is None else np.asarray(owner, dtype=np.int64)
+    ok = valid[own]
+    R = np.where(ok, rewards, -np.inf)
+    g = gamma[own]
+    thresh = switch_threshold(np.abs(np.where(ok, rewards, 0.0)).max(axis=(1, 2), initial=0.0), g)
+    out = R.argmax(axis=2)
+    values = np.zeros((N, S))
+    eye = np.eye(S)
+    offsets = np.arange(S)[None, :] * A
+    P2 = P.reshape(P.shape[0], S * A, S)
+    R2 = R.reshape(N, S * A)
+    live, pi = np.arange(N), out  # the problems whose last step improved some state, their policies
+    for _ in range(max_iter):
+        o, gl = own[live], g[live]
+        rn = np.arange(live.size)[:, None]
+        cols = offsets + pi  # (n, S): the (s, π(s)) rows
+        Rl = R2[live]
+        V = np.linalg.solve(eye - gl[:, None, None] * P2[o[:, None], cols], Rl[rn, cols][:, :, None])
+        Q = Rl + gl[:, None] * (P2[o] @ V)[:, :, 0]
+        best = Q.reshape(live.size, S, A).argmax(axis=2)
+        improve = Q[rn, offsets + best] > Q[rn, cols] + thresh[live, None]
+        more = improve.any(axis=1)
+        out[live[~more]] = pi[~more]
+        values[live[~more]] = V[~more, :, 0]
+        if not more.any():
+            return out.astype(np.int64), values
+        live, pi = live[more], np.where(improve, best, pi)[more]
+    raise RuntimeError("policy iteration did not converge")  # pragma: no cover
+
+
+def state_occupancies_stacked(P: np.ndarray, gamma: np.ndarray, sigma: np.ndarray,
+                              policies: np.ndarray, owner: np.ndarray | None = None) -> np.ndarray:
+    """μ^π of N deterministic ``policies`` (N, S) at once, policy k on the MDP ``owner[k]``
+    (default k) of ``P`` (B, S, A, S), ``gamma`` (B,), ``sigma`` (B, S), by stacked direct
+    solves of μ = (1 − γ)σ + γP_πᵀμ (:func:`state_occupancy`), (N, S)."""
+    N, S = policies.shape
+    own = np.arange(N) if owner is None else np.asarray(owner, dtype=np.int64)
+    g = gamma[own]
+    Ppi = P[own[:, None], np.arange(S)[None, :], policies]  # (N, S, S)
+    M = np.eye(S) - g[:, None, None] * np.swapaxes(Ppi, 1, 2)
+    rhs = ((1.0 - g)[:, None] * sigma[own])[..., None]
+    return np.linalg.solve(M, rhs)[..., 0]
+
+
 def optimal_score(mdp: MDP, rewards: np.ndarray | None = None) -> float:
     """max_π ρ^π (an MDP solve)."""
     return score(mdp, optimal_policy(mdp, rewards), rewards)
@@ -294,11 +466,12 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
     psi = np.asarray(psi, dtype=float)
     mass = psi.sum(axis=1)
     empty = mass <= 0
-    if np.any(empty) and fallback is None:
+    some_empty = bool(empty.any())
+    if some_empty and fallback is None:
         s = int(np.argmin(mass))
         raise InvalidInput(f"occupancy has no mass at state {s}: the policy there is undefined")
     pi = psi / np.where(empty, 1.0, mass)[:, None]
-    if np.any(empty):
+    if some_empty:
         assert fallback is not None
         pi[empty] = as_stochastic(fallback, psi.shape[0], psi.shape[1])[empty]
     return pi

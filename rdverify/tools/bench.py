@@ -303,6 +303,75 @@ def property_pipeline(pipeline: str, mdp: MDP, eps: float) -> None:
     mu_min(mdp)
 
 
+@dataclass(frozen=True)
+class BatchCount:
+    """What :func:`property_batch` did with a block of instances: how many failed (an
+    :class:`RdverifyError`, as :func:`property_pipeline` raises) and how many of the attacks and
+    defenses the batch did not settle itself and solved alone, through the single-instance path."""
+
+    failures: int
+    attacks_alone: int
+    defenses_alone: int
+
+
+def property_batch(cases: Sequence[tuple[MDP, float]]) -> BatchCount:
+    """:func:`property_pipeline` of the ``active-set`` pipeline for many instances at once.
+
+    The attacks and defenses by the batched entry points
+    (:func:`~rdverify.pipelines.attack.attack_stacked`,
+    :func:`~rdverify.pipelines.defense.defend_attacked`: the same methods on all instances
+    together, every answer certified as in a single run, any instance they do not settle solved
+    alone), then the bound quantities by :func:`bound_quantities_batch`.
+    """
+    from rdverify.core.neighbour import clear_cache
+    from rdverify.pipelines.attack import attack_stacked
+    from rdverify.pipelines.defense import defend_attacked
+
+    clear_cache()  # nothing carried over from a previous run on the same instances
+    atts = attack_stacked([m for m, _ in cases], [e for _, e in cases])
+    batch = defend_attacked(atts)
+    done = len(bound_quantities_batch(batch))
+    return BatchCount(len(cases) - done, len(atts.alone), len(batch.alone))
+
+
+def bound_quantities_batch(batch: Any) -> list[tuple[float, float, float]]:
+    """(ζ, β^μ, μ_min) for each :class:`~rdverify.pipelines.defense.Defense` of a
+    :class:`~rdverify.pipelines.defense.DefenseBatch`, as :func:`property_pipeline` computes them
+    (:func:`~rdverify.core.influence.zeta` on the defense, ``beta_mu`` on its Φ, ``mu_min`` on
+    the MDP: it has the poisoned MDP's P, σ and γ, all ``mu_min`` uses); the stacked instances
+    at once by :func:`~rdverify.core.influence.bound_quantities_stacked` (from the batch's
+    arrays: their :class:`Defense` objects are not made), the others one by one.
+    """
+    from rdverify.core.influence import beta_mu, bound_quantities_stacked, mu_min, zeta
+
+    out: dict[int, tuple[float, float, float]] = {}
+    stacked: list[int] = []
+    for i in np.flatnonzero(batch.defended).tolist():
+        if batch.index[i] < 0:  # not stacked: one by one
+            d = batch.results[i]
+            out[i] = (zeta(d.mdp, d.nb, d.tight_rows, d.psi), beta_mu(d.nb), mu_min(d.mdp))
+        else:
+            stacked.append(i)
+    if stacked:
+        sel = batch.index[stacked]
+        every = sel.size == batch.stack.valid.shape[0]  # then sel is every position, in order
+
+        def rows(a: np.ndarray) -> np.ndarray:
+            return a if every else a[sel]
+
+        sub = batch.stack if every else batch.stack.take(sel)
+        values = bound_quantities_stacked(sub, rows(batch.phi), rows(batch.tight), rows(batch.psi),
+                                          rows(batch.psi_target), rows(batch.beta))
+        out.update(zip(stacked, values, strict=True))
+    return [out[i] for i in sorted(out)]
+
+
+BATCHED_PIPELINES: dict[str, Callable[[Sequence[tuple[MDP, float]]], BatchCount]] = {
+    "active-set": property_batch}
+"""Pipelines whose throughput is measured through a batched property pipeline (all instances of a
+block at once, every answer certified as in a single run; the others run instance by instance)."""
+
+
 THROUGHPUT_INSTANCES = 200
 """Default timed instances per pipeline: enough that no one-off cost dominates the rate."""
 THROUGHPUT_REPEAT = 5
@@ -328,27 +397,36 @@ def _import_solver_modules() -> None:
 
 @dataclass
 class _ThroughputRun:
-    """One timed run of :func:`throughput`: per pipeline, its seconds and errors."""
+    """One timed run of :func:`throughput`: per pipeline, its seconds, errors and (batched
+    pipelines) the attacks and defenses the batch left to the single-instance path."""
 
     elapsed: dict[str, float]
     failures: dict[str, int]
+    alone: dict[str, list[int]]
 
 
 def _throughput_run(pipelines: list[str], cases: list[tuple[MDP, float]]) -> _ThroughputRun:
     """Every pipeline once on ``cases``, in THROUGHPUT_BLOCKS blocks, pipelines interleaved."""
     instances = len(cases)
-    run = _ThroughputRun(dict.fromkeys(pipelines, 0.0), dict.fromkeys(pipelines, 0))
+    run = _ThroughputRun(dict.fromkeys(pipelines, 0.0), dict.fromkeys(pipelines, 0),
+                         {p: [0, 0] for p in pipelines if p in BATCHED_PIPELINES})
     blocks = max(1, min(THROUGHPUT_BLOCKS, instances))
     bounds = np.linspace(0, instances, blocks + 1).astype(int)
     for b in range(blocks):
         block = cases[bounds[b]:bounds[b + 1]]
         for p in pipelines:
             t0 = time.perf_counter()
-            for mdp, eps in block:
-                try:
-                    property_pipeline(p, mdp, eps)
-                except RdverifyError:
-                    run.failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
+            if p in BATCHED_PIPELINES:  # the block's instances at once
+                count = BATCHED_PIPELINES[p](block)
+                run.failures[p] += count.failures
+                run.alone[p][0] += count.attacks_alone
+                run.alone[p][1] += count.defenses_alone
+            else:
+                for mdp, eps in block:
+                    try:
+                        property_pipeline(p, mdp, eps)
+                    except RdverifyError:
+                        run.failures[p] += 1  # e.g. a solver error: counted, the instance still took its time
             run.elapsed[p] += time.perf_counter() - t0
     return run
 
@@ -362,9 +440,9 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
     instances first; then ``repeat`` timed runs, each of every pipeline on the same instances
     in THROUGHPUT_BLOCKS blocks with the pipelines interleaved block by block.  A row reports
     the median of its runs' rates (``per_second``; ``seconds``: the median of their times), the
-    rate of every run (``per_second_runs``), their number (``runs``) and the most errors of any
-    run; ``ratio_to_cvxpy`` is the ratio of the medians, ``ratio_to_cvxpy_runs`` the ratio
-    within each run.
+    rate of every run (``per_second_runs``), their number (``runs``) and the most errors (and,
+    batched, attacks and defenses solved alone) of any run; ``ratio_to_cvxpy`` is the ratio of
+    the medians, ``ratio_to_cvxpy_runs`` the ratio within each run.
     """
     if repeat < 1:
         raise InvalidInput("--repeat must be at least 1")
@@ -375,6 +453,9 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
     warm_rng = np.random.default_rng(seed + 1)
     warm = [random_instance(warm_rng) for _ in range(WARMUP_INSTANCES)]
     for p in pipelines:
+        if p in BATCHED_PIPELINES:
+            BATCHED_PIPELINES[p](warm)
+            continue
         for mdp, eps in warm:
             try:
                 property_pipeline(p, mdp, eps)
@@ -394,10 +475,15 @@ def throughput(pipelines: Sequence[str] = DEFAULT_PIPELINES, instances: int = TH
                                "seconds": statistics.median(run.elapsed[p] for run in runs),
                                "per_second": statistics.median(rates), "per_second_runs": rates,
                                "errors": errors}
+        note = ""
+        if p in BATCHED_PIPELINES:  # batched: how many answers the batch left to the single-instance path
+            att, dfn = (max(run.alone[p][k] for run in runs) for k in (0, 1))
+            row.update(batched=True, attacks_alone=att, defenses_alone=dfn)
+            note = f", batched; alone: {att} attacks, {dfn} defenses"
         out.append(row)
         if progress:
             progress(f"throughput {p}: {row['per_second']:.1f} instances/s, median of {repeat} "
-                     f"({errors} errors)")
+                     f"({errors} errors{note})")
     base = next((r for r in out if r["pipeline"] == BASELINE), None)
     for row in out:
         row["ratio_to_cvxpy"] = row["per_second"] / base["per_second"] if base else None

@@ -88,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
         result: dict[str, Any] = {"throughput": throughput(pipelines, args.instances, progress=_progress,
                                                            repeat=repeat)}
         text = format_table(
-            ["pipeline", "instances/s (median)", "runs", "ratio to cvxpy", "errors"],
-            [[r["pipeline"], f"{r['per_second']:.1f}", r["runs"], _fmt(r["ratio_to_cvxpy"], 1), r["errors"]]
+            ["pipeline", "instances/s (median)", "runs", "ratio to cvxpy", "errors",
+             "solved alone (attack / defense)"],
+            [[r["pipeline"], f"{r['per_second']:.1f}", r["runs"], _fmt(r["ratio_to_cvxpy"], 1), r["errors"],
+              f"{r['attacks_alone']} / {r['defenses_alone']} (batched)" if r.get("batched") else "-"]
              for r in result["throughput"]],
         )
     else:
