@@ -311,7 +311,7 @@ def test_the_batch_finishes_by_simplex_where_a_single_run_does(monkeypatch: pyte
     assert finish.tolist() == expected
     assert expected.count(AS.PRIMAL) >= 3 and expected.count(AS.DUAL) >= 3
     assert len(batch.alone) >= 1
-    assert all(batch.results[i].backend == "tight-basis->scipy" for i in batch.alone)
+    assert all(batch.results[i].backend == "tight-basis->highspy-warm" for i in batch.alone)
 
 
 def test_a_vertex_off_its_full_systems_is_not_taken_from_the_batch(monkeypatch: pytest.MonkeyPatch) -> None:

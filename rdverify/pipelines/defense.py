@@ -296,7 +296,7 @@ def defend_many(
     (:func:`~rdverify.solvers.activeset.finish_stacked`).  An LP the stacked methods do not
     settle (the fallback in a single run, a failed check) is solved alone by
     :func:`~rdverify.solvers.solve_lp`, as :func:`defend` would (its backend says so,
-    ``tight-basis->scipy``); so is every instance that is
+    ``tight-basis->highspy-warm``); so is every instance that is
     not a small dense :class:`MDP` (:func:`~rdverify.core.occupancy.stackable`).
     ``attacks[i]`` (optional) is the attack that made ``poisoned[i]``: its Φ is reused when
     :func:`neighbours` would return it (same read-only P and σ, same γ, the recovered π† its

@@ -49,8 +49,9 @@ _BUILTIN: tuple[Backend, ...] = (
             "piqp sparse interior point (no crossover)"),
     Backend("defense-ipm", "lp", "rdverify.solvers.defense_ipm", "solve_lp_defense_ipm", "pymetis",
             "Mehrotra interior point on the defense LP's reduced 2S x 2S system (no crossover)"),
-    Backend("tight-basis", "lp", "rdverify.solvers.activeset", "solve_lp_tight_basis", "scipy",
-            "the guessed optimal basis of the defense LP (exact vertex); scipy if it is not optimal"),
+    Backend("tight-basis", "lp", "rdverify.solvers.activeset", "solve_lp_tight_basis", "highspy",
+            "the guessed optimal basis of the defense LP (exact vertex); HiGHS warm-started from it "
+            "if it is not optimal"),
 )
 
 BACKENDS: list[Backend] = list(_BUILTIN)
