@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from rdverify.core.errors import InvalidInput, SolverError
 from rdverify.core.influence import beta_mu, beta_mu_stacked, mu_min, zeta
@@ -200,3 +201,16 @@ def test_rows_is_fancy_indexing_without_the_copy_of_all_rows() -> None:
     assert _rows(a, np.arange(4)) is a
     np.testing.assert_array_equal(_rows(a, np.array([0, 2, 3])), a[[0, 2, 3]])
     assert _rows(a, np.array([1])).shape == (1, 3)
+
+
+@pytest.mark.parametrize("position", [0, 1, 2])
+def test_a_nan_residual_is_never_verified(position: int) -> None:
+    """check_residuals raises on a NaN residual wherever it is among the residuals (max alone
+    passed over a NaN after the first key), naming it; certified_stacked decides the same."""
+    names = ["primal", "dual", "gap"]
+    values = [0.0, 1e-9, 0.0]
+    values[position] = float("nan")
+    with pytest.raises(SolverError, match=f"not verified: {names[position]} residual nan"):
+        check_residuals("x", "optimal", dict(zip(names, values, strict=True)), 1e-6)
+    stacked = {n: np.array([v]) for n, v in zip(names, values, strict=True)}
+    assert not certified_stacked("x", stacked, np.array([True]), np.array([1e-6]))[0]

@@ -62,10 +62,15 @@ def _require(solution: Solution) -> None:
 
 
 def check_residuals(backend: str, status: str, residuals: dict[str, float], tol: float) -> None:
-    """Raise :class:`SolverError` naming the worst residual if any exceeds ``tol``."""
+    """Raise :class:`SolverError` naming the worst residual if any exceeds ``tol`` or is NaN.
+
+    A NaN residual is the worst (``max`` alone would pass over one that is not the first key:
+    every comparison with NaN is false)."""
     if not residuals:
         return
-    worst = max(residuals, key=lambda k: residuals[k])
+    worst = next((k for k, v in residuals.items() if v != v), None)  # a NaN, if there is one
+    if worst is None:
+        worst = max(residuals, key=lambda k: residuals[k])
     if not residuals[worst] <= tol:
         raise SolverError(
             backend, status, f"not verified: {worst} residual {residuals[worst]:.3g} > tolerance {tol:.3g}"
