@@ -72,3 +72,33 @@ def test_bench_throughput_defaults_to_five_runs(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["bench", "--throughput", "--instances", "1", "--repeat", "0"])
     assert exc.value.code == 2
+
+
+def test_bench_rows_of_a_size_are_interleaved(monkeypatch):
+    """run_rows asks every row's child in turn, the order rotating each round; a child that dies
+    is a skipped row with a note, never a crash."""
+    import os
+
+    from rdverify.tools import bench
+
+    asked: list[str] = []
+    real_ask = bench._RowChild.ask
+
+    def ask(self, command, time_limit):
+        asked.append(f"{self.pipeline}:{command}")
+        return real_ask(self, command, time_limit)
+
+    monkeypatch.setattr(bench._RowChild, "ask", ask)
+    out = bench.run_rows("chain", 4, ["active-set", "reference"], 2, 60.0)
+    assert [s for s, _ in out.values()] == ["ok", "ok"]
+    assert asked == ["active-set:run", "reference:run",  # the warm-up round
+                     "reference:warm run", "active-set:warm run",  # rotated; short runs warm up again
+                     "active-set:warm run", "reference:warm run",
+                     "active-set:stop", "reference:stop"]
+    assert out["active-set"][1]["attack_backend"]
+
+    import rdverify.pipelines
+
+    monkeypatch.setattr(rdverify.pipelines, "run_attack", lambda *a, **k: os._exit(3))
+    out = bench.run_rows("chain", 4, ["active-set"], 1, 60.0)
+    assert out == {"active-set": ("error", "the benchmark process died (out of memory?)")}

@@ -1,10 +1,11 @@
 """``rdverify bench``: wall time and peak memory of each pipeline, beside the paper's Table 1.
 
-Each (size, pipeline) row runs in a forked child process: one warm-up attack + defense,
-then ``repeat`` timed runs; the row reports the medians, the child's peak resident memory
+Each (size, pipeline) row runs in its own forked child process, the rows of a size side by
+side with their runs interleaved (:func:`run_rows`): one warm-up attack + defense each, then
+``repeat`` timed rounds; the row reports the medians, the child's peak resident memory
 (which includes the interpreter and imported libraries; see docs/benchmarks.md) and the ratio of
-attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child that
-exceeds the per-row limit is killed and the row is skipped with a note; a size whose
+attack + defense to the ``cvxpy+cvxpy`` pipeline measured in the same run.  A child whose run
+exceeds the per-run limit is killed and the row is skipped with a note; a size whose
 predicted time (from the previous size, growing like S^3.3, S^1.5 for ``sparse``) exceeds
 the limit four times over is skipped without running.
 
@@ -135,42 +136,66 @@ def clear_caches() -> None:
     sparse.clear_cache()
 
 
-def _measure(env: str, size: int, pipeline: str, repeat: int) -> dict[str, Any]:
-    from rdverify.pipelines import run_attack, run_defense
+class _RowChild:
+    """One (size, pipeline) row's forked child, kept alive across the size's rounds: it builds its
+    instance once, then answers each ``run`` with one attack + defense (its own Φ each time) and
+    ``stop`` with its peak resident memory."""
 
-    mdp, eps = bench_instance(env, size, pipeline)
-    att_t: list[float] = []
-    def_t: list[float] = []
-    backends = ("", "")
-    for i in range(repeat + 1):  # the first run is the warm-up
-        clear_caches()  # each run computes its own Φ (the defense may reuse its attack's)
-        t0 = time.perf_counter()
-        att = run_attack(pipeline, mdp, eps)
-        t1 = time.perf_counter()
-        dfn = run_defense(pipeline, att.poisoned_mdp)
-        t2 = time.perf_counter()
-        backends = (att.backend, dfn.backend)
-        if i:
-            att_t.append(t1 - t0)
-            def_t.append(t2 - t1)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {
-        "n_states": mdp.n_states, "n_actions": mdp.n_actions,
-        "attack_s": statistics.median(att_t), "defense_s": statistics.median(def_t), "peak_mb": peak,
-        "attack_backend": backends[0], "defense_backend": backends[1],
-    }
+    def __init__(self, env: str, size: int, pipeline: str, cpu: int) -> None:
+        self.pipeline = pipeline
+        ctx = mp.get_context("fork")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_child, args=(child, env, size, pipeline, cpu), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def ask(self, command: str, time_limit: float) -> tuple[str, Any]:
+        """('ok', answer) | ('error', message) | ('timeout', message) for ``run``, ``warm run``
+        (an untimed run first, then a timed one) or ``stop``; the child is stopped on anything
+        but 'ok'."""
+        try:
+            self.conn.send(command)
+            if not self.conn.poll(time_limit * (2 if command == "warm run" else 1)):
+                self.close()
+                return "timeout", f"exceeded the per-run limit ({time_limit:g} s)"
+            status, payload = self.conn.recv()
+        except (EOFError, OSError):
+            status, payload = "error", "the benchmark process died (out of memory?)"
+        if status != "ok":
+            self.close()
+        return status, payload
+
+    def close(self) -> None:
+        """Stop the child (it may already have exited)."""
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(10)
+        self.conn.close()
 
 
-def _child(conn: Connection, env: str, size: int, pipeline: str, repeat: int) -> None:
+def _child(conn: Connection, env: str, size: int, pipeline: str, cpu: int) -> None:
     import os
 
     from rdverify.core.blas import limit_blas_threads
+    from rdverify.pipelines import run_attack, run_defense
 
     limit_blas_threads()
+    os.sched_setaffinity(0, {cpu})
     devnull = os.open(os.devnull, os.O_WRONLY)  # solver banners must not reach --json output
     os.dup2(devnull, 1)
     try:
-        conn.send(("ok", _measure(env, size, pipeline, repeat)))
+        mdp, eps = bench_instance(env, size, pipeline)
+        while (command := conn.recv()) != "stop":
+            for _ in range(2 if command == "warm run" else 1):  # the last one is timed
+                clear_caches()  # each run computes its own Φ (the defense may reuse its attack's)
+                t0 = time.perf_counter()
+                att = run_attack(pipeline, mdp, eps)
+                t1 = time.perf_counter()
+                dfn = run_defense(pipeline, att.poisoned_mdp)
+                t2 = time.perf_counter()
+            conn.send(("ok", (t1 - t0, t2 - t1, att.backend, dfn.backend)))
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        conn.send(("ok", {"n_states": mdp.n_states, "n_actions": mdp.n_actions, "peak_mb": peak}))
     except RdverifyError as exc:
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
     except Exception as exc:  # pragma: no cover - reported as a note, never hidden
@@ -179,25 +204,58 @@ def _child(conn: Connection, env: str, size: int, pipeline: str, repeat: int) ->
         conn.close()
 
 
-def run_row(env: str, size: int, pipeline: str, repeat: int, time_limit: float
-            ) -> tuple[str, dict[str, Any] | str]:
-    """('ok', dict) | ('error', message) | ('timeout', message), measured in a forked child."""
-    ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, env, size, pipeline, repeat), daemon=True)
-    proc.start()
-    child.close()
-    budget = time_limit * (repeat + 1)
-    if parent.poll(budget):
-        try:
-            status, payload = parent.recv()
-        except EOFError:
-            status, payload = "error", "the benchmark process died (out of memory?)"
-        proc.join(10)
-        return status, payload
-    proc.kill()
-    proc.join(10)
-    return "timeout", f"exceeded the per-row limit ({time_limit:g} s per run, {budget:g} s per row)"
+WARM_RUN_S = 1.0
+"""A row whose runs take less than this runs once untimed before each timed run (caches and
+code paths warm again after the other rows' runs, as in a run of its own)."""
+
+
+def run_rows(env: str, size: int, pipelines: Sequence[str], repeat: int, time_limit: float
+             ) -> dict[str, tuple[str, dict[str, Any] | str]]:
+    """Per pipeline, ('ok', row fields) | ('error', message) | ('timeout', message) at one size.
+
+    Every pipeline's row runs in its own forked child, all of them at once: one warm-up round,
+    then ``repeat`` timed rounds, each asking every child for one attack + defense in turn (the
+    order rotating from round to round).  The rows' timed runs are interleaved, so that a change
+    in the machine's speed while the size runs affects every row alike — on a shared machine it
+    can change twofold within seconds (measured in docs/benchmarks.md), and a fast row timed in
+    one go lands within one such spell.  The children share one CPU (the last this process may
+    use), so that none is moved between CPUs mid-run and none runs beside another.  A row whose
+    runs are short (WARM_RUN_S) warms up again before each timed run.  A row reports the medians
+    of its timed runs.
+    """
+    import os
+
+    cpu = max(os.sched_getaffinity(0))
+    children = {p: _RowChild(env, size, p, cpu) for p in pipelines}
+    times: dict[str, list[tuple[float, float, str, str]]] = {p: [] for p in pipelines}
+    out: dict[str, tuple[str, dict[str, Any] | str]] = {}
+    try:
+        for k in range(repeat + 1):  # round 0 is the warm-up
+            live = [p for p in pipelines if p not in out]
+            turn = k % len(live) if live else 0
+            for p in live[turn:] + live[:turn]:
+                warm = bool(times[p]) and times[p][-1][0] + times[p][-1][1] < WARM_RUN_S
+                status, payload = children[p].ask("warm run" if warm else "run", time_limit)
+                if status != "ok":
+                    out[p] = (status, payload)
+                else:
+                    times[p].append(payload)
+        for p in pipelines:
+            if p in out:
+                continue
+            status, payload = children[p].ask("stop", time_limit)
+            if status != "ok":
+                out[p] = (status, payload)
+                continue
+            runs = times[p][1:]  # without the warm-up
+            out[p] = ("ok", {**payload,
+                             "attack_s": statistics.median(r[0] for r in runs),
+                             "defense_s": statistics.median(r[1] for r in runs),
+                             "attack_backend": runs[-1][2], "defense_backend": runs[-1][3]})
+    finally:
+        for child in children.values():
+            child.close()
+    return {p: out[p] for p in pipelines}
 
 
 def run_bench(
@@ -222,20 +280,22 @@ def run_bench(
     skipped: list[dict[str, Any]] = []
     last: dict[str, tuple[int, float]] = {}
     for size in sizes:
+        notes: dict[str, str] = {}
         for p in pipelines:
-            note = None
             if p in last and last[p][1] == math.inf:
-                note = "skipped: a smaller size already exceeded the per-row limit"
+                notes[p] = "skipped: a smaller size already exceeded the per-run limit"
             elif p in last:
                 s0, t0 = last[p]
                 predicted = t0 * (size / s0) ** GROWTH_BY_PIPELINE.get(p, GROWTH_EXPONENT)
                 if predicted > HOPELESS * time_limit:
-                    note = (f"skipped: predicted {predicted:.0f} s per run (from {t0:.2f} s at S = {s0}) "
-                            f"exceeds the per-row limit {time_limit:g} s")
-            if note is None and env == "sparse-grid" and p != "sparse" and size > DENSE_MAX_STATES:
-                note = f"skipped: dense pipeline, {size} states would need a dense S×A×S transition array"
-            if note is None:
-                status, payload = run_row(env, size, p, repeat, time_limit)
+                    notes[p] = (f"skipped: predicted {predicted:.0f} s per run (from {t0:.2f} s at "
+                                f"S = {s0}) exceeds the per-run limit {time_limit:g} s")
+            if p not in notes and env == "sparse-grid" and p != "sparse" and size > DENSE_MAX_STATES:
+                notes[p] = f"skipped: dense pipeline, {size} states would need a dense S×A×S transition array"
+        measured = run_rows(env, size, [p for p in pipelines if p not in notes], repeat, time_limit)
+        for p in pipelines:
+            if p in measured:
+                status, payload = measured[p]
                 if status == "ok" and isinstance(payload, dict):
                     row = Row(env=env, pipeline=p, **payload)
                     rows.append(row)
@@ -244,12 +304,12 @@ def run_bench(
                         progress(f"{env} S={row.n_states} {p}: attack {row.attack_s:.4f} s, "
                                  f"defense {row.defense_s:.4f} s, peak {row.peak_mb:.0f} MB")
                     continue
-                note = f"skipped: {payload}"
+                notes[p] = f"skipped: {payload}"
                 if status == "timeout":
                     last[p] = (size, math.inf)
-            skipped.append({"env": env, "n_states": size, "pipeline": p, "note": note})
+            skipped.append({"env": env, "n_states": size, "pipeline": p, "note": notes[p]})
             if progress:
-                progress(f"{env} S={size} {p}: {note}")
+                progress(f"{env} S={size} {p}: {notes[p]}")
     for row in rows:
         base = next((r for r in rows if r.pipeline == BASELINE and r.n_states == row.n_states), None)
         row.ratio_to_cvxpy = row.total_s / base.total_s if base is not None and base.total_s > 0 else None
