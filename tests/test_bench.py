@@ -102,3 +102,16 @@ def test_bench_rows_of_a_size_are_interleaved(monkeypatch):
     monkeypatch.setattr(rdverify.pipelines, "run_attack", lambda *a, **k: os._exit(3))
     out = bench.run_rows("chain", 4, ["active-set"], 1, 60.0)
     assert out == {"active-set": ("error", "the benchmark process died (out of memory?)")}
+
+
+def test_bench_row_error_is_reported_from_the_child():
+    """An error the child raises before its first run (here: building the instance) is the row's
+    note, also when the child has already gone by the time it is asked."""
+    from rdverify.tools import bench
+
+    child = bench._RowChild("no-such-env", 4, "active-set", None)
+    child.proc.join(30)  # gone, its error unread
+    status, note = child.ask("run", 60.0)
+    assert status == "error" and note.startswith("InvalidInput: unknown environment 'no-such-env'")
+    out = bench.run_rows("no-such-env", 4, ["active-set"], 1, 60.0)
+    assert out["active-set"] == ("error", note)

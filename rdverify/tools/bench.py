@@ -141,7 +141,7 @@ class _RowChild:
     instance once, then answers each ``run`` with one attack + defense (its own Φ each time) and
     ``stop`` with its peak resident memory."""
 
-    def __init__(self, env: str, size: int, pipeline: str, cpu: int) -> None:
+    def __init__(self, env: str, size: int, pipeline: str, cpu: int | None) -> None:
         self.pipeline = pipeline
         ctx = mp.get_context("fork")
         self.conn, child = ctx.Pipe()
@@ -154,7 +154,10 @@ class _RowChild:
         (an untimed run first, then a timed one) or ``stop``; the child is stopped on anything
         but 'ok'."""
         try:
-            self.conn.send(command)
+            try:
+                self.conn.send(command)
+            except OSError:
+                pass  # the child is gone: what it sent before (an error) is still to be read
             if not self.conn.poll(time_limit * (2 if command == "warm run" else 1)):
                 self.close()
                 return "timeout", f"exceeded the per-run limit ({time_limit:g} s)"
@@ -173,14 +176,15 @@ class _RowChild:
         self.conn.close()
 
 
-def _child(conn: Connection, env: str, size: int, pipeline: str, cpu: int) -> None:
+def _child(conn: Connection, env: str, size: int, pipeline: str, cpu: int | None) -> None:
     import os
 
     from rdverify.core.blas import limit_blas_threads
     from rdverify.pipelines import run_attack, run_defense
 
     limit_blas_threads()
-    os.sched_setaffinity(0, {cpu})
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     devnull = os.open(os.devnull, os.O_WRONLY)  # solver banners must not reach --json output
     os.dup2(devnull, 1)
     try:
@@ -225,7 +229,7 @@ def run_rows(env: str, size: int, pipelines: Sequence[str], repeat: int, time_li
     """
     import os
 
-    cpu = max(os.sched_getaffinity(0))
+    cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None  # Linux
     children = {p: _RowChild(env, size, p, cpu) for p in pipelines}
     times: dict[str, list[tuple[float, float, str, str]]] = {p: [] for p in pipelines}
     out: dict[str, tuple[str, dict[str, Any] | str]] = {}
