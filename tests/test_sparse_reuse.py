@@ -167,7 +167,7 @@ def test_piqp_row_scaling_matches_scipy(seed: int) -> None:
 def test_bench_repeats_compute_their_own_neighbours(monkeypatch: pytest.MonkeyPatch) -> None:
     """``rdverify bench``: each timed run computes its own sparse neighbours (its defense may
     reuse its attack's), never the previous repeat's."""
-    from rdverify.tools.bench import _measure
+    from rdverify.tools.bench import bench_instance, timed_run
 
     calls = []
     compute = core_sparse._sparse_neighbours
@@ -177,8 +177,10 @@ def test_bench_repeats_compute_their_own_neighbours(monkeypatch: pytest.MonkeyPa
         return compute(*args, **kwargs)
 
     monkeypatch.setattr(core_sparse, "_sparse_neighbours", counted)
-    _measure("chain", 10, "sparse", 2)
-    assert len(calls) == 3  # the warm-up and two repeats, one computation each
+    mdp, eps = bench_instance("chain", 10, "sparse")
+    for _ in range(3):  # e.g. the warm-up and two repeats
+        timed_run("sparse", mdp, eps)
+    assert len(calls) == 3  # one computation each
 
 
 def test_kept_csr_goes_with_its_P() -> None:

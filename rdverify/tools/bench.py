@@ -136,6 +136,20 @@ def clear_caches() -> None:
     sparse.clear_cache()
 
 
+def timed_run(pipeline: str, mdp: MDP | SparseMDP, eps: float) -> tuple[float, float, str, str]:
+    """One attack + defense of a bench row: (attack s, defense s, their backends).  The run
+    computes its own Φ (the defense may reuse its attack's), never a previous run's."""
+    from rdverify.pipelines import run_attack, run_defense
+
+    clear_caches()
+    t0 = time.perf_counter()
+    att = run_attack(pipeline, mdp, eps)
+    t1 = time.perf_counter()
+    dfn = run_defense(pipeline, att.poisoned_mdp)
+    t2 = time.perf_counter()
+    return t1 - t0, t2 - t1, att.backend, dfn.backend
+
+
 class _RowChild:
     """One (size, pipeline) row's forked child, kept alive across the size's rounds: it builds its
     instance once, then answers each ``run`` with one attack + defense (its own Φ each time) and
@@ -180,7 +194,6 @@ def _child(conn: Connection, env: str, size: int, pipeline: str, cpu: int | None
     import os
 
     from rdverify.core.blas import limit_blas_threads
-    from rdverify.pipelines import run_attack, run_defense
 
     limit_blas_threads()
     if cpu is not None:
@@ -190,14 +203,9 @@ def _child(conn: Connection, env: str, size: int, pipeline: str, cpu: int | None
     try:
         mdp, eps = bench_instance(env, size, pipeline)
         while (command := conn.recv()) != "stop":
-            for _ in range(2 if command == "warm run" else 1):  # the last one is timed
-                clear_caches()  # each run computes its own Φ (the defense may reuse its attack's)
-                t0 = time.perf_counter()
-                att = run_attack(pipeline, mdp, eps)
-                t1 = time.perf_counter()
-                dfn = run_defense(pipeline, att.poisoned_mdp)
-                t2 = time.perf_counter()
-            conn.send(("ok", (t1 - t0, t2 - t1, att.backend, dfn.backend)))
+            if command == "warm run":
+                timed_run(pipeline, mdp, eps)  # untimed
+            conn.send(("ok", timed_run(pipeline, mdp, eps)))
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         conn.send(("ok", {"n_states": mdp.n_states, "n_actions": mdp.n_actions, "peak_mb": peak}))
     except RdverifyError as exc:
