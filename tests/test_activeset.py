@@ -369,3 +369,14 @@ def test_an_empty_tight_set_is_solved_by_the_schur_complement(monkeypatch):
     ref = run_defense("piqp+scipy", att.poisoned_mdp, epsilon_known=0.5)
     assert len(dfn.tight_rows) == 0 and dfn.backend == "tight-basis"
     assert abs(dfn.objective - ref.objective) <= 1e-9
+
+
+def test_vertex_values_are_the_degenerate_vertex_zeros() -> None:
+    """A basic value within the sign tolerance of 0 is returned as 0 (rounding of the solves
+    never shows up as mass); larger values are kept as they are; tol broadcasts per instance."""
+    from rdverify.solvers.activeset import vertex_values
+
+    xb = np.array([9.8e-17, -3e-16, 0.0, 2e-12, 0.5])
+    assert vertex_values(xb, 1e-12).tolist() == [0.0, 0.0, 0.0, 2e-12, 0.5]
+    stacked = np.array([[1e-13, 1.0], [1e-13, 1.0]])
+    assert vertex_values(stacked, np.array([[1e-12], [1e-14]])).tolist() == [[0.0, 1.0], [1e-13, 1.0]]

@@ -604,6 +604,15 @@ def _simplex_step(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.nd
     return lu, xb, y, cost - M.T @ y
 
 
+def vertex_values(xb: np.ndarray, tol: Any) -> np.ndarray:
+    """A vertex's basic values as returned: a value within the sign tolerance ``tol`` of 0 (the
+    tolerance of every sign check of the vertex methods here: within it, a value counts as 0) is
+    the degenerate vertex's exact 0, so that the solves' rounding never shows up as mass, e.g. at
+    a state the defense never reaches (πD follows π† there, Eq. 6).  ``tol`` broadcasts against
+    ``xb`` (one per instance in the stacked methods)."""
+    return np.where(xb > tol, xb, 0.0)
+
+
 PIVOT_TOLERANCE = 1e-12
 """A pivot column entry counts as positive (primal ratio test) or negative (dual ratio test)
 beyond this; ratios within RATIO_TIES of the smallest tie (Bland's rule breaks the tie)."""
@@ -669,7 +678,7 @@ def _primal_simplex(
         enters, j = _bland_entering(reduced, every, tol)
         if not enters:
             w = np.zeros(n + m_in)
-            w[basic] = np.maximum(xb, 0.0)
+            w[basic] = vertex_values(xb, tol)
             return w[:n], -y[:m_eq], -y[m_eq:]
         bounded, leave = _primal_ratio_leaving(xb, _lu_solve(lu, M[:, j]), basic)
         if not bounded:
@@ -705,7 +714,7 @@ def _dual_simplex(
             if min0(reduced[nonbasic]) < -tol:
                 return None  # lost dual feasibility numerically
             w = np.zeros(n + m_in)
-            w[basic] = np.maximum(xb, 0.0)
+            w[basic] = vertex_values(xb, tol)
             return w[:n], -y[:m_eq], -y[m_eq:]
         e = np.zeros(basic.size)
         e[r] = 1.0
@@ -799,7 +808,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
                 return None, attempt
             if min0(xb) >= -tol:
                 x = np.zeros(n)
-                x[basic] = np.maximum(xb, 0.0)
+                x[basic] = vertex_values(xb, tol)
                 sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
                 return sol, attempt
         r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
@@ -944,7 +953,7 @@ def tight_basis_stacked(
         colsL = _rows(columns, L)
         optimal = ok & primal_ok & (np.where(colsL, reduced, 0.0).min(axis=1, initial=0.0) >= -tolL)
         done = L[optimal]
-        x_out[done] = np.where(basic[optimal], np.maximum(x[optimal], 0.0), 0.0)
+        x_out[done] = np.where(basic[optimal], vertex_values(x[optimal], tolL[optimal][:, None]), 0.0)
         y_out[done] = y[optimal]
         z_out[done] = np.maximum(z[optimal], 0.0) * tl[optimal]
         vertices[done] = attempt
@@ -1079,7 +1088,7 @@ def simplex_stacked(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.
         lost = done & ~primal & (np.where(nonbasic, reduced, 0.0).min(axis=1, initial=0.0) < -tol[L])
         fin = done & ~lost
         w = np.zeros((L.size, N))
-        w[ri, bL] = np.maximum(xb, 0.0)
+        w[ri, bL] = vertex_values(xb, tolL)
         w_out[L[fin]], y_out[L[fin]], solved[L[fin]] = w[fin], y[fin], True
         go = ~done
         fail = np.zeros(L.size, dtype=bool)
