@@ -43,18 +43,14 @@ def loop(seconds: float) -> None:
 
 
 def _child(conn) -> None:  # type: ignore[no-untyped-def]
-    from rdverify.pipelines import run_attack, run_defense
-    from rdverify.tools.bench import bench_instance, clear_caches
+    from rdverify.tools.bench import bench_instance, timed_run
 
     limit_blas_threads()
     mdp, eps = bench_instance("chain", 100, "active-set")
     out = []
     for _ in range(12):
-        clear_caches()
-        t0 = time.perf_counter()
-        att = run_attack("active-set", mdp, eps)
-        run_defense("active-set", att.poisoned_mdp)
-        out.append(round((time.perf_counter() - t0) * 1e3, 2))
+        att_s, def_s, _, _ = timed_run("active-set", mdp, eps)
+        out.append(round((att_s + def_s) * 1e3, 2))
     conn.send(out)
 
 
