@@ -18,6 +18,7 @@ from rdverify.envs.paper import PAPER_EPSILON, chain
 from rdverify.pipelines import run_attack, run_defense
 from rdverify.pipelines.attack import attack_problem
 from rdverify.pipelines.defense import defense_problem, defense_setup, recover_target
+from rdverify.solvers import cholesky
 from rdverify.solvers.problem import LinearProgram, identity, is_identity
 
 
@@ -229,14 +230,14 @@ def test_full_factor_steps_give_the_same_projection(monkeypatch, name, mdp, eps)
 def test_chain_100_attack_steps_use_the_full_factor(monkeypatch):
     mdp = chain(100)
     qp = attack_problem(mdp, neighbours(mdp, mdp.target), PAPER_EPSILON["chain"])
-    real = AS._potrf
+    real = cholesky.factor
     sizes = []
 
     def recording(a, **kw):
         sizes.append(a.shape[0])
         return real(a, **kw)
 
-    monkeypatch.setattr(AS, "_potrf", recording)
+    monkeypatch.setattr(cholesky, "factor", recording)
     out = AS.projection_active_set(-np.asarray(qp.q), qp.G, qp.h, qp.scale)
     assert out is not None and out[2] == 4
     assert sizes[0] == 100 and max(sizes[1:]) <= 25  # H once, then the small Schur systems
@@ -265,14 +266,14 @@ def test_inactive_schur_keeps_the_columns_it_solved(monkeypatch):
     H, b = G @ G.T, rng.standard_normal(8)
     schur = AS._InactiveSchur.of(H, b)
     assert schur is not None
-    real, solved = AS._potrs, []
+    real, solved = cholesky.solve, []
 
     def recording(c, B, **kw):
         if B.ndim == 2:  # H⁻¹E for the new inactive rows
             solved.append(B.shape[1])
         return real(c, B, **kw)
 
-    monkeypatch.setattr(AS, "_potrs", recording)
+    monkeypatch.setattr(cholesky, "solve", recording)
     for inactive in ([1, 4], [1, 4, 6], [0, 4, 6], [6], [0, 1, 4, 6]):
         rows = np.array(inactive)
         lam = schur.solve(rows)
@@ -353,7 +354,23 @@ def test_column_amax_is_the_largest_magnitude_per_column():
     lp = _defense_lp(chain(10), 0.1)
     A_eq, G, h, tight, hint = _parts(lp)
     schur = AS._TightSchur.of(A_eq, G, lp.b_eq, h, lp.c, hint.n_states, tight, hint.extra_basic)
-    assert np.array_equal(schur.colmax, np.abs(np.vstack([A_eq, G])).max(axis=0))
+    basic = _basic(hint, np.asarray(hint.choice))
+    assert schur.scale(basic) == max(1.0, np.abs(np.vstack([A_eq, G])[:, basic]).max())
+
+
+@pytest.mark.parametrize("factor", [1.0, 3.0])
+def test_basis_scale_is_the_largest_entry_of_the_basis_at_least_one(factor):
+    """max(1, max|B|): 1 for the defense LP's bases (every entry in [−1, 1]), from the column
+    maxima once some entry exceeds 1."""
+    lp = _defense_lp(chain(10), 0.1)
+    A_eq, G, _, _, hint = _parts(lp)
+    A_eq = A_eq * factor
+    assert (np.abs(A_eq).max() > 1.0) == (factor > 1.0)
+    scale = AS.BasisScale(A_eq, G)
+    rng = np.random.default_rng(1)
+    for choice in (np.asarray(hint.choice), rng.integers(0, hint.n_actions, hint.n_states)):
+        basic = _basic(hint, choice)
+        assert scale(basic) == max(1.0, np.abs(np.vstack([A_eq, G])[:, basic]).max())
 
 
 def test_an_empty_tight_set_is_solved_by_the_schur_complement(monkeypatch):

@@ -90,6 +90,19 @@ def test_phi_shape_and_row_structure() -> None:
     assert not nb.phi.flags.writeable
 
 
+@pytest.mark.parametrize("kind", KINDS)
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(data=st.data())
+def test_gram_is_phi_times_its_transpose(kind: str, data: st.DataObject) -> None:
+    """Neighbours.gram, made from Φ's columns at π† and each row's own pair, is ΦΦᵀ, read-only
+    and made once."""
+    inst: Instance = data.draw(instances(kind=kind))
+    nb = neighbours(inst.mdp, inst.target)
+    H = nb.phi @ nb.phi.T
+    assert np.allclose(nb.gram, H, rtol=1e-12, atol=1e-14 * (1.0 + np.abs(H).max()))
+    assert not nb.gram.flags.writeable and nb.gram is nb.gram
+
+
 @settings(max_examples=30, deadline=None, derandomize=True)
 @given(inst=instances(), data=st.data())
 def test_alignment_and_score_gaps(inst: Instance, data: st.DataObject) -> None:

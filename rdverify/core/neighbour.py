@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import weakref
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -42,6 +43,23 @@ class Neighbours:
         psi = np.zeros((S, A))
         psi[np.arange(S), self.target] = self.mu_target
         return psi
+
+    @cached_property
+    def gram(self) -> np.ndarray:
+        """ΦΦᵀ (K × K, read-only), made once per Φ.  Row k of Φ vanishes off π†'s columns
+        (s, π†(s)) and its own pair (s_k, a_k) (Remark only.neighbor), and the pairs are
+        distinct columns, so ΦΦᵀ = Φ_cΦ_cᵀ + diag(Φ_k(s_k, a_k)²) with Φ_c Φ's columns at π†:
+        a product of S, not S·A, columns.  The attack's active-set method (H = GGᵀ with G = Φ)
+        and the defense's target basis (H on Θ's rows) share it."""
+        S = self.mu_target.shape[0]
+        A = self.phi.shape[1] // S
+        K = self.phi.shape[0]
+        at_target = self.phi[:, np.arange(S) * A + np.asarray(self.target)]
+        H = at_target @ at_target.T
+        own = self.phi[np.arange(K), self.pair_columns()]
+        H.flat[:: K + 1] += own * own
+        H.setflags(write=False)
+        return H
 
     def pair_columns(self) -> np.ndarray:
         """The flat index s·A + a of ψ(s, a) for each pair, in Φ's row order."""

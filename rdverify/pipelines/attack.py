@@ -105,7 +105,7 @@ def attack_scale(mdp: MDP, epsilon: float) -> float:
 
 
 def attack_problem(mdp: MDP, nb: Neighbours, epsilon: float) -> QuadraticProgram:
-    """P1'' with the dense Φ: min ½‖R‖² − ⟨R̄, R⟩ s.t. Φ R ≤ −ε."""
+    """P1'' with the dense Φ: min ½‖R‖² − ⟨R̄, R⟩ s.t. Φ R ≤ −ε (and ΦΦᵀ on demand)."""
     n = mdp.n_states * mdp.n_actions
     return QuadraticProgram(
         P=identity(n),
@@ -113,6 +113,7 @@ def attack_problem(mdp: MDP, nb: Neighbours, epsilon: float) -> QuadraticProgram
         G=np.asarray(nb.phi),
         h=-epsilon * np.ones(len(nb.pairs)),
         scale=attack_scale(mdp, epsilon),
+        gram=lambda: nb.gram,
     )
 
 

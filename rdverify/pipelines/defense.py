@@ -129,7 +129,8 @@ def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray
 
 def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:
     """P3 as an LP in standard form (min −⟨ψ, R̂⟩), with the guessed optimal basis as its hint
-    (and the LU of I − γP_{π†}ᵀ kept with Φ, if there is one: the basis's flow columns at π†)."""
+    (and the LU of I − γP_{π†}ᵀ kept with Φ, if there is one: the basis's flow columns at π†;
+    and Φ_ΘΦ_Θᵀ on demand, from Φ's Gram matrix)."""
     A = poisoned.n_actions
     G = np.take(nb.phi, rows, axis=0) if len(rows) else None  # always a new array ...
     if G is not None:
@@ -144,7 +145,8 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
         h=np.zeros(len(rows)) if len(rows) else None,
         scale=poisoned.scale,
         hint=BasisHint(poisoned.n_states, A, target, tight_cols,
-                       choice_factor=kept_policy_factor(poisoned, target)),
+                       choice_factor=kept_policy_factor(poisoned, target),
+                       gram=lambda: nb.gram.take(rows, 0).take(rows, 1)),
     )
 
 

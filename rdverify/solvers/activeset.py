@@ -33,6 +33,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from rdverify.core.tolerances import Accuracy
+from rdverify.solvers import cholesky
 from rdverify.solvers.certification import amax, min0
 from rdverify.solvers.problem import (
     BasisHint,
@@ -48,9 +49,7 @@ MAX_ACTIVE_SET_ITERATIONS = 50
 
 # LAPACK called directly: the scipy.linalg wrappers (lu_factor/lu_solve, cho_factor/cho_solve)
 # cost 10–25 µs of Python per call, more than the factorisation of these small systems.
-_getrf, _getrs, _potrf, _potrs = sla.lapack.get_lapack_funcs(
-    ("getrf", "getrs", "potrf", "potrs"), (np.zeros(1),)
-)
+_getrf, _getrs = sla.lapack.get_lapack_funcs(("getrf", "getrs"), (np.zeros(1),))
 
 
 def _lu(B: np.ndarray):
@@ -82,15 +81,15 @@ class _InactiveSchur:
 
     def __init__(self, factor: np.ndarray, b: np.ndarray) -> None:
         self.factor = factor
-        self.full = _potrs(factor, b, lower=False)[0]  # H⁻¹b
+        self.full = cholesky.solve(factor, b)  # H⁻¹b
         self.columns = np.empty((b.size, b.size), order="F")  # H⁻¹E_k at the solved k
         self.solved = np.zeros(b.size, dtype=bool)
 
     @staticmethod
     def of(H: np.ndarray, b: np.ndarray) -> _InactiveSchur | None:
         """The factorised H, or None if H is not positive definite (dependent rows of G)."""
-        c, info = _potrf(H, lower=False, clean=True)
-        return _InactiveSchur(c, b) if info == 0 else None
+        c = cholesky.factor(H)
+        return None if c is None else _InactiveSchur(c, b)
 
     def solve(self, inactive: np.ndarray) -> np.ndarray | None:
         """λ (zero on ``inactive``), or None if Y_I is not positive definite (to working precision)."""
@@ -101,26 +100,27 @@ class _InactiveSchur:
         if new.size:
             E = np.zeros((self.full.size, new.size), order="F")
             E[new, np.arange(new.size)] = 1.0
-            self.columns[:, new] = _potrs(self.factor, E, lower=False, overwrite_b=True)[0]
+            self.columns[:, new] = cholesky.solve(self.factor, E, overwrite=True)
             self.solved[new] = True
         Y = self.columns[:, inactive]
-        c, info = _potrf(Y[inactive], lower=False, clean=True)
-        if info != 0:
+        c = cholesky.factor(Y[inactive], overwrite=True)
+        if c is None:
             return None
-        lam = self.full - Y @ _potrs(c, self.full[inactive], lower=False)[0]
+        lam = self.full - Y @ cholesky.solve(c, self.full[inactive])
         lam[inactive] = 0.0
         return lam
 
 
 def projection_active_set(
-    x0: np.ndarray, G: np.ndarray, h: np.ndarray, scale: float = 1.0
+    x0: np.ndarray, G: np.ndarray, h: np.ndarray, scale: float = 1.0, gram: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, int] | None:
     """min ½‖x − x₀‖² s.t. Gx ≤ h by the primal–dual active-set method on the dual.
 
     Returns (x, λ, iterations), or None if the method does not settle (cycling, a
     singular active system) within MAX_ACTIVE_SET_ITERATIONS.
 
-    Each step solves H_AA λ_A = b_A (H = GGᵀ) on the current active set A: by a Cholesky
+    Each step solves H_AA λ_A = b_A (H = GGᵀ, or ``gram`` if the caller has it) on the current
+    active set A: by a Cholesky
     factorisation of H_AA, or, when few rows are inactive, from one factorisation of the whole
     H (:class:`_InactiveSchur`), whose λ is used only if it solves the rows of A to a relative
     residual of 1e-12 (|b_A − H_AA λ_A| ≤ 1e-12 (max|b| + max|H| Σ|λ|)), else H_AA is factorised.
@@ -128,7 +128,7 @@ def projection_active_set(
     G = np.asarray(G, dtype=float)
     K = G.shape[0]
     b = G @ x0 - h  # violation at x0
-    H = G @ G.T
+    H = G @ G.T if gram is None else gram
     slack_tol = 1e-13 * max(1.0, scale) * (1.0 + amax(h))
     active = b > slack_tol
     schur = None
@@ -156,13 +156,10 @@ def projection_active_set(
             lam = np.zeros(K)
             idx = np.flatnonzero(active)
             if idx.size:
-                c, info = _potrf(H[np.ix_(idx, idx)], lower=False, clean=True)
-                if info != 0:
+                c = cholesky.factor(H.take(idx, 0).take(idx, 1), overwrite=True)
+                if c is None:
                     return None  # not positive definite (dependent active rows)
-                sol, info = _potrs(c, b[idx], lower=False)
-                if info != 0:  # pragma: no cover - only for malformed arguments
-                    return None
-                lam[idx] = sol
+                lam[idx] = cholesky.solve(c, b[idx])
                 if not np.isfinite(lam).all():
                     return None
             slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
@@ -248,7 +245,8 @@ def solve_qp_active_set(problem: QuadraticProgram, accuracy: Accuracy) -> Soluti
     t0 = time.perf_counter()
     out = None
     if problem.A is None and is_identity(problem.P):
-        out = projection_active_set(-np.asarray(problem.q, float), problem.G, problem.h, problem.scale)
+        out = projection_active_set(-np.asarray(problem.q, float), problem.G, problem.h, problem.scale,
+                                    None if problem.gram is None else problem.gram())
     if out is None:
         from rdverify.solvers.registry import raw_solve
 
@@ -358,8 +356,7 @@ class _TightSchur:
     def __init__(self, A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
                  tight_cols: np.ndarray, g: np.ndarray) -> None:
         self.A_eq, self.G, self.b_eq, self.h, self.c, self.g = A_eq, G, b_eq, h, c, g
-        # max|B| of a basis is the largest of its columns' max|[A_eq; G][:, j]|
-        self.colmax = np.maximum(_column_amax(A_eq), _column_amax(G))
+        self.scale = BasisScale(A_eq, G)
         self.At = A_eq[:, tight_cols]
         self.Atg = self.At / g  # A_t diag(g)⁻¹
         self.rhs_u = b_eq - self.Atg @ h
@@ -452,6 +449,22 @@ def _column_amax(X: np.ndarray) -> np.ndarray:
     return np.maximum(X.max(axis=0), -X.min(axis=0))
 
 
+class BasisScale:
+    """max(1, max|B|) for the bases B of [A_eq; G], the scale of the vertex checks' residuals.
+
+    max|B| is the largest of its columns' max|[A_eq; G][:, j]|; when no entry of A_eq or G exceeds
+    1 in magnitude it is 1 for every basis, without the column maxima.  So for every dense
+    defense LP: its flow columns e_s − γP(s, a, ·) and its Γ rows −Φ_k (differences of
+    occupancy measures, whose entries lie in [0, 1]) have entries in [−1, 1]."""
+
+    def __init__(self, A_eq: np.ndarray, G: np.ndarray) -> None:
+        unit = max(amax(A_eq), amax(G)) <= 1.0  # False for a NaN entry
+        self.colmax = None if unit else np.maximum(_column_amax(A_eq), _column_amax(G))
+
+    def __call__(self, basic: np.ndarray) -> float:
+        return 1.0 if self.colmax is None else max(1.0, float(self.colmax[basic].max()))
+
+
 def _primal_residual_ok(A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, scale: float,
                         basic: np.ndarray, xb: np.ndarray) -> bool:
     """Whether x_B solves B x_B = [b_eq; h] to the relative residual 1e-12 of :class:`_BasisCache`
@@ -482,7 +495,7 @@ def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
     the check is solved again from a fresh LU of K."""
     A_eq, G = schur.A_eq, schur.G
     m_eq = A_eq.shape[0]
-    scale = max(1.0, float(schur.colmax[basic].max()))  # = max|B|
+    scale = schur.scale(basic)
     for fresh in (False, True):
         out = schur.vertex(basic[:m_eq], fresh)
         if out is None:
@@ -536,8 +549,9 @@ class _DenseVertices:
         self.hint, self.tight_cols, self.extra = hint, tight_cols, extra
         self.target: TargetBasis | None = None
         if extra.size == 0 and hint.choice_factor is not None:
-            self.target = TargetBasis.of(A_eq, G, choice_columns(hint), tight_cols, hint.choice_factor)
-        self.colmax = None if self.target is None else np.maximum(_column_amax(A_eq), _column_amax(G))
+            self.target = TargetBasis.of(A_eq, G, choice_columns(hint), tight_cols, hint.choice_factor,
+                                         None if hint.gram is None else hint.gram())
+        self.scale = None if self.target is None else BasisScale(A_eq, G)
         self.schur: _TightSchur | None = None
         self.schur_tried = False
         self.M: np.ndarray | None = None  # [A_eq; G], made only if the other two fail
@@ -549,14 +563,14 @@ class _DenseVertices:
         return out if out is not None else _Vertex.solved(self._factorised(basic))
 
     def _target_vertex(self, basic: np.ndarray) -> _Vertex | None:
-        if self.target is None or self.colmax is None:
+        if self.target is None or self.scale is None:
             return None
         p = self.problem
         out = self.target.dual(basic[: self.A_eq.shape[0]], p.c)
         if out is None:
             return None
         dual, switched = out
-        scale = max(1.0, float(self.colmax[basic].max()))  # = max|B|
+        scale = self.scale(basic)
         reduced = _checked_reduced(self.A_eq, self.G, p.c, scale, basic, dual)
         if reduced is None:
             return None

@@ -26,21 +26,25 @@ from rdverify.solvers.problem import (
     is_shared_identity,
 )
 
+_maximum, _minimum = np.maximum.reduce, np.minimum.reduce
+"""The ufuncs' own reductions: what ``ndarray.max``/``min`` call, without their Python-level
+wrapper (about 1 µs a call on the benchmark machine; a verified answer makes dozens)."""
+
 
 def amax(v: np.ndarray) -> float:
     """max|v|, 0 for an empty array: ``np.max(np.abs(v), initial=0.0)`` without numpy's Python-level
     reduction wrapper (a few µs a call, many calls per verified answer); NaN gives NaN."""
-    return float(np.abs(v).max()) if v.size else 0.0
+    return float(_maximum(np.abs(v), axis=None)) if v.size else 0.0
 
 
 def max0(v: np.ndarray) -> float:
     """max(0, max v): ``np.max(v, initial=0.0)`` without the wrapper; NaN gives NaN."""
-    return max(float(v.max()), 0.0) if v.size else 0.0
+    return max(float(_maximum(v, axis=None)), 0.0) if v.size else 0.0
 
 
 def min0(v: np.ndarray) -> float:
     """min(0, min v): ``np.min(v, initial=0.0)`` without the wrapper; NaN gives NaN."""
-    return min(float(v.min()), 0.0) if v.size else 0.0
+    return min(float(_minimum(v, axis=None)), 0.0) if v.size else 0.0
 
 
 def _mul(M: Any, x: np.ndarray) -> np.ndarray:
@@ -140,12 +144,12 @@ def qp_residuals(
 
 def _amax_last(v: np.ndarray) -> Any:
     """max|v| along the last axis (0 for none)."""
-    return np.abs(v).max(axis=-1, initial=0.0)
+    return _maximum(np.abs(v), axis=-1, initial=0.0)
 
 
 def _dual_sign(v: np.ndarray) -> Any:
     """max(0, −min(0, min v)) along the last axis (NaN gives 0, as Python's max(0.0, nan))."""
-    return np.fmax(0.0, -v.min(axis=-1, initial=0.0))
+    return np.fmax(0.0, -_minimum(v, axis=-1, initial=0.0))
 
 
 def qp_residual_terms(stat: np.ndarray, slack: np.ndarray, z: np.ndarray, primal_obj: Any,
@@ -156,7 +160,7 @@ def qp_residual_terms(stat: np.ndarray, slack: np.ndarray, z: np.ndarray, primal
     or a batch with a leading axis (:func:`projection_residuals_stacked`)."""
     return {
         "stationarity": _amax_last(stat),
-        "primal": slack.max(axis=-1, initial=0.0),
+        "primal": _maximum(slack, axis=-1, initial=0.0),
         "dual": _dual_sign(z),
         "complementarity": _amax_last(z * slack) / (1.0 + _amax_last(z)),
         "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
@@ -322,7 +326,7 @@ def lp_residual_terms(eq: np.ndarray, ineq: np.ndarray, x: np.ndarray, z: np.nda
     along the last axis, for one LP or a batch (:func:`flow_lp_residuals_stacked`)."""
     return {
         "equality": _amax_last(eq),
-        "inequality": ineq.max(axis=-1, initial=0.0),
+        "inequality": _maximum(ineq, axis=-1, initial=0.0),
         "bounds": _dual_sign(x),
         "dual": _dual_sign(z),
         "reduced_cost": _dual_sign(reduced),

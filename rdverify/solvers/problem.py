@@ -12,6 +12,7 @@ status to one :class:`SolverStatus` and keeps its native status in ``info["nativ
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -73,7 +74,11 @@ def is_identity(P: Any) -> bool:
 
 @dataclass(frozen=True)
 class QuadraticProgram:
-    """min ½ xᵀPx + qᵀx  s.t.  A x = b,  G x ≤ h; ``scale`` sets the verification tolerances."""
+    """min ½ xᵀPx + qᵀx  s.t.  A x = b,  G x ≤ h; ``scale`` sets the verification tolerances.
+
+    ``gram``: GGᵀ on demand, if the caller can make it more cheaply than G Gᵀ (the attack: Φ's
+    :attr:`~rdverify.core.neighbour.Neighbours.gram`); the ``active-set`` backend uses it, and
+    its answer is verified from G as every answer is."""
 
     P: Any
     q: np.ndarray
@@ -82,6 +87,7 @@ class QuadraticProgram:
     scale: float = 1.0
     A: Any | None = None
     b: np.ndarray | None = None
+    gram: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_eq(self) -> int:
@@ -97,7 +103,9 @@ class BasisHint:
     by the ``tight-basis`` backend and to warm-start ``highspy``; ignored by the others.
     ``choice_factor``: the LU (lu, piv) of A_eq's columns at ``choice`` (the dense defense: the LU
     of I − γP_{π†}ᵀ kept with Φ) if the caller has it; ``tight-basis`` then solves the guessed
-    basis from it (every vertex is still checked against the full systems).
+    basis from it (every vertex is still checked against the full systems).  ``gram``: GGᵀ of
+    the inequality rows on demand (the dense defense: Φ_ΘΦ_Θᵀ from Φ's own Gram matrix), which
+    ``tight-basis`` then uses instead of forming it.
     """
 
     n_states: int
@@ -106,6 +114,7 @@ class BasisHint:
     tight_cols: np.ndarray
     extra_basic: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     choice_factor: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False, compare=False)
+    gram: Callable[[], np.ndarray] | None = field(default=None, repr=False, compare=False)
 
     @property
     def basic_columns(self) -> np.ndarray:

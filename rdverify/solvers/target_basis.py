@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-_getrs, _potrf, _potrs, _getrf = sla.lapack.get_lapack_funcs(
-    ("getrs", "potrf", "potrs", "getrf"), (np.zeros(1),)
-)
+from rdverify.solvers import cholesky
+
+_getrs, _getrf = sla.lapack.get_lapack_funcs(("getrs", "getrf"), (np.zeros(1),))
 
 Factor = tuple[np.ndarray, np.ndarray]
 """An LU factorisation (lu, piv) as LAPACK getrf returns it."""
@@ -64,11 +64,12 @@ class TargetBasis:
 
     @staticmethod
     def of(A_eq: np.ndarray, G: np.ndarray, choice_cols: np.ndarray, tight_cols: np.ndarray,
-           factor: Factor | None) -> TargetBasis | None:
+           factor: Factor | None, gram: np.ndarray | None = None) -> TargetBasis | None:
         """B₀'s solver, or None if the LP has not the structure (one equality row per choice column,
         one Γ row per tight column, G[:, tight_cols] diagonal without zeros, G zero off the choice
         and tight columns) or H is not positive definite.  ``factor``: the LU of A_eq[:, choice_cols]
-        if the caller has it (else it is factorised here; None if M is exactly singular)."""
+        if the caller has it (else it is factorised here; None if M is exactly singular);
+        ``gram``: H = GGᵀ if the caller has it (else it is formed here)."""
         S, t = choice_cols.size, tight_cols.size
         if A_eq.shape[0] != S or G.shape[0] != t or t == 0:
             return None
@@ -84,18 +85,18 @@ class TargetBasis:
             if info != 0:
                 return None
             factor = (lu, piv)
-        H = Gc @ Gc.T  # = Φ_Θ Φ_Θᵀ with the tight columns' g² on the diagonal
-        H.flat[:: t + 1] += g * g
-        chol, info = _potrf(H, lower=False, overwrite_a=True, clean=True)
-        if info != 0:
+        if gram is None:
+            H = Gc @ Gc.T  # = Φ_Θ Φ_Θᵀ with the tight columns' g² on the diagonal
+            H.flat[:: t + 1] += g * g
+        else:
+            H = gram
+        chol = cholesky.factor(H, overwrite=gram is None)
+        if chol is None:
             return None
         return TargetBasis(A_eq, choice_cols, tight_cols, factor, chol, Gc, g)
 
     def _h_solve(self, b: np.ndarray) -> np.ndarray:
-        x, info = _potrs(self.chol, b, lower=False)
-        if info != 0:  # pragma: no cover - only for malformed arguments
-            raise ValueError(f"potrs failed ({info})")
-        return x
+        return cholesky.solve(self.chol, b)
 
     def _switched(self, cols: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(a, Z): the switched positions' new flow columns a = A_eq[:, cols[p]] and Z = B₀⁻ᵀE_p
