@@ -156,12 +156,12 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     # the (s, a) with a ≠ π†(s) by s then a, as neighbour_pairs orders them (vectorised)
     s_idx, a_idx = np.nonzero(np.arange(A)[None, :] != target[:, None])
     pairs = list(zip(s_idx.tolist(), a_idx.tolist(), strict=True))
-    D = (mdp.P[s_idx, a_idx, :] - mdp.P[s_idx, target[s_idx], :]).T  # (S, K)
     # a single LU of M (kept for the evaluation of π† on the same P) and one solve for all
-    # right-hand sides [(1−γ)σ, D]: LAPACK getrf + getrs, what gesv does
+    # right-hand sides [(1−γ)σ, D], D (S, K) with columns P(s, a, ·) − P(s, π†(s), ·): LAPACK
+    # getrf + getrs, what gesv does
     rhs = np.empty((S, 1 + len(pairs)), order="F")  # LAPACK's order: solved in place
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
-    rhs[:, 1:] = D
+    np.subtract(mdp.P[s_idx, a_idx, :], mdp.P[s_idx, target[s_idx], :], out=rhs[:, 1:].T)  # Dᵀ
     sol = factor_solve(lu_factor_policy(mdp, target), rhs, overwrite=True)
     mu = sol[:, 0].copy()
     require_visited(mu)

@@ -207,12 +207,12 @@ def optimal_policy(
     if R.shape != (S, mdp.n_actions):
         raise InvalidInput(f"rewards must have shape ({S}, {mdp.n_actions}), got {R.shape}")
     P, gamma, rows = mdp.P, mdp.gamma, np.arange(S)
-    thresh = switch_threshold(float(np.max(np.abs(R))), gamma)
+    thresh = switch_threshold(float(np.abs(R).max()), gamma)
     pi = np.argmax(R, axis=1).astype(np.int64) if start is None else _start_policy(start, S, mdp.n_actions)
     for _ in range(max_iter):
         _, Q = _values_deterministic(P, R, gamma, pi)
         current = Q[rows, pi]
-        best = np.argmax(Q, axis=1)
+        best = Q.argmax(axis=1)
         improve = Q[rows, best] > current + thresh
         if not improve.any():
             return pi

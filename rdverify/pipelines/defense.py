@@ -124,7 +124,7 @@ def unique_target(target: np.ndarray, nb: Any, gaps: np.ndarray, scale: float) -
 
 def tight_rows(gaps: np.ndarray, epsilon: float, tolerance: float) -> np.ndarray:
     """Θ^ε with a tolerance: neighbours whose gap is ε up to ``tolerance``."""
-    return np.flatnonzero(np.abs(np.asarray(gaps) - epsilon) <= tolerance).astype(np.int64)
+    return (np.abs(np.asarray(gaps) - epsilon) <= tolerance).nonzero()[0].astype(np.int64)
 
 
 def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearProgram:

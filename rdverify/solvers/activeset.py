@@ -25,6 +25,7 @@ backend name (``…->piqp``), so nothing is ever papered over.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -136,25 +137,24 @@ def projection_active_set(
         schur = _InactiveSchur.of(H, b)
         residual_tol = (1e-12 * amax(b), 1e-12 * amax(H))
     seen: set[bytes] = set()
+    key = active.tobytes()  # the active set's bytes (one per row): its key against cycling
     for it in range(1, MAX_ACTIVE_SET_ITERATIONS + 1):
-        key = np.packbits(active).tobytes()
         if key in seen:
             return None  # cycling
         seen.add(key)
         lam = None
-        inactive = np.flatnonzero(~active)
+        inactive = (~active).nonzero()[0]
         if schur is not None and inactive.size <= 2 * FULL_FACTOR_INACTIVE * K:
             lam = schur.solve(inactive)
-            if lam is not None and np.isfinite(lam).all():
+            if lam is not None:
+                total = float(np.abs(lam).sum())  # NaN or ∞ unless every λ is finite
                 slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
-                bound = residual_tol[0] + residual_tol[1] * float(np.abs(lam).sum())
-                if not amax(slack[active]) <= bound:
+                if not (math.isfinite(total)
+                        and amax(slack[active]) <= residual_tol[0] + residual_tol[1] * total):
                     lam = None
-            else:
-                lam = None
         if lam is None:
             lam = np.zeros(K)
-            idx = np.flatnonzero(active)
+            idx = active.nonzero()[0]
             if idx.size:
                 c = cholesky.factor(H.take(idx, 0).take(idx, 1), overwrite=True)
                 if c is None:
@@ -164,10 +164,11 @@ def projection_active_set(
                     return None
             slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
         new_active = np.where(active, lam > 0.0, slack > slack_tol)
-        if (new_active == active).all():  # = np.array_equal(new_active, active)
+        new_key = new_active.tobytes()
+        if new_key == key:  # the same active set: settled
             x = x0 - G.T @ lam
             return x, lam, it
-        active = new_active
+        active, key = new_active, new_key
     return None
 
 
@@ -481,11 +482,12 @@ def _checked_reduced(A_eq: np.ndarray, G: np.ndarray, c: np.ndarray, scale: floa
                      dual: np.ndarray) -> np.ndarray | None:
     """The reduced costs c + A_eqᵀy + Gᵀz of the dual (y, z), if it solves Bᵀ dual = −c_B to the
     relative residual 1e-12 (max|reduced[basic]| ≤ 1e-12 · scale · (1 + max|dual|)), else None."""
-    if not np.isfinite(dual).all():
+    size = amax(dual)
+    if not math.isfinite(size):  # some entry is NaN or ∞
         return None
     m_eq = A_eq.shape[0]
     reduced = c + A_eq.T @ dual[:m_eq] + G.T @ dual[m_eq:]  # at the basic columns: Bᵀ dual + c_B
-    return reduced if amax(reduced[basic]) <= 1e-12 * scale * (1.0 + amax(dual)) else None
+    return reduced if amax(reduced[basic]) <= 1e-12 * scale * (1.0 + size) else None
 
 
 def _schur_vertex(schur: _TightSchur, basic: np.ndarray):
@@ -826,7 +828,7 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
                 sol = _vertex_solution("tight-basis", problem, x, dual[:m_eq], np.maximum(z, 0.0), attempt)
                 return sol, attempt
         r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
-        best = np.argmin(r, axis=1)
+        best = r.argmin(axis=1)
         switch = r[np.arange(S), best] < -tol
         if not switch.any():
             if sparse:

@@ -118,7 +118,7 @@ class TargetBasis:
         dual = d̃ − Z C⁻ᵀ Uᵀd̃,  Uᵀd̃ = aᵀd̃[:S] − cb[p]."""
         S = cols.size
         cb = np.concatenate([-cost[cols], -cost[self.tight_cols]])
-        pos = np.flatnonzero(cols != self.choice_cols)
+        pos = (cols != self.choice_cols).nonzero()[0]
         if pos.size == 0:
             self.cb0 = cb
             return self._base_dual(), None
