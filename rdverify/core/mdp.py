@@ -49,9 +49,10 @@ def check_distribution(p: np.ndarray, what: str) -> None:
         raise InvalidInput(f"{what}{where} sums to {total:.12g}, not 1")
 
 
-def reward_shape(R: np.ndarray) -> tuple[int, int]:
-    """(|S|, |A|) of a reward table (shared by the dense and the sparse MDP)."""
-    return int(R.shape[0]), int(R.shape[1])
+N_STATES = property(lambda self: self.R.shape[0], doc="|S| (the reward table's first axis)")
+N_ACTIONS = property(lambda self: self.R.shape[1], doc="|A| (the reward table's second axis)")
+"""``n_states`` and ``n_actions`` of the dense and the sparse MDP (read often: from R's shape,
+without a function call of their own)."""
 
 
 def reward_scale(R: np.ndarray) -> float:
@@ -135,8 +136,8 @@ class MDP:
         if self.target is not None:
             object.__setattr__(self, "target", check_target(self.target, S, A))
 
-    n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
-    n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
+    n_states = N_STATES
+    n_actions = N_ACTIONS
 
     @property
     def scale(self) -> float:

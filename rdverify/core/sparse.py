@@ -27,7 +27,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from rdverify.core.errors import InvalidInput, SolverError
-from rdverify.core.mdp import MDP, PROBABILITY_TOLERANCE, check_target, reward_scale, reward_shape
+from rdverify.core.mdp import MDP, N_ACTIONS, N_STATES, PROBABILITY_TOLERANCE, check_target, reward_scale
 from rdverify.core.neighbour import require_visited
 from rdverify.core.policy import neighbour_pairs
 
@@ -102,8 +102,8 @@ class SparseMDP:
             object.__setattr__(new, name, value)
         return new
 
-    n_states = property(lambda self: reward_shape(self.R)[0], doc="|S|")
-    n_actions = property(lambda self: reward_shape(self.R)[1], doc="|A|")
+    n_states = N_STATES
+    n_actions = N_ACTIONS
     scale = property(lambda self: reward_scale(self.R), doc="1 + max|R| (verification scale).")
 
     def with_rewards(self, R: np.ndarray) -> SparseMDP:

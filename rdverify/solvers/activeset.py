@@ -808,7 +808,9 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
         # fixed positions (ψ(s, choice(s)) at position s, then the tight and extra columns), so
         # that a policy switch changes only the switched states' columns (see _BasisCache)
         basic = np.concatenate([first_columns + choice, fixed_columns])
-        if basic.size != m or not _distinct(basic, n):
+        # distinct at the hint's basis, distinct after every switch: a switch only moves a
+        # state's choice column to another of its own columns, never to a fixed one
+        if attempt == 1 and (basic.size != m or not _distinct(basic, n)):
             return None, attempt
         if dense is None:
             vertex = _Vertex.solved(_sparse_vertex(M, rhs, problem.c, basic))

@@ -61,6 +61,8 @@ class TargetBasis:
         self.x0: np.ndarray | None = None  # B₀'s vertex, once solved
         self.d0: np.ndarray | None = None
         self.cb0: np.ndarray | None = None
+        self.Z: np.ndarray | None = None  # B₀⁻ᵀe_p, one column per position solved so far
+        self.slot = np.full(choice_cols.size, -1, dtype=np.int64)  # each position's column in Z
 
     @staticmethod
     def of(A_eq: np.ndarray, G: np.ndarray, choice_cols: np.ndarray, tight_cols: np.ndarray,
@@ -98,14 +100,31 @@ class TargetBasis:
     def _h_solve(self, b: np.ndarray) -> np.ndarray:
         return cholesky.solve(self.chol, b)
 
-    def _switched(self, cols: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(a, Z): the switched positions' new flow columns a = A_eq[:, cols[p]] and Z = B₀⁻ᵀE_p
-        (H z = G_c E_p, y = M⁻ᵀ(E_p − G_cᵀz))."""
-        p = pos.size
-        zE = self._h_solve(self.Gc[:, pos])
-        rhs = -(self.Gc.T @ zE)
-        rhs[pos, np.arange(p)] += 1.0
-        return self.A_eq[:, cols[pos]], np.concatenate([_m_solve(self.factor, rhs, trans=1), zE])
+    def _switched(self, pos: np.ndarray) -> np.ndarray:
+        """Z = B₀⁻ᵀE_p at the switched positions p (H z = G_c E_p, y = M⁻ᵀ(E_p − G_cᵀz)).
+
+        Its columns are kept.  At the first switch they are solved for every state without a
+        tight column as well (up to MAX_SWITCHED_COLUMNS of them): with two actions these are
+        the states a policy switch can change, so that the switches after it need no solve."""
+        missing = pos[self.slot[pos] < 0]
+        if missing.size:
+            S = self.choice_cols.size
+            want = missing
+            if self.Z is None:
+                free = np.ones(S, dtype=bool)
+                free[self.tight_cols // (self.A_eq.shape[1] // S)] = False
+                free[missing] = True
+                if np.count_nonzero(free) <= MAX_SWITCHED_COLUMNS:
+                    want = free.nonzero()[0]
+            zE = self._h_solve(self.Gc[:, want])
+            rhs = -(self.Gc.T @ zE)
+            rhs[want, np.arange(want.size)] += 1.0
+            block = np.concatenate([_m_solve(self.factor, rhs, trans=1), zE])
+            start = 0 if self.Z is None else self.Z.shape[1]
+            self.Z = block if self.Z is None else np.concatenate([self.Z, block], axis=1)
+            self.slot[want] = np.arange(start, start + want.size)
+        assert self.Z is not None
+        return self.Z[:, self.slot[pos]]
 
     def dual(self, cols: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, Any] | None:
         """The dual of the basis with choice columns ``cols`` (then the tight columns): Bᵀ dual =
@@ -124,7 +143,7 @@ class TargetBasis:
             return self._base_dual(), None
         if pos.size > MAX_SWITCHED_COLUMNS or self.cb0 is None:
             return None  # too many switches, or B₀'s own dual not solved yet
-        a, Z = self._switched(cols, pos)
+        a, Z = self.A_eq[:, cols[pos]], self._switched(pos)
         C = Z[:S].T @ a
         lu, piv, info = _getrf(C)
         if info != 0:
