@@ -17,7 +17,13 @@ import numpy as np
 
 from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
-from rdverify.core.occupancy import MDPStack, clear_kept_factor, factor_solve, lu_factor_policy
+from rdverify.core.occupancy import (
+    MDPStack,
+    clear_kept_factor,
+    factor_solve,
+    lu_factor_policy,
+    policy_transitions,
+)
 
 UNVISITED_STATE = 1e-12
 """μ^{π†}(s) at or below this counts as 'never visited' (the attack is then infeasible)."""
@@ -161,8 +167,9 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     # getrf + getrs, what gesv does
     rhs = np.empty((S, 1 + len(pairs)), order="F")  # LAPACK's order: solved in place
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
-    np.subtract(mdp.P[s_idx, a_idx, :], mdp.P[s_idx, target[s_idx], :], out=rhs[:, 1:].T)  # Dᵀ
-    sol = factor_solve(lu_factor_policy(mdp, target), rhs, overwrite=True)
+    Ppi = policy_transitions(mdp, target)  # row s: P(s, π†(s), ·), also the LU's
+    np.subtract(mdp.P[s_idx, a_idx, :], Ppi if A == 2 else Ppi[s_idx], out=rhs[:, 1:].T)  # Dᵀ
+    sol = factor_solve(lu_factor_policy(mdp, target, Ppi), rhs, overwrite=True)
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D

@@ -23,11 +23,10 @@ _gesv, _getrf, _getrs = sla.lapack.get_lapack_funcs(("gesv", "getrf", "getrs"), 
 
 
 def _identity_minus(X: np.ndarray) -> np.ndarray:
-    """I − X for a square X as a new array (the numbers of ``np.eye(n) - X``, without the
-    identity's own array)."""
-    out = np.negative(X)
-    diagonal = np.arange(len(out))
-    out[diagonal, diagonal] += 1.0
+    """I − X for a square X (the numbers of ``np.eye(n) - X``, without the identity's own
+    array), in X itself: X must be a temporary of the caller's."""
+    out = np.negative(X, out=X)
+    out.flat[:: len(out) + 1] += 1.0
     return out
 
 
@@ -486,7 +485,7 @@ def flow_matrix(mdp: MDP) -> np.ndarray:
     return F
 
 
-def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
+def lu_factor_policy(mdp: MDP, policy: np.ndarray, transitions: np.ndarray | None = None) -> _Factor:
     """One LU factorisation (lu, piv) of M = I − γP_πᵀ, the matrix of μ^π = (1 − γ)σ + γP_πᵀμ^π
     (LAPACK getrf), reused by the neighbour computations; :class:`numpy.linalg.LinAlgError` if
     M is exactly singular.
@@ -494,8 +493,9 @@ def lu_factor_policy(mdp: MDP, policy: np.ndarray) -> _Factor:
     For an action vector π and a read-only P the last factorisation is kept with its γ and π:
     the evaluation of that policy on the same transitions (:func:`values`, policy iteration)
     then solves with its transpose I − γP_π instead of factorising again
-    (:func:`clear_kept_factor` forgets it)."""
-    Ppi = policy_transitions(mdp, policy)
+    (:func:`clear_kept_factor` forgets it).  ``transitions``: P_π if the caller has it (it is
+    not changed)."""
+    Ppi = policy_transitions(mdp, policy) if transitions is None else transitions
     # (I − γP_π)ᵀ = M: the transpose of a C-ordered temporary of ours is LAPACK's own (Fortran)
     # order, factorised in place without a copy
     lu, piv, info = _getrf(_identity_minus(mdp.gamma * Ppi).T, overwrite_a=1)
