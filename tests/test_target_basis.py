@@ -90,6 +90,37 @@ def test_chain_100_is_solved_from_the_target_basis_with_one_primal_solve(monkeyp
     assert np.allclose(sol.x, ref.x, atol=1e-12) and np.allclose(sol.z, ref.z, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("change", ["entry in a free column", "tight block not diagonal"])
+def test_an_lp_without_phis_structure_is_caught_by_the_checks(change):
+    """TargetBasis assumes Φ's structure without checking it: on an LP without it, the vertices
+    whose solves assume it miss the full systems (B₀'s own, for a tight block that is not
+    diagonal; a switch to a column with a Γ entry, for an entry off B₀'s columns), and
+    lp_from_basis answers as it does without the kept LU."""
+    lp = _defense_lp(chain(20), 0.1)
+    A_eq, G, h, tight, hint = _parts(lp)
+    free = np.setdiff1d(np.arange(hint.n_states), tight // hint.n_actions)
+    choice = np.array(hint.choice, dtype=np.int64)
+    G = G.copy()
+    if change == "entry in a free column":
+        choice[free[0]] = 1 - choice[free[0]]  # the switch to the free state's other column
+        G[0, free[0] * hint.n_actions + choice[free[0]]] = 0.5
+    else:
+        G[0, tight[1]] = 0.5 * G[1, tight[1]]
+    bad = dataclasses.replace(lp, G=G)
+    plain = dataclasses.replace(bad, hint=dataclasses.replace(bad.hint, choice_factor=None))
+    vertices = AS._DenseVertices(bad, A_eq, G, h, bad.hint, tight, np.zeros(0, dtype=np.int64))
+    assert vertices.target is not None
+    at_b0 = vertices._target_vertex(_basic(bad.hint, np.asarray(bad.hint.choice)))
+    assert (at_b0 is None) == (change == "tight block not diagonal")
+    if at_b0 is not None:
+        assert vertices._target_vertex(_basic(bad.hint, choice)) is None
+    sol, _ = AS.lp_from_basis(bad, bad.hint)
+    ref, _ = AS.lp_from_basis(plain, plain.hint)
+    assert (sol is None) == (ref is None)
+    if sol is not None and ref is not None:
+        assert np.allclose(sol.x, ref.x, atol=1e-12)
+
+
 def test_a_wrong_choice_factor_is_caught_by_the_checks():
     """A hint whose LU is not of π†'s flow columns gives vertices that miss the full systems:
     every one is solved again by the Schur complement, with the same answer."""
@@ -106,20 +137,16 @@ def test_a_wrong_choice_factor_is_caught_by_the_checks():
     assert sol is not None and ref is not None and np.allclose(sol.x, ref.x, atol=1e-12)
 
 
-def test_target_basis_needs_the_structure_and_few_switches():
-    """None without Γ rows, with a Γ entry off the basis columns, or a non-diagonal tight block;
-    no Woodbury vertex for more than MAX_SWITCHED_COLUMNS switches or before B₀'s own dual."""
+def test_target_basis_needs_p3s_shape_and_few_switches():
+    """None without Γ rows or with a zero entry of a tight column's own Γ row; no Woodbury vertex
+    for more than MAX_SWITCHED_COLUMNS switches or before B₀'s own dual."""
     lp = _defense_lp(chain(40), 0.1)
     A_eq, G, _, tight, hint = _parts(lp)
     cols = choice_columns(hint)
     assert TargetBasis.of(A_eq, G[:0], cols, tight[:0], hint.choice_factor) is None
-    off = G.copy()
-    other = np.setdiff1d(np.arange(G.shape[1]), np.concatenate([cols, tight]))
-    off[0, other[0]] = 1.0
-    assert TargetBasis.of(A_eq, off, cols, tight, hint.choice_factor) is None
-    swapped = G.copy()
-    swapped[[0, 1]] = swapped[[1, 0]]
-    assert TargetBasis.of(A_eq, swapped, cols, tight, hint.choice_factor) is None
+    zero = G.copy()
+    zero[0, tight[0]] = 0.0
+    assert TargetBasis.of(A_eq, zero, cols, tight, hint.choice_factor) is None
     tb = TargetBasis.of(A_eq, G, cols, tight, hint.choice_factor)
     assert tb is not None
     free = np.setdiff1d(np.arange(hint.n_states), tight // hint.n_actions)

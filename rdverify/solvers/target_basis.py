@@ -67,21 +67,23 @@ class TargetBasis:
     @staticmethod
     def of(A_eq: np.ndarray, G: np.ndarray, choice_cols: np.ndarray, tight_cols: np.ndarray,
            factor: Factor | None, gram: np.ndarray | None = None) -> TargetBasis | None:
-        """B₀'s solver, or None if the LP has not the structure (one equality row per choice column,
-        one Γ row per tight column, G[:, tight_cols] diagonal without zeros, G zero off the choice
-        and tight columns) or H is not positive definite.  ``factor``: the LU of A_eq[:, choice_cols]
-        if the caller has it (else it is factorised here; None if M is exactly singular);
-        ``gram``: H = GGᵀ if the caller has it (else it is formed here)."""
+        """B₀'s solver, or None if the LP's shape is not P3's (one equality row per choice column,
+        one Γ row per tight column), a tight column's own Γ entry g_k is 0, or H is not positive
+        definite.  ``factor``: the LU of A_eq[:, choice_cols] if the caller has it (else it is
+        factorised here; None if M is exactly singular); ``gram``: H = GGᵀ if the caller has it
+        (else it is formed here).
+
+        The rest of Φ's structure (G[:, tight_cols] diagonal, G zero off the choice and tight
+        columns) is what the solves assume, not what they check: the defense LP has it by
+        construction, and an LP without it gets duals and x_B that miss the full systems, which
+        the caller checks every one of (tests/test_target_basis.py)."""
         S, t = choice_cols.size, tight_cols.size
         if A_eq.shape[0] != S or G.shape[0] != t or t == 0:
             return None
-        Gt = G[:, tight_cols]
-        g = Gt.diagonal().copy()
-        if np.count_nonzero(Gt) != t or np.count_nonzero(g) != t:
+        g = G[np.arange(t), tight_cols]
+        if not g.all():
             return None
         Gc = G[:, choice_cols]
-        if np.count_nonzero(G) != np.count_nonzero(Gc) + t:
-            return None  # Γ rows with entries off the basis columns: not Φ's structure
         if factor is None:
             lu, piv, info = _getrf(A_eq[:, choice_cols])
             if info != 0:
