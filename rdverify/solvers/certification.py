@@ -48,11 +48,14 @@ def min0(v: np.ndarray) -> float:
 
 
 def _mul(M: Any, x: np.ndarray) -> np.ndarray:
-    return np.asarray(M @ x).ravel()
+    """M x as a flat array (a dense M times a vector is one already; a sparse M's product may be
+    a matrix)."""
+    return M @ x if type(M) is np.ndarray and x.ndim == 1 else np.asarray(M @ x).ravel()
 
 
 def _tmul(M: Any, z: np.ndarray) -> np.ndarray:
-    return np.asarray(M.T @ z).ravel()
+    """Mᵀ z as a flat array (as :func:`_mul`)."""
+    return M.T @ z if type(M) is np.ndarray and z.ndim == 1 else np.asarray(M.T @ z).ravel()
 
 
 def _require(solution: Solution) -> None:
@@ -163,7 +166,7 @@ def qp_residual_terms(stat: np.ndarray, slack: np.ndarray, z: np.ndarray, primal
         "primal": _maximum(slack, axis=-1, initial=0.0),
         "dual": _dual_sign(z),
         "complementarity": _amax_last(z * slack) / (1.0 + _amax_last(z)),
-        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
+        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),  # floats or arrays
     }
 
 
@@ -330,7 +333,7 @@ def lp_residual_terms(eq: np.ndarray, ineq: np.ndarray, x: np.ndarray, z: np.nda
         "bounds": _dual_sign(x),
         "dual": _dual_sign(z),
         "reduced_cost": _dual_sign(reduced),
-        "gap": np.abs(primal_obj - dual_obj) / (1.0 + np.abs(primal_obj)),
+        "gap": abs(primal_obj - dual_obj) / (1.0 + abs(primal_obj)),  # floats or arrays
     }
 
 
