@@ -150,3 +150,52 @@ def test_defend_hands_its_recovery_accuracy_and_options_on(monkeypatch: pytest.M
     monkeypatch.setattr(defense, "solve_lp", recording)
     d = defend(m, backend="scipy", accuracy=TIGHT, recovered=rec, marker=1)
     assert d.recovered is rec and calls == [("scipy", TIGHT, {"marker": 1})]
+
+
+def _recovered_via(m: Any, kept: np.ndarray | None) -> Any:
+    """recover_target of ``m`` with the LU of ``kept`` kept (as an attack keeps π†'s), or none."""
+    from rdverify.core.neighbour import clear_cache, neighbours
+
+    clear_cache()
+    if kept is not None:
+        try:
+            neighbours(m, kept)  # keeps its LU, as the attack's Φ does
+        except InvalidInput:
+            pass  # its LU is kept before the visit check fails
+    return recover_target(m)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_kept_policy_is_the_target_exactly_when_policy_iteration_says_so(seed: int) -> None:
+    """Lemma 2 shortcut: a kept policy beating each neighbour by more than the tolerance is
+    returned without policy iteration; the recovery is the same with any kept policy (the
+    optimum, another policy, a policy that misses a state) as without one."""
+    from rdverify.core.mdp import MDP
+    from rdverify.core.occupancy import optimal_policy
+
+    rng = np.random.default_rng(seed)
+    S, A = 5, 3
+    P = rng.dirichlet(np.ones(S), size=(S, A))
+    P[0, :, 0] = 0.0  # state 0 is reached only from itself ...
+    P[0, :, 1] = P[0, :, 1] + 1e-3
+    P[0] /= P[0].sum(axis=-1, keepdims=True)
+    P[1:, :, 0] = 0.0
+    P[1:, 0, 0] = 0.2  # ... or by action 0 elsewhere
+    P[1:] /= P[1:].sum(axis=-1, keepdims=True)
+    m = MDP(P, rng.uniform(-1, 1, (S, A)), np.r_[0.0, np.full(S - 1, 1 / (S - 1))], 0.9)
+    best = optimal_policy(m)
+    want = _recovered_via(m, None)
+    assert np.array_equal(want.target, best)
+    calls: list[int] = []
+    real = defense.optimal_policy
+    try:
+        defense.optimal_policy = lambda *a, **k: (calls.append(1), real(*a, **k))[1]
+        never = np.full(S, 1, dtype=np.int64)  # never action 0: state 0 unvisited
+        other = (best + 1) % A
+        for kept, runs in ((best, 0), (other, 1), (never, 1)):
+            calls.clear()
+            got = _recovered_via(m, kept)
+            assert np.array_equal(got.target, want.target) and got.epsilon_hat == want.epsilon_hat
+            assert len(calls) == runs, kept
+    finally:
+        defense.optimal_policy = real

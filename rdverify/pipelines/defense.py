@@ -99,12 +99,25 @@ def check_tolerance(tolerance: object) -> float:
 def recover_target(poisoned: MDP) -> Recovered:
     """π† = the unique optimal deterministic policy of R̂ (Section 2, 'Problem statement').
 
-    Policy iteration starts from the policy whose LU is kept for M̂'s transitions, if any (in a
-    pipeline: the attack's π†, whose evaluation is then one triangular solve), else from the
-    greedy policy; the start changes the path only: the answer is checked to be uniquely optimal
+    The policy whose LU is kept for M̂'s transitions, if any (in a pipeline: the attack's π†,
+    whose Φ is kept with it), is tried first, by its neighbour gaps alone: if it beats every
+    neighbour by more than UNIQUE_OPTIMUM_TOLERANCE (relative to the scale), it beats every
+    deterministic policy (Lemma 2) and is the unique optimum.  Otherwise policy iteration starts
+    from it (its evaluation then one triangular solve), or from the greedy policy if there is
+    none; the start changes the path only: the answer is checked to be uniquely optimal
     (:func:`unique_target`), and a uniquely optimal policy is what every start ends at.
     """
-    target = optimal_policy(poisoned, start=kept_policy(poisoned))
+    start = kept_policy(poisoned)
+    if start is not None:
+        try:
+            kept = neighbours(poisoned, start)
+        except InvalidInput:  # it misses a state (no Lemma 2 there): policy iteration decides
+            kept = None
+        if kept is not None:
+            gaps = score_gaps(kept, poisoned.R)
+            if float(np.min(gaps)) > UNIQUE_OPTIMUM_TOLERANCE * poisoned.scale:
+                return unique_target(np.array(start, dtype=np.int64), kept, gaps, poisoned.scale)
+    target = optimal_policy(poisoned, start=start)
     nb = neighbours(poisoned, target)
     return unique_target(target, nb, score_gaps(nb, poisoned.R), poisoned.scale)
 
