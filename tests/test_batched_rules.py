@@ -259,8 +259,9 @@ def _stacked_slack_forms(lps):  # type: ignore[no-untyped-def]
 
 
 def _single_finish(problem) -> int:  # type: ignore[no-untyped-def]
-    """How lp_from_basis finishes this LP: AS.PRIMAL, AS.DUAL, or 0 (no simplex pivots)."""
-    real_p, real_d = AS._primal_simplex, AS._dual_simplex
+    """How lp_from_basis finishes this LP: AS.PRIMAL, AS.DUAL, or 0 (no simplex pivots from the
+    stuck vertex itself: none at all, or both methods by ``_two_phase``)."""
+    real_p, real_d, real_t = AS._primal_simplex, AS._dual_simplex, AS._two_phase
     kinds: list[int] = []
 
     def spy_p(*a):  # type: ignore[no-untyped-def]
@@ -271,11 +272,15 @@ def _single_finish(problem) -> int:  # type: ignore[no-untyped-def]
         kinds.append(AS.DUAL)
         return real_d(*a)
 
-    AS._primal_simplex, AS._dual_simplex = spy_p, spy_d
+    def spy_t(*a):  # type: ignore[no-untyped-def]
+        kinds.append(0)
+        return real_t(*a)
+
+    AS._primal_simplex, AS._dual_simplex, AS._two_phase = spy_p, spy_d, spy_t
     try:
         AS.lp_from_basis(problem, problem.hint)
     finally:
-        AS._primal_simplex, AS._dual_simplex = real_p, real_d
+        AS._primal_simplex, AS._dual_simplex, AS._two_phase = real_p, real_d, real_t
     return kinds[0] if kinds else 0
 
 
@@ -283,7 +288,8 @@ def test_the_batch_finishes_by_simplex_where_a_single_run_does(monkeypatch: pyte
     """For every stacked LP, tight_basis_stacked's ``finish`` is the simplex method lp_from_basis
     finishes that LP with (primal from a primal feasible stuck vertex, dual from a dual feasible
     one), and 0 where it pivots not at all: in particular 0 for a stuck vertex that is neither,
-    which a single run hands to its fallback (HiGHS) — so does the batch."""
+    which the batch leaves to the single path, and a single run finishes by both methods
+    (``_two_phase``), not by its fallback (HiGHS)."""
     from rdverify.pipelines.attack import Attack, attack_many
     from rdverify.pipelines.defense import defend_stacked
 
@@ -311,7 +317,7 @@ def test_the_batch_finishes_by_simplex_where_a_single_run_does(monkeypatch: pyte
     assert finish.tolist() == expected
     assert expected.count(AS.PRIMAL) >= 3 and expected.count(AS.DUAL) >= 3
     assert len(batch.alone) >= 1
-    assert all(batch.results[i].backend == "tight-basis->highspy-warm" for i in batch.alone)
+    assert all(batch.results[i].backend == "tight-basis+simplex" for i in batch.alone)
 
 
 def test_a_vertex_off_its_full_systems_is_not_taken_from_the_batch(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -79,20 +79,29 @@ def test_stacked_defense_settles_its_instances_and_equals_single_runs(
     cases = _cases(30, seed=21)
     atts = attack_many([m for m, _ in cases], [e for _, e in cases])
     assert all(isinstance(a, Attack) for a in atts)
-    refs = []
+    refs, two_phase = [], []
+    import rdverify.solvers.activeset as AS
+
+    real_two_phase = AS._two_phase
     for a in atts:
         clear_cache()
+        calls: list[int] = []
+        monkeypatch.setattr(AS, "_two_phase",
+                            lambda *args, calls=calls: (calls.append(1), real_two_phase(*args))[1])
         refs.append(run_defense("active-set", a.poisoned_mdp, **params))  # type: ignore[union-attr, arg-type]
+        two_phase.append(bool(calls))
+    monkeypatch.setattr(AS, "_two_phase", real_two_phase)
     lp_alone = _count(monkeypatch, PD, "_defend_lp_alone")
     alone = _count(monkeypatch, PD, "_defend_alone")
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts, **params)  # type: ignore[union-attr, arg-type]
     dense = [stackable(a.poisoned_mdp) for a in atts]  # type: ignore[union-attr]
     assert 0 < sum(dense) < len(atts)
     # only what is not stackable goes alone whole; only a stacked LP the single run does not solve
-    # at its guessed basis or by simplex pivots from it (a fallback) goes alone for step 5
+    # at its guessed basis or by one simplex method from it (by both, ``_two_phase``, or by a
+    # fallback) goes alone for step 5
     assert len(alone) == len(atts) - sum(dense)
-    fallbacks = sum(1 for r, s in zip(refs, dense, strict=True)
-                    if s and r.backend not in ("tight-basis", "tight-basis+simplex"))
+    fallbacks = sum(1 for r, s, t in zip(refs, dense, two_phase, strict=True)
+                    if s and (t or r.backend not in ("tight-basis", "tight-basis+simplex")))
     assert len(lp_alone) == fallbacks
     assert np.array_equal(batch.index >= 0, np.array(dense))
     assert np.array_equal(batch.index[np.array(dense)], np.arange(sum(dense)))

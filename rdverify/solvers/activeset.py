@@ -683,8 +683,21 @@ def _primal_simplex(
     """
     m_eq, m_in, n = A_eq.shape[0], G.shape[0], A_eq.shape[1]
     M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
+    done = _primal_pivots(M, rhs, cost, basic, tol, max_pivots)
+    if done is None:
+        return None
+    basic, xb, y = done
+    w = np.zeros(n + m_in)
+    w[basic] = vertex_values(xb, tol)
+    return w[:n], -y[:m_eq], -y[m_eq:]
+
+
+def _primal_pivots(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.ndarray, tol: float,
+                   max_pivots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The pivots of :func:`_primal_simplex` on the slack form (M, rhs, cost): (the optimal
+    basis, its x_B, its simplex multipliers), or None."""
     basic = np.array(basic, dtype=np.int64)
-    every = np.ones(n + m_in, dtype=bool)
+    every = np.ones(M.shape[1], dtype=bool)
     for _ in range(max_pivots + 1):
         step = _simplex_step(M, rhs, cost, basic)
         if step is None:
@@ -693,14 +706,35 @@ def _primal_simplex(
         reduced[basic] = 0.0
         enters, j = _bland_entering(reduced, every, tol)
         if not enters:
-            w = np.zeros(n + m_in)
-            w[basic] = vertex_values(xb, tol)
-            return w[:n], -y[:m_eq], -y[m_eq:]
+            return basic, xb, y
         bounded, leave = _primal_ratio_leaving(xb, _lu_solve(lu, M[:, j]), basic)
         if not bounded:
             return None  # unbounded direction (P3 is bounded: numerical trouble)
         basic[leave] = j
     return None
+
+
+def _two_phase(
+    A_eq: np.ndarray, G: np.ndarray, b_eq: np.ndarray, h: np.ndarray, c: np.ndarray,
+    basic: np.ndarray, tol: float, max_pivots: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The problem of :func:`_primal_simplex` from a basis that is neither primal nor dual
+    feasible, where neither simplex method starts: the primal simplex method on the right-hand
+    side B·max(x_B, 0), at which the basis is primal feasible, ends at a basis that is optimal
+    there, hence dual feasible (dual feasibility does not depend on the right-hand side); the
+    dual simplex method from that basis on the LP's own right-hand side ends at its optimum.
+    (The LP with the shifted right-hand side is bounded: it is feasible, and its dual is the
+    LP's own dual, feasible when the LP has an optimum.)  Returns (x, y, z) as
+    :func:`_dual_simplex` does, or None (either phase fails; ``max_pivots`` for each)."""
+    M, rhs, cost = _slack_form(A_eq, G, b_eq, h, c)
+    step = _simplex_step(M, rhs, cost, basic)
+    if step is None:
+        return None
+    xb = step[1]
+    shifted = _primal_pivots(M, M[:, basic] @ np.maximum(xb, 0.0), cost, basic, tol, max_pivots)
+    if shifted is None:
+        return None
+    return _dual_simplex(A_eq, G, b_eq, h, c, shifted[0], tol, max_pivots)
 
 
 def _dual_simplex(
@@ -773,7 +807,8 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     and the vertex recomputed, at most MAX_BASIS_SWITCHES times.  A dense vertex that is not
     optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
     multiplier comes out negative) is finished by the primal simplex method (Bland's rule) if
-    it is primal feasible, by the dual simplex method if it is dual feasible.  A vertex is
+    it is primal feasible, by the dual simplex method if it is dual feasible, else by both
+    (:func:`_two_phase`).  A vertex is
     accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0 and no negative reduced cost.
     Returns (Solution if optimal else None, number of vertices tried).  Sign checks use 1e-12
     relative to the data; the caller's verification decides on accuracy.
@@ -836,17 +871,20 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
             if sparse:
                 return None, attempt
             # not optimal, and no free action to switch: finish by simplex pivots from this
-            # basis, primal if it is primal feasible, dual if it is dual feasible, else give up
+            # basis, primal if it is primal feasible, dual if it is dual feasible, else both
+            # (typically a Γ slack at the optimum, its multiplier negative, at a basis with a
+            # negative x_B as well)
             pivots = 10 * (m + n)
             xb = vertex.xb()
             if xb is None:
                 return None, attempt
             if min0(xb) >= -tol:
-                done = _primal_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+                finish = _primal_simplex
             elif min0(z) >= -tol:
-                done = _dual_simplex(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
+                finish = _dual_simplex
             else:
-                return None, attempt
+                finish = _two_phase
+            done = finish(A_eq, G, problem.b_eq, h, problem.c, basic, tol, pivots)
             if done is None:
                 return None, attempt
             x, y, zz = done
@@ -880,8 +918,9 @@ def tight_basis_stacked(
     Any other problem not solved here is left to the caller, who solves it alone by
     :func:`solve_lp_tight_basis`, as a single run would: a tight row with a zero diagonal entry
     (no Schur complement), a singular K, a vertex that fails the residual check (alone: a full
-    LU of the basis), a stuck vertex that is neither primal nor dual feasible, choices that
-    cycle, switches that run out (alone: the fallback).
+    LU of the basis), a stuck vertex that is neither primal nor dual feasible (alone: both
+    simplex methods, :func:`_two_phase`), choices that cycle, switches that run out (alone: the
+    fallback).
     """
     B, S, A, _ = P.shape
     n = S * A
