@@ -24,3 +24,21 @@ def registered(monkeypatch):
     yield add
     for pid in added:
         _REGISTRY.pop(pid, None)
+
+
+@pytest.fixture
+def two_phase_calls(monkeypatch):
+    """The calls of the active-set defense's two-phase finish (``_two_phase``), one entry each:
+    the stuck vertices a single run finishes by both simplex methods, which the batch leaves to
+    the single path (clear the list between the runs you count)."""
+    import rdverify.solvers.activeset as AS
+
+    real = AS._two_phase
+    calls: list[int] = []
+
+    def counted(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(AS, "_two_phase", counted)
+    return calls

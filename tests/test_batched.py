@@ -164,23 +164,25 @@ def test_batched_defense_rejects_non_finite_multipliers(monkeypatch: pytest.Monk
         assert abs(d.objective - ref.objective) <= AGREE
 
 
-def test_batched_simplex_finish_equals_the_single_one() -> None:
+def test_batched_simplex_finish_equals_the_single_one(two_phase_calls: list[int]) -> None:
     """Guesses that need simplex pivots (navigation, and about 1 in 12 random instances) are
     finished in the batch by the same pivots: the same backend and optimum as a single run; only
-    an LP a single run hands to its fallback goes alone."""
+    an LP a single run finishes by both methods (``_two_phase``) or hands to its fallback goes
+    alone."""
     cases = [c for c in instances(120, seed=11) if stackable_case(c)]
     atts = [a for a in attack_many([m for m, _ in cases], [e for _, e in cases]) if isinstance(a, Attack)]
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts)
-    pivoted, fallback = 0, []
+    pivoted, expected_alone = 0, []
     for i, (a, d) in enumerate(zip(atts, batch.results, strict=True)):
         clear_cache()
+        two_phase_calls.clear()
         ref = run_defense("active-set", a.poisoned_mdp)
         assert isinstance(d, Defense) and d.backend == ref.backend
         assert abs(d.objective - ref.objective) <= AGREE * a.poisoned_mdp.scale
         pivoted += d.backend == "tight-basis+simplex"
-        if ref.backend not in ("tight-basis", "tight-basis+simplex"):
-            fallback.append(i)
-    assert pivoted >= 5 and batch.alone == tuple(fallback)
+        if two_phase_calls or ref.backend not in ("tight-basis", "tight-basis+simplex"):
+            expected_alone.append(i)
+    assert pivoted >= 5 and batch.alone == tuple(expected_alone)
 
 
 def stackable_case(case: tuple[MDP, float]) -> bool:

@@ -75,22 +75,16 @@ PARAMETERS = [
 
 @pytest.mark.parametrize("params", PARAMETERS, ids=["default", "eps-d", "known", "tolerance"])
 def test_stacked_defense_settles_its_instances_and_equals_single_runs(
-        monkeypatch: pytest.MonkeyPatch, params: dict[str, float]) -> None:
+        monkeypatch: pytest.MonkeyPatch, two_phase_calls: list[int], params: dict[str, float]) -> None:
     cases = _cases(30, seed=21)
     atts = attack_many([m for m, _ in cases], [e for _, e in cases])
     assert all(isinstance(a, Attack) for a in atts)
     refs, two_phase = [], []
-    import rdverify.solvers.activeset as AS
-
-    real_two_phase = AS._two_phase
     for a in atts:
         clear_cache()
-        calls: list[int] = []
-        monkeypatch.setattr(AS, "_two_phase",
-                            lambda *args, calls=calls: (calls.append(1), real_two_phase(*args))[1])
+        two_phase_calls.clear()
         refs.append(run_defense("active-set", a.poisoned_mdp, **params))  # type: ignore[union-attr, arg-type]
-        two_phase.append(bool(calls))
-    monkeypatch.setattr(AS, "_two_phase", real_two_phase)
+        two_phase.append(bool(two_phase_calls))
     lp_alone = _count(monkeypatch, PD, "_defend_lp_alone")
     alone = _count(monkeypatch, PD, "_defend_alone")
     batch = defend_stacked([a.poisoned_mdp for a in atts], attacks=atts, **params)  # type: ignore[union-attr, arg-type]
