@@ -808,10 +808,10 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     optimal and admits no such switch (typically a Γ that is slack at the optimum, whose
     multiplier comes out negative) is finished by the primal simplex method (Bland's rule) if
     it is primal feasible, by the dual simplex method if it is dual feasible, else by both
-    (:func:`_two_phase`).  A vertex is
-    accepted only if it is primal feasible (x_B ≥ 0), has z ≥ 0 and no negative reduced cost.
-    Returns (Solution if optimal else None, number of vertices tried).  Sign checks use 1e-12
-    relative to the data; the caller's verification decides on accuracy.
+    (:func:`_two_phase`).  A vertex is accepted only if it is primal feasible (x_B ≥ 0), has
+    z ≥ 0 and no negative reduced cost.  Returns (Solution if optimal else None, number of
+    vertices tried).  Sign checks use 1e-12 relative to the data; the caller's verification
+    decides on accuracy.
     """
     import scipy.sparse as sp
 
