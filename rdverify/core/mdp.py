@@ -157,7 +157,7 @@ class MDP:
         R = _as_float_array(R, "rewards")
         if R.shape != (self.n_states, self.n_actions):
             raise InvalidInput(f"rewards must have shape ({self.n_states}, {self.n_actions}), got {R.shape}")
-        if not np.all(np.isfinite(R)):
+        if not np.logical_and.reduce(np.isfinite(R), axis=None):
             raise InvalidInput("rewards contain NaN or infinite values")
         return self._sharing(_frozen(R), self.target)
 

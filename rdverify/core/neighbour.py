@@ -19,6 +19,7 @@ from rdverify.core.errors import InvalidInput
 from rdverify.core.mdp import MDP
 from rdverify.core.occupancy import (
     MDPStack,
+    choice_rows,
     clear_kept_factor,
     factor_solve,
     lu_factor_policy,
@@ -40,6 +41,9 @@ class Neighbours:
     phi: np.ndarray  # Φ, (K, S·A)
     columns: np.ndarray | None = field(default=None, repr=False, compare=False)
     """s·A + a of each pair (the flat index of ψ(s, a)), if known; :meth:`pair_columns`."""
+    at_target: np.ndarray | None = field(default=None, repr=False, compare=False)
+    """Φ's columns at π†, (K, S): Φ[k, s·A + π†(s)], if known (:attr:`gram` gathers them
+    otherwise)."""
 
     @property
     def psi_target(self) -> np.ndarray:
@@ -60,7 +64,9 @@ class Neighbours:
         S = self.mu_target.shape[0]
         A = self.phi.shape[1] // S
         K = self.phi.shape[0]
-        at_target = self.phi[:, np.arange(S) * A + np.asarray(self.target)]
+        at_target = self.at_target
+        if at_target is None:
+            at_target = self.phi[:, np.arange(S) * A + np.asarray(self.target)]
         H = at_target @ at_target.T
         own = self.phi[np.arange(K), self.pair_columns()]
         H.flat[:: K + 1] += own * own
@@ -82,6 +88,8 @@ class Neighbours:
 
 def unvisited_state(mu: np.ndarray) -> int | None:
     """The first state π† never visits (μ(s) ≤ UNVISITED_STATE), or None."""
+    if mu.size and float(np.minimum.reduce(mu, axis=None)) > UNVISITED_STATE:
+        return None  # the common case, by one reduction (a NaN fails it, as it fails the test below)
     bad = mu <= UNVISITED_STATE
     return int(bad.argmax()) if bad.any() else None
 
@@ -168,23 +176,26 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     rhs = np.empty((S, 1 + len(pairs)), order="F")  # LAPACK's order: solved in place
     rhs[:, 0] = (1.0 - gamma) * mdp.sigma
     Ppi = policy_transitions(mdp, target)  # row s: P(s, π†(s), ·), also the LU's
-    np.subtract(mdp.P[s_idx, a_idx, :], Ppi if A == 2 else Ppi[s_idx], out=rhs[:, 1:].T)  # Dᵀ
+    columns = s_idx * A + a_idx
+    np.subtract(choice_rows(mdp.P, columns), Ppi if A == 2 else Ppi[s_idx], out=rhs[:, 1:].T)  # Dᵀ
     sol = factor_solve(lu_factor_policy(mdp, target, Ppi), rhs, overwrite=True)
     mu = sol[:, 0].copy()
     require_visited(mu)
     W = sol[:, 1:]  # (S, K) = M⁻¹D
-    delta_mu = (W * sherman_morrison(gamma, mu[s_idx], W[s_idx, np.arange(len(pairs))])).T  # (K, S)
     K = len(pairs)
-    phi = np.zeros((K, S * A))
-    phi[:, np.arange(S) * A + target] = delta_mu
     rows = np.arange(K)
-    phi[rows, s_idx * A + target[s_idx]] = -mu[s_idx]
-    phi[rows, s_idx * A + a_idx] = mu[s_idx] + delta_mu[rows, s_idx]
+    delta_mu = (W * sherman_morrison(gamma, mu[s_idx], W[s_idx, rows])).T  # (K, S)
+    # Φ's columns at π†: δμ, but −μ^{π†}(s_k) at the pair's own state (ψ^{π†{s;a}} leaves
+    # (s_k, π†(s_k))); Φ is them at (s, π†(s)), zero elsewhere, and μ^{π†{s;a}}(s_k) at (s_k, a_k)
+    at_target = delta_mu.copy()
+    at_target[rows, s_idx] = -mu[s_idx]
+    phi = np.zeros((K, S * A))
+    phi[:, np.arange(S) * A + target] = at_target
+    phi[rows, columns] = mu[s_idx] + delta_mu[rows, s_idx]
     target = target.copy()
-    columns = s_idx * A + a_idx
-    for arr in (target, mu, delta_mu, phi, columns):
+    for arr in (target, mu, delta_mu, phi, columns, at_target):
         arr.setflags(write=False)
-    return Neighbours(target, tuple(pairs), mu, delta_mu, phi, columns)
+    return Neighbours(target, tuple(pairs), mu, delta_mu, phi, columns, at_target)
 
 
 def neighbour_matrix(mdp: MDP, target: np.ndarray) -> np.ndarray:

@@ -98,16 +98,27 @@ def _deterministic(policy: np.ndarray, n_states: int, n_actions: int) -> np.ndar
     """
     if not isinstance(policy, np.ndarray) or policy.ndim != 1 or policy.dtype.kind not in "iu":
         return None
-    if policy.shape[0] != n_states or policy.min() < 0 or policy.max() >= n_actions:
+    if policy.shape[0] != n_states or not policy.size or np.minimum.reduce(policy) < 0 or (
+            np.maximum.reduce(policy) >= n_actions):
         return None  # as_stochastic raises the error
     return policy
+
+
+def choice_rows(P: np.ndarray, columns: np.ndarray) -> np.ndarray:
+    """P(s, a, ·) for each flat index s·A + a in ``columns``, one row each (a new array): one
+    ``take`` along the rows of P seen as (S·A, S), a few times faster than the pairwise fancy
+    index P[s, a] (C-ordered P, as an MDP keeps it; any other P is indexed pairwise)."""
+    S, A = P.shape[0], P.shape[1]
+    if P.flags.c_contiguous:
+        return P.reshape(S * A, S).take(columns, axis=0)
+    return P[columns // A, columns % A]
 
 
 def policy_transitions(mdp: MDP, policy: np.ndarray) -> np.ndarray:
     """P_π[s, s'] = Σ_a π(a|s) P(s, a, s')."""
     det = _deterministic(policy, mdp.n_states, mdp.n_actions)
     if det is not None:
-        return mdp.P[np.arange(mdp.n_states), det]
+        return choice_rows(mdp.P, np.arange(mdp.n_states) * mdp.n_actions + det)
     pi = as_stochastic(policy, mdp.n_states, mdp.n_actions)
     return np.einsum("sa,sat->st", pi, mdp.P)
 

@@ -63,7 +63,9 @@ class Attack:
         """M̂: the same MDP with rewards R̂, target kept (sparse for a sparse M̄)."""
         if not isinstance(self.mdp, MDP):  # SparseMDP
             return self.mdp.with_rewards(self.poisoned).with_target(self.target)
-        same_target = self.mdp.target is not None and np.array_equal(self.mdp.target, self.target)
+        carried = self.mdp.target
+        same_target = carried is not None and carried.shape == self.target.shape and (
+            carried.dtype == self.target.dtype and carried.tobytes() == self.target.tobytes())
         if type(self.mdp) is MDP and same_target:
             return self.mdp.with_rewards(self.poisoned)  # P, σ shared, R checked
         return MDP(self.mdp.P, self.poisoned, self.mdp.sigma, self.mdp.gamma, self.target,

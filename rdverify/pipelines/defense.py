@@ -150,12 +150,19 @@ def defense_problem(poisoned: MDP, nb: Neighbours, rows: np.ndarray) -> LinearPr
         np.negative(G, out=G)  # ... negated in place: −Φ_Θ
     tight_cols = nb.pair_columns()[rows]
     target = np.asarray(nb.target, dtype=np.int64)
+    # read-only, as the LP's data never changes (its residuals are then computed once for the
+    # backend's pre-check and the verification, rdverify.solvers.certification.lp_residuals)
+    c, A_eq, b_eq = -poisoned.R.ravel(), flow_matrix(poisoned), (1.0 - poisoned.gamma) * poisoned.sigma
+    h = np.zeros(len(rows)) if len(rows) else None
+    for arr in (c, A_eq, b_eq, G, h):
+        if arr is not None:
+            arr.setflags(write=False)
     return LinearProgram(
-        c=-poisoned.R.ravel(),
-        A_eq=flow_matrix(poisoned),
-        b_eq=(1.0 - poisoned.gamma) * poisoned.sigma,
+        c=c,
+        A_eq=A_eq,
+        b_eq=b_eq,
         G=G,
-        h=np.zeros(len(rows)) if len(rows) else None,
+        h=h,
         scale=poisoned.scale,
         hint=BasisHint(poisoned.n_states, A, target, tight_cols,
                        choice_factor=kept_policy_factor(poisoned, target),

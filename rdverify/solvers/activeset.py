@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
 
 from rdverify.core.tolerances import Accuracy
 from rdverify.solvers import cholesky
@@ -43,6 +44,7 @@ from rdverify.solvers.problem import (
     Solution,
     SolverStatus,
     is_identity,
+    replaced,
 )
 from rdverify.solvers.target_basis import TargetBasis, choice_columns
 
@@ -450,6 +452,14 @@ def _column_amax(X: np.ndarray) -> np.ndarray:
     return np.maximum(X.max(axis=0), -X.min(axis=0))
 
 
+def _within_unit(X: np.ndarray) -> bool:
+    """Whether every entry of X lies in [−1, 1] (False for a NaN entry; True for no entry), by
+    its largest and smallest entry, without an |X| temporary."""
+    if not X.size:
+        return True
+    return bool(np.maximum.reduce(X, axis=None) <= 1.0 and np.minimum.reduce(X, axis=None) >= -1.0)
+
+
 class BasisScale:
     """max(1, max|B|) for the bases B of [A_eq; G], the scale of the vertex checks' residuals.
 
@@ -459,7 +469,7 @@ class BasisScale:
     occupancy measures, whose entries lie in [0, 1]) have entries in [−1, 1]."""
 
     def __init__(self, A_eq: np.ndarray, G: np.ndarray) -> None:
-        unit = max(amax(A_eq), amax(G)) <= 1.0  # False for a NaN entry
+        unit = _within_unit(A_eq) and _within_unit(G)  # False for a NaN entry
         self.colmax = None if unit else np.maximum(_column_amax(A_eq), _column_amax(G))
 
     def __call__(self, basic: np.ndarray) -> float:
@@ -813,8 +823,6 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
     vertices tried).  Sign checks use 1e-12 relative to the data; the caller's verification
     decides on accuracy.
     """
-    import scipy.sparse as sp
-
     sparse = sp.issparse(problem.A_eq)
     n = problem.A_eq.shape[1]
     h = np.zeros(0) if problem.h is None else np.asarray(problem.h, dtype=float)
@@ -822,11 +830,11 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
         A_eq = sp.csr_matrix(problem.A_eq)
         G = sp.csr_matrix((0, n)) if problem.G is None else sp.csr_matrix(problem.G)
         M = sp.vstack([A_eq, G], format="csc")
+        rhs = np.concatenate([problem.b_eq, h])
     else:
         A_eq = np.asarray(problem.A_eq, dtype=float)
         G = np.zeros((0, n)) if problem.G is None else np.asarray(problem.G, dtype=float)
         M = None  # the dense vertices: _DenseVertices
-    rhs = np.concatenate([problem.b_eq, h])
     m_eq, m = A_eq.shape[0], A_eq.shape[0] + G.shape[0]
     S, A = hint.n_states, hint.n_actions
     tight_cols = np.asarray(hint.tight_cols, dtype=np.int64)
@@ -866,8 +874,8 @@ def lp_from_basis(problem: LinearProgram, hint: BasisHint) -> tuple[Solution | N
                 return sol, attempt
         r = np.where(is_fixed[: S * A], np.inf, reduced[: S * A]).reshape(S, A)
         best = r.argmin(axis=1)
-        switch = r[np.arange(S), best] < -tol
-        if not switch.any():
+        switch = np.minimum.reduce(r, axis=1) < -tol  # r's row minima: at the best actions
+        if not np.logical_or.reduce(switch):
             if sparse:
                 return None, attempt
             # not optimal, and no free action to switch: finish by simplex pivots from this
@@ -1169,8 +1177,18 @@ def simplex_stacked(M: np.ndarray, rhs: np.ndarray, cost: np.ndarray, basic: np.
     return w_out, y_out, solved
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a`` (a copy if it is a view) made read-only: a vertex's x, y and z cannot change, so that
+    their residuals are computed once (:func:`~rdverify.solvers.certification.lp_residuals`)."""
+    if a.base is not None:
+        a = a.copy()
+    a.setflags(write=False)
+    return a
+
+
 def _vertex_solution(name: str, problem: LinearProgram, x: np.ndarray, y: np.ndarray, z: np.ndarray,
                      vertices: int) -> Solution:
+    x, y, z = _read_only(x), _read_only(y), _read_only(z)
     return Solution(backend=name, status=SolverStatus.OPTIMAL, success=True, x=x, z=z, y=y,
                     objective=float(problem.c @ x), info={"vertices": vertices, "interior_point": False})
 
@@ -1194,7 +1212,7 @@ def solve_lp_tight_basis(problem: LinearProgram, accuracy: Accuracy,
     if sol is not None and not max(lp_residuals(problem, sol).values()) <= accuracy.verify(problem.scale):
         sol = None
     if sol is not None:
-        return dataclasses.replace(sol, solve_time=time.perf_counter() - t0)
+        return replaced(sol, solve_time=time.perf_counter() - t0)
     if fallback is None:
         return Solution(backend="tight-basis", status=SolverStatus.NOT_OPTIMAL, success=False, x=None,
                         z=None, solve_time=time.perf_counter() - t0, info={"vertices_tried": tried})

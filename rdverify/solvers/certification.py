@@ -10,6 +10,7 @@ interior-point answer to a QP is then polished to the exact KKT point of its act
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +25,7 @@ from rdverify.solvers.problem import (
     Solution,
     is_identity,
     is_shared_identity,
+    replaced,
 )
 
 _maximum, _minimum = np.maximum.reduce, np.minimum.reduce
@@ -194,7 +196,7 @@ def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy)
         raise SolverError(solution.backend, str(solution.status), "no equality multipliers")
     res = qp_residuals(problem, solution.x, solution.z, solution.y)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
-    return dataclasses.replace(solution, residuals=res)
+    return replaced(solution, residuals=res)
 
 
 POLISH_THRESHOLDS = (1e-9, 1e-7, 1e-5, 1e-4, 1e-3)
@@ -303,8 +305,51 @@ def polish_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy,
     return solution
 
 
+def _immutable(a: Any) -> bool:
+    """Whether ``a`` is a numpy array that cannot change: it and every array it is a view of
+    are read-only (a read-only view of a writable array can still change through its base)."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return a is None or isinstance(a, bytes)
+
+
+_KEPT_LP: list[tuple[tuple[weakref.ref[Any] | None, ...], dict[str, float]] | None] = [None]
+"""The last :func:`lp_residuals` result with weak references to what it was computed from."""
+
+
+def _lp_inputs(problem: LinearProgram, solution: Solution) -> tuple[Any, ...] | None:
+    """What :func:`lp_residuals` reads, if none of it can change (the LP's dense arrays and the
+    solution's x, y, z all :func:`_immutable`), else None."""
+    p = problem
+    arrays = (p.c, p.A_eq, p.b_eq, p.G, p.h, solution.x, solution.y, solution.z)
+    if not all(a is None or _immutable(a) for a in arrays):
+        return None
+    return (p, *arrays)
+
+
 def lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]:
-    """Equality, inequality and bound feasibility, dual feasibility, reduced costs, duality gap."""
+    """Equality, inequality and bound feasibility, dual feasibility, reduced costs, duality gap.
+
+    The last result is kept when the LP's arrays and the solution's x, y and z are read-only
+    (they cannot change), and returned again, as a new dict, when it is asked for with the very
+    same objects: a backend that pre-checks its answer by this function (``tight-basis``) and
+    :func:`verify_lp` after it then compute the residuals once.  Nothing the backend says enters:
+    the kept numbers are this function's own, from the same data."""
+    inputs = _lp_inputs(problem, solution)
+    kept = _KEPT_LP[0]
+    if inputs is not None and kept is not None and len(kept[0]) == len(inputs) and all(
+            (ref is None and obj is None) or (ref is not None and ref() is obj)
+            for ref, obj in zip(kept[0], inputs, strict=True)):
+        return dict(kept[1])
+    res = _lp_residuals(problem, solution)
+    if inputs is not None:
+        _KEPT_LP[0] = (tuple(None if obj is None else weakref.ref(obj) for obj in inputs), dict(res))
+    return res
+
+
+def _lp_residuals(problem: LinearProgram, solution: Solution) -> dict[str, float]:
     x, y = solution.x, solution.y
     assert x is not None and y is not None
     z = solution.z if solution.z is not None else np.zeros(0)
@@ -369,4 +414,4 @@ def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) ->
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     res = lp_residuals(problem, solution)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
-    return dataclasses.replace(solution, residuals=res)
+    return replaced(solution, residuals=res)

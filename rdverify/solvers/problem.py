@@ -12,6 +12,7 @@ status to one :class:`SolverStatus` and keeps its native status in ``info["nativ
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -155,3 +156,19 @@ class Solution:
     def native_status(self) -> str:
         """The backend's own status word."""
         return str(self.info.get("native_status", self.status))
+
+
+_SOLUTION_FIELDS = frozenset(f.name for f in dataclasses.fields(Solution))
+
+
+def replaced(solution: Solution, **changes: Any) -> Solution:
+    """``dataclasses.replace(solution, **changes)`` without replace's per-call walk over the
+    fields (a few µs, several times per verified answer): :class:`Solution` has no
+    ``__post_init__``, so its fields with the changes are what replace makes."""
+    unknown = changes.keys() - _SOLUTION_FIELDS
+    if unknown:
+        raise TypeError(f"Solution has no field {sorted(unknown)[0]!r}")
+    new = object.__new__(Solution)
+    new.__dict__.update(solution.__dict__)
+    new.__dict__.update(changes)
+    return new

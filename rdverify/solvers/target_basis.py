@@ -81,7 +81,7 @@ class TargetBasis:
         if A_eq.shape[0] != S or G.shape[0] != t or t == 0:
             return None
         g = G[np.arange(t), tight_cols]
-        if not g.all():
+        if np.count_nonzero(g) != t:
             return None
         Gc = G[:, choice_cols]
         if factor is None:
@@ -138,7 +138,7 @@ class TargetBasis:
         C = I + ZᵀU = Z[:S]ᵀa; with d̃ = B₀⁻ᵀcb = d₀ + Z(cb − cb₀)[p] (Woodbury):
         dual = d̃ − Z C⁻ᵀ Uᵀd̃,  Uᵀd̃ = aᵀd̃[:S] − cb[p]."""
         S = cols.size
-        cb = np.concatenate([-cost[cols], -cost[self.tight_cols]])
+        cb = -cost.take(np.concatenate([cols, self.tight_cols]))
         pos = (cols != self.choice_cols).nonzero()[0]
         if pos.size == 0:
             self.cb0 = cb
