@@ -474,9 +474,9 @@ def policy_from_occupancy(psi: np.ndarray, fallback: np.ndarray | None = None) -
     they are an error.
     """
     psi = np.asarray(psi, dtype=float)
-    mass = psi.sum(axis=1)
+    mass = np.add.reduce(psi, axis=1)
     empty = mass <= 0
-    some_empty = bool(empty.any())
+    some_empty = bool(np.logical_or.reduce(empty))
     if some_empty and fallback is None:
         s = int(np.argmin(mass))
         raise InvalidInput(f"occupancy has no mass at state {s}: the policy there is undefined")

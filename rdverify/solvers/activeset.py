@@ -149,7 +149,7 @@ def projection_active_set(
         if schur is not None and inactive.size <= 2 * FULL_FACTOR_INACTIVE * K:
             lam = schur.solve(inactive)
             if lam is not None:
-                total = float(np.abs(lam).sum())  # NaN or ∞ unless every λ is finite
+                total = float(np.add.reduce(np.abs(lam)))  # NaN or ∞ unless every λ is finite
                 slack = b - H @ lam  # = G x − h at x = x₀ − Gᵀλ
                 if not (math.isfinite(total)
                         and amax(slack[active]) <= residual_tol[0] + residual_tol[1] * total):

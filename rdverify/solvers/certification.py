@@ -66,7 +66,7 @@ def _require(solution: Solution) -> None:
         detail = f"{native}: no optimal solution" if native and native != solution.status else (
             "no optimal solution")
         raise SolverError(solution.backend, str(solution.status), detail)
-    if not np.isfinite(solution.x).all():
+    if not np.logical_and.reduce(np.isfinite(solution.x), axis=None):
         raise SolverError(solution.backend, str(solution.status), "non-finite primal values")
 
 
@@ -134,14 +134,15 @@ def qp_residuals(
     Px = x if is_shared_identity(problem.P) else _mul(problem.P, x)  # I x = x, the same numbers
     stat = Px + problem.q + _tmul(problem.G, z)
     res: dict[str, float] = {}
-    dual_obj = -0.5 * float(x @ Px) - float(problem.h @ z)
+    xPx = float(x @ Px)
+    dual_obj = -0.5 * xPx - float(problem.h @ z)
     if problem.A is not None:
         assert problem.b is not None
         yy = np.zeros(problem.n_eq) if y is None else y
         stat = stat + _tmul(problem.A, yy)
         res["equality"] = amax(_mul(problem.A, x) - problem.b)
         dual_obj -= float(problem.b @ yy)
-    primal_obj = 0.5 * float(x @ Px) + float(problem.q @ x)
+    primal_obj = 0.5 * xPx + float(problem.q @ x)
     for name, value in qp_residual_terms(stat, slack, z, primal_obj, dual_obj).items():
         res[name] = float(value)
     return res
@@ -190,7 +191,7 @@ def verify_qp(problem: QuadraticProgram, solution: Solution, accuracy: Accuracy)
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
     assert solution.x is not None
-    if solution.z is None or not np.isfinite(solution.z).all():
+    if solution.z is None or not np.logical_and.reduce(np.isfinite(solution.z), axis=None):
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     if problem.A is not None and (solution.y is None or not np.isfinite(solution.y).all()):
         raise SolverError(solution.backend, str(solution.status), "no equality multipliers")
@@ -410,7 +411,7 @@ def flow_lp_residuals_stacked(P: np.ndarray, gamma: np.ndarray, b_eq: np.ndarray
 def verify_lp(problem: LinearProgram, solution: Solution, accuracy: Accuracy) -> Solution:
     """The solution with its residuals, or :class:`SolverError` if not optimal to the tolerance."""
     _require(solution)
-    if solution.y is None or not np.isfinite(solution.y).all():
+    if solution.y is None or not np.logical_and.reduce(np.isfinite(solution.y), axis=None):
         raise SolverError(solution.backend, str(solution.status), "no dual multipliers")
     res = lp_residuals(problem, solution)
     check_residuals(solution.backend, str(solution.status), res, accuracy.verify(problem.scale))
