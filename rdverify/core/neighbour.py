@@ -184,7 +184,8 @@ def _neighbours(mdp: MDP, target: np.ndarray) -> Neighbours:
     W = sol[:, 1:]  # (S, K) = M⁻¹D
     K = len(pairs)
     rows = np.arange(K)
-    delta_mu = (W * sherman_morrison(gamma, mu[s_idx], W[s_idx, rows])).T  # (K, S)
+    # in place: W is the solve's own (Fortran-ordered) array, so δμ = Wᵀ is C-ordered (K, S)
+    delta_mu = np.multiply(W, sherman_morrison(gamma, mu[s_idx], W[s_idx, rows]), out=W).T
     # Φ's columns at π†: δμ, but −μ^{π†}(s_k) at the pair's own state (ψ^{π†{s;a}} leaves
     # (s_k, π†(s_k))); Φ is them at (s, π†(s)), zero elsewhere, and μ^{π†{s;a}}(s_k) at (s_k, a_k)
     at_target = delta_mu.copy()
